@@ -1,0 +1,3 @@
+from cpd_viewer.cli import main
+
+raise SystemExit(main())

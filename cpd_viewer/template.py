@@ -1,0 +1,185 @@
+"""Fastener templates: the parts' points, the crop boxes and the rod/thread constants.
+
+Format: ``docs/design.md`` (``template.json`` + part PLY files, template frame, mm). Templates are
+found by path (``assets/templates/wj8`` by default, resolved relative to the installed package),
+never by the working directory.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cpd_viewer.errors import TemplateError
+from cpd_viewer.types import Points, Transform, as_points, as_transform
+
+FORMAT = "cpd_viewer.template/1"
+DEFAULT_TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "assets" / "templates" / "wj8"
+"""The WJ-8 template shipped with the repository."""
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box in the template frame (mm)."""
+
+    name: str
+    min: np.ndarray
+    max: np.ndarray
+
+    def __post_init__(self) -> None:
+        lo, hi = np.asarray(self.min, float), np.asarray(self.max, float)
+        if lo.shape != (3,) or hi.shape != (3,) or not (lo < hi).all():
+            raise ValueError(f"box {self.name!r}: min {lo.tolist()} must be < max {hi.tolist()} in x, y and z")
+        object.__setattr__(self, "min", lo)
+        object.__setattr__(self, "max", hi)
+
+    def grown(self, margin_mm: float) -> "Box":
+        return Box(self.name, self.min - margin_mm, self.max + margin_mm)
+
+    def contains(self, p: Points) -> np.ndarray:
+        """(N,) bool: which template-frame points lie inside."""
+        return np.all((p >= self.min) & (p <= self.max), axis=1)
+
+    def corners(self) -> np.ndarray:
+        """(8, 3) corners."""
+        lo, hi = self.min, self.max
+        return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "min": self.min.tolist(), "max": self.max.tolist()}
+
+
+@dataclass(frozen=True)
+class Template:
+    """A fastener type: parts in the template frame, boxes, constants."""
+
+    name: str
+    rod_radius_mm: float
+    thread_pitch_mm: float
+    max_angle_deg: float
+    nominal_T_scan_template: Transform
+    parts: dict[str, Points]
+    registration_parts: tuple[str, ...]
+    roi: Box
+    crop_boxes: tuple[Box, ...]
+    bolt_top_box: Box
+    midpoint_gap: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def registration_points(self) -> Points:
+        """Union of the registration parts' points (template frame)."""
+        return np.concatenate([self.parts[n] for n in self.registration_parts], axis=0)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "name": self.name,
+            "units": "mm",
+            "frame": "origin on the bolt axis at the base plate top; +z up the bolt axis; +x along the rail; +y towards the rail",
+            "rod_radius_mm": self.rod_radius_mm,
+            "thread_pitch_mm": self.thread_pitch_mm,
+            "max_angle_deg": self.max_angle_deg,
+            "nominal_T_scan_template": np.asarray(self.nominal_T_scan_template).tolist(),
+            "parts": {n: f"{n}.ply" for n in self.parts},
+            "registration_parts": list(self.registration_parts),
+            "roi": {"min": self.roi.min.tolist(), "max": self.roi.max.tolist()},
+            "crop_boxes": [b.to_json() for b in self.crop_boxes],
+            "bolt_top_box": {"min": self.bolt_top_box.min.tolist(), "max": self.bolt_top_box.max.tolist()},
+            "midpoint_gap": self.midpoint_gap,
+            **({"meta": self.meta} if self.meta else {}),
+        }
+
+
+def _box(d: Any, name: str, where: str) -> Box:
+    try:
+        return Box(d.get("name", name), np.asarray(d["min"], float), np.asarray(d["max"], float))
+    except (KeyError, TypeError, AttributeError) as err:
+        raise TemplateError(f"{where}: box {name!r} needs 'min' and 'max' lists of 3 numbers") from err
+    except ValueError as err:
+        raise TemplateError(f"{where}: {err}") from err
+
+
+def load_template(path: str | os.PathLike[str] | None = None) -> Template:
+    """Load a template directory (or its ``template.json``); None loads the shipped WJ-8."""
+    from cpd_viewer.io import load_scan  # the only scan-file reader
+
+    root = Path(path) if path is not None else DEFAULT_TEMPLATE_DIR
+    jpath = root if root.suffix == ".json" else root / "template.json"
+    if not jpath.is_file():
+        raise TemplateError(f"{jpath}: no template.json (a template is a directory with template.json and part PLY files)")
+    try:
+        spec = json.loads(jpath.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as err:
+        raise TemplateError(f"{jpath}: not valid JSON ({err})") from err
+    if spec.get("format") != FORMAT:
+        raise TemplateError(f"{jpath}: format is {spec.get('format')!r}, expected {FORMAT!r}")
+    if spec.get("units", "mm") != "mm":
+        raise TemplateError(f"{jpath}: units must be 'mm'")
+    try:
+        parts: dict[str, Points] = {}
+        for name, fname in spec["parts"].items():
+            scan = load_scan(jpath.parent / fname, units="mm")
+            parts[name] = scan.points
+        reg = tuple(spec.get("registration_parts", list(parts)))
+        missing = [n for n in reg if n not in parts]
+        if missing:
+            raise TemplateError(f"{jpath}: registration_parts {missing} are not in parts")
+        T = as_transform(spec["nominal_T_scan_template"], "nominal_T_scan_template")
+        tpl = Template(
+            name=str(spec["name"]),
+            rod_radius_mm=float(spec["rod_radius_mm"]),
+            thread_pitch_mm=float(spec["thread_pitch_mm"]),
+            max_angle_deg=float(spec.get("max_angle_deg", 270)),
+            nominal_T_scan_template=T,
+            parts=parts,
+            registration_parts=reg,
+            roi=_box(spec["roi"], "roi", str(jpath)),
+            crop_boxes=tuple(_box(b, b.get("name", f"box{i}"), str(jpath)) for i, b in enumerate(spec["crop_boxes"])),
+            bolt_top_box=_box(spec["bolt_top_box"], "bolt_top_box", str(jpath)),
+            midpoint_gap=dict(spec.get("midpoint_gap", {})),
+            path=jpath.parent,
+            meta=dict(spec.get("meta", {})),
+        )
+    except KeyError as err:
+        raise TemplateError(f"{jpath}: missing field {err}") from err
+    except ValueError as err:
+        raise TemplateError(f"{jpath}: {err}") from err
+    if tpl.rod_radius_mm <= 0 or tpl.thread_pitch_mm <= 0:
+        raise TemplateError(f"{jpath}: rod_radius_mm and thread_pitch_mm must be > 0")
+    return tpl
+
+
+def save_template(tpl: Template, out_dir: str | os.PathLike[str]) -> Path:
+    """Write ``tpl`` as a template directory, atomically (a temporary directory, then rename)."""
+    from cpd_viewer.io import write_ply
+
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        for name, pts in tpl.parts.items():
+            write_ply(tmp / f"{name}.ply", as_points(pts, name))
+        (tmp / "template.json").write_text(json.dumps(tpl.to_json(), indent=2) + "\n", encoding="utf-8")
+        if out.exists():
+            backup = out.with_name(f".{out.name}.old")
+            os.replace(out, backup)
+            os.replace(tmp, out)
+            import shutil
+
+            shutil.rmtree(backup, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
