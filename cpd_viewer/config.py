@@ -138,6 +138,11 @@ class CenterlineConfig:
     rod_radius_mm: float | None = None
     """Rod radius (mm); None takes the template's (6.5 mm for the WJ-8 W1 clip)."""
 
+    refine_iterations: int = 2
+    """Refinements (beyond the paper): each point's normal is replaced by the direction from the
+    mean of its k neighbours' centerline points to it, and shifted again. Removes the bias of
+    one-sided neighbourhoods at the rod's visible edges (0 = the paper's plain shift)."""
+
     outlier_voxel_mm: float = 1.0
     """Centerline points are binned in voxels of this size (mm) ..."""
 
@@ -148,6 +153,8 @@ class CenterlineConfig:
         if self.rod_radius_mm is not None:
             _positive("rod_radius_mm", self.rod_radius_mm)
         _positive("outlier_voxel_mm", self.outlier_voxel_mm)
+        if not 0 <= self.refine_iterations <= 10:
+            raise ValueError(f"refine_iterations must be in 0..10, got {self.refine_iterations}")
         if self.min_voxel_count < 1:
             raise ValueError(f"min_voxel_count must be >= 1, got {self.min_voxel_count}")
 

@@ -1,0 +1,90 @@
+"""Small geometric kernels shared by the stages (pure numpy)."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from cpd_viewer.types import Points, Transform
+
+
+def voxel_keys(points: Points, voxel_mm: float) -> npt.NDArray[np.int64]:
+    """(N,) int64 key of the voxel each point falls in (unique per voxel within this array)."""
+    q = np.floor(points / voxel_mm).astype(np.int64)
+    q -= q.min(axis=0)
+    span = q.max(axis=0) + 1
+    return (q[:, 0] * span[1] + q[:, 1]) * span[2] + q[:, 2]
+
+
+def voxel_downsample(points: Points, voxel_mm: float) -> tuple[Points, npt.NDArray[np.int64]]:
+    """Centroid of the points in each voxel.
+
+    Returns:
+        (M, 3) centroids (ordered by voxel key, deterministic) and the (N,) voxel index of each
+        input point.
+    """
+    if len(points) == 0 or voxel_mm <= 0:
+        return points.copy(), np.arange(len(points))
+    _, inverse, counts = np.unique(voxel_keys(points, voxel_mm), return_inverse=True, return_counts=True)
+    out = np.empty((len(counts), 3))
+    for d in range(3):
+        out[:, d] = np.bincount(inverse, weights=points[:, d], minlength=len(counts))
+    out /= counts[:, None]
+    return out, inverse
+
+
+def voxel_occupancy(points: Points, voxel_mm: float) -> npt.NDArray[np.int64]:
+    """(N,) number of points sharing each point's voxel."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, inverse, counts = np.unique(voxel_keys(points, voxel_mm), return_inverse=True, return_counts=True)
+    return counts[inverse]
+
+
+def to_frame(T_a_b: Transform, p_a: Points) -> Points:
+    """Express frame-a points in frame b: ``p_b = T_a_b^-1 p_a``."""
+    return (p_a - T_a_b[:3, 3]) @ T_a_b[:3, :3]
+
+
+def stride_subsample(n: int, max_points: int) -> npt.NDArray[np.int64] | slice:
+    """A deterministic, spatially even selector of at most ~``max_points`` of ``n`` points."""
+    if n <= max_points:
+        return slice(None)
+    step = int(np.ceil(n / max_points))
+    return slice(0, n, step)
+
+
+def kabsch(src: Points, dst: Points, weights: npt.NDArray[np.float64] | None = None) -> Transform:
+    """Least-squares rigid transform ``T_dst_src`` mapping ``src`` onto ``dst`` (Umeyama, no scale)."""
+    if weights is None:
+        cs, cd = src.mean(axis=0), dst.mean(axis=0)
+        H = (src - cs).T @ (dst - cd)
+    else:
+        w = weights / weights.sum()
+        cs, cd = w @ src, w @ dst
+        H = ((src - cs) * w[:, None]).T @ (dst - cd)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = cd - R @ cs
+    return T
+
+
+def rotation_angle_deg(R: npt.NDArray[np.float64]) -> float:
+    """Angle (degrees) of a 3x3 rotation."""
+    c = (np.trace(R) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def yaw_about_z(angle_deg: float, center: npt.ArrayLike = (0.0, 0.0, 0.0)) -> Transform:
+    """Rotation about the z axis through ``center`` (a point in the same frame)."""
+    a = np.radians(angle_deg)
+    c, s = np.cos(a), np.sin(a)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    ctr = np.asarray(center, dtype=np.float64)
+    T[:3, 3] = ctr - T[:3, :3] @ ctr
+    return T

@@ -1,0 +1,218 @@
+"""``run_pipeline(scan, template, cfg) -> PipelineResult``: the CPD method as inspectable stages.
+
+preprocess -> registration -> crop -> normals -> centerline -> plane -> features. Each stage is a
+pure function in ``cpd_viewer.core`` returning a frozen result with diagnostics; a stage that
+fails stops the run with ``failed_stage`` and its message, never a garbage feature vector.
+
+``previous=`` re-runs only what a config change affects (what the k and p sliders do): stages
+whose config and inputs are unchanged are reused, and a k change reuses the neighbour lists.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from cpd_viewer.config import PipelineConfig, config_hash
+from cpd_viewer.core.centerline import CenterlineResult, extract_centerline
+from cpd_viewer.core.crop import CropBox, CropResult, crop
+from cpd_viewer.core.diagnostics import Diagnostics
+from cpd_viewer.core.features import FeaturesResult, cpd_features
+from cpd_viewer.core.normals import NormalsResult, estimate_normals
+from cpd_viewer.core.plane import PlaneResult, fit_plane_msac
+from cpd_viewer.core.preprocess import PreprocessResult, preprocess
+from cpd_viewer.core.registration import RegistrationResult, register
+from cpd_viewer.scan import Scan
+from cpd_viewer.template import Template
+from cpd_viewer.types import Points, as_points
+
+STAGES = ("preprocess", "registration", "crop", "normals", "centerline", "plane", "features")
+"""Stage names in run order (also the ``PipelineConfig`` section of each, except 'crop')."""
+
+# Which config sections each stage's output depends on (its own and everything upstream).
+_DEPENDS = {
+    "preprocess": ("preprocess",),
+    "registration": ("preprocess", "registration"),
+    "crop": ("preprocess", "registration", "crop"),
+    "normals": ("preprocess", "registration", "crop", "normals"),
+    "centerline": ("preprocess", "registration", "crop", "normals", "centerline"),
+    "plane": ("preprocess", "registration", "crop", "plane"),
+    "features": ("preprocess", "registration", "crop", "normals", "centerline", "plane", "features"),
+}
+
+
+@dataclass(frozen=True)
+class PipelineResult:
+    """Every stage's result (None where the run stopped before it)."""
+
+    config: PipelineConfig
+    template_name: str
+    scan_fingerprint: str
+    preprocess: PreprocessResult | None = None
+    registration: RegistrationResult | None = None
+    crop: CropResult | None = None
+    normals: NormalsResult | None = None
+    centerline: CenterlineResult | None = None
+    plane: PlaneResult | None = None
+    features: FeaturesResult | None = None
+    failed_stage: str | None = None
+    error: str | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    reused: tuple[str, ...] = ()
+    """Stages taken unchanged from ``previous``."""
+
+    @property
+    def ok(self) -> bool:
+        return self.failed_stage is None and self.features is not None
+
+    @property
+    def feature_vector(self) -> npt.NDArray[np.float64]:
+        """(p,) features; raises ``ValueError`` naming the failed stage when the run failed."""
+        if not self.ok or self.features is None:
+            raise ValueError(f"no features: {self.failed_stage} failed: {self.error}")
+        return self.features.features
+
+    @property
+    def config_hash(self) -> str:
+        return config_hash(self.config)
+
+    def diagnostics(self) -> list[Diagnostics]:
+        """Diagnostics of the stages that ran, in order."""
+        out = []
+        for name in STAGES:
+            r = getattr(self, name)
+            if r is not None:
+                out.append(r.diagnostics)
+        return out
+
+    def stage_status(self) -> dict[str, str]:
+        """'pass' | 'warn' | 'fail' | 'skipped' per stage."""
+        return {n: (getattr(self, n).diagnostics.status if getattr(self, n) is not None else "skipped") for n in STAGES}
+
+    def summary(self) -> dict:
+        """A JSON-able digest: status, messages and metrics per stage, timings."""
+        stages = {}
+        for d in self.diagnostics():
+            stages[d.stage] = {"status": d.status, "messages": list(d.messages), "metrics": _jsonable(d.metrics)}
+        reg = self.registration
+        return {
+            "ok": self.ok,
+            "failed_stage": self.failed_stage,
+            "error": self.error,
+            "template": self.template_name,
+            "config_hash": self.config_hash,
+            "stages": stages,
+            "T_scan_template": reg.T_scan_template.tolist() if reg is not None else None,
+            "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
+        }
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def scan_fingerprint(points: Points) -> str:
+    """A cheap identity of a point array (size + a strided sample), for stage reuse."""
+    h = hashlib.sha1(str(points.shape).encode())
+    h.update(np.ascontiguousarray(points[:: max(1, len(points) // 2000)]).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _boxes(tpl: Template) -> tuple[CropBox, tuple[CropBox, ...], CropBox]:
+    roi = CropBox("roi", tpl.roi.min, tpl.roi.max)
+    boxes = tuple(CropBox(b.name, b.min, b.max) for b in tpl.crop_boxes)
+    top = CropBox("bolt_top", tpl.bolt_top_box.min, tpl.bolt_top_box.max)
+    return roi, boxes, top
+
+
+def run_pipeline(
+    scan: Scan | npt.ArrayLike,
+    template: Template,
+    cfg: PipelineConfig | None = None,
+    *,
+    previous: PipelineResult | None = None,
+    stop_after: str | None = None,
+) -> PipelineResult:
+    """Run the CPD pipeline on one scan.
+
+    Args:
+        scan: a ``Scan`` (organized scans use their pixel grid) or (N, 3) scan-frame points, mm.
+        template: the fastener template (``load_template()``).
+        cfg: the pipeline config (defaults when None).
+        previous: an earlier result on the same scan and template; unchanged stages are reused.
+        stop_after: a stage name to stop after (e.g. 'registration').
+    """
+    cfg = cfg or PipelineConfig()
+    if isinstance(scan, Scan):
+        pts, shape, pix = scan.points, scan.organized_shape, scan.pixel_index
+    else:
+        pts, shape, pix = as_points(scan, "scan points"), None, None
+    fp = scan_fingerprint(pts)
+    reusable = previous is not None and previous.scan_fingerprint == fp and previous.template_name == template.name
+
+    def same(stage: str) -> bool:
+        return bool(reusable) and all(getattr(previous.config, s) == getattr(cfg, s) for s in _DEPENDS[stage]) \
+            and getattr(previous, stage) is not None
+
+    out: dict[str, object] = {}
+    timings: dict[str, float] = {}
+    reused: list[str] = []
+    roi, boxes, top = _boxes(template)
+
+    def finish(failed: str | None = None, error: str | None = None) -> PipelineResult:
+        return PipelineResult(config=cfg, template_name=template.name, scan_fingerprint=fp, failed_stage=failed,
+                              error=error, timings_ms=timings, reused=tuple(reused), **out)  # type: ignore[arg-type]
+
+    for stage in STAGES:
+        if same(stage):
+            out[stage] = getattr(previous, stage)
+            reused.append(stage)
+            timings[stage] = 0.0
+        else:
+            t0 = time.perf_counter()
+            if stage == "preprocess":
+                res = preprocess(pts, roi.min, roi.max, template.nominal_T_scan_template, cfg.preprocess,
+                                 organized_shape=shape, pixel_index=pix)
+            elif stage == "registration":
+                res = register(out["preprocess"].points, template.registration_points,  # type: ignore[union-attr]
+                               template.nominal_T_scan_template, cfg.registration,
+                               bolt_top_box=(top.min, top.max))
+            elif stage == "crop":
+                res = crop(out["preprocess"].points, out["registration"].T_scan_template,  # type: ignore[union-attr]
+                           roi, boxes, top, cfg.crop)
+            elif stage == "normals":
+                rod = out["crop"].rod_points  # type: ignore[union-attr]
+                cache = None
+                if previous is not None and previous.normals is not None and previous.crop is out["crop"]:
+                    cache = previous.normals.neighbors
+                res = estimate_normals(rod, cfg.normals, neighbors=cache)
+            elif stage == "centerline":
+                nres: NormalsResult = out["normals"]  # type: ignore[assignment]
+                res = extract_centerline(out["crop"].rod_points, nres.normals,  # type: ignore[union-attr]
+                                         template.rod_radius_mm, cfg.centerline, neighbors=nres.neighbors[:, :nres.k])
+            elif stage == "plane":
+                T = out["registration"].T_scan_template  # type: ignore[union-attr]
+                res = fit_plane_msac(out["crop"].bolt_top_points, cfg.plane, up=T[:3, 2])  # type: ignore[union-attr]
+            else:
+                res = cpd_features(out["centerline"].points, out["plane"], cfg.features)  # type: ignore[union-attr,arg-type]
+            timings[stage] = (time.perf_counter() - t0) * 1e3
+            out[stage] = res
+        d: Diagnostics = out[stage].diagnostics  # type: ignore[union-attr]
+        if d.status == "fail":
+            return finish(stage, "; ".join(d.messages) or f"{stage} failed")
+        if stop_after == stage:
+            return finish()
+    timings["total"] = sum(v for k, v in timings.items() if k != "total")
+    return finish()
