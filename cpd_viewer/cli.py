@@ -19,7 +19,6 @@ COMMANDS: tuple[str, ...] = (
     "synth",
     "template",
     "extract",
-    "bench",
 )
 """Subcommand modules under ``cpd_viewer.commands``, in the order ``--help`` lists them."""
 
