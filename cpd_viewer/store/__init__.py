@@ -1,0 +1,34 @@
+"""The workspace store: labels database and feature cache (SQLite; no GUI, torch or viser).
+
+- ``LabelStore``: ``WORKSPACE/cpd_viewer.sqlite``: scans, append-only label and flag history
+  (with undo), configs, the model registry, predictions, stage status and the feature index.
+- ``FeatureCache``: ``WORKSPACE/features/features.sqlite``: float32 feature vectors (or failure
+  records) per (scan sha256, pipeline config hash), safe for parallel extraction processes.
+- ``sha256_file``: the content hash that identifies a scan in both.
+"""
+
+from .features import CacheEntry as CacheEntry
+from .features import CacheStats as CacheStats
+from .features import FeatureCache as FeatureCache
+from .features import FeatureMatrix as FeatureMatrix
+from .features import sha256_file as sha256_file
+from .labels import DB_FILE as DB_FILE
+from .labels import ImportReport as ImportReport
+from .labels import LabelStore as LabelStore
+from .labels import SyncReport as SyncReport
+from .labels import TrainingArrays as TrainingArrays
+from .records import Counts as Counts
+from .records import FlagEvent as FlagEvent
+from .records import LabelEvent as LabelEvent
+from .records import ModelRecord as ModelRecord
+from .records import Prediction as Prediction
+from .records import Scan as Scan
+from .records import ScanFilter as ScanFilter
+from .records import ScanRow as ScanRow
+from .records import StageStatus as StageStatus
+from .records import TrainingRow as TrainingRow
+from .schema import ANGLES_DEG as ANGLES_DEG
+from .schema import DIRECTIONS as DIRECTIONS
+from .schema import FLAGS as FLAGS
+from .schema import MIGRATIONS as MIGRATIONS
+from .schema import SCHEMA_VERSION as SCHEMA_VERSION

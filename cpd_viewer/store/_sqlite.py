@@ -1,0 +1,247 @@
+"""SQLite plumbing shared by ``LabelStore`` and ``FeatureCache``.
+
+One connection per object, opened with ``isolation_level=None`` (we issue ``BEGIN`` ourselves),
+guarded by a re-entrant lock because viser callbacks run on many threads. Writers take
+``BEGIN IMMEDIATE`` so that two processes on the same file queue on the busy timeout instead of
+failing on a lock upgrade; WAL mode lets readers proceed while one process writes.
+
+Every ``sqlite3.Error`` leaving this module is turned into a one-line ``StoreError`` naming the
+file: a caller (CLI, GUI notification) never sees a bare ``sqlite3`` exception.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from pathlib import Path
+
+from cpd_viewer.errors import StoreError
+
+Migrations = Sequence[Sequence[str]]
+"""Entry ``v`` holds the statements that upgrade ``PRAGMA user_version`` v -> v + 1."""
+
+
+def utc_now() -> str:
+    """Current UTC time, ISO 8601 with milliseconds and a ``Z`` suffix: ``2026-05-09T07:35:25.123Z``."""
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+class Database:
+    """A migrated SQLite file with locked, explicit transactions.
+
+    Args:
+        path: The database file. Created (with the current schema) when missing or empty.
+        kind: What the file is, for messages ("labels database", "feature cache").
+        application_id: ``PRAGMA application_id`` written by the first migration; a SQLite file
+            carrying another id (some other program's database) is refused.
+        migrations: Append-only list; entry v upgrades v -> v + 1, all entries pending are applied
+            in one transaction (all or nothing).
+        synchronous: ``FULL`` (fsync the WAL on every commit: survives power loss) or ``NORMAL``
+            (survives a killed process, may lose the last commits on power loss).
+        busy_timeout_ms: How long a writer waits for another writer before failing.
+        create: When False, a missing file is an error instead of a new database.
+
+    Raises:
+        StoreError: The file is not SQLite, is corrupt, belongs to another program, has a newer
+            schema than this code knows, or a migration failed (the file is then unchanged).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        kind: str,
+        application_id: int,
+        migrations: Migrations,
+        synchronous: str = "FULL",
+        busy_timeout_ms: int = 30_000,
+        create: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.kind = kind
+        self.busy_timeout_ms = int(busy_timeout_ms)
+        self._lock = threading.RLock()
+        self._depth = 0  # > 0 while this object's (locked) thread is inside a transaction
+        self._reading = False
+        if self.path.is_dir():
+            raise StoreError(f"{self.path}: is a directory, not a {kind} file")
+        if not self.path.exists():
+            if not create:
+                raise StoreError(f"{self.path}: no such {kind}")
+            if not self.path.parent.is_dir():
+                raise StoreError(f"{self.path}: directory {self.path.parent} does not exist")
+        try:
+            self.conn = sqlite3.connect(
+                self.path, isolation_level=None, check_same_thread=False, timeout=self.busy_timeout_ms / 1000
+            )
+        except sqlite3.Error as err:
+            raise StoreError(f"{self.path}: cannot open {kind} ({_one_line(err)})") from err
+        try:
+            self._open(application_id, migrations, synchronous)
+        except StoreError:
+            self.conn.close()
+            raise
+        except sqlite3.DatabaseError as err:
+            self.conn.close()
+            raise StoreError(f"{self.path}: not a {kind} or corrupt ({_one_line(err)})") from err
+
+    # -- opening -----------------------------------------------------------------------------
+    def _open(self, application_id: int, migrations: Migrations, synchronous: str) -> None:
+        conn = self.conn
+        conn.execute(f"PRAGMA busy_timeout = {self.busy_timeout_ms}")
+        # Reading the header is what fails on a file that is not SQLite ("file is not a database").
+        app_id = conn.execute("PRAGMA application_id").fetchone()[0]
+        version = conn.execute("PRAGMA user_version").fetchone()[0]
+        n_objects = conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
+        if app_id != application_id and (app_id != 0 or version != 0 or n_objects != 0):
+            raise StoreError(f"{self.path}: a SQLite file, but not a cpd_viewer {self.kind} (application_id {app_id:#x})")
+        self._check_version(version, len(migrations))
+        mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+        if str(mode).lower() != "wal":
+            raise StoreError(f"{self.path}: cannot switch to WAL mode (got {mode!r}; a network file system?)")
+        conn.execute(f"PRAGMA synchronous = {synchronous}")
+        conn.execute("PRAGMA foreign_keys = ON")
+        self._migrate(migrations)
+
+    def _check_version(self, version: int, current: int) -> None:
+        if version > current:
+            raise StoreError(
+                f"{self.path}: schema v{version} is newer than this cpd_viewer understands (v{current}); "
+                "upgrade cpd_viewer to open it"
+            )
+
+    def _migrate(self, migrations: Migrations) -> None:
+        with self.transaction() as db:  # another process may have migrated meanwhile: re-read inside
+            version = db.execute("PRAGMA user_version").fetchone()[0]
+            self._check_version(version, len(migrations))
+            for v in range(version, len(migrations)):
+                for statement in migrations[v]:
+                    try:
+                        db.execute(statement)
+                    except sqlite3.Error as err:
+                        raise StoreError(
+                            f"{self.path}: migration v{v} -> v{v + 1} failed, database left at v{version} "
+                            f"({_one_line(err)})"
+                        ) from err
+                db.execute(f"PRAGMA user_version = {v + 1}")
+
+    # -- transactions ----------------------------------------------------------------------
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """A write transaction: ``BEGIN IMMEDIATE`` ... ``COMMIT``, or ``ROLLBACK`` on any error.
+
+        Re-entrant: nested use in the same thread becomes a ``SAVEPOINT`` (an inner failure rolls
+        back the inner part only if the caller catches it). ``sqlite3`` errors become ``StoreError``.
+        """
+        with self._lock:
+            if self._reading:
+                raise RuntimeError("cannot write inside a read() block")  # would upgrade a read lock
+            if self._depth:
+                name = f"sp{self._depth}"
+                self.conn.execute(f"SAVEPOINT {name}")
+                self._depth += 1
+                try:
+                    yield self.conn
+                except BaseException:
+                    self.conn.execute(f"ROLLBACK TO {name}")
+                    self.conn.execute(f"RELEASE {name}")
+                    raise
+                else:
+                    self.conn.execute(f"RELEASE {name}")
+                finally:
+                    self._depth -= 1
+                return
+            try:
+                self.conn.execute("BEGIN IMMEDIATE")
+            except sqlite3.Error as err:
+                raise self._error(err) from err
+            self._depth = 1
+            try:
+                yield self.conn
+                self.conn.execute("COMMIT")
+            except BaseException as err:
+                if self.conn.in_transaction:
+                    self.conn.execute("ROLLBACK")
+                if isinstance(err, sqlite3.Error):
+                    raise self._error(err) from err
+                raise
+            finally:
+                self._depth = 0
+
+    @contextmanager
+    def read(self) -> Iterator[sqlite3.Connection]:
+        """A read snapshot: several queries see one committed state (deferred ``BEGIN``)."""
+        with self._lock:
+            if self._depth:  # already inside a transaction of this thread
+                yield self.conn
+                return
+            try:
+                self.conn.execute("BEGIN")
+                self._depth, self._reading = 1, True
+                yield self.conn
+            except sqlite3.Error as err:
+                raise self._error(err) from err
+            finally:
+                self._depth, self._reading = 0, False
+                if self.conn.in_transaction:
+                    self.conn.execute("COMMIT")
+
+    def _error(self, err: sqlite3.Error) -> StoreError:
+        text = _one_line(err)
+        if "locked" in text or "busy" in text:
+            text += f" (another process held the write lock longer than {self.busy_timeout_ms / 1000:g} s)"
+        return StoreError(f"{self.path}: {text}")
+
+    # -- maintenance -------------------------------------------------------------------------
+    @property
+    def schema_version(self) -> int:
+        """``PRAGMA user_version`` of the file."""
+        with self.read() as db:
+            return int(db.execute("PRAGMA user_version").fetchone()[0])
+
+    def integrity_check(self) -> str:
+        """``PRAGMA integrity_check`` joined into one string: ``"ok"`` when the file is sound."""
+        with self.read() as db:
+            rows = db.execute("PRAGMA integrity_check").fetchall()
+        return "; ".join(str(r[0]) for r in rows)
+
+    def backup(self, dest: str | Path) -> Path:
+        """Copy the database to ``dest`` with ``Connection.backup`` (a consistent snapshot).
+
+        Written to a temporary name beside ``dest`` then renamed, as a single file (rollback
+        journal mode), so it can be mailed or archived as is.
+        """
+        dest = Path(dest)
+        if not dest.parent.is_dir():
+            raise StoreError(f"{dest}: directory {dest.parent} does not exist")
+        tmp = dest.with_name(f".{dest.name}.{threading.get_ident()}.tmp")
+        tmp.unlink(missing_ok=True)
+        try:
+            target = sqlite3.connect(tmp, isolation_level=None)
+            try:
+                with self._lock:
+                    self.conn.backup(target)
+                target.execute("PRAGMA journal_mode = DELETE")
+            finally:
+                target.close()
+            os.replace(tmp, dest)
+        except sqlite3.Error as err:
+            tmp.unlink(missing_ok=True)
+            raise StoreError(f"{dest}: backup of {self.path} failed ({_one_line(err)})") from err
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return dest
+
+    def close(self) -> None:
+        """Close the connection (the last one in the last process checkpoints the WAL)."""
+        with self._lock:
+            self.conn.close()
