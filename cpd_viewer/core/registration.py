@@ -93,6 +93,27 @@ def icp_point_to_point(
     return IcpResult(T, converged, it, rmse, float(inl.mean()) if len(inl) else 0.0)
 
 
+def icp_multiscale(
+    source: Points,
+    target: Points,
+    T_init: Transform,
+    schedule: list[tuple[float, float, int]] | tuple[tuple[float, float, int], ...],
+) -> IcpResult:
+    """Coarse-to-fine ICP: for each (voxel, max_correspondence, max_iterations) in ``schedule``,
+    both clouds are voxel-downsampled (0 keeps every point) and ICP continues from the last pose.
+    The reported fitness/RMSE are those of the last level."""
+    T = np.asarray(T_init, dtype=np.float64)
+    res = IcpResult(T, False, 0, float("inf"), 0.0)
+    total = 0
+    for voxel, dist, iters in schedule:
+        s = voxel_downsample(source, voxel)[0] if voxel > 0 else source
+        t = voxel_downsample(target, voxel)[0] if voxel > 0 else target
+        res = icp_point_to_point(s, t, T, max_correspondence=dist, max_iterations=iters)
+        T = res.T_target_source
+        total += res.iterations
+    return IcpResult(T, res.converged, total, res.rmse, res.fitness)
+
+
 @dataclass(frozen=True)
 class RegistrationResult:
     T_scan_template: Transform
