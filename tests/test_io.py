@@ -294,8 +294,8 @@ def test_ply_round_trip(tmp_path, rng, binary, dtype):
 
 def test_ply_big_endian_int_coords_float_colours_and_leading_element(tmp_path):
     # Hand-written: a fixed-size element before the vertices, int16 x/y/z, float colours, big endian.
-    v = np.array([(1, -2, 3, 1.0, 0.5, 0.0), (400, 500, -600, 0.0, 1.0, 0.25)],
-                 dtype=[("x", ">i2"), ("y", ">i2"), ("z", ">i2"), ("red", ">f4"), ("green", ">f4"), ("blue", ">f4")])  # fmt: skip
+    dtype = [("x", ">i2"), ("y", ">i2"), ("z", ">i2"), ("red", ">f4"), ("green", ">f4"), ("blue", ">f4")]
+    v = np.array([(1, -2, 3, 1.0, 0.5, 0.0), (400, 500, -600, 0.0, 1.0, 0.25)], dtype=dtype)
     cam = np.array([(7.0,)], dtype=[("f", ">f8")])
     header = (
         "ply\nformat binary_big_endian 1.0\nelement camera 1\nproperty double f\nelement vertex 2\n"
@@ -341,6 +341,34 @@ def test_pcd_organized_round_trip_with_nan_and_colours(tmp_path, rng, binary):
     np.testing.assert_array_equal(s.intensity, inten.reshape(-1)[s.pixel_index])
 
 
+def test_pcd_pcl_style_fields_packed_float_rgb_count_and_padding(tmp_path):
+    """PCL's PointXYZRGBNormal layout: packed float rgb, padding '_' fields, a COUNT 3 field."""
+    rgb_bits = np.array([0x00FF8000, 0x000010FE], dtype="<u4")
+    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("_", "u1", (4,)), ("rgb", "<f4"),
+                   ("n", "<f4", (3,)), ("_2", "u1", (4,))])  # fmt: skip
+    rec = np.zeros(2, dt)
+    rec["x"], rec["y"], rec["z"] = [1, 4], [2, 5], [3, 6]
+    rec["rgb"] = rgb_bits.view("<f4")
+    rec["n"] = [[0, 0, 1], [0, 1, 0]]
+    head = ("VERSION 0.7\nFIELDS x y z _ rgb n _\nSIZE 4 4 4 1 4 4 1\nTYPE F F F U F F U\nCOUNT 1 1 1 4 1 3 4\n"
+            "WIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\n")  # fmt: skip
+    (tmp_path / "b.pcd").write_bytes((head + "DATA binary\n").encode() + rec.tobytes())
+    s = cio.load_scan(tmp_path / "b.pcd", units="mm")
+    np.testing.assert_array_equal(s.points, [[1, 2, 3], [4, 5, 6]])
+    np.testing.assert_array_equal(s.colors, [[255, 128, 0], [0, 16, 254]])
+    # the same as ASCII with the packed float printed as a float (9 digits keep float32 bits)
+    floats = " ".join(f"{v:.9g}" for v in rgb_bits.view("<f4"))
+    f1, f2 = floats.split()
+    body = f"1 2 3 0 0 0 0 {f1} 0 0 1 0 0 0 0\n4 5 6 0 0 0 0 {f2} 0 1 0 0 0 0 0\n"
+    (tmp_path / "a.pcd").write_text(head + "DATA ascii\n" + body)
+    s = cio.load_scan(tmp_path / "a.pcd", units="mm")
+    np.testing.assert_array_equal(s.colors, [[255, 128, 0], [0, 16, 254]])
+    # PCL's ASCII writer prints rgb as the uint32 integer
+    body = f"1 2 3 0 0 0 0 {0x00FF8000} 0 0 1 0 0 0 0\n4 5 6 0 0 0 0 {0x000010FE} 0 1 0 0 0 0 0\n"
+    (tmp_path / "i.pcd").write_text(head + "DATA ascii\n" + body)
+    np.testing.assert_array_equal(cio.load_scan(tmp_path / "i.pcd").colors, [[255, 128, 0], [0, 16, 254]])
+
+
 def test_pcd_written_by_open3d_all_encodings(tmp_path, rng):
     """Open3D writes ascii, binary and binary_compressed (LZF) PCD: an independent test of the reader."""
     o3d = pytest.importorskip("open3d")
@@ -349,7 +377,8 @@ def test_pcd_written_by_open3d_all_encodings(tmp_path, rng):
     cols = rng.integers(0, 256, (5000, 3)).astype(np.float64) / 255
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     pc.colors = o3d.utility.Vector3dVector(cols)
-    for ascii_, compressed, data in [(True, False, "ascii"), (False, False, "binary"), (False, True, "binary_compressed")]:
+    encodings = [(True, False, "ascii"), (False, False, "binary"), (False, True, "binary_compressed")]
+    for ascii_, compressed, data in encodings:
         path = tmp_path / f"{data}.pcd"
         assert o3d.io.write_point_cloud(str(path), pc, write_ascii=ascii_, compressed=compressed)
         ref, ref_cols = o3d_points_colors(path)
@@ -516,7 +545,8 @@ BAD: dict[str, tuple[str, object, str]] = {
     "pcd_huge_compressed": ("hc.pcd", _pcd(10**8, "binary_compressed",
                                            np.array([4, 12 * 10**8], "<u4").tobytes() + b"\x02abc"),
                             "100,000,000 points cannot come from 4 compressed bytes"),  # fmt: skip
-    "pcd_compressed_size_mismatch": ("cs.pcd", _pcd(2, "binary_compressed", np.array([4, 12], "<u4").tobytes() + b"\x02abc"),
+    "pcd_compressed_size_mismatch": ("cs.pcd", _pcd(2, "binary_compressed",
+                                                    np.array([4, 12], "<u4").tobytes() + b"\x02abc"),
                                      "block decompresses to 12 bytes, the header needs 24"),  # fmt: skip
     "pcd_truncated_compressed": ("tc.pcd", _pcd(1, "binary_compressed", np.array([50, 12], "<u4").tobytes() + b"\0"),
                                  "truncated"),  # fmt: skip
@@ -589,6 +619,21 @@ def test_bad_input_one_line_error(case, tmp_path, realdata, request):
     assert "\n" not in msg
     assert msg.startswith(f"{path}: ")
     assert BAD[case][2] in msg, msg
+
+
+@pytest.mark.parametrize("case", ["ply_huge_count", "pcd_huge_count", "pcd_huge_compressed", "npy_huge_shape"])
+def test_huge_header_count_allocates_nothing(case, tmp_path, realdata):
+    import tracemalloc
+
+    path = _make_bad(case, tmp_path, realdata)
+    tracemalloc.start()
+    try:
+        with pytest.raises(ScanLoadError):
+            cio.load_scan(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 << 20, f"{peak:,} bytes allocated"  # numpy reports its buffers to tracemalloc
 
 
 _ALL_COMMANDS_IMPORTABLE = all(importlib.util.find_spec(f"cpd_viewer.commands.{c}") for c in COMMANDS)
