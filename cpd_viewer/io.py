@@ -374,14 +374,8 @@ UNITS: dict[str, float] = {
 }
 """Length unit name -> millimetres per unit (what ``load_scan(units=...)`` accepts besides 'auto')."""
 
-_UNIT_WORDS = {"mm": "millimetres", "m": "metres", "cm": "centimetres", "dm": "decimetres", "in": "inches"}
-
 AUTO_METRES_BELOW = 10.0
 """``units='auto'``: a file whose largest bounding-box side is below this is read as metres."""
-
-
-def _units_word(u: str) -> str:
-    return _UNIT_WORDS.get(u, "micrometres" if UNITS.get(u) == 1e-3 else u)
 
 
 def _decide_units(points: np.ndarray, units: str) -> tuple[str, float, str]:
@@ -1016,7 +1010,7 @@ def _read_npy_stream(f: IO[bytes], available: int, what: str) -> np.ndarray:
 
 
 def _points_from_array(arr: np.ndarray, what: str) -> tuple[np.ndarray, tuple[int, int] | None]:
-    if arr.dtype.names is not None or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+    if arr.dtype.names is not None or not np.issubdtype(arr.dtype, np.number):
         raise _Bad(f"{what} has dtype {arr.dtype}, expected numbers")
     if arr.ndim == 2 and arr.shape[1] == 3:
         return arr.astype(np.float64, copy=False), None

@@ -420,6 +420,11 @@ def test_npy_and_npz_round_trips(tmp_path, rng):
     np.testing.assert_array_equal(s.to_organized(), grid)
     np.testing.assert_array_equal(s.colors, cols.reshape(-1, 3)[s.pixel_index])
 
+    np.savez_compressed(tmp_path / "c.npz", points=pts, intensity=np.arange(50.0))
+    s = cio.load_scan(tmp_path / "c.npz")
+    np.testing.assert_array_equal(s.points, pts)
+    np.testing.assert_array_equal(s.intensity, np.arange(50.0))
+
     np.savez(tmp_path / "anon.npz", pts.astype(np.float32), np.arange(4))  # no 'points' key: first (N, 3)
     s = cio.load_scan(tmp_path / "anon.npz")
     np.testing.assert_array_equal(s.points, pts.astype(np.float32))
@@ -681,3 +686,9 @@ def test_cli_info_on_real_organized_file(realdata):
     assert report["points"] == 209_280 and report["nonfinite_dropped"] == 97_920
     assert report["organized"] == [480, 640] and report["units_reason"] == "given: mm"
     np.testing.assert_allclose(report["bounds_max_mm"], [0.71518, 0.17923, 2.5927], atol=1e-5)
+
+
+def test_io_imports_neither_open3d_nor_laspy():
+    code = "import sys, cpd_viewer.io; sys.exit(sorted({'open3d', 'laspy', 'torch', 'viser'} & set(sys.modules)) or 0)"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
