@@ -12,14 +12,19 @@ file: a caller (CLI, GUI notification) never sees a bare ``sqlite3`` exception.
 from __future__ import annotations
 
 import os
+import random
 import sqlite3
 import threading
-from collections.abc import Iterator, Sequence
+import time
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TypeVar
 
 from cpd_viewer.errors import StoreError
+
+T = TypeVar("T")
 
 Migrations = Sequence[Sequence[str]]
 """Entry ``v`` holds the statements that upgrade ``PRAGMA user_version`` v -> v + 1."""
@@ -97,31 +102,52 @@ class Database:
     def _open(self, application_id: int, migrations: Migrations, synchronous: str) -> None:
         conn = self.conn
         conn.execute(f"PRAGMA busy_timeout = {self.busy_timeout_ms}")
-        # Reading the header is what fails on a file that is not SQLite ("file is not a database").
-        app_id = conn.execute("PRAGMA application_id").fetchone()[0]
-        version = conn.execute("PRAGMA user_version").fetchone()[0]
-        n_objects = conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
-        if app_id != application_id and (app_id != 0 or version != 0 or n_objects != 0):
-            raise StoreError(f"{self.path}: a SQLite file, but not a cpd_viewer {self.kind} (application_id {app_id:#x})")
-        self._check_version(version, len(migrations))
-        mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+        # Refuse foreign or newer files before changing anything (not even the journal mode).
+        conn.execute("BEGIN")  # one snapshot: another process may be creating the file right now
+        try:
+            self._check_header(conn, application_id, len(migrations))
+        finally:
+            if conn.in_transaction:
+                conn.execute("COMMIT")
+        mode = self._retry_busy(lambda: conn.execute("PRAGMA journal_mode = WAL").fetchone()[0])
         if str(mode).lower() != "wal":
             raise StoreError(f"{self.path}: cannot switch to WAL mode (got {mode!r}; a network file system?)")
         conn.execute(f"PRAGMA synchronous = {synchronous}")
         conn.execute("PRAGMA foreign_keys = ON")
-        self._migrate(migrations)
+        self._migrate(application_id, migrations)
 
-    def _check_version(self, version: int, current: int) -> None:
+    def _retry_busy(self, fn: Callable[[], T]) -> T:
+        """Run ``fn``, retrying while SQLite reports a lock: switching a file to WAL needs an
+        exclusive lock and fails at once (no busy handler) while another process opens it."""
+        deadline = time.monotonic() + self.busy_timeout_ms / 1000
+        delay = 0.005
+        while True:
+            try:
+                return fn()
+            except sqlite3.OperationalError as err:
+                if ("locked" not in str(err) and "busy" not in str(err)) or time.monotonic() > deadline:
+                    raise
+            time.sleep(delay * (0.5 + random.random()))
+            delay = min(delay * 2, 0.1)
+
+    def _check_header(self, db: sqlite3.Connection, application_id: int, current: int) -> int:
+        """Check the file is ours and not newer; returns its schema version (0: a new file)."""
+        # Reading the header is what fails on a file that is not SQLite ("file is not a database").
+        app_id = db.execute("PRAGMA application_id").fetchone()[0]
+        version = db.execute("PRAGMA user_version").fetchone()[0]
+        n_objects = db.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
+        if app_id != application_id and (app_id != 0 or version != 0 or n_objects != 0):
+            raise StoreError(f"{self.path}: a SQLite file, but not a cpd_viewer {self.kind} (application_id {app_id:#x})")
         if version > current:
             raise StoreError(
                 f"{self.path}: schema v{version} is newer than this cpd_viewer understands (v{current}); "
                 "upgrade cpd_viewer to open it"
             )
+        return int(version)
 
-    def _migrate(self, migrations: Migrations) -> None:
-        with self.transaction() as db:  # another process may have migrated meanwhile: re-read inside
-            version = db.execute("PRAGMA user_version").fetchone()[0]
-            self._check_version(version, len(migrations))
+    def _migrate(self, application_id: int, migrations: Migrations) -> None:
+        with self.transaction() as db:  # another process may have migrated meanwhile: re-check inside
+            version = self._check_header(db, application_id, len(migrations))
             for v in range(version, len(migrations)):
                 for statement in migrations[v]:
                     try:

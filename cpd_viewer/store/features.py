@@ -6,10 +6,12 @@ processes can write at once (writers queue on ``BEGIN IMMEDIATE``). A scan whose
 is stored as a *failure* (stage + message, no vector): it is skipped by the extractor next time,
 reported by ``failures()`` / ``load_matrix().failed`` and never turned into zeros.
 
-Measured on this 2-core machine (3,500 entries x p = 4,000 float32, i.e. 56 MB): blobs in SQLite
-put 3,500 entries (one transaction each, synchronous=NORMAL) in ~1.9 s and read them all back with
-``get_many`` in ~0.25 s; one ``.npy`` file per entry (temporary name + ``os.replace``) indexed by
-SQLite took ~2.6 s to write and ~0.9 s to read, with two places to keep consistent. Hence blobs.
+Measured on this 2-core machine (ext4; 3,500 entries x p = 4,000 float32 = 56 MB;
+``tests/store/measure_feature_cache.py``, not collected by pytest): blobs in SQLite, one ``put``
+transaction each (synchronous=NORMAL): write 0.63 s, ``load_matrix`` of all 0.11-0.18 s, one
+60 MB file. One ``.npy`` per entry (temporary name + ``os.replace``) plus a SQLite index: write
+0.36-0.47 s, read 0.19-0.24 s, 3,500 files and two places to keep consistent. Both are negligible
+next to extraction (~1 s per scan), so the single atomic file wins.
 """
 
 from __future__ import annotations
