@@ -19,6 +19,10 @@ COMMANDS: tuple[str, ...] = (
     "synth",
     "template",
     "extract",
+    "init",
+    "import_scans",
+    "serve",
+    "demo",
 )
 """Subcommand modules under ``cpd_viewer.commands``, in the order ``--help`` lists them."""
 

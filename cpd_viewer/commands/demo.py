@@ -1,0 +1,135 @@
+"""``cpd-viewer demo --workspace DIR``: build a synthetic demo workspace once, then serve it.
+
+The demo: a few synthetic WJ-8 fasteners through the paper's 14-state protocol (tighten 0..270,
+loosen 270..0) at a reduced camera resolution, most fasteners labelled from the synthetic truth
+(annotator 'synthetic-truth'), the rest left for you to label, features cached and a model trained,
+so suggestions, the uncertainty queue and retraining work at once. A finished demo is marked by
+DIR/demo.json and reused; an interrupted build is started again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from cpd_viewer.commands.serve import add_server_options
+
+MARKER = "demo.json"
+BUILDING = "demo.building"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "demo",
+        help="build a synthetic demo workspace (once) and serve it",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--workspace", default="demo_workspace", help="demo directory (default demo_workspace)")
+    add_server_options(p)
+    p.add_argument("--fasteners", type=int, default=5, help="synthetic fasteners (default 5)")
+    p.add_argument("--labelled", type=int, default=3, help="fasteners labelled from the truth (default 3)")
+    p.add_argument("--repeats", type=int, default=1, help="scans per state and direction (default 1)")
+    p.add_argument("--scale", type=float, default=0.5, help="camera resolution factor (default 0.5: 640 x 512)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rebuild", action="store_true", help="delete a previous demo in the directory and build again")
+    p.add_argument("--no-serve", action="store_true", help="only build the workspace")
+    p.set_defaults(func=run)
+
+
+def _log(msg: str) -> None:
+    print(f"demo: {msg}", file=sys.stderr, flush=True)
+
+
+def is_demo(root: Path) -> bool:
+    return (root / MARKER).is_file()
+
+
+def build_demo(
+    root: str | Path,
+    *,
+    fasteners: int = 5,
+    labelled: int = 3,
+    repeats: int = 1,
+    scale: float = 0.5,
+    seed: int = 0,
+    workers: int = 2,
+    cfg=None,
+    template: str | None = None,
+    training=None,
+    log=_log,
+) -> Path:
+    """Build the demo workspace in ``root`` (which must be empty, absent, or an unfinished demo)."""
+    from cpd_viewer.errors import CpdError
+    from cpd_viewer.synth import ScannerConfig
+    from cpd_viewer.synth.dataset import generate
+    from cpd_viewer.workspace import Workspace
+
+    rootp = Path(root)
+    if rootp.exists() and any(rootp.iterdir()) and not (rootp / BUILDING).exists() and not is_demo(rootp):
+        raise CpdError(f"{rootp}: not empty and not a cpd_viewer demo; choose another --workspace")
+    if rootp.exists() and ((rootp / BUILDING).exists() or is_demo(rootp)):
+        shutil.rmtree(rootp)
+    rootp.mkdir(parents=True)
+    (rootp / BUILDING).write_text("a demo build started here; it is restarted when found\n")
+    t0 = time.perf_counter()
+    ws = Workspace.init(rootp, template=template, cfg=cfg, training=training)
+    ws.template  # noqa: B018 - fail early on a missing template
+    n = fasteners * 14 * repeats
+    log(f"scanning {fasteners} synthetic fasteners x 14 states x {repeats} (scale {scale}): {n} scans")
+    synth_dir = ws.scans_dir / "synthetic"
+    manifest = generate(synth_dir, n_fasteners=fasteners, repeats=repeats, seed=seed,
+                        scanner_cfg=ScannerConfig(scale=scale), workers=workers, progress=True)
+    labelled_ids = {str(f) for f in range(min(labelled, fasteners))}
+    res = ws.import_manifest(manifest, copy=False, label=lambda row: str(row.get("fastener_id")) in labelled_ids)
+    log(f"imported: {res.summary()}")
+    for e in res.errors[:5]:
+        log(f"  {e}")
+
+    def bar(done: int, total: int) -> None:
+        print(f"\rdemo: features {done}/{total}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+
+    rep = ws.compute_features(progress=bar, workers=workers)
+    log(f"features: {rep.computed} computed, {rep.failed} failed")
+    last = [0.0]
+
+    def prog(p) -> None:
+        if time.monotonic() - last[0] > 2.0 or p.phase == "done":
+            last[0] = time.monotonic()
+            print(f"\rdemo: training {100 * p.fraction:3.0f}% {p.message:<48}", end="" if p.phase != "done" else "\n",
+                  file=sys.stderr, flush=True)
+
+    try:
+        rr = ws.retrain(progress=prog)
+        cv = (rr.metrics.get("cv") or {})
+        log(f"model v{rr.version}: fastener-grouped CV RMSE {cv.get('rmse_deg', float('nan')):.1f} deg "
+            f"({cv.get('rmse_states', float('nan')):.2f} states) on {rr.n_labels} labels")
+    except CpdError as err:
+        log(f"no model trained ({err}); retrain in the app once scans are labelled")
+    c = ws.store.counts()
+    info = {"fasteners": fasteners, "labelled_fasteners": sorted(labelled_ids), "repeats": repeats, "scale": scale,
+            "seed": seed, "scans": c.total, "labelled": c.labelled, "build_seconds": round(time.perf_counter() - t0, 1)}
+    (rootp / MARKER).write_text(json.dumps(info, indent=2) + "\n")
+    (rootp / BUILDING).unlink(missing_ok=True)
+    ws.close()
+    log(f"built in {info['build_seconds']:.0f} s: {c.total} scans, {c.labelled} labelled")
+    return rootp
+
+
+def run(args: argparse.Namespace) -> int:
+    root = Path(args.workspace)
+    if args.rebuild or not is_demo(root):
+        build_demo(root, fasteners=args.fasteners, labelled=args.labelled, repeats=args.repeats, scale=args.scale,
+                   seed=args.seed)
+    else:
+        _log(f"using the demo in {root} (--rebuild to make a new one)")
+    if args.no_serve:
+        return 0
+    from cpd_viewer.gui.app import serve
+
+    serve(root, host=args.host, port=args.port, shared=args.shared, annotator=args.annotator)
+    return 0

@@ -1,0 +1,320 @@
+"""Drawers: one per stage result type (``functools.singledispatch``), nothing computed here.
+
+``draw(result, ctx)`` puts a result into ``ctx.scene`` under ``ctx.root`` (the scan frame node,
+posed in the world so the fastener's +z is up). Each layer is a frame node
+``{root}/{layer.key}``; the layer toggles set that node's ``visible`` and its children follow.
+Point clouds are sent as float32 (viser's float16 default quantises millimetre coordinates at
+~600 mm to 0.25-0.5 mm). Clouds larger than ``ctx.budget`` are decimated by a deterministic
+stride unless ``ctx.exact``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import singledispatch
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import viser
+import viser.transforms as vtf
+
+from cpd_viewer.core.centerline import CenterlineResult
+from cpd_viewer.core.crop import CropResult
+from cpd_viewer.core.features import FeaturesResult
+from cpd_viewer.core.normals import NormalsResult
+from cpd_viewer.core.plane import PlaneResult
+from cpd_viewer.core.preprocess import PreprocessResult
+from cpd_viewer.core.registration import RegistrationResult
+from cpd_viewer.pipeline import STAGES, PipelineResult
+from cpd_viewer.scan import Scan
+from cpd_viewer.types import Points, Transform, invert_transform
+
+
+@dataclass(frozen=True)
+class Layer:
+    key: str
+    label: str
+    color: tuple[int, int, int]
+    visible: bool
+    """Shown by default."""
+    stage: str
+    """Pipeline stage that produces it ('scan' for the raw cloud)."""
+    description: str
+
+
+LAYERS: tuple[Layer, ...] = (
+    Layer("raw", "Raw scan", (175, 175, 175), True, "scan", "every point of the file"),
+    Layer("preprocessed", "Preprocessed (ROI)", (80, 80, 80), False, "preprocess", "ROI cut, flying pixels removed; ROI box"),
+    Layer("template", "ICP template", (255, 127, 14), True, "registration", "bolt template at T_scan_template"),
+    Layer("boxes", "Crop boxes", (214, 39, 40), True, "crop", "AABBs (template frame) that remove bolt, plate, block"),
+    Layer("rod", "Rod points", (44, 160, 44), True, "crop", "what the crops leave: the elastic rod"),
+    Layer("normals", "Normals (oriented)", (23, 190, 207), False, "normals", "kNN PCA normals after orientation"),
+    Layer("raw_normals", "Normals (raw PCA)", (227, 119, 194), False, "normals", "PCA normals before orientation"),
+    Layer("centerline", "Centerline", (148, 40, 189), True, "centerline", "rod points shifted one radius inward"),
+    Layer("plane", "Bolt-top plane", (31, 119, 180), True, "plane", "MSAC plane and its input points"),
+    Layer("projections", "Projection lines", (188, 160, 20), True, "features", "centerline points to the plane (sample)"),
+    Layer("picks", "Measurements", (0, 0, 0), True, "tools", "picked points and distances"),
+)
+LAYER_BY_KEY = {layer.key: layer for layer in LAYERS}
+
+
+def world_from_scan(T_scan_template_nominal: Transform) -> Transform:
+    """T_world_scan: the world is the nominal template frame (bolt axis at the origin, +z up)."""
+    return invert_transform(np.asarray(T_scan_template_nominal, float))
+
+
+@dataclass
+class DrawContext:
+    """Where and how to draw one session's results."""
+
+    scene: viser.SceneApi
+    root: str = "/scan"
+    budget: int = 200_000
+    """Most points sent per cloud (raw, preprocessed); 0 or ``exact`` sends all."""
+    exact: bool = False
+    normals_budget: int = 4000
+    """Normals drawn as segments (a deterministic sample)."""
+    projections_budget: int = 200
+    """Projection lines drawn (a sample of the centerline)."""
+    normal_length_mm: float = 3.0
+    color_mode: str = "layer"
+    """'layer' (solid layer colours), 'variation' (rod by surface variation), 'distance'
+    (centerline by its distance to the bolt-top plane)."""
+    point_size_mm: float = 0.5
+    pipeline: PipelineResult | None = None
+    """The run being drawn (drawers of one stage read the inputs they need from it)."""
+    shown: dict[str, tuple[Points, str]] = field(default_factory=dict)
+    """layer -> (points sent, frame name) in the scan frame: what a click can pick."""
+    counts: dict[str, tuple[int, int]] = field(default_factory=dict)
+    """layer -> (points shown, points in the result), for the legend."""
+    drawn: dict[str, int] = field(default_factory=dict)
+    """stage -> id() of the result object last drawn (unchanged reused stages are skipped)."""
+    color_drawn: str = "layer"
+
+    def layer(self, key: str) -> str:
+        return f"{self.root}/{key}"
+
+
+def decimate(n: int, budget: int, exact: bool) -> npt.NDArray[np.int64] | slice:
+    """Indices of at most ``budget`` of ``n`` points, evenly strided (all when ``exact``)."""
+    if exact or budget <= 0 or n <= budget:
+        return slice(None)
+    return np.linspace(0, n - 1, budget).astype(np.int64)
+
+
+_VIRIDIS = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], float)
+
+
+def colormap(values: npt.ArrayLike, lo: float | None = None, hi: float | None = None) -> npt.NDArray[np.uint8]:
+    """(N, 3) uint8 viridis-like colours of ``values`` scaled to [lo, hi] (default: 2nd-98th percentile)."""
+    v = np.asarray(values, float)
+    if len(v) == 0:
+        return np.zeros((0, 3), np.uint8)
+    lo = float(np.percentile(v, 2)) if lo is None else lo
+    hi = float(np.percentile(v, 98)) if hi is None else hi
+    t = np.clip((v - lo) / max(hi - lo, 1e-12), 0, 1) * (len(_VIRIDIS) - 1)
+    i = np.minimum(t.astype(int), len(_VIRIDIS) - 2)
+    f = (t - i)[:, None]
+    return (_VIRIDIS[i] * (1 - f) + _VIRIDIS[i + 1] * f).astype(np.uint8)
+
+
+def _cloud(ctx: DrawContext, key: str, points: Points, *, name: str = "points", colors: Any = None,
+           size: float | None = None, budget: bool = False) -> None:
+    layer = LAYER_BY_KEY[key]
+    sel = decimate(len(points), ctx.budget, ctx.exact) if budget else slice(None)
+    pts = np.ascontiguousarray(points[sel], dtype=np.float32)
+    col = layer.color if colors is None else (colors[sel] if isinstance(colors, np.ndarray) and colors.ndim == 2 else colors)
+    node = f"{ctx.layer(key)}/{name}"
+    ctx.scene.add_point_cloud(node, pts, col, point_size=size or ctx.point_size_mm, precision="float32",
+                              point_shape="rounded")
+    ctx.shown[key] = (pts.astype(np.float64), node)
+    ctx.counts[key] = (len(pts), len(points))
+
+
+def _remove(ctx: DrawContext, *keys: str) -> None:
+    for key in keys:
+        for child in ("points", "lines", "frame", "label", "disk", "top", "roi", "pose"):
+            try:
+                ctx.scene.remove_by_name(f"{ctx.layer(key)}/{child}")
+            except Exception:  # noqa: BLE001 - not there
+                pass
+        ctx.shown.pop(key, None)
+        ctx.counts.pop(key, None)
+
+
+def _pose(T: Transform) -> tuple[np.ndarray, np.ndarray]:
+    se3 = vtf.SE3.from_matrix(np.asarray(T, float))
+    return se3.rotation().wxyz, se3.translation()
+
+
+def _box(ctx: DrawContext, name: str, lo: np.ndarray, hi: np.ndarray, color: tuple[int, int, int]) -> None:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    ctx.scene.add_box(name, color=color, dimensions=tuple(hi - lo), position=tuple((lo + hi) / 2), wireframe=True)
+
+
+@singledispatch
+def draw(result: Any, ctx: DrawContext) -> None:
+    """Draw a stage result (or a whole ``PipelineResult``) into ``ctx.scene``."""
+    raise TypeError(f"no drawer for {type(result).__name__}")
+
+
+@draw.register
+def _(scan: Scan, ctx: DrawContext) -> None:
+    colors = None
+    if ctx.color_mode == "layer" or scan.colors is None:
+        colors = None
+    else:
+        colors = scan.colors
+    _cloud(ctx, "raw", scan.points, colors=colors, budget=True, size=ctx.point_size_mm)
+
+
+@draw.register
+def _(res: PreprocessResult, ctx: DrawContext) -> None:
+    _cloud(ctx, "preprocessed", res.points, budget=True, size=ctx.point_size_mm * 1.2)
+    wxyz, pos = _pose(res.T_scan_roi)
+    ctx.scene.add_frame(f"{ctx.layer('preprocessed')}/pose", show_axes=False, wxyz=wxyz, position=pos)
+    _box(ctx, f"{ctx.layer('preprocessed')}/pose/roi", res.roi_min, res.roi_max, (120, 120, 120))
+
+
+@draw.register
+def _(res: RegistrationResult, ctx: DrawContext) -> None:
+    key = "template"
+    _cloud(ctx, key, res.aligned, size=ctx.point_size_mm * 1.6)
+    wxyz, pos = _pose(res.T_scan_template)
+    ctx.scene.add_frame(f"{ctx.layer(key)}/frame", axes_length=20.0, axes_radius=0.8, wxyz=wxyz, position=pos)
+    top = res.T_scan_template[:3, :3] @ np.array([0, 0, 60.0]) + res.T_scan_template[:3, 3]
+    rmse = f"{res.rmse:.3f} mm" if np.isfinite(res.rmse) else "n/a"
+    ctx.scene.add_label(f"{ctx.layer(key)}/label", f"ICP fitness {res.fitness:.3f}, RMSE {rmse}", position=top,
+                        font_screen_scale=0.8)
+
+
+@draw.register
+def _(res: CropResult, ctx: DrawContext) -> None:
+    # Boxes: a parent frame carries T_scan_template; the template-frame AABBs are its children.
+    wxyz, pos = _pose(res.T_scan_template)
+    base = f"{ctx.layer('boxes')}/pose"
+    ctx.scene.add_frame(base, show_axes=False, wxyz=wxyz, position=pos)
+    color = LAYER_BY_KEY["boxes"].color
+    for i, b in enumerate(res.boxes):
+        _box(ctx, f"{base}/{i:02d}_{b.name}", b.min, b.max, color)
+    _box(ctx, f"{base}/roi", res.roi.min, res.roi.max, (150, 150, 150))
+    ctx.counts["boxes"] = (len(res.boxes), len(res.boxes))
+    _draw_rod(res, ctx)
+    pts = res.bolt_top_points
+    ctx.scene.add_point_cloud(f"{ctx.layer('plane')}/top", np.ascontiguousarray(pts, np.float32), (90, 150, 220),
+                              point_size=ctx.point_size_mm * 1.2, precision="float32", point_shape="rounded")
+
+
+def _draw_rod(res: CropResult, ctx: DrawContext) -> None:
+    colors = None
+    p = ctx.pipeline
+    if ctx.color_mode == "variation" and p is not None and p.normals is not None and len(p.normals.surface_variation) == len(res.rod_points):
+        colors = colormap(p.normals.surface_variation, 0.0, 0.05)
+    _cloud(ctx, "rod", res.rod_points, colors=colors, size=ctx.point_size_mm * 1.4)
+
+
+def _segments(start: Points, end: Points) -> np.ndarray:
+    return np.ascontiguousarray(np.stack([start, end], axis=1), dtype=np.float32)
+
+
+@draw.register
+def _(res: NormalsResult, ctx: DrawContext) -> None:
+    p = ctx.pipeline
+    if p is None or p.crop is None or len(p.crop.rod_points) != len(res.normals):
+        _remove(ctx, "normals", "raw_normals")
+        return
+    pts = p.crop.rod_points
+    sel = decimate(len(pts), ctx.normals_budget, False)
+    a = pts[sel]
+    L = ctx.normal_length_mm
+    for key, nrm in (("normals", res.normals), ("raw_normals", res.raw_normals)):
+        ctx.scene.add_line_segments(f"{ctx.layer(key)}/lines", _segments(a, a + L * nrm[sel]), LAYER_BY_KEY[key].color,
+                                    thickness=1.5, thickness_units="screen")
+        ctx.counts[key] = (len(a), len(pts))
+    if ctx.color_mode == "variation":
+        _draw_rod(p.crop, ctx)
+
+
+@draw.register
+def _(res: CenterlineResult, ctx: DrawContext) -> None:
+    colors = None
+    p = ctx.pipeline
+    if ctx.color_mode == "distance" and p is not None and p.features is not None and len(p.features.distances) == len(res.points):
+        colors = colormap(p.features.distances)
+    _cloud(ctx, "centerline", res.points, colors=colors, size=ctx.point_size_mm * 1.8)
+
+
+@draw.register
+def _(res: PlaneResult, ctx: DrawContext) -> None:
+    n = np.asarray(res.normal, float)
+    # A thin disk-like box in the plane: its z axis along the normal.
+    x = np.cross(n, [0.0, 1.0, 0.0])
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross(n, [1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(n, x)
+    R = np.stack([x, y, n], axis=1)
+    c = res.centroid - res.signed_distance(res.centroid[None])[0] * n
+    ctx.scene.add_box(f"{ctx.layer('plane')}/disk", color=LAYER_BY_KEY["plane"].color, dimensions=(60.0, 60.0, 0.08),
+                      wxyz=vtf.SO3.from_matrix(R).wxyz, position=c, opacity=0.35, side="double")
+    ctx.counts["plane"] = (int(len(res.inliers)), int(res.n_points))
+
+
+@draw.register
+def _(res: FeaturesResult, ctx: DrawContext) -> None:
+    p = ctx.pipeline
+    if p is None or p.centerline is None or p.plane is None or len(p.centerline.points) == 0:
+        _remove(ctx, "projections")
+        return
+    pts = p.centerline.points
+    sel = decimate(len(pts), ctx.projections_budget, False)
+    a = pts[sel]
+    b = p.plane.project(a)
+    ctx.scene.add_line_segments(f"{ctx.layer('projections')}/lines", _segments(a, b), LAYER_BY_KEY["projections"].color,
+                                thickness=1.0, thickness_units="screen")
+    ctx.counts["projections"] = (len(a), len(pts))
+    if ctx.color_mode == "distance":
+        draw(p.centerline, ctx)
+
+
+_STAGE_LAYERS = {
+    "preprocess": ("preprocessed",),
+    "registration": ("template",),
+    "crop": ("boxes", "rod"),
+    "normals": ("normals", "raw_normals"),
+    "centerline": ("centerline",),
+    "plane": ("plane",),
+    "features": ("projections",),
+}
+
+
+@draw.register
+def _(res: PipelineResult, ctx: DrawContext) -> None:
+    """Every stage that ran; stages unchanged since the last draw (same object) are skipped."""
+    ctx.pipeline = res
+    recolor = ctx.color_mode != ctx.color_drawn
+    for stage in STAGES:
+        r = getattr(res, stage)
+        if r is None:
+            _remove(ctx, *_STAGE_LAYERS[stage])
+            if stage == "crop":
+                _remove(ctx, "plane")
+            ctx.drawn.pop(stage, None)
+            continue
+        if ctx.drawn.get(stage) == id(r) and not recolor:
+            continue
+        draw(r, ctx)
+        ctx.drawn[stage] = id(r)
+    ctx.color_drawn = ctx.color_mode
+
+
+def clear(ctx: DrawContext) -> None:
+    """Remove every stage layer's content (a new scan is coming)."""
+    _remove(ctx, *(layer.key for layer in LAYERS if layer.key != "picks"))
+    try:
+        ctx.scene.remove_by_name(f"{ctx.layer('plane')}/top")
+    except Exception:  # noqa: BLE001
+        pass
+    ctx.drawn.clear()
+    ctx.pipeline = None
