@@ -76,6 +76,7 @@ class Database:
         self._lock = threading.RLock()
         self._depth = 0  # > 0 while this object's (locked) thread is inside a transaction
         self._reading = False
+        self._pid = os.getpid()
         if self.path.is_dir():
             raise StoreError(f"{self.path}: is a directory, not a {kind} file")
         if not self.path.exists():
@@ -168,6 +169,7 @@ class Database:
         back the inner part only if the caller catches it). ``sqlite3`` errors become ``StoreError``.
         """
         with self._lock:
+            self._check_process()
             if self._reading:
                 raise RuntimeError("cannot write inside a read() block")  # would upgrade a read lock
             if self._depth:
@@ -206,6 +208,7 @@ class Database:
     def read(self) -> Iterator[sqlite3.Connection]:
         """A read snapshot: several queries see one committed state (deferred ``BEGIN``)."""
         with self._lock:
+            self._check_process()
             if self._depth:  # already inside a transaction of this thread
                 yield self.conn
                 return
@@ -219,6 +222,13 @@ class Database:
                 self._depth, self._reading = 0, False
                 if self.conn.in_transaction:
                     self.conn.execute("COMMIT")
+
+    def _check_process(self) -> None:
+        # A SQLite connection must not cross fork(): using it in the child can corrupt the file.
+        if os.getpid() != self._pid:
+            raise StoreError(
+                f"{self.path}: opened in process {self._pid}, used in {os.getpid()}; open it again in each worker"
+            )
 
     def _error(self, err: sqlite3.Error) -> StoreError:
         text = _one_line(err)
@@ -254,6 +264,7 @@ class Database:
             target = sqlite3.connect(tmp, isolation_level=None)
             try:
                 with self._lock:
+                    self._check_process()
                     self.conn.backup(target)
                 target.execute("PRAGMA journal_mode = DELETE")
             finally:

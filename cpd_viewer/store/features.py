@@ -270,12 +270,12 @@ class FeatureCache:
     def _vector(features: npt.ArrayLike | None) -> np.ndarray:
         if features is None:
             raise ValueError("features are None: use put_failure() for a scan whose pipeline failed")
-        vec = np.asarray(features, dtype="<f4")
-        if vec.ndim != 1 or vec.size == 0:
-            raise ValueError(f"features must have shape (p,) with p > 0, got {vec.shape}")
-        if not np.isfinite(vec).all():
-            raise ValueError("features contain NaN or inf (as float32): record a failure instead")
-        return vec
+        x = np.asarray(features, dtype=np.float64)
+        if x.ndim != 1 or x.size == 0:
+            raise ValueError(f"features must have shape (p,) with p > 0, got {x.shape}")
+        if not (np.isfinite(x).all() and (np.abs(x) <= np.finfo(np.float32).max).all()):
+            raise ValueError("features contain NaN, inf or values beyond float32: record a failure instead")
+        return x.astype("<f4")
 
     # -- reading -----------------------------------------------------------------------------
     _COLUMNS = "sha256, config_hash, n, failed_stage, message, diagnostics, created_at, features"
@@ -423,6 +423,10 @@ class FeatureCache:
 
     def __repr__(self) -> str:
         return f"FeatureCache({str(self.root)!r})"
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickling (e.g. to a spawned worker) re-opens the cache by path in the receiving process."""
+        return (FeatureCache, (self.root,), None, None, None)
 
 
 __all__ = ["CacheEntry", "CacheStats", "FeatureCache", "FeatureMatrix", "sha256_file"]

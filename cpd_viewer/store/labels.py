@@ -238,6 +238,10 @@ class LabelStore:
     def __repr__(self) -> str:
         return f"LabelStore({str(self.path)!r})"
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickling (e.g. to a spawned worker) re-opens the database by path in the receiving process."""
+        return (LabelStore, (self.path,))
+
     def _require_scan(self, db: sqlite3.Connection, scan_id: int) -> None:
         if db.execute("SELECT 1 FROM scans WHERE id = ?", (int(scan_id),)).fetchone() is None:
             raise StoreError(f"{self.path}: no scan with id {scan_id}")

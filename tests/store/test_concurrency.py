@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import pickle
 import random
 import signal
 import sqlite3
@@ -11,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from cpd_viewer.store import ANGLES_DEG, LabelStore
+from cpd_viewer.errors import StoreError
+from cpd_viewer.store import ANGLES_DEG, FeatureCache, LabelStore
 
 from ._util import CFG, sha
 
@@ -143,3 +145,31 @@ def test_sigkill_mid_write_loses_nothing_committed(tmp_path: Path, child) -> Non
             n_bulk = conn.execute("SELECT count(*) FROM scans WHERE path LIKE 'bulk/%'").fetchone()[0]
             assert n_bulk % 300 == 0
     assert len(committed) >= 60
+
+
+def test_a_connection_does_not_cross_fork(small) -> None:
+    pid = os.fork()
+    if pid == 0:  # the child: using the parent's connection must fail cleanly, not corrupt the file
+        try:
+            small.store.add_label(small.s[4], 90, "tighten", "child", CFG)
+        except StoreError as err:
+            os._exit(0 if "open it again in each worker" in str(err) else 2)
+        except BaseException:  # noqa: BLE001
+            os._exit(3)
+        os._exit(1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert small.store.current_label(small.s[4]) is None
+    assert small.store.integrity_check() == "ok"
+
+
+def test_stores_pickle_by_path(small, tmp_path: Path) -> None:
+    copy = pickle.loads(pickle.dumps(small.store))
+    assert copy.path == small.store.path and copy.counts() == small.store.counts()
+    copy.close()
+    cache = FeatureCache(tmp_path / "features")
+    cache.put(sha(1), CFG, [1.0, 2.0])
+    again = pickle.loads(pickle.dumps(cache))
+    assert again.get(sha(1), CFG).features.tolist() == [1.0, 2.0]
+    again.close()
+    cache.close()
