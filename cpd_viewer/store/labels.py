@@ -337,7 +337,9 @@ class LabelStore:
             mv = None if row is None else int(row[0])
         return flt, mv
 
-    def _scan_query(self, flt: ScanFilter, mv: int | None, select: str) -> tuple[str, list[Any]]:
+    def _scan_query(
+        self, flt: ScanFilter, mv: int | None, select: str, only_id: int | None = None
+    ) -> tuple[str, list[Any]]:
         args: list[Any] = [mv]
         if flt.config_hash is not None:
             failure = """LEFT JOIN stage_status st ON st.scan_id = s.id AND st.ok = 0 AND st.config_hash = ?"""
@@ -346,6 +348,9 @@ class LabelStore:
             failure = """LEFT JOIN (SELECT scan_id, failed_stage, message, max(updated_at) AS t FROM stage_status
                                    WHERE ok = 0 GROUP BY scan_id) st ON st.scan_id = s.id"""
         where: list[str] = []
+        if only_id is not None:
+            where.append("s.id = ?")
+            args.append(int(only_id))
         if flt.labelled is True:
             where.append("l.id IS NOT NULL")
         elif flt.labelled is False:
@@ -402,14 +407,28 @@ class LabelStore:
         Returns:
             Rows in a stable order (ties broken by scan id).
         """
-        flags_sql = "(SELECT group_concat(flag, ',') FROM (SELECT flag FROM current_flags f WHERE f.scan_id = s.id ORDER BY flag))"
+        return self._rows(filter, limit=limit, offset=offset)
+
+    def scan_row(
+        self, scan_id: int, *, model_version: int | None = None, config_hash: str | None = None
+    ) -> ScanRow | None:
+        """One scan's browser row (label, flags, prediction, failure) without listing them all."""
+        rows = self._rows(ScanFilter(model_version=model_version, config_hash=config_hash), only_id=scan_id)
+        return rows[0] if rows else None
+
+    def _rows(
+        self, filter: ScanFilter | str, *, limit: int | None = None, offset: int = 0, only_id: int | None = None
+    ) -> list[ScanRow]:
+        flags_sql = (
+            "(SELECT group_concat(flag, ',') FROM (SELECT flag FROM current_flags f WHERE f.scan_id = s.id ORDER BY flag))"
+        )
         select = (
             f"{_SCAN_COLS}, {_prefixed('l', _LABEL_FIELDS)}, p.angle_deg, p.std_deg, p.created_at, "
             f"{flags_sql}, st.failed_stage, st.message"
         )
         with self._db.read() as db:
             flt, mv = self._resolve_filter(db, filter)
-            sql, args = self._scan_query(flt, mv, select)
+            sql, args = self._scan_query(flt, mv, select, only_id)
             if limit is not None or offset:
                 sql += " LIMIT ? OFFSET ?"
                 args += [-1 if limit is None else int(limit), int(offset)]
@@ -691,7 +710,8 @@ class LabelStore:
             StoreError: No such version.
         """
         with self._db.transaction() as db:
-            if version is not None and db.execute("SELECT 1 FROM models WHERE version = ?", (int(version),)).fetchone() is None:
+            known = version is None or db.execute("SELECT 1 FROM models WHERE version = ?", (int(version),)).fetchone()
+            if not known:
                 raise StoreError(f"{self.path}: no model version {version}")
             self._set_setting(db, ACTIVE_MODEL_KEY, None if version is None else str(int(version)))
 

@@ -192,6 +192,10 @@ def test_uncertain_first_and_queue(small) -> None:
     assert [small.s.index(r.scan.id) for r in rows] == [2, 1, 3]
     r = rows[0]
     assert (r.label.angle_deg, r.flags, r.prediction.std_deg, r.prediction.model_version) == (270, ("bad_scan",), 20, 1)
+    one = small.store.scan_row(small.s[2])
+    assert one == next(x for x in small.store.list_scans("all") if x.scan.id == small.s[2])
+    assert small.store.scan_row(999) is None
+    assert small.store.scan_row(small.s[3], config_hash=CFG).failed_stage == "crop"
     failed = small.store.list_scans(ScanFilter(stage_failed=True, config_hash=CFG))
     assert [(x.failed_stage, x.failure_message) for x in failed] == [
         ("crop", "41 rod points < 500"), ("registration", "fitness 0.2 < 0.5")]  # fmt: skip
