@@ -1,0 +1,241 @@
+"""Benchmark: train the angle regressor on 3,150 scans x p=4000 features, each trainer; predict latency.
+
+Workload (issue 3 section 7): 50 synthetic fasteners x 7 states x 9 repeated scans = 3,150 samples
+of p = 4000 sorted-distance-like features, n = 10 hidden units. Targets (issue): LM <= 30 s,
+L-BFGS / Adam <= 30 s on the 2-core machine, one scan's prediction < 1 ms.
+
+The features imitate the CPD profile (sorted centerline-to-bolt-plane distances, mm): a monotone
+quantile curve whose level and shape change smoothly with the bolt angle, plus per-fastener
+offset / gain / shape (the variation that limits generalisation) and per-scan noise, sorted.
+Deterministic from the seed. Accuracy is also reported on 5 further fasteners never trained on.
+
+    .venv/bin/python bench/bench_train.py [--repeats 3] [--out bench/results/train.json]
+
+Writes ``bench/results/train.json``: command, git commit, machine, versions, sizes, per-trainer
+fit times (median / min over repeats), epochs, held-out RMSE, predict latency, peak RSS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+import torch  # noqa: E402
+
+from cpd_viewer import __version__  # noqa: E402
+from cpd_viewer.model import AngleRegressor, EnsembleRegressor  # noqa: E402
+
+ANGLES_DEG = np.arange(7) * 45.0  # states 1..7
+
+
+def make_dataset(
+    n_fasteners: int, n_repeats: int, p: int, seed: int, first_fastener: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Synthetic CPD-like features.
+
+    Returns:
+        X (N, p) float64 sorted distances (mm), y (N,) angles (deg), groups (N,) fastener ids;
+        N = n_fasteners * 7 * n_repeats.
+    """
+    rng = np.random.default_rng([seed, first_fastener])
+    t = np.linspace(0.0, 1.0, p)
+    X, y, g = [], [], []
+    for f in range(n_fasteners):
+        offset = rng.normal(0.0, 0.25)  # mm: clip seated higher / lower
+        gain = 1.0 + rng.normal(0.0, 0.05)  # rod arch height
+        shape = rng.normal(0.0, 0.08)  # arch profile
+        sens = 1.0 + rng.normal(0.0, 0.08)  # how much this clip deflects per degree
+        for a in ANGLES_DEG:
+            u = a / 270.0
+            for _ in range(n_repeats):
+                # quantile curve of distances: the rod presses down (level falls) and the arch
+                # flattens (exponent grows) as the bolt tightens
+                base = gain * (1.5 + 7.0 * t ** (1.4 + shape + 0.5 * sens * u))
+                level = offset - 0.9 * sens * u + rng.normal(0.0, 0.03)
+                bump = 0.25 * sens * u * np.sin(np.pi * t) ** 2
+                d = base + level + bump + rng.normal(0.0, 0.04, p)
+                X.append(np.sort(d))
+                y.append(a)
+                g.append(first_fastener + f)
+    return np.asarray(X), np.asarray(y), np.asarray(g)
+
+
+def machine() -> dict[str, object]:
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    ram_gb = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal"):
+                ram_gb = round(int(line.split()[1]) / 1024**2, 1)
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "ram_gb": ram_gb,
+        "platform": platform.platform(),
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True)
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def rmse(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
+
+
+def time_predict(fn, x: np.ndarray, repeats: int = 2000) -> dict[str, float]:
+    for _ in range(50):
+        fn(x)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(x)
+        times.append(time.perf_counter() - t0)
+    return {"median_ms": statistics.median(times) * 1e3, "min_ms": min(times) * 1e3, "p99_ms": float(np.percentile(times, 99)) * 1e3}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=3, help="fits per trainer (median reported)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--p", type=int, default=4000)
+    ap.add_argument("--n-hidden", type=int, default=10)
+    ap.add_argument("--trainers", default="lm,lbfgs,adam")
+    ap.add_argument("--ensemble", action="store_true", help="also time a 5-member LM ensemble")
+    ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "train.json")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+
+    t0 = time.perf_counter()
+    X, y, groups = make_dataset(50, 9, args.p, seed=0)
+    Xte, yte, _ = make_dataset(5, 9, args.p, seed=0, first_fastener=1000)
+    t_data = time.perf_counter() - t0
+    const_rmse = rmse(np.full_like(yte, y.mean()), yte)
+
+    results: dict[str, object] = {}
+    fitted: dict[str, AngleRegressor] = {}
+    for trainer in args.trainers.split(","):
+        times, runs = [], []
+        for r in range(args.repeats):
+            model = AngleRegressor(n_hidden=args.n_hidden, trainer=trainer, seed=0)
+            t = time.perf_counter()
+            model.fit(X, y, groups=groups)
+            times.append(time.perf_counter() - t)
+            runs.append(model)
+        model = runs[0]
+        fitted[trainer] = model
+        pred = model.predict(Xte)
+        results[trainer] = {
+            "fit_s_median": statistics.median(times),
+            "fit_s_min": min(times),
+            "fit_s_all": times,
+            "epochs": model.n_iter_,
+            "best_epoch": model.best_iter_,
+            "stop_reason": model.stop_reason_,
+            "s_per_epoch": statistics.median(times) / max(1, model.n_iter_),
+            "val_rmse_deg": model.metrics_["val_rmse_deg"],
+            "train_rmse_deg": model.metrics_["train_rmse_deg"],
+            "heldout_rmse_deg": rmse(pred, yte),
+            "heldout_rmse_state": rmse(pred, yte) / 45.0,
+            "identical_repeats": all(np.array_equal(m.predict(Xte), pred) for m in runs[1:]),
+        }
+        print(f"{trainer}: {results[trainer]}", flush=True)
+
+    ensemble_result = None
+    if args.ensemble:
+        t = time.perf_counter()
+        ens = EnsembleRegressor(AngleRegressor(n_hidden=args.n_hidden, trainer="lm"), n_members=5).fit(X, y, groups=groups)
+        t_ens = time.perf_counter() - t
+        mean, std = ens.predict_with_uncertainty(Xte)
+        ensemble_result = {
+            "n_members": 5,
+            "fit_s": t_ens,
+            "heldout_rmse_deg": rmse(mean, yte),
+            "mean_std_deg": float(std.mean()),
+            "predict_one_scan": time_predict(ens.predict_with_uncertainty, Xte[0]),
+        }
+        print(f"ensemble: {ensemble_result}", flush=True)
+
+    model = next(iter(fitted.values()))
+    x1 = Xte[0]
+    latency = {
+        "numpy_one_scan": time_predict(model.predict, x1),
+        "torch_one_scan": time_predict(lambda x: model.predict(x, backend="torch"), x1),
+    }
+    t = time.perf_counter()
+    for _ in range(10):
+        model.predict(Xte)
+    latency["numpy_batch_per_scan_us"] = (time.perf_counter() - t) / 10 / len(Xte) * 1e6
+    print(f"predict: {latency}", flush=True)
+
+    out = {
+        "benchmark": "train",
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "git_commit": git_commit(),
+        "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine(),
+        "versions": {
+            "cpd_viewer": __version__,
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "numpy": np.__version__,
+        },
+        "sizes": {
+            "n_train": int(len(X)),
+            "n_fasteners": 50,
+            "p": int(X.shape[1]),
+            "n_hidden": args.n_hidden,
+            "n_params": int(args.n_hidden * X.shape[1] + 2 * args.n_hidden + 1),
+            "n_heldout": int(len(Xte)),
+            "heldout_fasteners": 5,
+        },
+        "repeats": args.repeats,
+        "data_gen_s": t_data,
+        "constant_predictor_heldout_rmse_deg": const_rmse,
+        "trainers": results,
+        "ensemble": ensemble_result,
+        "predict": latency,
+        "targets": {"lm_fit_s": 30, "lbfgs_fit_s": 30, "adam_fit_s": 30, "predict_one_scan_ms": 1},
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".train.", suffix=".tmp", dir=args.out.parent)
+    with os.fdopen(fd, "w") as fh:
+        json.dump(out, fh, indent=2)
+        fh.write("\n")
+    os.replace(tmp, args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
