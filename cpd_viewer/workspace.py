@@ -746,7 +746,7 @@ class Workspace:
             if len(np.unique(y[tr])) < 2 or len(tr) < 2:
                 continue
             m = EnsembleRegressor(base, n_members=st.cv_members, seed=st.seed + fi)
-            m.fit(X[tr], y[tr], groups=groups[tr], callback=cb_for("cv", done[0], f"cross-validation fold {fi + 1}/{len(folds)}"))
+            m.fit(X[tr], y[tr], groups=_groups_or_none(groups[tr]), callback=cb_for("cv", done[0], f"cross-validation fold {fi + 1}/{len(folds)}"))
             y_cv[te] = m.predict(X[te])
             done[0] += st.cv_members
         pitch = float(self.template.thread_pitch_mm)
@@ -756,7 +756,7 @@ class Workspace:
         # 3. The final ensemble on every label.
         check_cancel()
         model = EnsembleRegressor(base, n_members=st.n_members, seed=st.seed)
-        model.fit(X, y, groups=groups, callback=cb_for("final", done[0], f"final ensemble ({st.n_members} nets)"))
+        model.fit(X, y, groups=_groups_or_none(groups), callback=cb_for("final", done[0], f"final ensemble ({st.n_members} nets)"))
         check_cancel()
         fitted = model.predict(X)
         train = compute_metrics(y, fitted, pitch_mm=pitch).to_dict()
@@ -773,6 +773,12 @@ class Workspace:
             "n_members": st.n_members,
             "p": int(X.shape[1]),
             "k": int(self.cfg.normals.k),
+            "cv_predictions": {  # for the parity plot of this version
+                "scan_id": [int(i) for i in ta.scan_ids],
+                "group": [str(g) for g in groups],
+                "y_true": [float(v) for v in y],
+                "y_cv": [None if not np.isfinite(v) else round(float(v), 4) for v in y_cv],
+            },
         }
         report("final", 0.96, "saving the model")
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -861,6 +867,11 @@ class Workspace:
 
 
 # -- helpers ----------------------------------------------------------------------------------
+
+
+def _groups_or_none(groups: np.ndarray) -> np.ndarray | None:
+    """Fastener groups for the model's validation split, or None when there is only one fastener."""
+    return groups if len(np.unique(groups)) >= 2 else None
 
 
 def _num(v: str) -> Any:

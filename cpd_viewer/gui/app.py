@@ -15,7 +15,7 @@ from typing import Any
 
 import viser
 
-from cpd_viewer.gui.session import Session
+from cpd_viewer.gui.session import CAMERA_LOOK_AT, CAMERA_POSITION, Session
 from cpd_viewer.gui.training import TrainingJob
 from cpd_viewer.workspace import Workspace
 
@@ -63,8 +63,8 @@ class ViewerApp:
         )
         server.scene.set_up_direction("+z")
         cam = server.initial_camera
-        cam.position = (140.0, -300.0, 330.0)
-        cam.look_at = (0.0, 10.0, 0.0)
+        cam.position = CAMERA_POSITION
+        cam.look_at = CAMERA_LOOK_AT
         cam.near, cam.far = 1.0, 5000.0
         self.per_client = per_client
         self.shared: Session | None = None

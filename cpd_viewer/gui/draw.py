@@ -75,7 +75,7 @@ class DrawContext:
     exact: bool = False
     normals_budget: int = 4000
     """Normals drawn as segments (a deterministic sample)."""
-    projections_budget: int = 200
+    projections_budget: int = 80
     """Projection lines drawn (a sample of the centerline)."""
     normal_length_mm: float = 3.0
     color_mode: str = "layer"

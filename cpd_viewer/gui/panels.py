@@ -14,7 +14,7 @@ from cpd_viewer.gui.draw import LAYERS, Layer
 from cpd_viewer.pipeline import STAGES, PipelineResult
 from cpd_viewer.store import ANGLES_DEG, Counts, FlagEvent, LabelEvent, ModelRecord, ScanRow
 
-STATUS_ICON = {"pass": "✅ pass", "warn": "⚠️ warn", "fail": "❌ fail", "skipped": "· skipped"}
+STATUS_ICON = {"pass": "✓ pass", "warn": "⚠ warn", "fail": "✗ FAIL", "skipped": "– skipped"}
 STATUS_COLOR = {"pass": "#2b8a3e", "warn": "#e67700", "fail": "#c92a2a", "skipped": "#868e96"}
 
 # The metrics worth a column per stage (the rest are in the details table).
@@ -71,7 +71,7 @@ def diagnostics_markdown(res: PipelineResult | None) -> str:
         lines.append(f"| {stage} | {STATUS_ICON[status[stage]]} | {ms} | {_md_cell(metrics)} |")
     total = res.timings_ms.get("total", sum(v for k, v in res.timings_ms.items() if k != "total"))
     head = (f"**{'OK' if res.ok else 'FAILED at ' + str(res.failed_stage)}** · config `{res.config_hash}` · "
-            f"{total:.0f} ms (k={res.config.normals.k}, p={res.config.features.p})")
+            f"{total:.1f} ms (k={res.config.normals.k}, p={res.config.features.p})")
     out = head + "\n\n" + "\n".join(lines)
     if res.error:
         out += f"\n\n**Error:** {_md_cell(res.error)}"

@@ -58,6 +58,8 @@ HOTKEYS = (
     "Hotkeys (click the 3D view first): **0-6** label 0°…270° · **N** next · **B** previous · "
     "**M** next most useful · **Z** undo · **U** toggle unsure · **T** toggle tighten/loosen · Ctrl+K palette"
 )
+CAMERA_POSITION = (60.0, -190.0, 210.0)
+CAMERA_LOOK_AT = (0.0, 5.0, 0.0)
 MAX_OPTIONS = 400
 """Scans listed in the scan dropdown (a window around the current one)."""
 
@@ -120,8 +122,8 @@ class Session:
             with contextlib.suppress(Exception):
                 cam.near, cam.far = 1.0, 5000.0
                 cam.up_direction = (0.0, 0.0, 1.0)
-                cam.position = (140.0, -300.0, 330.0)
-                cam.look_at = (0.0, 10.0, 0.0)
+                cam.position = CAMERA_POSITION
+                cam.look_at = CAMERA_LOOK_AT
 
     def _build_gui(self) -> None:
         g = self.gui
@@ -134,15 +136,14 @@ class Session:
             self.scan_dd = g.add_dropdown("Scan", ("(none)",), initial_value="(none)")
             self.nav = g.add_button_group("Go", ("◀ Previous", "Next ▶", "Most useful"))
             self.jump_text = g.add_text("Jump to (id or name)", "")
-            self.jump_btn = g.add_button("Jump", icon=viser.Icon.SEARCH)
+            self.jump_btn = g.add_button("Jump", icon=viser.Icon.SEARCH, color="gray")
         self.filter_dd.on_update(lambda e: self._user(self.refresh_browser))
         self.state_dd.on_update(lambda e: self._user(self.refresh_browser))
         self.scan_dd.on_update(lambda e: self._user(self._scan_chosen))
         self.nav.on_click(lambda e: self._nav(self.nav.value))
         self.jump_btn.on_click(lambda e: self.jump(self.jump_text.value))
 
-        tabs = g.add_tab_group()
-        with tabs.add_tab("Label", viser.Icon.TAG):
+        with g.add_folder("Label", expand_by_default=True):
             self.suggest_md = g.add_markdown("")
             self.angle_group = g.add_button_group("Angle (°)", tuple(str(a) for a in ANGLES_DEG))
             self.direction_dd = g.add_dropdown("Direction", ("tighten", "loosen"), initial_value="tighten")
@@ -156,22 +157,26 @@ class Session:
                 self.bad_btn = g.add_button("Flag bad scan", color="red", icon=viser.Icon.FLAG)
                 self.clear_btn = g.add_button("Clear flags", icon=viser.Icon.FLAG_OFF)
             self.annotator_text = g.add_text("Annotator", self.app.annotator or _default_annotator())
-            with g.add_folder("History", expand_by_default=True):
-                self.history_md = g.add_markdown("")
-            g.add_markdown(HOTKEYS)
+        with g.add_folder("History", expand_by_default=True):
+            self.history_md = g.add_markdown("")
+        g.add_markdown(HOTKEYS)
         self.angle_group.on_click(lambda e: self.label(int(self.angle_group.value)))
         self.undo_btn.on_click(lambda e: self.undo())
         self.bad_btn.on_click(lambda e: self.flag_bad(self.bad_reason.value))
         self.clear_btn.on_click(lambda e: self.clear_flags())
         self.blind_cb.on_update(lambda e: self._user(self.refresh_suggestion))
 
+        # The stage inspector: a second panel, docked on the left.
+        self.side = g.add_panel()
+        tabs = self.side
         with tabs.add_tab("Layers", viser.Icon.STACK_2):
-            self.layer_cbs: dict[str, Any] = {}
-            for layer in LAYERS:
-                cb = g.add_checkbox(layer.label, layer.visible, hint=layer.description)
-                cb.on_update(lambda e, k=layer.key: self._user(self.set_layer, k))
-                self.layer_cbs[layer.key] = cb
             self.legend_html = g.add_html(panels.legend_html(self.layer_visible, {}))
+            self.layer_cbs: dict[str, Any] = {}
+            with g.add_folder("Show layers", expand_by_default=True):
+                for layer in LAYERS:
+                    cb = g.add_checkbox(layer.label, layer.visible, hint=layer.description)
+                    cb.on_update(lambda e, k=layer.key: self._user(self.set_layer, k))
+                    self.layer_cbs[layer.key] = cb
             self.color_dd = g.add_dropdown("Colour by", tuple(COLOR_MODES), initial_value="Layer colours")
             self.budget_num = g.add_number("Display budget (points)", self.app.budget, min=1000, max=5_000_000, step=1000)
             self.exact_cb = g.add_checkbox("Exact (send every point)", False)
@@ -223,7 +228,7 @@ class Session:
                 series=(vup.Series(label="epoch"), vup.Series(label="train RMSE °", stroke="#1f77b4", width=2),
                         vup.Series(label="val RMSE °", stroke="#d62728", width=2)),
                 scales={"x": vup.Scale(time=False), "y": vup.Scale(auto=True)},
-                title="Training loss (RMSE, degrees)", aspect=1.6,
+                title="Training loss (RMSE, degrees)", aspect=1.6, visible=False,
             )
             self.parity = None  # plotly, created on the first result (plotly.js is ~3 MB)
             self.parity_slot = g.add_folder("Parity plot (cross-validated)", expand_by_default=True)
@@ -231,7 +236,9 @@ class Session:
                 self.parity_md = g.add_markdown("_Retrain to see predictions against labels._")
             self.model_dd = g.add_dropdown("Model version", ("(none)",), initial_value="(none)")
             self.use_model_btn = g.add_button("Use this model for suggestions", icon=viser.Icon.CHECK)
+            self.parity_btn = g.add_button("Show its parity plot", icon=viser.Icon.CHART_DOTS, color="gray")
         self.retrain_btn.on_click(lambda e: self.retrain())
+        self.parity_btn.on_click(lambda e: self.show_parity(self.model_dd.value))
         self.use_model_btn.on_click(lambda e: self.use_model(self.model_dd.value))
 
         with tabs.add_tab("Tools", viser.Icon.TOOL):
@@ -252,6 +259,12 @@ class Session:
         self.viser_btn.on_click(lambda e: self.export_scene("viser"))
         self.html_btn.on_click(lambda e: self.export_scene("html"))
         self.upload_btn.on_upload(lambda e: self.upload(self.upload_btn.value.name, self.upload_btn.value.content))
+
+        with contextlib.suppress(Exception):  # placement is cosmetic
+            g.main_panel.dock_right()
+            g.main_panel.set_width(400)
+            self.side.dock_left()
+            self.side.set_width(400)
 
     def _build_commands(self) -> None:
         g = self.gui
@@ -310,7 +323,7 @@ class Session:
 
     def _worker_error(self, err: BaseException) -> None:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        self.status_md.content = f"❌ **Pipeline error:** {msg}"
+        self.status_md.content = f"✗ **Pipeline error:** {msg}"
         self.notify("Pipeline error", msg, color="red")
 
     # -- scan browser ----------------------------------------------------------------------
@@ -530,7 +543,7 @@ class Session:
         """Ask the worker to (load and) run the pipeline for the current scan and config."""
         if self.scan_id is None or self.closed:
             return None
-        self.status_md.content = "⏳ running…"
+        self.status_md.content = "… running"
         return self.worker.submit(self._job, self.scan_id, self.cfg, reason, time.perf_counter())
 
     def _job(self, ticket: Ticket, scan_id: int, cfg: PipelineConfig, reason: str, t_request: float) -> None:
@@ -572,7 +585,7 @@ class Session:
         self.updates += 1
         self.diag_md.content = panels.diagnostics_markdown(res)
         self.status_md.content = (
-            f"{'✅' if res.ok else '❌'} updated in **{self.last_update_ms:.0f} ms** (pipeline {self.last_timing['pipeline_ms']:.0f}, "
+            f"{'✓' if res.ok else '✗'} updated in **{self.last_update_ms:.0f} ms** (pipeline {self.last_timing['pipeline_ms']:.0f}, "
             f"draw {self.last_timing['draw_ms']:.0f}; reused: {', '.join(res.reused) or 'none'})"
         )
         self.legend_html.content = panels.legend_html(self.layer_visible, self.ctx.counts)
@@ -615,8 +628,8 @@ class Session:
             return
         cam = self.client.camera
         cam.up_direction = (0.0, 0.0, 1.0)
-        cam.position = (140.0, -300.0, 330.0)
-        cam.look_at = (0.0, 10.0, 0.0)
+        cam.position = CAMERA_POSITION
+        cam.look_at = CAMERA_LOOK_AT
 
     # -- labelling -------------------------------------------------------------------------
     def label(self, angle_deg: int) -> int | None:
@@ -723,30 +736,45 @@ class Session:
         self.train_bar.animated = running
         self.train_md.content = (f"**{st.message}**" if st.message else "") + (f" — {st.curve_label}" if running and st.curve_label else "")
         if len(st.epochs) >= 2:
+            self.loss_plot.visible = True
             self.loss_plot.data = (np.asarray(st.epochs), np.asarray(st.train_rmse), np.asarray(st.val_rmse))
         if not running and st.result is not None:
-            self._show_parity(st.result)
+            r = st.result
+            self._show_parity(r.version, r.metrics, r.y_true, r.y_cv, r.scan_ids, r.groups)
 
-    def _show_parity(self, res) -> None:
+    def show_parity(self, option: str) -> None:
+        """The parity plot of a registered model (from the CV predictions stored with it)."""
+        if not option.startswith("v"):
+            return
+        rec = self.ws.store.get_model(int(option[1:].split(" ", 1)[0]))
+        cvp = (rec.metrics or {}).get("cv_predictions") if rec is not None else None
+        if rec is None or not cvp:
+            self.parity_md.content = "_No cross-validated predictions stored with this model._"
+            return
+        y_cv = np.array([np.nan if v is None else v for v in cvp["y_cv"]], float)
+        self._show_parity(rec.version, rec.metrics, np.asarray(cvp["y_true"], float), y_cv,
+                          np.asarray(cvp["scan_id"]), np.asarray(cvp["group"]))
+
+    def _show_parity(self, version: int, metrics: dict, y_true: np.ndarray, y_cv: np.ndarray, scan_ids: np.ndarray,
+                     groups: np.ndarray) -> None:
         import plotly.graph_objects as go
 
-        ok = np.isfinite(res.y_cv)
+        ok = np.isfinite(y_cv)
         if not ok.any():
             self.parity_md.content = "_No cross-validated predictions (labels from at least 2 fasteners needed)._"
             return
         jitter = (np.random.default_rng(0).random(int(ok.sum())) - 0.5) * 8.0
         fig = go.Figure()
-        fig.add_shape(type="rect", x0=-30, x1=300, y0=-30, y1=300, line_width=0, fillcolor="rgba(0,0,0,0)")
         fig.add_trace(go.Scatter(x=[-20, 290], y=[-20, 290], mode="lines", line=dict(color="#888", dash="dash"), name="ideal"))
         fig.add_trace(go.Scatter(x=[-20, 290], y=[2.5, 312.5], mode="lines", line=dict(color="#ccc", width=1), name="±22.5°",
                                  showlegend=True))
         fig.add_trace(go.Scatter(x=[-20, 290], y=[-42.5, 267.5], mode="lines", line=dict(color="#ccc", width=1), showlegend=False))
-        fig.add_trace(go.Scatter(x=res.y_true[ok] + jitter, y=res.y_cv[ok], mode="markers", name="CV prediction",
+        fig.add_trace(go.Scatter(x=y_true[ok] + jitter, y=y_cv[ok], mode="markers", name="CV prediction",
                                  marker=dict(size=6, color="#1f77b4", opacity=0.75),
-                                 text=[f"scan #{i} ({g})" for i, g in zip(res.scan_ids[ok], res.groups[ok])]))
-        cv = res.metrics.get("cv") or {}
+                                 text=[f"scan #{i} (fastener {g})" for i, g in zip(scan_ids[ok], groups[ok])]))
+        cv = metrics.get("cv") or {}
         fig.update_layout(
-            title=dict(text=f"v{res.version}: CV RMSE {cv.get('rmse_deg', float('nan')):.1f}° "
+            title=dict(text=f"v{version}: CV RMSE {cv.get('rmse_deg', float('nan')):.1f}° "
                             f"({cv.get('rmse_states', float('nan')):.2f} states, {cv.get('rmse_mm', float('nan')):.3f} mm)",
                        font=dict(size=12)),
             xaxis=dict(title="label (°)", range=[-30, 300], tickvals=list(ANGLES_DEG)),
