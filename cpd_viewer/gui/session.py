@@ -322,6 +322,8 @@ class Session:
         self.app.notify(title, body, color=color, session=self, auto_close=auto_close)
 
     def _worker_error(self, err: BaseException) -> None:
+        if self.closed:
+            return
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         self.status_md.content = f"✗ **Pipeline error:** {msg}"
         self.notify("Pipeline error", msg, color="red")
@@ -553,7 +555,7 @@ class Session:
         new_scan = self.loaded_id != scan_id
         if new_scan:
             scan = self.ws.load_scan(scan_id)
-            if ticket.stale:
+            if ticket.stale or self.closed:
                 return
             with self.app.server.atomic() if self.client is None else self.client.atomic():
                 clear(self.ctx)
@@ -573,7 +575,7 @@ class Session:
         res = run_pipeline(scan, self.ws.template, cfg, previous=self.result)
         t_run = time.perf_counter()
         self.result = res  # newer jobs reuse its stages even if we do not draw it
-        if ticket.stale:
+        if ticket.stale or self.closed:
             return
         with self.app.server.atomic() if self.client is None else self.client.atomic():
             draw(res, self.ctx)

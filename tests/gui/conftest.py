@@ -9,40 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from .fastener import make_scan, make_template
-
-ANGLES = (0, 45, 90, 135, 180, 225, 270)
-
-
-def build_workspace(root: Path, *, fasteners: int = 3, labelled: int = 2, step: float = 1.3, features: bool = True,
-                    train: bool = True) -> Path:
-    """A workspace of hand-made scans: ``fasteners`` x 7 states, the first ``labelled`` labelled."""
-    from cpd_viewer.config import PipelineConfig, config_with
-    from cpd_viewer.io import write_ply
-    from cpd_viewer.workspace import TrainingSettings, Workspace
-
-    src = root.parent / f"{root.name}_src"
-    src.mkdir(parents=True, exist_ok=True)
-    make_template(src / "tpl")
-    rows = ["scan,fastener_id,angle_deg,state,direction,repeat"]
-    for f in range(fasteners):
-        for i, a in enumerate(ANGLES):
-            name = f"f{f:02d}_{i:02d}_{a:03d}.ply"
-            write_ply(src / name, make_scan(a, seed=1000 * f + i, step=step))
-            rows.append(f"{name},f{f:02d},{a},{i + 1},{'tighten' if i % 2 == 0 else 'loosen'},0")
-    (src / "manifest.csv").write_text("\n".join(rows) + "\n")
-    cfg = config_with(PipelineConfig(), ["features.p=200"])
-    ws = Workspace.init(root, template=src / "tpl", cfg=cfg,
-                        training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60))
-    keep = {f"f{f:02d}" for f in range(labelled)}
-    ws.import_manifest(src / "manifest.csv", label=lambda r: r["fastener_id"] in keep)
-    if features:
-        ws.compute_features(workers=1)
-    if train:
-        ws.retrain()
-    ws.close()
-    return root
-
+from .fastener import build_workspace
 
 @pytest.fixture(scope="session")
 def ws_template(tmp_path_factory) -> Path:

@@ -148,9 +148,11 @@ class FakeClient:
     def markdown_containing(self, text: str, timeout: float = 20.0) -> str:
         def find():
             for e in self.gui.values():
-                c = e.get("props", {}).get("content")
-                if isinstance(c, str) and text in c:
-                    return c
+                props = e.get("props", {})
+                for key in ("_markdown", "content", "_html", "html"):
+                    c = props.get(key)
+                    if isinstance(c, str) and text in c:
+                        return c
             return None
         return self.wait_for(find, timeout, f"markdown containing {text!r}")
 
