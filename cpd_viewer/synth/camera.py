@@ -189,6 +189,9 @@ def _refine_on_tube(
     return t, (p - q) / np.maximum(dist, 1e-12)[:, None]
 
 
+RAYCAST_THREADS = 0
+"""Threads Open3D's ray caster may use (0 = all cores). Worker processes of a pool set 1."""
+
 _RAY_CACHE: dict[PinholeCamera, np.ndarray] = {}
 
 
@@ -268,7 +271,7 @@ def render(
     rays = np.empty((npx, 6), np.float32)
     rays[:, :3] = o
     rays[:, 3:] = d
-    ans = sc.scene.cast_rays(o3d.core.Tensor(rays))
+    ans = sc.scene.cast_rays(o3d.core.Tensor(rays), nthreads=RAYCAST_THREADS)
     t32 = ans["t_hit"].numpy()
     hi = np.flatnonzero(np.isfinite(t32))
     dh = d[hi]
@@ -305,7 +308,9 @@ def render(
         prays = np.empty((len(hi), 6), np.float32)
         prays[:, :3] = p_h
         prays[:, 3:] = u
-        occ = sc.scene.test_occlusions(o3d.core.Tensor(prays), tnear=0.05, tfar=float("inf")).numpy().astype(bool)
+        occ = sc.scene.test_occlusions(
+            o3d.core.Tensor(prays), tnear=0.05, tfar=float("inf"), nthreads=RAYCAST_THREADS
+        ).numpy().astype(bool)
         lit_h &= ~occ & (cos_proj > 0)
 
     # --- dropout on steep surfaces (camera or projector incidence) --------------------------------

@@ -1,0 +1,80 @@
+"""Template part point sets from the synthetic geometry: what the camera sees of each part.
+
+The nominal fastener (no variation) at theta = 0 is rendered at the nominal pose by the noise-free
+camera without a projector offset (so no shadows are baked in), and the measured points of each
+part -- known exactly from the renderer's per-pixel labels -- are taken to the template frame and
+thinned to an even spacing (centroid per voxel).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from cpd_viewer.synth.config import FastenerConfig, ScannerConfig
+from cpd_viewer.synth.geometry import PART_ID
+from cpd_viewer.synth.scanner import NOMINAL_T_SCAN_TEMPLATE, make_fastener, scan_fastener
+from cpd_viewer.types import Points, invert_transform, transform_points
+
+TEMPLATE_PARTS: dict[str, tuple[str, ...]] = {
+    "bolt": ("bolt", "washer"),
+    "base_plate": ("base_plate",),
+    "insulation_block": ("insulation_block",),
+}
+"""Template part -> renderer labels it is made of."""
+
+DEFAULT_VOXEL_MM: dict[str, float] = {"bolt": 0.5, "base_plate": 1.5, "insulation_block": 0.5}
+"""Point spacing of each part (mm): 0.5 mm on the bolt and block; the large plate at 1.5 mm keeps
+it at a few thousand points."""
+
+
+def voxel_centroids(points: Points, voxel_mm: float) -> Points:
+    """Centroid of the points in each ``voxel_mm`` voxel, in voxel-key order (deterministic)."""
+    if len(points) == 0 or voxel_mm <= 0:
+        return np.asarray(points, float).copy()
+    q = np.floor(points / voxel_mm).astype(np.int64)
+    _, inv, counts = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    out = np.empty((len(counts), 3))
+    for d in range(3):
+        out[:, d] = np.bincount(inv, weights=points[:, d], minlength=len(counts))
+    return out / counts[:, None]
+
+
+def render_template_parts(
+    *,
+    fastener_cfg: FastenerConfig | None = None,
+    scale: float = 1.0,
+    voxel_mm: dict[str, float] | None = None,
+    region_min: tuple[float, float, float] | None = None,
+    region_max: tuple[float, float, float] | None = None,
+) -> dict[str, Points]:
+    """Camera-visible points of the bolt (+washer), base plate and insulation block.
+
+    Args:
+        fastener_cfg: Geometry (default ``FastenerConfig()``); the nominal fastener is used.
+        scale: Render resolution (1 = 1280 x 1024 px, ~0.22 mm pixels on the plate).
+        voxel_mm: Spacing per part (default ``DEFAULT_VOXEL_MM``).
+        region_min, region_max: Optional template-frame box the points must lie in (e.g. the
+            ROI, so the plate part stays around the fastener).
+
+    Returns:
+        Part name -> (N, 3) points, template frame, mm.
+    """
+    vox = {**DEFAULT_VOXEL_MM, **(voxel_mm or {})}
+    fa = make_fastener(None, fastener_cfg or FastenerConfig())
+    cam = replace(ScannerConfig.ideal(scale), projector_baseline_mm=0.0)
+    s = scan_fastener(fa, 0, "tighten", np.random.default_rng(0), cam, true_angle_deg=0.0, T_scan_template=NOMINAL_T_SCAN_TEMPLATE)
+    p_t = transform_points(invert_transform(NOMINAL_T_SCAN_TEMPLATE), s.scan.points)
+    lab = s.truth.point_labels(s.scan)
+    keep = np.ones(len(p_t), bool)
+    if region_min is not None:
+        keep &= np.all(p_t >= np.asarray(region_min, float), axis=1)
+    if region_max is not None:
+        keep &= np.all(p_t <= np.asarray(region_max, float), axis=1)
+    out: dict[str, Points] = {}
+    for part, labels in TEMPLATE_PARTS.items():
+        sel = keep & np.isin(lab, [PART_ID[n] for n in labels])
+        out[part] = voxel_centroids(p_t[sel], vox[part])
+    return out
