@@ -97,6 +97,7 @@ def machine() -> dict[str, object]:
         "ram_gb": ram_gb,
         "platform": platform.platform(),
         "torch_threads": torch.get_num_threads(),
+        "loadavg_1_5_15": list(os.getloadavg()),
     }
 
 
@@ -131,10 +132,13 @@ def main() -> int:
     ap.add_argument("--n-hidden", type=int, default=10)
     ap.add_argument("--trainers", default="lm,lbfgs,adam")
     ap.add_argument("--ensemble", action="store_true", help="also time a 5-member LM ensemble")
+    ap.add_argument("--no-one-thread-variant", dest="one_thread_variant", action="store_false",
+                    help="skip the num_threads=1 runs of L-BFGS and Adam")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "train.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
+    machine_before = machine()
     t0 = time.perf_counter()
     X, y, groups = make_dataset(50, 9, args.p, seed=0)
     Xte, yte, _ = make_dataset(5, 9, args.p, seed=0, first_fastener=1000)
@@ -162,6 +166,9 @@ def main() -> int:
             "best_epoch": model.best_iter_,
             "stop_reason": model.stop_reason_,
             "s_per_epoch": statistics.median(times) / max(1, model.n_iter_),
+            "lm_trials_per_epoch": (
+                float(np.mean([h["trials"] for h in model.history_])) if trainer == "lm" and model.history_ else None
+            ),
             "val_rmse_deg": model.metrics_["val_rmse_deg"],
             "train_rmse_deg": model.metrics_["train_rmse_deg"],
             "heldout_rmse_deg": rmse(pred, yte),
@@ -169,6 +176,22 @@ def main() -> int:
             "identical_repeats": all(np.array_equal(m.predict(Xte), pred) for m in runs[1:]),
         }
         print(f"{trainer}: {results[trainer]}", flush=True)
+
+    # Busy-machine variant: Adam and L-BFGS run many small operations, which lose badly to thread
+    # hand-offs when another process shares the two cores; num_threads=1 pins them to one.
+    one_thread: dict[str, object] = {}
+    if args.one_thread_variant:
+        for trainer in [t for t in args.trainers.split(",") if t in ("lbfgs", "adam")]:
+            model = AngleRegressor(n_hidden=args.n_hidden, trainer=trainer, seed=0, num_threads=1)
+            t = time.perf_counter()
+            model.fit(X, y, groups=groups)
+            one_thread[trainer] = {
+                "fit_s": time.perf_counter() - t,
+                "epochs": model.n_iter_,
+                "heldout_rmse_deg": rmse(model.predict(Xte), yte),
+                "same_predictions_as_2_threads": bool(np.allclose(model.predict(Xte), fitted[trainer].predict(Xte), atol=1e-6)),
+            }
+            print(f"{trainer} (num_threads=1): {one_thread[trainer]}", flush=True)
 
     ensemble_result = None
     if args.ensemble:
@@ -202,7 +225,9 @@ def main() -> int:
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "git_commit": git_commit(),
         "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": machine(),
+        "machine": machine_before,
+        "loadavg_after": list(os.getloadavg()),
+        "note": "the machine is shared: a load average above ~1 means other work competed for the 2 cores",
         "versions": {
             "cpd_viewer": __version__,
             "python": platform.python_version(),
@@ -222,6 +247,7 @@ def main() -> int:
         "data_gen_s": t_data,
         "constant_predictor_heldout_rmse_deg": const_rmse,
         "trainers": results,
+        "trainers_num_threads_1": one_thread,
         "ensemble": ensemble_result,
         "predict": latency,
         "targets": {"lm_fit_s": 30, "lbfgs_fit_s": 30, "adam_fit_s": 30, "predict_one_scan_ms": 1},

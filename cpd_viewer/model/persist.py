@@ -81,10 +81,12 @@ def _jsonable(value: Any) -> Any:
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        value = value.item()
     if isinstance(value, float) and not np.isfinite(value):
-        return None
+        return None  # JSON has no NaN / inf
     if isinstance(value, AngleRegressor):
         return value.get_params(deep=False)
     return value
@@ -107,10 +109,10 @@ def save_model(
         cfg_p = cfg_dict.get("features", {}).get("p")
         if cfg_p is not None and int(cfg_p) != p:
             raise ValueError(f"{path}: config features.p = {cfg_p} but the model has {p} inputs")
-    extra = dict(metadata or {})
+    extra = _jsonable(dict(metadata or {}))
     try:
-        json.dumps(extra)
-    except TypeError as err:
+        json.dumps(extra, allow_nan=False)
+    except (TypeError, ValueError) as err:
         raise ValueError(f"{path}: metadata is not JSON-serialisable ({err})") from None
     training_set_id = extra.pop("training_set_id", getattr(model, "training_set_id_", None))
     metrics = {**getattr(model, "metrics_", {}), **extra.pop("metrics", {})}

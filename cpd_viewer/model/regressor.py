@@ -13,6 +13,8 @@ import inspect
 import math
 import time
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Literal
@@ -96,6 +98,20 @@ def _split(
     target = min(target, n - 1)
     perm = rng.permutation(n)
     return np.sort(perm[target:]), np.sort(perm[:target])
+
+
+@contextmanager
+def _torch_threads(n: int | None) -> Iterator[None]:
+    """Run with ``n`` torch intra-op threads (None: unchanged), restoring the previous count."""
+    if n is None:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _training_set_id(X: FloatArray, y: FloatArray, groups: Any, w: FloatArray | None) -> str:
@@ -210,6 +226,10 @@ class AngleRegressor(_Estimator):
         lbfgs_history: L-BFGS memory (pairs).
         lr: Adam initial learning rate (cosine-annealed to lr / 100 over ``max_iter`` epochs).
         batch_size: Adam mini-batch size.
+        num_threads: torch intra-op threads while fitting (set for the duration of ``fit``, then
+            restored; process-wide, like ``threadpoolctl``). None keeps torch's setting. 1 suits
+            Adam and L-BFGS (many small operations) on a busy machine; BLAS results can depend on
+            the thread count, so pin it for bitwise reproducibility across machines.
         seed: seeds the weight init, the validation split and Adam's shuffling.
     """
 
@@ -231,6 +251,7 @@ class AngleRegressor(_Estimator):
         lbfgs_history: int = 50,
         lr: float = 1e-3,
         batch_size: int = 64,
+        num_threads: int | None = None,
         seed: int = 0,
     ) -> None:
         self.n_hidden = n_hidden
@@ -248,6 +269,7 @@ class AngleRegressor(_Estimator):
         self.lbfgs_history = lbfgs_history
         self.lr = lr
         self.batch_size = batch_size
+        self.num_threads = num_threads
         self.seed = seed
 
     # -- fit ---------------------------------------------------------------------------------
@@ -277,6 +299,8 @@ class AngleRegressor(_Estimator):
             raise ValueError(f"batch_size must be an int >= 1, got {self.batch_size!r}")
         if not (isinstance(self.lbfgs_history, (int, np.integer)) and self.lbfgs_history >= 1):
             raise ValueError(f"lbfgs_history must be an int >= 1, got {self.lbfgs_history!r}")
+        if self.num_threads is not None and not (isinstance(self.num_threads, (int, np.integer)) and self.num_threads >= 1):
+            raise ValueError(f"num_threads must be None or an int >= 1, got {self.num_threads!r}")
 
     def fit(
         self,
@@ -356,26 +380,8 @@ class AngleRegressor(_Estimator):
 
         gen = torch.Generator().manual_seed(int(self.seed))
         params0 = init_params(int(self.n_hidden), Xa.shape[1], gen)
-        max_epochs = int(self.max_iter or DEFAULT_MAX_ITER[self.trainer])
-        patience = int(self.patience or DEFAULT_PATIENCE[self.trainer])
-        monitor = trainers._Monitor(self.trainer, data, max_epochs, patience, callback, params0)
-        if self.trainer == "lm":
-            result = trainers.train_lm(
-                params0, data, monitor, max_epochs=max_epochs, mu0=self.mu0, mu_dec=self.mu_dec,
-                mu_inc=self.mu_inc, mu_max=self.mu_max, min_grad=self.min_grad,
-                weight_decay=self.weight_decay, space=self.lm_space,
-            )  # fmt: skip
-        elif self.trainer == "lbfgs":
-            result = trainers.train_lbfgs(
-                params0, data, monitor, max_epochs=max_epochs, weight_decay=self.weight_decay,
-                history_size=int(self.lbfgs_history), tolerance_grad=self.min_grad,
-            )  # fmt: skip
-        else:
-            result = trainers.train_adam(
-                params0, data, monitor, max_epochs=max_epochs, weight_decay=self.weight_decay,
-                lr=self.lr, batch_size=int(self.batch_size), generator=gen,
-            )  # fmt: skip
-
+        with _torch_threads(self.num_threads):
+            result = self._train(params0, data, callback, gen)
         self._set_fitted(result.params, x_scaler, y_mean, y_std)
         self.n_iter_ = result.n_iter
         self.best_iter_ = result.best_iter
@@ -397,6 +403,30 @@ class AngleRegressor(_Estimator):
             "fit_time_s": self.fit_time_s_,
         }
         return self
+
+    def _train(
+        self, params0: Params, data: FitData, callback: Callback | None, gen: torch.Generator
+    ) -> trainers.TrainResult:
+        max_epochs = int(self.max_iter or DEFAULT_MAX_ITER[self.trainer])
+        patience = int(self.patience or DEFAULT_PATIENCE[self.trainer])
+        monitor = trainers._Monitor(self.trainer, data, max_epochs, patience, callback, params0)
+        if self.trainer == "lm":
+            result = trainers.train_lm(
+                params0, data, monitor, max_epochs=max_epochs, mu0=self.mu0, mu_dec=self.mu_dec,
+                mu_inc=self.mu_inc, mu_max=self.mu_max, min_grad=self.min_grad,
+                weight_decay=self.weight_decay, space=self.lm_space,
+            )  # fmt: skip
+        elif self.trainer == "lbfgs":
+            result = trainers.train_lbfgs(
+                params0, data, monitor, max_epochs=max_epochs, weight_decay=self.weight_decay,
+                history_size=int(self.lbfgs_history), tolerance_grad=self.min_grad,
+            )  # fmt: skip
+        else:
+            result = trainers.train_adam(
+                params0, data, monitor, max_epochs=max_epochs, weight_decay=self.weight_decay,
+                lr=self.lr, batch_size=int(self.batch_size), generator=gen,
+            )  # fmt: skip
+        return result
 
     def _set_fitted(self, params: Params, x_scaler: Scaler, y_mean: float, y_std: float) -> None:
         net = MLP(params).to(torch.float64).eval()

@@ -142,8 +142,10 @@ class _Monitor:
 
     @torch.no_grad()
     def val_loss(self, params: Params) -> float:
-        assert self.data.Xv is not None and self.data.yv is not None
-        return float(weighted_mse(forward(params, self.data.Xv), self.data.yv, self.data.wv))
+        Xv, yv = self.data.Xv, self.data.yv
+        if Xv is None or yv is None:
+            raise RuntimeError("no validation part")
+        return float(weighted_mse(forward(params, Xv), yv, self.data.wv))
 
     def end_epoch(
         self,
@@ -353,7 +355,7 @@ def train_adam(
 ) -> TrainResult:
     """Adam on shuffled mini-batches, learning rate cosine-annealed from ``lr`` to ``lr / 100``."""
     net = MLP(params0)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    opt = torch.optim.Adam(net.parameters(), lr=lr, fused=True)  # one kernel per step: fewer thread hand-offs
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max_epochs, eta_min=lr / 100)
     X, y, w = data.Xt, data.yt, data.wt
     stop = "max_iter"

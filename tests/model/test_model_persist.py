@@ -155,3 +155,11 @@ def test_resave_replaces_atomically(fitted: AngleRegressor, problem: Problem, tm
     other.save(path)
     np.testing.assert_array_equal(load_model(path).predict(problem.X_test), other.predict(problem.X_test))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json", "m.pt"]
+
+
+def test_metadata_with_numpy_values_and_nan(fitted: AngleRegressor, tmp_path: Path) -> None:
+    path = fitted.save(tmp_path / "m.pt", metadata={"metrics": {"cv": {"rmse_deg": np.float64(3.5), "bad": float("nan")}}, "ids": np.arange(3)})
+    meta = read_metadata(path)
+    assert meta["metrics"]["cv"] == {"rmse_deg": 3.5, "bad": None} and meta["metadata"]["ids"] == [0, 1, 2]
+    with pytest.raises(ValueError, match="JSON"):
+        fitted.save(tmp_path / "n.pt", metadata={"obj": object()})

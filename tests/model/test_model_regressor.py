@@ -249,3 +249,17 @@ def test_get_params_and_set_params() -> None:
         model.set_params(hidden=3)
     assert "n_hidden=4" in repr(model) and "mu0" not in repr(model)
     assert not [k for k in vars(AngleRegressor()) if k.endswith("_")]  # nothing fitted in __init__
+
+
+def test_num_threads_is_restored(problem: Problem) -> None:
+    import torch
+
+    before = torch.get_num_threads()
+    seen: list[int] = []
+    AngleRegressor(trainer="adam", max_iter=2, num_threads=1).fit(
+        problem.X, problem.y, callback=lambda info: seen.append(torch.get_num_threads())
+    )
+    assert seen == [1, 1] and torch.get_num_threads() == before
+    with pytest.raises(TrainingCancelled):
+        AngleRegressor(max_iter=3, num_threads=1).fit(problem.X, problem.y, callback=lambda info: False)
+    assert torch.get_num_threads() == before
