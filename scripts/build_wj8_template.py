@@ -37,10 +37,21 @@ GROWN = 25.0
 
 # WJ-8 geometry (docs/design.md and cpd_viewer.synth.geometry).
 WASHER_R = 26.0
-BOLT_TOP_Z0 = 54.5
-"""Bolt top height at 0 degrees (nominal); it sinks by up to 2.25 mm at 270 (+- ~0.7 per fastener)."""
-WASHER_BOTTOM_Z_MIN = 34.0
-"""Lowest washer bottom over all angles and fasteners (36.5 - 2.25 - variation)."""
+TRAVEL_MAX_MM = 2.25
+"""Bolt travel at 270 degrees (3 mm pitch)."""
+SPREAD_LOW_MM, SPREAD_HIGH_MM = 1.2, 1.9
+"""How far below / above nominal the washer and bolt head of a synthetic fastener sit at 0 degrees
+(-1.18 / +1.83 mm over 1000 fasteners drawn with the default FastenerConfig)."""
+
+
+def _nominal_heights() -> tuple[float, float]:
+    """(washer bottom, bolt top) of the nominal synthetic fastener at 0 degrees."""
+    from cpd_viewer.synth import make_fastener
+
+    f = make_fastener(None)
+    return f.washer_bottom_z0, f.bolt_top_z0
+
+
 BLOCK = ((-45.0, 18.0, 0.0), (45.0, 40.0, 20.0))
 BLOCK_HEIGHT_TOL = 0.2
 FOOT_EDGE_Y, FOOT_EDGE_Z, FOOT_SLOPE = 40.0, 15.0, 0.25
@@ -80,12 +91,14 @@ def wj8_boxes() -> dict:
     """The WJ-8 boxes spec (``cpd-viewer template --boxes``), template frame, mm."""
     lo_x, hi_x = ROI["min"][0] - GROWN - 5.0, ROI["max"][0] + GROWN + 5.0
     lo_y = ROI["min"][1] - GROWN - 5.0
+    washer_z0, top_z0 = _nominal_heights()
+    washer_lowest = washer_z0 - TRAVEL_MAX_MM - SPREAD_LOW_MM
     r_bolt = WASHER_R + WASHER_OFFSET_MM + ICP_MM
     block_dx = PART_SHIFT_MM + 0.3 + ICP_MM  # shift, yaw at the block's ends, registration
     block_dy = PART_SHIFT_MM + RAIL_YAW_SHIFT_MM * 0.6 + ICP_MM
     block_top = BLOCK[1][2] + BLOCK_HEIGHT_TOL
     crop = [
-        *washer_staircase(r_bolt, WASHER_BOTTOM_Z_MIN - ICP_MM - 0.5, ROI["max"][2] + GROWN),
+        *washer_staircase(r_bolt, washer_lowest - ICP_MM - 0.3, ROI["max"][2] + GROWN),
         _box("base_plate", (lo_x, lo_y, -40.0), (hi_x, FOOT_EDGE_Y + 1.0, 2.5)),
         _box(
             "insulation_block",
@@ -108,9 +121,9 @@ def wj8_boxes() -> dict:
         "registration_parts": ["bolt", "base_plate", "insulation_block"],
         "roi": ROI,
         "crop_boxes": crop,
-        "bolt_top_box": {
-            "min": [-12.0, -12.0, BOLT_TOP_Z0 - 2.25 - 1.5 - 0.7],
-            "max": [12.0, 12.0, BOLT_TOP_Z0 + 1.5 + 0.7],
+        "bolt_top_box": {  # inside the head's flat top (radius 18) with margin; all angles, all fasteners
+            "min": [-12.0, -12.0, round(top_z0 - TRAVEL_MAX_MM - SPREAD_LOW_MM - 1.5, 2)],
+            "max": [12.0, 12.0, round(top_z0 + SPREAD_HIGH_MM + 1.5, 2)],
         },
         "midpoint_gap": {
             "slab_half_width_mm": 3.0,

@@ -66,6 +66,25 @@ def _boxes_spec(path: str) -> dict[str, Any]:
     return spec
 
 
+def check_spec(spec: dict[str, Any], where: str):
+    """The spec's boxes as ``Box`` objects: (roi, crop boxes, bolt-top box); raises TemplateError."""
+    from cpd_viewer.errors import TemplateError
+    from cpd_viewer.template import _box
+
+    if not isinstance(spec.get("crop_boxes"), list) or not spec["crop_boxes"]:
+        raise TemplateError(f"{where}: 'crop_boxes' must be a non-empty list of boxes")
+    roi = _box(spec["roi"], "roi", where)
+    crop = tuple(_box(b, b.get("name", f"box{i}"), where) for i, b in enumerate(spec["crop_boxes"]))
+    top = _box(spec["bolt_top_box"], "bolt_top_box", where)
+    mg = spec.get("midpoint_gap", {})
+    if "block_top_box" in mg:
+        _box(mg["block_top_box"], "block_top_box", where)
+    for name, boxes in spec.get("part_boxes", {}).items():
+        for i, b in enumerate(boxes):
+            _box(b, f"{name}[{i}]", where)
+    return roi, crop, top
+
+
 def build_template(
     spec: dict[str, Any],
     parts: dict[str, Any],
@@ -79,17 +98,13 @@ def build_template(
 
     from cpd_viewer.errors import TemplateError
     from cpd_viewer.synth.scanner import NOMINAL_T_SCAN_TEMPLATE
-    from cpd_viewer.template import Template, _box
+    from cpd_viewer.template import Template
 
+    roi, crop, top = check_spec(spec, where)
     empty = [n for n, pts in parts.items() if len(pts) < 10]
     if empty:
         raise TemplateError(f"{where}: parts {empty} have fewer than 10 points (boxes or pose wrong?)")
-    roi = _box(spec["roi"], "roi", where)
-    crop = tuple(_box(b, b.get("name", f"box{i}"), where) for i, b in enumerate(spec["crop_boxes"]))
-    top = _box(spec["bolt_top_box"], "bolt_top_box", where)
     mg = dict(spec.get("midpoint_gap", {}))
-    if "block_top_box" in mg:
-        _box(mg["block_top_box"], "block_top_box", where)  # validate
     reg = tuple(spec.get("registration_parts", list(parts)))
     return Template(
         name=name,
@@ -138,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
     from cpd_viewer.types import as_transform
 
     spec = _boxes_spec(args.boxes)
+    check_spec(spec, str(args.boxes))  # fail before any rendering
     meta: dict[str, Any] = {"built_by": "cpd-viewer template", "cpd_viewer_version": __version__, "boxes": str(args.boxes)}
     if args.mesh_from_synth:
         from cpd_viewer.synth.template_parts import render_template_parts

@@ -164,7 +164,7 @@ def _refine_on_tube(
     seg_i: np.ndarray,
     centerline: Points,
     radius: float,
-    iterations: int = 1,
+    iterations: int = 2,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Move ray hits onto the exact tube of ``radius`` around the polyline (Newton along the ray).
 
@@ -182,8 +182,8 @@ def _refine_on_tube(
         q, dist = _closest_on_segments(p, seg_i, centerline)
         nrm = (p - q) / np.maximum(dist, 1e-12)[:, None]
         slope = _dot(d, nrm)  # d(dist)/dt: negative on the side facing the camera
-        step = np.where(slope < -0.05, -(dist - radius) / np.minimum(slope, -0.05), 0.0)
-        t += np.clip(step, -0.05, 0.05)  # the facets are within 0.01 mm of the tube
+        step = np.where(slope < -0.02, -(dist - radius) / np.minimum(slope, -0.02), 0.0)
+        t += np.clip(step, -0.3, 0.3)  # the facets are within 0.01 mm of the tube (0.3 mm at 88 deg)
     p = origin + t[:, None] * d
     q, dist = _closest_on_segments(p, seg_i, centerline)
     return t, (p - q) / np.maximum(dist, 1e-12)[:, None]
@@ -207,25 +207,45 @@ def _rays(cam: PinholeCamera) -> np.ndarray:
     return d
 
 
-def _neighbour_jump(rng_img: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For each pixel, the largest |range difference| to a valid 4-neighbour and that neighbour's range."""
-    h, w = rng_img.shape
-    best_jump = np.zeros((h, w))
-    best_r = rng_img.copy()
-    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        nb = np.full((h, w), np.nan)
-        nb_ok = np.zeros((h, w), bool)
-        ys = slice(max(dy, 0), h + min(dy, 0))
-        yd = slice(max(-dy, 0), h + min(-dy, 0))
-        xs = slice(max(dx, 0), w + min(dx, 0))
-        xd = slice(max(-dx, 0), w + min(-dx, 0))
-        nb[yd, xd] = rng_img[ys, xs]
-        nb_ok[yd, xd] = ok[ys, xs]
-        jump = np.where(nb_ok & ok, np.abs(nb - rng_img), 0.0)
+def _depth_edges(r_img: np.ndarray, ok: np.ndarray, jump_mm: float) -> np.ndarray:
+    """(H, W) bool: valid pixels with a valid 4-neighbour whose range differs by > ``jump_mm``."""
+    edge = np.zeros(r_img.shape, bool)
+    with np.errstate(invalid="ignore"):
+        dx = (np.abs(r_img[:, 1:] - r_img[:, :-1]) > jump_mm) & ok[:, 1:] & ok[:, :-1]
+        dy = (np.abs(r_img[1:, :] - r_img[:-1, :]) > jump_mm) & ok[1:, :] & ok[:-1, :]
+    edge[:, 1:] |= dx
+    edge[:, :-1] |= dx
+    edge[1:, :] |= dy
+    edge[:-1, :] |= dy
+    return edge
+
+
+def _farthest_neighbour(r_flat: np.ndarray, ok_flat: np.ndarray, idx: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Range of the valid 4-neighbour of each pixel ``idx`` whose range differs most from its own."""
+    i, j = np.divmod(idx, w)
+    best_jump = np.zeros(len(idx))
+    best_r = r_flat[idx].copy()
+    for di, dj in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        ii, jj = i + di, j + dj
+        inside = (ii >= 0) & (ii < h) & (jj >= 0) & (jj < w)
+        nb = np.where(inside, ii * w + jj, idx)
+        valid = inside & ok_flat[nb]
+        jump = np.where(valid, np.abs(r_flat[nb] - r_flat[idx]), 0.0)
         better = jump > best_jump
         best_jump = np.where(better, jump, best_jump)
-        best_r = np.where(better, nb, best_r)
-    return best_jump, best_r
+        best_r = np.where(better, r_flat[nb], best_r)
+    return best_r
+
+
+def _scatter(values: np.ndarray, idx: np.ndarray, n: int, fill: float | bool, dtype=None) -> np.ndarray:
+    """A length-``n`` array with ``values`` at ``idx`` and ``fill`` elsewhere (no copy pass when
+    ``idx`` is every index, the usual case: the slab fills the field of view)."""
+    dtype = dtype or values.dtype
+    if len(idx) == n:
+        return values.astype(dtype, copy=False)
+    out = np.full((n, *values.shape[1:]), fill, dtype)
+    out[idx] = values
+    return out
 
 
 def render(
@@ -317,28 +337,26 @@ def render(
     inc_deg = np.degrees(np.arccos(np.clip(np.minimum(cos_cam, cos_proj), -1.0, 1.0)))
     ramp = np.clip((inc_deg - cfg.dropout_start_deg) / (cfg.dropout_full_deg - cfg.dropout_start_deg), 0.0, 1.0)
     p_drop = cfg.dropout_base + (1.0 - cfg.dropout_base) * ramp * ramp
-    hit = np.zeros(npx, bool)
-    hit[hi] = True
-    lit = np.zeros(npx, bool)
-    lit[hi] = lit_h
-    drop = np.ones(npx)
-    drop[hi] = p_drop
+    hit = _scatter(np.ones(len(hi), bool), hi, npx, False)
+    lit = _scatter(lit_h, hi, npx, False)
+    drop = _scatter(p_drop, hi, npx, 1.0)
     keep = lit & (rng.random(npx) >= drop)
 
     # --- depth noise along the ray (the camera is the scan frame's origin: range = t) -----------
-    r_true = np.full(npx, np.nan)
-    r_true[hi] = t_h
+    r_true = _scatter(t_h, hi, npx, np.nan)
     r = r_true + rng.normal(0.0, 1.0, npx) * sigma
 
     # --- flying pixels at depth discontinuities -------------------------------------------------
     outlier = np.zeros(npx, bool)
-    u_fly = rng.random(npx)
-    a_fly = rng.uniform(0.15, 0.85, npx)
     if cfg.flying_pixel_prob > 0:
-        jump, r_nb = _neighbour_jump(r_true.reshape(h, w), lit.reshape(h, w))
-        fly = keep & (jump.ravel() > cfg.flying_pixel_jump_mm) & (u_fly < cfg.flying_pixel_prob)
-        r = np.where(fly, r + a_fly * (r_nb.ravel() - r_true), r)
-        outlier |= fly
+        edge = np.flatnonzero(_depth_edges(r_true.reshape(h, w), lit.reshape(h, w), cfg.flying_pixel_jump_mm).ravel() & keep)
+        u_fly = rng.random(len(edge))
+        a_fly = rng.uniform(0.15, 0.85, len(edge))
+        fly = edge[u_fly < cfg.flying_pixel_prob]
+        a_fly = a_fly[u_fly < cfg.flying_pixel_prob]
+        r_nb = _farthest_neighbour(r_true, lit, fly, h, w)
+        r[fly] += a_fly * (r_nb - r_true[fly])
+        outlier[fly] = True
     n_fly = int(outlier.sum())
     # --- random outliers ------------------------------------------------------------------------
     n_out = int(rng.poisson(cfg.outliers_per_megapixel * npx / 1e6))
@@ -352,11 +370,8 @@ def render(
     # --- assemble the organized scan ------------------------------------------------------------
     r_out = np.where(keep, r, np.nan)
     grid = r_out[:, None] * d_scan
-    labels = np.zeros(npx, np.uint8)
-    labels[hi] = lab_h
-    labels[~keep] = 0
-    normals = np.full((npx, 3), np.nan, np.float32)
-    normals[hi] = _rotate(n_h, T_st[:3, :3])
+    labels = np.where(keep, _scatter(lab_h, hi, npx, 0, np.uint8), 0).astype(np.uint8)
+    normals = _scatter(_rotate(n_h, T_st[:3, :3]).astype(np.float32), hi, npx, np.nan, np.float32)
     normals[~keep] = np.nan
     true_pts = (np.where(keep, r_true, np.nan)[:, None] * d_scan).astype(np.float32)
     stats = {

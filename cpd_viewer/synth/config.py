@@ -45,10 +45,11 @@ class FastenerConfig:
     arch_gap_at_max_range_mm: tuple[float, float] = (0.02, 0.2)
     """Arch gap left at ``max_angle_deg`` per fastener (mm); the free gap is built to close to it."""
 
-    shape_variation_mm: float = 0.4
-    """RMS (per axis) of the smooth per-fastener perturbation of the clip's free centerline (mm)."""
+    shape_variation_mm: float = 0.3
+    """RMS (per axis) of the smooth per-fastener perturbation of the clip's free centerline (mm);
+    0.5 mm RMS in 3D, about 1 mm at most."""
 
-    free_height_tol_mm: float = 0.5
+    free_height_tol_mm: float = 0.3
     """The clip's free height (inner legs relative to the toes) varies by U(-tol, tol) (mm)."""
 
     placement_tol_mm: float = 1.0

@@ -215,8 +215,8 @@ class Fastener:
         self.free_gap_mm = v.arch_lambda * t_max + v.arch_gap_at_max_mm
         """Arch gap at theta = 0 (mm)."""
         arch_z = self.block_top_z + self.free_gap_mm + r
-        ctrl, z_knots, self._ctrl_idx = g.clip_control_points(arch_z)
-        cl = g.clip_centerline(ctrl, z_knots, cfg.centerline_step_mm, self._offset(ctrl))
+        ctrl, z_knots, z_slopes, self._ctrl_idx = g.clip_control_points(arch_z)
+        cl = g.clip_centerline(ctrl, z_knots, cfg.centerline_step_mm, self._offset(ctrl), z_slopes)
         T_template_clip = make_transform(_rz(v.clip_yaw_deg), [v.clip_dx_mm, v.clip_dy_mm, 0.0])
         pts = transform_points(T_template_clip, cl.points)
         self.s = cl.s
@@ -355,9 +355,15 @@ class Fastener:
         low = pts - r * up
         return low, low[:, 2]
 
-    def arch_gap(self, pts: Points) -> float:
-        """Smallest vertical gap from the clip's underside (between the washer rims, over the
-        block top) to the block top (mm). +inf if no part of it is over the block."""
+    def arch_gap(self, pts: Points, *, arch_only: bool = False) -> float:
+        """Smallest vertical gap from the clip's underside to the block top (mm); +inf if no part
+        of it is over the block.
+
+        Args:
+            pts: (M, 3) centerline (template frame).
+            arch_only: Only the middle arch proper (the half of each front section nearest the
+                apex); else everything between the washer rims (legs over the block included).
+        """
         sec = self.sections
         lo, hi = sec.washer[0][1], sec.washer[1][0]
         low, z = self._lowest_points(pts[lo : hi + 1], self.variation.rod_radius_mm)
@@ -368,21 +374,30 @@ class Fastener:
             & (p_block[:, 1] >= g.BLOCK_MIN[1])
             & (p_block[:, 1] <= g.BLOCK_MAX[1])
         )
+        if arch_only:
+            over &= self._profiles(1.0)["arch"][lo : hi + 1] >= 0.5
         if not over.any():
             return math.inf
         return float((z[over] - self.block_top_z).min())
 
     def _set_arch_height(self, pts: Points) -> Points:
-        """Raise/lower the middle arch so its free gap is ``free_gap_mm``."""
+        """Raise/lower the middle arch so its free gap is ``free_gap_mm``; check it is the part of
+        the clip closest to the block (the inner legs must clear it at every angle)."""
         prof = self._profiles(1.0)
-        for _ in range(3):
-            err = self.free_gap_mm - self.arch_gap(pts)
+        for _ in range(8):
+            err = self.free_gap_mm - self.arch_gap(pts, arch_only=True)
             if not math.isfinite(err):
                 raise ValueError("synth: the middle arch is not over the insulation block (placement too far off)")
             pts = pts.copy()
             pts[:, 2] += err * prof["arch"]
-            if abs(err) < 1e-6:
+            if abs(err) < 1e-7:
                 break
+        legs = self.arch_gap(pts)
+        if legs < self.free_gap_mm - 0.1:
+            raise ValueError(
+                f"synth: this fastener's inner legs come within {legs:.2f} mm of the insulation block, closer "
+                f"than its arch ({self.free_gap_mm:.2f} mm); reduce shape_variation_mm or free_height_tol_mm"
+            )
         return pts
 
     def _leg_tops(self, pts: Points) -> np.ndarray:
@@ -436,7 +451,7 @@ class Fastener:
         h = 0.5 * v.hysteresis_mm * math.sin(math.pi * frac) * (1.0 if direction == "loosen" else -1.0)
         lam = v.arch_lambda
         pts = self.free_centerline
-        for _ in range(3):
+        for _ in range(12):
             prof = self._profiles(lam)
             pts = self.free_centerline.copy()
             pts[:, 2] -= prof["w"] * tc + h * prof["bump"]
@@ -449,7 +464,7 @@ class Fastener:
                 _, e = self._toe_contact(pts, idx)
                 pts[half, 2] -= (e / nz) * np.clip(prof["slide"][half], 0.0, None)
             gap = self.arch_gap(pts)
-            if gap >= -1e-9 or tc <= 0:
+            if tc <= 0 or (gap >= -1e-9 and lam == v.arch_lambda) or abs(gap) < 1e-7:
                 break
             lam = lam + gap / tc  # the arch rests on the block
         gap = max(self.arch_gap(pts), 0.0)

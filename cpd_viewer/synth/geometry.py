@@ -70,12 +70,11 @@ BOLT_HEAD_HEIGHT = 14.0
 # The free clip (theta = 0, nominal): heights of its centerline.
 CLIP_TOE_Z = 26.0
 """Toe centerline height near the contact (placed exactly on the foot later)."""
-CLIP_LEG_Z = 30.0
-"""Inner legs' centerline height under the washer: washer bottom at 36.5, bolt top at 54.5."""
+CLIP_LEG_Z = 31.0
+"""Inner legs' centerline height under the washer: washer bottom at 37.5, bolt top at 55.5; their
+underside clears the insulation block by ~4.4 mm (2.2 mm at the full angle)."""
 CLIP_REAR_Z = 35.5
 """Rear arcs' centerline height (the spring arms rise from the toes to them)."""
-CLIP_ARCH_DIP_MM = 1.0
-"""The middle arch's apex sits about this much below the legs (its gap is then the smallest)."""
 
 
 def foot_top_z(y_local: npt.ArrayLike) -> np.ndarray:
@@ -195,7 +194,7 @@ def transformed(mesh: trimesh.Trimesh, T: Transform) -> trimesh.Trimesh:
 # --- clip centerline -----------------------------------------------------------------------------
 
 
-def clip_control_points(arch_z: float) -> tuple[Points, np.ndarray, dict[str, int]]:
+def clip_control_points(arch_z: float) -> tuple[Points, np.ndarray, np.ndarray, dict[str, int]]:
     """Control points of the free W1 clip's centerline (clip frame = nominal template frame).
 
     Order: toe L -> spring arm L -> rear arc L -> inner leg L -> middle arch -> inner leg R ->
@@ -205,49 +204,55 @@ def clip_control_points(arch_z: float) -> tuple[Points, np.ndarray, dict[str, in
     at (0, 36).
 
     The plan view (x, y) of every point is interpolated by a C2 spline; the height is a C2
-    profile through the points flagged as height knots (see :func:`clip_centerline`).
+    profile through the points flagged as height knots, with the given slopes (see
+    :func:`clip_centerline`). The toes lie along the rail foot's 1:4 slope where they touch it and
+    curl up towards their tips.
 
     Args:
         arch_z: Centerline height at the arch apex (mm).
 
     Returns:
-        (K, 3) control points, (K,) bool height-knot flags, and named indices ('toe_L', 'leg_L'
-        (rear arc L ends, inner leg L begins), 'apex', 'leg_R', 'toe_R').
+        (K, 3) control points, (K,) bool height-knot flags, (K,) knot slopes dz/ds (along the
+        curve's order, over the plan-view arc length), and named indices ('toe_L', 'leg_L' (rear
+        arc L ends, inner leg L begins), 'apex', 'leg_R', 'toe_R').
     """
     zt, zl, zr = CLIP_TOE_Z, CLIP_LEG_Z, CLIP_REAR_Z
     za = arch_z
     c30, s60 = math.cos(math.radians(30)), math.sin(math.radians(60))
-    # (x, y, z, is_height_knot), from the apex to the right toe
+    # (x, y, z, is_height_knot, slope dz/ds towards the right toe), from the apex to the right toe
     right = [
-        (0.0, 36.0, za, True),  # arch apex
-        (7.0, 22.0 + 14.0 * s60, za, False),
-        (14.0 * c30, 29.0, za, False),
-        (14.0, 22.0, zl, True),  # inner leg, level under the washer from its front rim ...
-        (14.0, 0.0, zl, False),
-        (14.0, -22.0, zl, True),  # ... to its rear rim
-        (14.1, -37.0, zl, False),
-        (14.0, -50.0, zl, False),  # the rear arc begins
+        (0.0, 36.0, za, True, 0.0),  # arch apex
+        (7.0, 22.0 + 14.0 * s60, za, False, 0.0),
+        (14.0 * c30, 29.0, za, False, 0.0),
+        (14.0, 22.0, zl, True, 0.0),  # inner leg, level under the washer from its front rim ...
+        (14.0, 0.0, zl, False, 0.0),
+        (14.0, -22.0, zl, True, 0.0),  # ... to its rear rim
+        (14.1, -37.0, zl, False, 0.0),
+        (14.0, -50.0, zl, False, 0.0),  # the rear arc begins
     ]
     for deg in (45.0, 90.0, 135.0):  # rear arc, centre (41, -50), radius 27, from the leg to the arm
         a = math.radians(180.0 - deg)
-        right.append((41.0 + 27.0 * math.cos(a), -50.0 - 27.0 * math.sin(a), zr, deg == 90.0))
+        right.append((41.0 + 27.0 * math.cos(a), -50.0 - 27.0 * math.sin(a), zr, deg == 90.0, 0.0))
+    toe_slope = RAIL_FOOT_SLOPE * 0.99  # along the toe (mostly +y): parallel to the foot's 1:4 top
     right += [
-        (68.0, -50.0, zr, True),  # the arm begins: the highest part of the clip
-        (68.0, -30.0, zr, False),  # spring arm, falling towards the toe
-        (67.6, -5.0, zr, False),
-        (66.6, 20.0, zr, False),
-        (64.6, 45.0, zr, False),
-        (62.8, 56.5, zt, True),  # toe, near its contact with the foot
-        (62.0, 61.5, zt + 1.9, True),  # toe tip, curled up off the 1:4 slope
+        (68.0, -50.0, zr, True, 0.0),  # the arm begins: the highest part of the clip
+        (68.0, -30.0, zr, False, 0.0),  # spring arm, falling towards the toe
+        (67.6, -5.0, zr, False, 0.0),
+        (66.6, 20.0, zr, False, 0.0),
+        # the arm's lowest point, over the foot; from here the toe climbs the 1:4 slope, its own
+        # slope growing from 0 to the foot's (so it first touches the foot at the next knot)
+        (64.6, 45.0, zt - 0.5 * 11.5 * toe_slope, True, 0.0),
+        (62.8, 56.5, zt, True, toe_slope),  # toe: lies along the foot where it touches it
+        (62.0, 61.5, zt + 5.05 * toe_slope + 0.6, True, toe_slope + 0.25),  # tip, curling up off it
     ]
     i_leg = 7  # (14, -50): where the rear arc ends and the inner leg begins
     r = np.array(right)
-    left = r[::-1] * np.array([-1.0, 1.0, 1.0, 1.0])
+    left = r[::-1] * np.array([-1.0, 1.0, 1.0, 1.0, -1.0])  # mirrored, and walked the other way
     full = np.vstack([left, r[1:]])
     n = len(full)
     apex = len(r) - 1
     names = {"toe_L": 0, "leg_L": apex - i_leg, "apex": apex, "leg_R": apex + i_leg, "toe_R": n - 1}
-    return full[:, :3], full[:, 3].astype(bool), names
+    return full[:, :3], full[:, 3].astype(bool), full[:, 4], names
 
 
 @dataclass(frozen=True)
@@ -277,14 +282,25 @@ def smootherstep(u: npt.ArrayLike) -> np.ndarray:
     return u * u * u * (u * (6.0 * u - 15.0) + 10.0)
 
 
-def height_profile(s: np.ndarray, knot_s: np.ndarray, knot_z: np.ndarray) -> np.ndarray:
-    """C2 height through knots: a smootherstep between each pair of consecutive knots.
+def height_profile(
+    s: np.ndarray, knot_s: np.ndarray, knot_z: np.ndarray, knot_dz: np.ndarray | None = None
+) -> np.ndarray:
+    """C2 height through knots: quintic Hermite pieces with the knots' heights and slopes and zero
+    curvature at every knot (slope 0 everywhere gives smootherstep steps; equal knots stay level).
 
-    Each knot is a level point (zero slope), so a run of equal knots is exactly level.
+    Args:
+        s: (n,) where to evaluate. knot_s: (K,) increasing knot positions. knot_z: (K,) heights.
+        knot_dz: (K,) slopes dz/ds at the knots (default 0).
     """
+    knot_dz = np.zeros_like(knot_z) if knot_dz is None else np.asarray(knot_dz, float)
     i = np.clip(np.searchsorted(knot_s, s, side="right") - 1, 0, len(knot_s) - 2)
-    u = (s - knot_s[i]) / (knot_s[i + 1] - knot_s[i])
-    return knot_z[i] + (knot_z[i + 1] - knot_z[i]) * smootherstep(u)
+    L = knot_s[i + 1] - knot_s[i]
+    u = np.clip((s - knot_s[i]) / L, 0.0, 1.0)
+    u3 = u * u * u
+    h01 = u3 * (10.0 + u * (-15.0 + 6.0 * u))
+    h10 = u + u3 * (-6.0 + u * (8.0 - 3.0 * u))
+    h11 = u3 * (-4.0 + u * (7.0 - 3.0 * u))
+    return knot_z[i] + (knot_z[i + 1] - knot_z[i]) * h01 + L * (knot_dz[i] * h10 + knot_dz[i + 1] * h11)
 
 
 def clip_centerline(
@@ -292,6 +308,7 @@ def clip_centerline(
     z_knots: np.ndarray,
     step_mm: float,
     offset: Callable[[np.ndarray, float], np.ndarray] | None = None,
+    z_slopes: np.ndarray | None = None,
 ) -> Centerline:
     """The dense centerline: plan view by a C2 spline, height by a C2 profile, uniform arc length.
 
@@ -306,6 +323,7 @@ def clip_centerline(
         z_knots: (K,) bool: which control points fix the height (the first and last must).
         step_mm: Target sample spacing along the curve (mm).
         offset: Optional smooth perturbation (mm).
+        z_slopes: (K,) slopes dz/ds at the height knots (default 0: level knots).
     """
     ctrl = np.asarray(ctrl, float)
     z_knots = np.asarray(z_knots, bool)
@@ -318,7 +336,8 @@ def clip_centerline(
     xy = spl(fine_u)
     s_xy = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
     knot_sxy = np.interp(chord, fine_u, s_xy)
-    z = height_profile(s_xy, knot_sxy[z_knots], ctrl[z_knots, 2])
+    slopes = None if z_slopes is None else np.asarray(z_slopes, float)[z_knots]
+    z = height_profile(s_xy, knot_sxy[z_knots], ctrl[z_knots, 2], slopes)
     fine = np.column_stack([xy, z])
     if offset is not None:
         fine = fine + offset(s_xy, float(s_xy[-1]))
