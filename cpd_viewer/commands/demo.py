@@ -62,6 +62,7 @@ def build_demo(
     template: str | None = None,
     training=None,
     log=_log,
+    progress: bool = True,
 ) -> Path:
     """Build the demo workspace in ``root`` (which must be empty, absent, or an unfinished demo)."""
     from cpd_viewer.errors import CpdError
@@ -83,7 +84,7 @@ def build_demo(
     log(f"scanning {fasteners} synthetic fasteners x 14 states x {repeats} (scale {scale}): {n} scans")
     synth_dir = ws.scans_dir / "synthetic"
     manifest = generate(synth_dir, n_fasteners=fasteners, repeats=repeats, seed=seed,
-                        scanner_cfg=ScannerConfig(scale=scale), workers=workers, progress=True)
+                        scanner_cfg=ScannerConfig(scale=scale), workers=workers, progress=progress)
     labelled_ids = {str(f) for f in range(min(labelled, fasteners))}
     res = ws.import_manifest(manifest, copy=False, label=lambda row: str(row.get("fastener_id")) in labelled_ids)
     log(f"imported: {res.summary()}")
@@ -91,6 +92,8 @@ def build_demo(
         log(f"  {e}")
 
     def bar(done: int, total: int) -> None:
+        if not progress:
+            return
         print(f"\rdemo: features {done}/{total}", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
     rep = ws.compute_features(progress=bar, workers=workers)
@@ -98,6 +101,8 @@ def build_demo(
     last = [0.0]
 
     def prog(p) -> None:
+        if not progress:
+            return
         if time.monotonic() - last[0] > 2.0 or p.phase == "done":
             last[0] = time.monotonic()
             print(f"\rdemo: training {100 * p.fraction:3.0f}% {p.message:<48}", end="" if p.phase != "done" else "\n",

@@ -82,6 +82,8 @@ class DrawContext:
     """'layer' (solid layer colours), 'variation' (rod by surface variation), 'distance'
     (centerline by its distance to the bolt-top plane)."""
     point_size_mm: float = 0.5
+    point_shape: str = "circle"
+    """viser point shape; 'circle' renders several times faster than 'rounded'/'square' in software WebGL."""
     pipeline: PipelineResult | None = None
     """The run being drawn (drawers of one stage read the inputs they need from it)."""
     shown: dict[str, tuple[Points, str]] = field(default_factory=dict)
@@ -127,7 +129,7 @@ def _cloud(ctx: DrawContext, key: str, points: Points, *, name: str = "points", 
     col = layer.color if colors is None else (colors[sel] if isinstance(colors, np.ndarray) and colors.ndim == 2 else colors)
     node = f"{ctx.layer(key)}/{name}"
     ctx.scene.add_point_cloud(node, pts, col, point_size=size or ctx.point_size_mm, precision="float32",
-                              point_shape="rounded")
+                              point_shape=ctx.point_shape)  # type: ignore[arg-type]
     ctx.shown[key] = (pts.astype(np.float64), node)
     ctx.counts[key] = (len(pts), len(points))
 
@@ -148,9 +150,22 @@ def _pose(T: Transform) -> tuple[np.ndarray, np.ndarray]:
     return se3.rotation().wxyz, se3.translation()
 
 
+_BOX_EDGES = np.array([(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)])
+
+
+def box_edges(boxes: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """(12 B, 2, 3) float32 edge segments of axis-aligned boxes given as (min, max) corners."""
+    segs = []
+    for lo, hi in boxes:
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        segs.append(c[_BOX_EDGES])
+    return np.concatenate(segs).astype(np.float32) if segs else np.zeros((0, 2, 3), np.float32)
+
+
 def _box(ctx: DrawContext, name: str, lo: np.ndarray, hi: np.ndarray, color: tuple[int, int, int]) -> None:
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    ctx.scene.add_box(name, color=color, dimensions=tuple(hi - lo), position=tuple((lo + hi) / 2), wireframe=True)
+    """Wireframe AABBs as line segments: one draw call, far cheaper than wireframe meshes."""
+    ctx.scene.add_line_segments(name, box_edges([(lo, hi)]), color, thickness=1.5, thickness_units="screen")
 
 
 @singledispatch
@@ -196,14 +211,14 @@ def _(res: CropResult, ctx: DrawContext) -> None:
     base = f"{ctx.layer('boxes')}/pose"
     ctx.scene.add_frame(base, show_axes=False, wxyz=wxyz, position=pos)
     color = LAYER_BY_KEY["boxes"].color
-    for i, b in enumerate(res.boxes):
-        _box(ctx, f"{base}/{i:02d}_{b.name}", b.min, b.max, color)
+    ctx.scene.add_line_segments(f"{base}/removal", box_edges([(b.min, b.max) for b in res.boxes]), color,
+                                thickness=1.5, thickness_units="screen")
     _box(ctx, f"{base}/roi", res.roi.min, res.roi.max, (150, 150, 150))
     ctx.counts["boxes"] = (len(res.boxes), len(res.boxes))
     _draw_rod(res, ctx)
     pts = res.bolt_top_points
     ctx.scene.add_point_cloud(f"{ctx.layer('plane')}/top", np.ascontiguousarray(pts, np.float32), (90, 150, 220),
-                              point_size=ctx.point_size_mm * 1.2, precision="float32", point_shape="rounded")
+                              point_size=ctx.point_size_mm * 1.2, precision="float32", point_shape=ctx.point_shape)
 
 
 def _draw_rod(res: CropResult, ctx: DrawContext) -> None:

@@ -58,8 +58,8 @@ HOTKEYS = (
     "Hotkeys (click the 3D view first): **0-6** label 0°…270° · **N** next · **B** previous · "
     "**M** next most useful · **Z** undo · **U** toggle unsure · **T** toggle tighten/loosen · Ctrl+K palette"
 )
-CAMERA_POSITION = (60.0, -190.0, 210.0)
-CAMERA_LOOK_AT = (0.0, 5.0, 0.0)
+CAMERA_POSITION = (70.0, -250.0, 280.0)
+CAMERA_LOOK_AT = (0.0, 10.0, 0.0)
 MAX_OPTIONS = 400
 """Scans listed in the scan dropdown (a window around the current one)."""
 

@@ -9,12 +9,25 @@ from pathlib import Path
 
 import pytest
 
-from .fastener import build_workspace
+SCALE = 0.25
+"""Synthetic camera scale of the test scans: 320 x 256 pixels, ~75k points (browser tests stay fast)."""
+
+
+def build_synthetic_workspace(root: Path) -> Path:
+    """The demo builder on a small scale: 3 synthetic fasteners x 14 states, 2 labelled, p = 200."""
+    from cpd_viewer.commands.demo import build_demo
+    from cpd_viewer.config import PipelineConfig, config_with
+    from cpd_viewer.workspace import TrainingSettings
+
+    return build_demo(root, fasteners=3, labelled=2, repeats=1, scale=SCALE, seed=7,
+                      cfg=config_with(PipelineConfig(), ["features.p=200"]),
+                      training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60), log=lambda m: None, progress=False)
+
 
 @pytest.fixture(scope="session")
 def ws_template(tmp_path_factory) -> Path:
-    """A built workspace with features and a trained model (do not write to it: use ``ws_dir``)."""
-    return build_workspace(tmp_path_factory.mktemp("gui") / "ws")
+    """A built synthetic workspace with features and a trained model (read only: use ``ws_dir``)."""
+    return build_synthetic_workspace(tmp_path_factory.mktemp("gui") / "ws")
 
 
 @pytest.fixture
@@ -22,7 +35,6 @@ def ws_dir(ws_template, tmp_path) -> Path:
     """A private copy of the built workspace (tests write labels to it)."""
     dest = tmp_path / "ws"
     shutil.copytree(ws_template, dest)
-    # The template directory is referenced by absolute path: keep using the shared one.
     return dest
 
 
@@ -63,6 +75,6 @@ def client_app(server, ws):
     """The app in per-client mode (sessions appear when fake or real browsers connect)."""
     from cpd_viewer.gui.app import ViewerApp
 
-    a = ViewerApp(server, ws, per_client=True, annotator="tester")
+    a = ViewerApp(server, ws, per_client=True, annotator="tester", budget=30_000)
     yield a
     a.close()

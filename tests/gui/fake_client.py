@@ -55,6 +55,8 @@ class FakeClient:
         self.gui: dict[str, dict[str, Any]] = {}
         self.commands: dict[str, dict[str, Any]] = {}
         self.scene: dict[str, dict[str, Any]] = {}
+        self.scene_updates: dict[str, int] = {}
+        """Scene messages received per node name (creations and updates)."""
         self.notifications: list[dict[str, Any]] = []
         self.downloads: list[str] = []
         self._lock = threading.Lock()
@@ -108,6 +110,7 @@ class FakeClient:
                 self.gui[m["uuid"]] = m
             elif "name" in m and "props" in m:
                 self.scene[m["name"]] = m
+                self.scene_updates[m["name"]] = self.scene_updates.get(m["name"], 0) + 1
             elif t == "SetSceneNodeVisibilityMessage" or ("name" in m and "visible" in m):
                 node = self.scene.get(m.get("name", ""))
                 if node is not None:
@@ -125,7 +128,7 @@ class FakeClient:
             pass
 
     # -- queries and actions -----------------------------------------------------------------
-    def wait_for(self, pred, timeout: float = 20.0, what: str = "condition") -> Any:
+    def wait_for(self, pred, timeout: float = 20.0, what: str = "condition", poll: float = 0.05) -> Any:
         t0 = time.monotonic()
         while time.monotonic() - t0 < timeout:
             with self._lock:
@@ -135,7 +138,7 @@ class FakeClient:
                     out = None
             if out:
                 return out
-            time.sleep(0.05)
+            time.sleep(poll)
         raise TimeoutError(f"fake client: timed out waiting for {what}")
 
     def element(self, label: str, *, timeout: float = 20.0) -> dict[str, Any]:

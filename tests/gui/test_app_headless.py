@@ -12,7 +12,15 @@ from cpd_viewer.config import config_hash
 from cpd_viewer.gui.draw import LAYERS
 from cpd_viewer.store import ScanFilter
 
-from .fastener import make_scan
+
+
+def synthetic_scan(angle: float = 90, seed: int = 777):
+    """(N, 3) points of a small synthetic WJ-8 scan (scan frame, mm)."""
+    from cpd_viewer.synth import ScannerConfig, make_fastener, scan_fastener
+    from cpd_viewer.synth.scanner import fastener_rng
+
+    f = make_fastener(fastener_rng(seed, 0), fastener_id=0)
+    return scan_fastener(f, angle, "tighten", np.random.default_rng(seed), ScannerConfig(scale=0.2)).scan.points
 
 
 def wait(s, timeout=60):
@@ -160,9 +168,9 @@ def test_jump_by_id_and_name(app):
     s.jump_text.value = "3"
     s.jump_btn.value = True
     assert s.scan_id == 3
-    s.jump_text.value = "f01_02"
+    s.jump_text.value = "f001_s002"
     s.jump_btn.value = True
-    assert "f01_02" in app.ws.store.get_scan(s.scan_id).path
+    assert "f001_s002" in app.ws.store.get_scan(s.scan_id).path
     s.jump_text.value = "no-such-scan"
     s.jump_btn.value = True
     assert any(t == "Not found" for t, _, _ in app.notifications)
@@ -342,7 +350,7 @@ def test_upload_imports_and_shows_the_scan(app, tmp_path):
     from cpd_viewer.io import write_ply
 
     s = app.shared
-    p = write_ply(tmp_path / "new_scan.ply", make_scan(90, seed=777, step=1.5))
+    p = write_ply(tmp_path / "new_scan.ply", synthetic_scan(90, seed=777))
     n_before = app.ws.store.counts().total
     upload(s.upload_btn, "new scan.ply", p.read_bytes())
     assert app.ws.store.counts().total == n_before + 1
@@ -357,7 +365,7 @@ def test_failed_stage_shows_in_filter_and_diagnostics(app, tmp_path):
     from cpd_viewer.io import write_ply
 
     s = app.shared
-    far = make_scan(0, seed=5, step=2.0) + np.array([400.0, 0, 0])  # fastener out of the ROI
+    far = synthetic_scan(0, seed=5) + np.array([400.0, 0, 0])  # fastener out of the ROI
     p = write_ply(tmp_path / "empty_view.ply", far)
     upload(s.upload_btn, "empty_view.ply", p.read_bytes())
     wait(s)

@@ -141,7 +141,8 @@ def test_drawers_send_float32_and_reuse_unchanged_stages():
     kind, kw = sc.nodes["/scan/rod/points"]
     assert kind == "add_point_cloud" and kw["precision"] == "float32" and kw["args"][0].dtype == np.float32
     assert sc.nodes["/scan/boxes/pose"][0] == "add_frame"
-    assert any(n.startswith("/scan/boxes/pose/") and v[0] == "add_box" and v[1]["wireframe"] for n, v in sc.nodes.items())
+    kind, kw = sc.nodes["/scan/boxes/pose/removal"]
+    assert kind == "add_line_segments" and kw["args"][0].shape == (12 * len(res.crop.boxes), 2, 3)
     assert sc.nodes["/scan/plane/disk"][0] == "add_box"
     assert sc.nodes["/scan/projections/lines"][1]["args"][0].shape[1:] == (2, 3)
     assert ctx.counts["normals"][0] <= ctx.normals_budget
