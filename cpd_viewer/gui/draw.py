@@ -212,7 +212,7 @@ def _(res: CropResult, ctx: DrawContext) -> None:
     ctx.scene.add_frame(base, show_axes=False, wxyz=wxyz, position=pos)
     color = LAYER_BY_KEY["boxes"].color
     ctx.scene.add_line_segments(f"{base}/removal", box_edges([(b.min, b.max) for b in res.boxes]), color,
-                                thickness=1.5, thickness_units="screen")
+                                thickness=0.8, thickness_units="screen")
     _box(ctx, f"{base}/roi", res.roi.min, res.roi.max, (150, 150, 150))
     ctx.counts["boxes"] = (len(res.boxes), len(res.boxes))
     _draw_rod(res, ctx)

@@ -202,8 +202,10 @@ def model_markdown(rec: ModelRecord | None) -> str:
         return "_No model trained yet._"
     m = rec.metrics or {}
     cv = m.get("cv") or {}
-    lines = [f"**Model v{rec.version}** · {rec.created_at.replace('T', ' ')[:19]} UTC · {rec.n_labels} labels · "
-             f"{m.get('n_fasteners', '?')} fasteners · trainer {rec.trainer}"]
+    excl = m.get("excluded") or 0
+    lines = [f"**Model v{rec.version}** · {rec.created_at.replace('T', ' ')[:19]} UTC · {rec.n_labels} labels"
+             + (f" ({excl} labelled scans left out: pipeline failed or no features)" if excl else "")
+             + f" · {m.get('n_fasteners', '?')} fasteners · trainer {rec.trainer}"]
     if cv:
         lines.append(
             f"\n| fastener-grouped CV ({m.get('cv_folds', '?')} folds) | value |\n|---|---:|\n"

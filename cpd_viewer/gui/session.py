@@ -30,6 +30,7 @@ from cpd_viewer.gui import panels
 from cpd_viewer.gui.draw import LAYERS, DrawContext, clear, draw, world_from_scan
 from cpd_viewer.gui.picking import distance_mm, nearest_to_ray, point_to_plane_mm, ray_to_frame
 from cpd_viewer.gui.worker import LatestWorker, Ticket
+from cpd_viewer.pipeline import STAGES
 from cpd_viewer.store import ANGLES_DEG, ScanFilter, ScanRow
 from cpd_viewer.types import transform_points
 
@@ -60,6 +61,7 @@ HOTKEYS = (
 )
 CAMERA_POSITION = (70.0, -250.0, 280.0)
 CAMERA_LOOK_AT = (0.0, 10.0, 0.0)
+ANNOTATOR_KEY = "cpd_viewer.annotator"
 MAX_OPTIONS = 400
 """Scans listed in the scan dropdown (a window around the current one)."""
 
@@ -165,6 +167,9 @@ class Session:
         self.bad_btn.on_click(lambda e: self.flag_bad(self.bad_reason.value))
         self.clear_btn.on_click(lambda e: self.clear_flags())
         self.blind_cb.on_update(lambda e: self._user(self.refresh_suggestion))
+        self.annotator_text.on_update(lambda e: self._user(self._remember_annotator))
+        if self.client is not None and self.app.annotator is None:
+            threading.Thread(target=self._recall_annotator, name="cpd-annotator", daemon=True).start()
 
         # The stage inspector: a second panel, docked on the left.
         self.side = g.add_panel()
@@ -212,6 +217,9 @@ class Session:
             )
             with g.add_folder("Diagnostics", expand_by_default=True):
                 self.diag_md = g.add_markdown(panels.diagnostics_markdown(None))
+                self.stage_dd = g.add_dropdown("Stage details", STAGES, initial_value="registration")
+                self.stage_md = g.add_markdown("")
+        self.stage_dd.on_update(lambda e: self._user(self._show_stage))
         for h in (self.k_slider, self.p_slider, self.voxel_num, self.scan_voxel_num, self.radius_num, self.icp_dist_num,
                   self.icp_iter_num, self.msac_num):
             h.on_update(lambda e: self._user(self._params_changed))
@@ -233,7 +241,7 @@ class Session:
             self.parity = None  # plotly, created on the first result (plotly.js is ~3 MB)
             self.parity_slot = g.add_folder("Parity plot (cross-validated)", expand_by_default=True)
             with self.parity_slot:
-                self.parity_md = g.add_markdown("_Retrain to see predictions against labels._")
+                self.parity_md = g.add_markdown("_Retrain, or pick a model version below and show its parity plot._")
             self.model_dd = g.add_dropdown("Model version", ("(none)",), initial_value="(none)")
             self.use_model_btn = g.add_button("Use this model for suggestions", icon=viser.Icon.CHECK)
             self.parity_btn = g.add_button("Show its parity plot", icon=viser.Icon.CHART_DOTS, color="gray")
@@ -309,6 +317,21 @@ class Session:
     def _toggle_direction(self) -> None:
         self.direction_dd.value = "loosen" if self.direction_dd.value == "tighten" else "tighten"
 
+    def _recall_annotator(self) -> None:
+        """The annotator name this browser used last time (browser localStorage)."""
+        try:
+            name = self.client.local_storage.get_item(ANNOTATOR_KEY, timeout=5.0)  # type: ignore[union-attr]
+        except Exception:  # noqa: BLE001 - storage blocked, tab gone, old browser
+            return
+        if name and not self.closed:
+            with self._quiet():
+                self.annotator_text.value = name
+
+    def _remember_annotator(self) -> None:
+        if self.client is not None:
+            with contextlib.suppress(Exception):
+                self.client.local_storage.set_item(ANNOTATOR_KEY, self.annotator)
+
     @property
     def annotator(self) -> str:
         return (self.annotator_text.value or "").strip() or _default_annotator()
@@ -371,8 +394,7 @@ class Session:
         self.counts_md.content = panels.counts_markdown(c, position=(i, n), filter_name=self.filter_dd.value)
 
     def _row(self, scan_id: int) -> ScanRow | None:
-        rows = [r for r in self.ws.store.list_scans(ScanFilter(path_contains=None)) if r.scan.id == scan_id]
-        return rows[0] if rows else None
+        return self.ws.store.scan_row(scan_id, config_hash=self.ws.config_hash)
 
     def _scan_chosen(self) -> None:
         sid = self.option_ids.get(self.scan_dd.value)
@@ -454,8 +476,10 @@ class Session:
         if sid is None:
             return
         scan = self.scan if self.loaded_id == sid else None
-        self.info_md.content = panels.scan_info_markdown(self.row, None if scan is None else scan.n_points,
-                                                         None if scan is None else scan.units_reason)
+        units = None
+        if scan is not None:
+            units = scan.units_in_file + (" (auto-detected)" if scan.units_reason.startswith("auto") else "")
+        self.info_md.content = panels.scan_info_markdown(self.row, None if scan is None else scan.n_points, units)
         self.history_md.content = panels.history_markdown(self.ws.store.label_history(sid), self.ws.store.flag_history(sid))
 
     def refresh_suggestion(self) -> None:
@@ -586,6 +610,7 @@ class Session:
                             "draw_ms": (t_draw - t_run) * 1e3, "total_ms": self.last_update_ms}
         self.updates += 1
         self.diag_md.content = panels.diagnostics_markdown(res)
+        self._show_stage()
         self.status_md.content = (
             f"{'✓' if res.ok else '✗'} updated in **{self.last_update_ms:.0f} ms** (pipeline {self.last_timing['pipeline_ms']:.0f}, "
             f"draw {self.last_timing['draw_ms']:.0f}; reused: {', '.join(res.reused) or 'none'})"
@@ -602,6 +627,9 @@ class Session:
                 log.warning("cannot cache features: %s", err)
             if new_scan or self.suggestion is None:
                 self.refresh_suggestion()
+
+    def _show_stage(self) -> None:
+        self.stage_md.content = panels.stage_details_markdown(self.result, self.stage_dd.value)
 
     def _draw_profile(self, res: PipelineResult) -> None:
         f = res.features

@@ -39,6 +39,8 @@ def test_session_loads_first_scan_and_draws_layers(app):
     assert "updated in" in s.status_md.content
     assert "registration" in s.diag_md.content and "pass" in s.diag_md.content
     assert "labelled" in s.counts_md.content
+    s.stage_dd.value = "plane"
+    assert "inliers" in s.stage_md.content and "plane" in s.stage_md.content
 
 
 def test_k_change_reruns_from_normals_only(app):
