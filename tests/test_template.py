@@ -191,3 +191,23 @@ def test_template_command_errors(tmp_path, capsys):
     assert "min" in capsys.readouterr().err
     with pytest.raises(TemplateError):
         load_template(tmp_path / "t")
+
+
+def test_template_registers_without_bias_on_the_nominal_scan(template):
+    """The true pose is a fixed point of point-to-point ICP (Open3D, independent of the pipeline)
+    of the template parts onto a noise-free scan of the nominal fastener: the template holds what
+    such a scan holds (projector shadows included; a template without them slid ~1.4 mm)."""
+    import open3d as o3d
+
+    s = scan_fastener(make_fastener(None), 0, "tighten", np.random.default_rng(0), ScannerConfig.ideal(0.5),
+                      true_angle_deg=0.0)
+    T_true = s.truth.T_scan_template
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template.registration_points))
+    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(s.scan.points))
+    res = o3d.pipelines.registration.registration_icp(
+        src, dst, 2.0, T_true, o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=200, relative_fitness=1e-9, relative_rmse=1e-9),
+    )
+    d = invert_transform(T_true) @ res.transformation
+    assert np.linalg.norm(d[:3, 3]) < 0.3  # (ICP on the whole uncropped scan: ~0.13 mm)
+    assert np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1))) < 0.2

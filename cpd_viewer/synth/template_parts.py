@@ -1,9 +1,12 @@
 """Template part point sets from the synthetic geometry: what the camera sees of each part.
 
 The nominal fastener (no variation) at theta = 0 is rendered at the nominal pose by the noise-free
-camera without a projector offset (so no shadows are baked in), and the measured points of each
-part -- known exactly from the renderer's per-pixel labels -- are taken to the template frame and
-thinned to an even spacing (centroid per voxel).
+camera with the scanner's projector (so the template has the projector shadows every scan has: a
+template without them pulls point-to-point ICP ~1.4 mm towards the shadowed side), keeping only
+surfaces seen at an
+incidence below ``MAX_INCIDENCE_DEG`` (what every real scan has: steeper walls drop out), and the
+points of each part -- known exactly from the renderer's per-pixel labels -- are taken to the
+template frame and thinned to an even spacing (centroid per voxel).
 """
 
 from __future__ import annotations
@@ -23,6 +26,10 @@ TEMPLATE_PARTS: dict[str, tuple[str, ...]] = {
     "insulation_block": ("insulation_block",),
 }
 """Template part -> renderer labels it is made of."""
+
+MAX_INCIDENCE_DEG = 70.0
+"""Template surfaces are those the camera sees at less than this incidence (where the scanner's
+dropout begins): the bolt top, washer top, plate top and block top, not their grazing walls."""
 
 DEFAULT_VOXEL_MM: dict[str, float] = {"bolt": 0.5, "base_plate": 1.5, "insulation_block": 0.5}
 """Point spacing of each part (mm): 0.5 mm on the bolt and block; the large plate at 1.5 mm keeps
@@ -49,6 +56,7 @@ def render_template_parts(
     voxel_mm: dict[str, float] | None = None,
     region_min: tuple[float, float, float] | None = None,
     region_max: tuple[float, float, float] | None = None,
+    projector_baseline_mm: float | None = None,
 ) -> dict[str, Points]:
     """Camera-visible points of the bolt (+washer), base plate and insulation block.
 
@@ -58,13 +66,20 @@ def render_template_parts(
         voxel_mm: Spacing per part (default ``DEFAULT_VOXEL_MM``).
         region_min, region_max: Optional template-frame box the points must lie in (e.g. the
             ROI, so the plate part stays around the fastener).
+        projector_baseline_mm: The projector offset (default: the scanner's, 120 mm); 0 renders
+            without shadows.
 
     Returns:
         Part name -> (N, 3) points, template frame, mm.
     """
     vox = {**DEFAULT_VOXEL_MM, **(voxel_mm or {})}
     fa = make_fastener(None, fastener_cfg or FastenerConfig())
-    cam = replace(ScannerConfig.ideal(scale), projector_baseline_mm=0.0)
+    cam = replace(
+        ScannerConfig.ideal(scale),
+        projector_baseline_mm=ScannerConfig().projector_baseline_mm if projector_baseline_mm is None else projector_baseline_mm,
+        dropout_start_deg=MAX_INCIDENCE_DEG,
+        dropout_full_deg=MAX_INCIDENCE_DEG + 1e-6,
+    )
     s = scan_fastener(fa, 0, "tighten", np.random.default_rng(0), cam, true_angle_deg=0.0, T_scan_template=NOMINAL_T_SCAN_TEMPLATE)
     p_t = transform_points(invert_transform(NOMINAL_T_SCAN_TEMPLATE), s.scan.points)
     lab = s.truth.point_labels(s.scan)
