@@ -147,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser()
     template.register(parser.add_subparsers())
-    ns = parser.parse_args(["template", "--out", args.out, "--mesh-from-synth", "--boxes", args.boxes, "--name", "WJ-8"])
+    ns = parser.parse_args(
+        ["template", "--out", args.out, "--mesh-from-synth", "--boxes", args.boxes, "--name", "WJ-8"]
+    )
     return template.run(ns)
 
 

@@ -75,7 +75,8 @@ def synthetic_scans():
         for k, a in enumerate(ANGLES_DEG):
             direction = "tighten" if (fid + k) % 2 else "loosen"
             true = a + {0: -2.25, 270: 2.25}.get(a, 0.0)
-            scans.append(scan_fastener(fa, a, direction, np.random.default_rng(100 * fid + k), cfg, true_angle_deg=true))
+            rng = np.random.default_rng(100 * fid + k)
+            scans.append(scan_fastener(fa, a, direction, rng, cfg, true_angle_deg=true))
     return scans
 
 
@@ -151,7 +152,8 @@ def _run_template(argv: list[str]) -> int:
 
 def test_template_command_from_synth(tmp_path, capsys):
     out = tmp_path / "tpl"
-    assert _run_template(["--out", str(out), "--mesh-from-synth", "--boxes", str(BOXES), "--name", "X", "--scale", "0.5"]) == 0
+    args = ["--out", str(out), "--mesh-from-synth", "--boxes", str(BOXES), "--name", "X", "--scale", "0.5"]
+    assert _run_template(args) == 0
     tpl = load_template(out)
     assert tpl.name == "X" and len(tpl.crop_boxes) == len(json.loads(BOXES.read_text())["crop_boxes"])
     assert all(len(p) > 1000 for p in tpl.parts.values())

@@ -35,8 +35,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--mesh-from-synth", action="store_true",
                      help="part points from the synthetic WJ-8 (nominal fastener at 0 degrees, as the camera sees it)")
-    src.add_argument("--scan", metavar="REF_SCAN", help="part points from a reference scan (any format load_scan reads)")
-    p.add_argument("--boxes", required=True, metavar="BOXES.json", help="ROI, crop boxes, bolt-top box (template frame, mm)")
+    src.add_argument("--scan", metavar="REF_SCAN",
+                     help="part points from a reference scan (any format load_scan reads)")
+    p.add_argument("--boxes", required=True, metavar="BOXES.json",
+                   help="ROI, crop boxes, bolt-top box (template frame, mm)")
     p.add_argument("--name", default="WJ-8", help="template name (default WJ-8)")
     p.add_argument("--units", default="mm", help="units of --scan (mm, m, ... or auto; default mm)")
     p.add_argument("--T-scan-template", dest="T_scan_template", type=float, nargs=16, metavar="T",
@@ -154,12 +156,15 @@ def run(args: argparse.Namespace) -> int:
 
     spec = _boxes_spec(args.boxes)
     check_spec(spec, str(args.boxes))  # fail before any rendering
-    meta: dict[str, Any] = {"built_by": "cpd-viewer template", "cpd_viewer_version": __version__, "boxes": str(args.boxes)}
+    meta: dict[str, Any] = {"built_by": "cpd-viewer template", "cpd_viewer_version": __version__,
+                            "boxes": str(args.boxes)}
     if args.mesh_from_synth:
         from cpd_viewer.synth.template_parts import render_template_parts
 
         roi = spec["roi"]
-        parts = render_template_parts(scale=args.scale, voxel_mm=spec.get("voxel_mm"), region_min=roi["min"], region_max=roi["max"])
+        parts = render_template_parts(
+            scale=args.scale, voxel_mm=spec.get("voxel_mm"), region_min=roi["min"], region_max=roi["max"]
+        )
         meta["source"] = "synthetic WJ-8, nominal fastener at 0 degrees, noise-free camera at the nominal pose"
         meta["voxel_mm"] = spec.get("voxel_mm", {})
     else:

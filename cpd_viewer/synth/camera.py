@@ -349,7 +349,8 @@ def render(
     # --- flying pixels at depth discontinuities -------------------------------------------------
     outlier = np.zeros(npx, bool)
     if cfg.flying_pixel_prob > 0:
-        edge = np.flatnonzero(_depth_edges(r_true.reshape(h, w), lit.reshape(h, w), cfg.flying_pixel_jump_mm).ravel() & keep)
+        edges = _depth_edges(r_true.reshape(h, w), lit.reshape(h, w), cfg.flying_pixel_jump_mm)
+        edge = np.flatnonzero(edges.ravel() & keep)
         u_fly = rng.random(len(edge))
         a_fly = rng.uniform(0.15, 0.85, len(edge))
         fly = edge[u_fly < cfg.flying_pixel_prob]

@@ -182,7 +182,8 @@ class ScannerConfig:
         _range("noise_sigma_range_mm", self.noise_sigma_range_mm)
         if not 0 < self.dropout_start_deg < self.dropout_full_deg <= 90:
             raise ValueError(
-                f"need 0 < dropout_start_deg < dropout_full_deg <= 90, got {self.dropout_start_deg}, {self.dropout_full_deg}"
+                "need 0 < dropout_start_deg < dropout_full_deg <= 90, "
+                f"got {self.dropout_start_deg}, {self.dropout_full_deg}"
             )
         for name in ("dropout_base", "flying_pixel_prob"):
             v = getattr(self, name)

@@ -70,7 +70,9 @@ MANIFEST_COLUMNS: tuple[str, ...] = (
 """manifest.csv columns: T_ij is T_scan_template (the true pose); the bolt-top plane is
 ``n . p + d = 0`` in the scan frame; jitter is the pose off nominal in the template frame."""
 
-_OURS = re.compile(r"^(f\d{3,}_s\d{3,}_(tighten|loosen)_\d{3}_r\d+(_truth\.npz|\.(ply|pcd|npy))|manifest\.csv|synth_config\.json)$")
+_OURS = re.compile(
+    r"^(f\d{3,}_s\d{3,}_(tighten|loosen)_\d{3}_r\d+(_truth\.npz|\.(ply|pcd|npy))|manifest\.csv|synth_config\.json)$"
+)
 
 
 def _row(step: ProtocolStep, fname: str, s: SynthScan) -> dict[str, Any]:
@@ -112,7 +114,9 @@ def _row(step: ProtocolStep, fname: str, s: SynthScan) -> dict[str, Any]:
 _W: dict[str, Any] = {}
 
 
-def _init_worker(seed: int, fcfg: FastenerConfig, scfg: ScannerConfig, out: str, fmt: str, truth: bool, threads: int) -> None:
+def _init_worker(
+    seed: int, fcfg: FastenerConfig, scfg: ScannerConfig, out: str, fmt: str, truth: bool, threads: int
+) -> None:
     from cpd_viewer.synth import camera
 
     camera.RAYCAST_THREADS = threads
@@ -231,7 +235,9 @@ def generate(
     out = Path(out_dir)
     _prepare_out(out, force)
     steps = list(protocol(n_fasteners, repeats))
-    variations = [make_fastener(fastener_rng(seed, f), fcfg, fastener_id=f).variation.to_json() for f in range(n_fasteners)]
+    variations = [
+        make_fastener(fastener_rng(seed, f), fcfg, fastener_id=f).variation.to_json() for f in range(n_fasteners)
+    ]
     config = {
         "format": SYNTH_FORMAT,
         "cpd_viewer_version": __version__,

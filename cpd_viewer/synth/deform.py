@@ -240,7 +240,8 @@ class Fastener:
         R = _rz(v.rail_yaw_deg + v.block_yaw_deg)
         T = make_transform(R, c + np.array([v.block_dx_mm, 0.0, 0.0]) - R @ c)
         # Push it against the rail foot edge, leaving block_gap_mm.
-        corners = transform_points(T, np.array([[g.BLOCK_MIN[0], g.BLOCK_MAX[1], 0.0], [g.BLOCK_MAX[0], g.BLOCK_MAX[1], 0.0]]))
+        face = np.array([[g.BLOCK_MIN[0], g.BLOCK_MAX[1], 0.0], [g.BLOCK_MAX[0], g.BLOCK_MAX[1], 0.0]])  # its +y face
+        corners = transform_points(T, face)
         edge_n = self.T_template_rail[:3, :3] @ np.array([0.0, 1.0, 0.0])
         edge_p = transform_points(self.T_template_rail, np.array([[0.0, g.RAIL_FOOT_EDGE_Y, 0.0]]))[0]
         into_rail = (corners - edge_p) @ edge_n
@@ -308,7 +309,8 @@ class Fastener:
         a, b = self._toe_sections(m)
         ca, _ = self._toe_contact(pts, a)
         cb, _ = self._toe_contact(pts, b)
-        return _Sections(apex=apex, contact=(ca, cb), washer=((int(left[0]), int(left[-1])), (int(right[0]), int(right[-1]))))
+        washer = ((int(left[0]), int(left[-1])), (int(right[0]), int(right[-1])))
+        return _Sections(apex=apex, contact=(ca, cb), washer=washer)
 
     def _arc_from_toe(self) -> tuple[np.ndarray, np.ndarray]:
         """(s_left, s_right): arc length measured from the left toe and from the right toe."""
@@ -412,7 +414,8 @@ class Fastener:
         Tr = self.T_template_rail
         L = g.RAIL_HALF_LENGTH_MM
         rail = [g.transformed(g.prism_x_mesh(p, -L, L), Tr) for p in g.rail_pieces_yz()]
-        rail_pad = g.transformed(g.box_mesh([-L, g.RAIL_FOOT_EDGE_Y, 0.0], [L, g.RAIL_FOOT_FAR_Y, g.RAIL_PAD_TOP_Z]), Tr)
+        pad_box = g.box_mesh([-L, g.RAIL_FOOT_EDGE_Y, 0.0], [L, g.RAIL_FOOT_FAR_Y, g.RAIL_PAD_TOP_Z])
+        rail_pad = g.transformed(pad_box, Tr)
         block_hi = np.array(g.BLOCK_MAX)
         block_hi[2] = self.block_top_z
         block = g.transformed(g.box_mesh(g.BLOCK_MIN, block_hi), self.T_template_block)

@@ -436,6 +436,9 @@ def tube_meshes(points: Points, radius: float, segments: int) -> tuple[trimesh.T
     jj = np.arange(segments)
     jn = (jj + 1) % segments
     cf = np.concatenate(
-        [np.column_stack([np.full(segments, c0), jn, jj]), np.column_stack([np.full(segments, c1), segments + jj, segments + jn])]
+        [
+            np.column_stack([np.full(segments, c0), jn, jj]),
+            np.column_stack([np.full(segments, c1), segments + jj, segments + jn]),
+        ]
     )
     return side, _mesh(cv, cf)

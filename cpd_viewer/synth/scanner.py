@@ -60,7 +60,8 @@ def pose_jitter(rng: np.random.Generator, cfg: ScannerConfig) -> tuple[Transform
     """
     dx, dy, dz = rng.uniform(-cfg.pose_jitter_mm, cfg.pose_jitter_mm, 3) if cfg.pose_jitter_mm else (0.0, 0.0, 0.0)
     yaw = rng.uniform(-cfg.pose_jitter_yaw_deg, cfg.pose_jitter_yaw_deg) if cfg.pose_jitter_yaw_deg else 0.0
-    pitch, roll = rng.uniform(-cfg.pose_jitter_tilt_deg, cfg.pose_jitter_tilt_deg, 2) if cfg.pose_jitter_tilt_deg else (0.0, 0.0)
+    tilt = cfg.pose_jitter_tilt_deg
+    pitch, roll = rng.uniform(-tilt, tilt, 2) if tilt else (0.0, 0.0)
     R = (
         rotation_about([0, 0, 1], math.radians(yaw))
         @ rotation_about([0, 1, 0], math.radians(pitch))
@@ -276,5 +277,10 @@ def scan_step(
     """The scan of one protocol step, deterministic from ``seed``."""
     ta = true_angle(seed, step, fastener.cfg)
     return scan_fastener(
-        fastener, step.angle_deg, step.direction, scan_rng(seed, step.fastener_id, step.index), scanner_cfg, true_angle_deg=ta
+        fastener,
+        step.angle_deg,
+        step.direction,
+        scan_rng(seed, step.fastener_id, step.index),
+        scanner_cfg,
+        true_angle_deg=ta,
     )

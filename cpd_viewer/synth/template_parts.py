@@ -76,11 +76,14 @@ def render_template_parts(
     fa = make_fastener(None, fastener_cfg or FastenerConfig())
     cam = replace(
         ScannerConfig.ideal(scale),
-        projector_baseline_mm=ScannerConfig().projector_baseline_mm if projector_baseline_mm is None else projector_baseline_mm,
+        projector_baseline_mm=(
+            ScannerConfig().projector_baseline_mm if projector_baseline_mm is None else projector_baseline_mm
+        ),
         dropout_start_deg=MAX_INCIDENCE_DEG,
         dropout_full_deg=MAX_INCIDENCE_DEG + 1e-6,
     )
-    s = scan_fastener(fa, 0, "tighten", np.random.default_rng(0), cam, true_angle_deg=0.0, T_scan_template=NOMINAL_T_SCAN_TEMPLATE)
+    rng = np.random.default_rng(0)
+    s = scan_fastener(fa, 0, "tighten", rng, cam, true_angle_deg=0.0, T_scan_template=NOMINAL_T_SCAN_TEMPLATE)
     p_t = transform_points(invert_transform(NOMINAL_T_SCAN_TEMPLATE), s.scan.points)
     lab = s.truth.point_labels(s.scan)
     keep = np.ones(len(p_t), bool)

@@ -63,7 +63,8 @@ def test_refuses_a_non_empty_directory_unless_forced(ply_run, tmp_path, capsys):
     assert main(["synth", "--out", str(out), *TINY]) == 1
     assert "not empty" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
-    args = ["synth", "--out", str(out), "--fasteners", "1", "--repeats", "1", "--scale", "0.1", "--no-progress", "--force"]
+    args = ["synth", "--out", str(out), "--fasteners", "1", "--repeats", "1", "--scale", "0.1", "--no-progress",
+            "--force"]
     assert main(args) == 0
     assert (out / "notes.txt").read_text() == "mine"  # only our own files are replaced
     assert len(read_manifest(out / "manifest.csv")) == 14

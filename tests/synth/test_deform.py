@@ -82,7 +82,8 @@ def test_hysteresis_loosening_lower_than_tightening(fasteners):
         assert up.bolt_travel_mm == down.bolt_travel_mm
         # no hysteresis at the ends of the range
         for a in (0, 270):
-            assert np.allclose(f.state(a, "tighten", meshes=False).centerline, f.state(a, "loosen", meshes=False).centerline)
+            up, down = f.state(a, "tighten", meshes=False), f.state(a, "loosen", meshes=False)
+            assert np.allclose(up.centerline, down.centerline)
 
 
 def test_variation_within_tolerances_and_deterministic():
@@ -122,7 +123,7 @@ def test_nominal_fastener_matches_design(fasteners):
 
 def test_state_meshes_have_every_part(fasteners):
     st = fasteners[1].state(90)
-    assert set(st.meshes) == {"slab", "plate_pad", "base_plate", "rail_pad", "rail", "insulation_block", "washer", "bolt",
-                              "rod", "rod_end"}
+    assert set(st.meshes) == {"slab", "plate_pad", "base_plate", "rail_pad", "rail", "insulation_block", "washer",
+                              "bolt", "rod", "rod_end"}
     with pytest.raises(ValueError, match="direction"):
         fasteners[1].state(90, "sideways")
