@@ -16,6 +16,7 @@ import getpass
 import logging
 import threading
 import time
+import warnings
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
@@ -41,6 +42,8 @@ if TYPE_CHECKING:
     from cpd_viewer.scan import Scan
 
 log = logging.getLogger(__name__)
+# A tab closed while its worker was drawing: viser warns that the messages go nowhere. Expected; quiet.
+warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection", category=UserWarning)
 
 FILTERS: dict[str, str] = {
     "All scans": "all",
@@ -107,6 +110,9 @@ class Session:
         first = self.ws.next_useful() or (self.filter_ids[0] if self.filter_ids else None)
         if first is not None:
             self.go_to(first)
+        else:
+            self.info_md.content = ("**No scans in this workspace yet.** Upload one (side panel, Tools tab) or run "
+                                    f"`cpd-viewer import {self.ws.root} SCANS...`.")
 
     # -- construction ----------------------------------------------------------------------
     def _build_scene(self) -> None:
