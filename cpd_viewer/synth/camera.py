@@ -14,14 +14,14 @@ What a real structured-light sensor does and this renderer reproduces:
 * flying pixels: at depth discontinuities some pixels return a mix of the two depths;
 * a handful of random outliers.
 
-Hit positions are exact in float64: planar hits are re-intersected with their triangle's plane,
-and hits on the clip's tube wall are moved (Newton along the ray) onto the exact tube of radius r
-around the dense centerline polyline, with the analytic normal. So the faceting of the tube mesh
-does not show in the scan.
+Hits on the clip's tube wall are moved (Newton along the ray) onto the exact tube of radius r
+around the dense centerline polyline, with the analytic normal, so the faceting of the tube mesh
+(<= 0.008 mm) does not show in the scan; planar hits keep Embree's float32 distance (5e-5 mm rms).
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -80,45 +80,38 @@ class RenderResult:
     """Depth noise sigma used for this scan (mm)."""
     stats: dict[str, int] = field(default_factory=dict)
     """Pixel counts: hit, shadowed, dropped, flying, outliers, valid."""
+    timings_s: dict[str, float] = field(default_factory=dict)
+    """Wall time of each phase: scene (BVH inputs), cast (camera rays, incl. the BVH build),
+    refine (exact plane/tube hits), projector (shadow rays), artefacts (dropout, noise, flying
+    pixels, outliers), assemble."""
 
 
 class _SceneArrays:
-    """All meshes in one set of float64 arrays, with Open3D's scene over them."""
+    """Open3D's ray-casting scene over all meshes, with the part label of each geometry."""
 
     def __init__(self, meshes: dict[str, list[trimesh.Trimesh]]) -> None:
         import open3d as o3d  # ray casting only
 
         self.scene = o3d.t.geometry.RaycastingScene()
-        verts, faces, normals, labels, first_face = [], [], [], [], []
+        labels: list[int] = []
         self.rod_geometry: list[int] = []
         self.rod_segments = 0
-        n_faces = 0
         for name, lst in meshes.items():
             if name not in PART_ID:
                 raise ValueError(f"unknown part {name!r}; parts are {PARTS}")
             for m in lst:
-                gid = self.scene.add_triangles(
-                    o3d.core.Tensor(np.asarray(m.vertices, np.float32)), o3d.core.Tensor(np.asarray(m.faces, np.uint32))
-                )
+                v = np.asarray(m.vertices, np.float32)
+                f = np.asarray(m.faces, np.uint32)
+                gid = self.scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(f))
                 if gid != len(labels):
                     raise RuntimeError("open3d geometry ids are not sequential")
-                v = np.asarray(m.vertices, float)
-                f = np.asarray(m.faces, np.int64)
-                verts.append(v[f[:, 0]])
-                fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-                fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
-                normals.append(fn)
                 labels.append(PART_ID[name])
-                first_face.append(n_faces)
                 if name == "rod":
                     self.rod_geometry.append(gid)
                     # tube_meshes: V = M * n ring vertices, F = 2 (M - 1) n faces -> n = V - F / 2
                     self.rod_segments = len(v) - len(f) // 2
-                n_faces += len(f)
-        self.v0 = np.concatenate(verts) if verts else np.zeros((0, 3))
-        self.face_normals = np.concatenate(normals) if normals else np.zeros((0, 3))
         self.labels = np.array(labels + [0], np.uint8)
-        self.first_face = np.array(first_face + [n_faces], np.int64)
+        """Part label per geometry id (the last entry for misses)."""
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -276,6 +269,14 @@ def render(
     """
     import open3d as o3d  # ray casting only
 
+    clock = [time.perf_counter()]
+    timings: dict[str, float] = {}
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        timings[name] = now - clock[0]
+        clock[0] = now
+
     cam = PinholeCamera.from_config(cfg)
     h, w = cam.height, cam.width
     npx = h * w
@@ -288,32 +289,39 @@ def render(
 
     # --- camera rays: first hit -----------------------------------------------------------------
     sc = _SceneArrays(meshes)
+    lap("scene")
     rays = np.empty((npx, 6), np.float32)
     rays[:, :3] = o
     rays[:, 3:] = d
     ans = sc.scene.cast_rays(o3d.core.Tensor(rays), nthreads=RAYCAST_THREADS)
     t32 = ans["t_hit"].numpy()
+    lap("cast")
     hi = np.flatnonzero(np.isfinite(t32))
-    dh = d[hi]
-    gid = ans["geometry_ids"].numpy()[hi].astype(np.int64)
-    prim = ans["primitive_ids"].numpy()[hi].astype(np.int64)
-    fid = sc.first_face[gid] + prim
+    everything = len(hi) == npx  # the usual case: the slab fills the field of view
+
+    def at_hits(a: np.ndarray) -> np.ndarray:
+        return a if everything else a[hi]
+
+    dh = at_hits(d)
+    gid = at_hits(ans["geometry_ids"].numpy()).astype(np.int64)
+    prim = at_hits(ans["primitive_ids"].numpy())
     lab_h = sc.labels[gid]
-    # exact re-intersection with the hit triangle's plane (float64)
-    n_h = sc.face_normals[fid]
-    dn = _dot(dh, n_h)
-    safe = np.abs(dn) > 1e-9
-    t_h = np.where(safe, _dot(sc.v0[fid] - o, n_h) / np.where(safe, dn, 1.0), t32[hi])
-    n_h[dn > 0] *= -1.0  # the side facing the camera
+    lap("hits")
+    # Embree's float32 hit distances are good to 5e-5 mm rms (1.7e-3 max, on grazing walls):
+    # far below the noise, so planar hits stay as cast; the tube's facets are refined away below.
+    t_h = at_hits(t32).astype(np.float64)
+    n_h = at_hits(ans["primitive_normals"].numpy()).astype(np.float64)
+    n_h[_dot(dh, n_h) > 0] *= -1.0  # the side facing the camera
     # exact tube for the clip's wall
     if rod_centerline is not None and rod_radius_mm is not None and sc.rod_geometry:
         cl = np.asarray(rod_centerline, float)
         rod = np.flatnonzero(np.isin(gid, sc.rod_geometry))
         if len(rod):
-            seg_i = (prim[rod] % ((len(cl) - 1) * sc.rod_segments)) // sc.rod_segments
-            t_r, n_r = _refine_on_tube(o, dh[rod], t32[hi][rod].astype(float), seg_i, cl, float(rod_radius_mm))
+            seg_i = (prim[rod].astype(np.int64) % ((len(cl) - 1) * sc.rod_segments)) // sc.rod_segments
+            t_r, n_r = _refine_on_tube(o, dh[rod], t_h[rod], seg_i, cl, float(rod_radius_mm))
             t_h[rod] = t_r
             n_h[rod] = n_r
+    lap("refine")
     p_h = o + t_h[:, None] * dh
     cos_cam = -_dot(dh, n_h)
 
@@ -332,6 +340,7 @@ def render(
             o3d.core.Tensor(prays), tnear=0.05, tfar=float("inf"), nthreads=RAYCAST_THREADS
         ).numpy().astype(bool)
         lit_h &= ~occ & (cos_proj > 0)
+    lap("projector")
 
     # --- dropout on steep surfaces (camera or projector incidence) --------------------------------
     inc_deg = np.degrees(np.arccos(np.clip(np.minimum(cos_cam, cos_proj), -1.0, 1.0)))
@@ -368,6 +377,7 @@ def render(
         r[pick] += rng.uniform(-30.0, 30.0, n_out)
         outlier[pick] = True
 
+    lap("artefacts")
     # --- assemble the organized scan ------------------------------------------------------------
     r_out = np.where(keep, r, np.nan)
     grid = r_out[:, None] * d_scan
@@ -384,7 +394,9 @@ def render(
         "outliers": n_out,
         "valid": int(keep.sum()),
     }
+    lap("assemble")
     return RenderResult(
+        timings_s=timings,
         grid=grid.reshape(h, w, 3),
         labels=labels.reshape(h, w),
         outliers=(outlier & keep).reshape(h, w),

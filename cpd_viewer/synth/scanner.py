@@ -13,6 +13,7 @@ generator the ``synth`` command uses from (seed, fastener, scan index).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -116,6 +117,8 @@ class SynthTruth:
     """(H, W, 3) noise-free surface points (NaN where no point)."""
     render_stats: dict[str, int] = field(default_factory=dict)
     """Pixel counts of the renderer (hit, shadowed, dropped, flying, outliers, valid)."""
+    timings_s: dict[str, float] = field(default_factory=dict)
+    """Wall time per phase: 'state' (deformation + meshes), the renderer's phases, 'scan'."""
 
     def point_labels(self, scan: Scan) -> np.ndarray:
         """(N,) part label of each point of the organized ``scan``."""
@@ -176,7 +179,9 @@ def scan_fastener(
     else:
         T = np.asarray(T_scan_template, float)
         jitter = {}
+    t0 = time.perf_counter()
     st: FastenerState = fastener.state(true_angle_deg, direction)
+    t_state = time.perf_counter() - t0
     res: RenderResult = render(
         st.meshes, T, cfg, rng, rod_centerline=st.centerline, rod_radius_mm=st.rod_radius_mm
     )
@@ -204,8 +209,11 @@ def scan_fastener(
         normals=res.normals,
         true_points=res.true_points,
         render_stats=res.stats,
+        timings_s={"state": t_state, **res.timings_s},
     )
+    t1 = time.perf_counter()
     scan = Scan.from_organized(res.grid, format="synth (organized)", units_reason="synthetic (mm)")
+    truth.timings_s["scan"] = time.perf_counter() - t1
     return SynthScan(scan=scan, truth=truth, grid=res.grid)
 
 
