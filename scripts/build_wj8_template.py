@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -147,9 +148,9 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser()
     template.register(parser.add_subparsers())
-    ns = parser.parse_args(
-        ["template", "--out", args.out, "--mesh-from-synth", "--boxes", args.boxes, "--name", "WJ-8"]
-    )
+    boxes = os.path.relpath(args.boxes, REPO)  # recorded in template.json: keep it repo-relative
+    os.chdir(REPO)
+    ns = parser.parse_args(["template", "--out", args.out, "--mesh-from-synth", "--boxes", boxes, "--name", "WJ-8"])
     return template.run(ns)
 
 

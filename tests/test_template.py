@@ -38,9 +38,9 @@ def test_shipped_template_loads(template):
     # bolt head top (z ~55.3) and washer top (~41.3), inside the washer's radius
     assert np.linalg.norm(bolt[:, :2], axis=1).max() < 26.1
     assert bolt[:, 2].max() == pytest.approx(55.33, abs=0.05)
-    assert np.allclose(template.parts["base_plate"][:, 2], 0.0, atol=1e-6)
+    assert np.allclose(template.parts["base_plate"][:, 2], 0.0, atol=1e-3)  # float32 ray hits
     blk = template.parts["insulation_block"]
-    assert blk[:, 2].max() == pytest.approx(20.0, abs=1e-6) and blk[:, 1].min() >= 18.0 - 1e-6
+    assert np.allclose(blk[:, 2], 20.0, atol=1e-3) and blk[:, 1].min() >= 18.0 - 1e-3
     # ~0.5 mm spacing on the bolt
     d, _ = cKDTree(bolt).query(bolt, k=2)
     assert 0.35 < np.median(d[:, 1]) < 0.65

@@ -165,7 +165,10 @@ def run(args: argparse.Namespace) -> int:
         parts = render_template_parts(
             scale=args.scale, voxel_mm=spec.get("voxel_mm"), region_min=roi["min"], region_max=roi["max"]
         )
-        meta["source"] = "synthetic WJ-8, nominal fastener at 0 degrees, noise-free camera at the nominal pose"
+        meta["source"] = (
+            "synthetic WJ-8: the nominal fastener at 0 degrees seen by the noise-free camera (with its projector's "
+            "shadows) at the nominal pose; surfaces below 70 degrees incidence"
+        )
         meta["voxel_mm"] = spec.get("voxel_mm", {})
     else:
         from cpd_viewer.io import load_scan

@@ -37,10 +37,13 @@ it at a few thousand points."""
 
 
 def voxel_centroids(points: Points, voxel_mm: float) -> Points:
-    """Centroid of the points in each ``voxel_mm`` voxel, in voxel-key order (deterministic)."""
+    """Centroid of the points in each ``voxel_mm`` voxel (voxels centred on multiples of
+    ``voxel_mm``), in voxel-key order (deterministic)."""
     if len(points) == 0 or voxel_mm <= 0:
         return np.asarray(points, float).copy()
-    q = np.floor(points / voxel_mm).astype(np.int64)
+    # Grid offset by half a voxel: the flat tops (z = 0, 20) sit mid-voxel, not on a boundary where
+    # float32 hit noise would split them into two layers.
+    q = np.floor(points / voxel_mm + 0.5).astype(np.int64)
     _, inv, counts = np.unique(q, axis=0, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     out = np.empty((len(counts), 3))
