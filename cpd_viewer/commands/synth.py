@@ -64,7 +64,10 @@ def configs_from_sets(sets: list[str], scale: float):
             v = value
         if isinstance(v, list):
             v = tuple(v)
-        cfgs[section] = replace(cfgs[section], **{name: v})
+        try:
+            cfgs[section] = replace(cfgs[section], **{name: v})
+        except TypeError as err:  # e.g. a string where a number belongs
+            raise ValueError(f"--set {item!r}: {err}") from err
     return cfgs["scanner"], cfgs["fastener"]
 
 
