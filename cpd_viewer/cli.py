@@ -23,6 +23,8 @@ COMMANDS: tuple[str, ...] = (
     "import_scans",
     "serve",
     "demo",
+    "evaluate",
+    "sweep",
 )
 """Subcommand modules under ``cpd_viewer.commands``, in the order ``--help`` lists them."""
 

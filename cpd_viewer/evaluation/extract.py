@@ -1,0 +1,613 @@
+"""Dataset-scale feature extraction: per fastener, on both cores, through the feature cache.
+
+``extract_features(dataset, specs, cache)`` makes sure every (scan, method, pipeline config)
+has a cache entry (a feature vector or a failure record) and returns them as a
+:class:`FeatureTable`. Only missing entries are computed: re-evaluating never recomputes what
+the cache has.
+
+* **One task = one fastener.** Baselines compare each scan with the same fastener's fully-loose
+  reference scan (``Dataset.reference``); the worker processes that scan first, builds each
+  method's reference object once, then the fastener's other scans. A worker keeps one fastener
+  at a time (virtual scans: its synthetic geometry).
+* **Processes**: a ``spawn`` pool (no fork after Open3D/TBB threads exist) of ``workers``
+  processes (default 2, both cores), each single-threaded (``OMP_NUM_THREADS=1`` ..., the
+  ray caster's ``RAYCAST_THREADS=1``). Workers write their entries to the cache themselves, one
+  transaction per scan, so an interrupted run keeps everything finished.
+* **Keys**: ``FeatureCache`` entries ``(sha256, config_hash)``. ``sha256`` is the scan's content
+  hash (the file, or the generated array: ``datasets.array_sha256``); for reference-based
+  methods it is ``sha256(scan sha256 | reference sha256)``, so a different reference never
+  serves a stale value. ``config_hash`` is ``spec_key(method, cfg)``: the method's name and
+  version, the pipeline config without its ``features`` section (``cpd`` caches the whole
+  sorted distance profile; any p is resampled from it), a fingerprint of the
+  ``cpd_viewer.core`` / ``pipeline`` / ``config`` sources and of the template files.
+* **Index**: virtual scans are only known by their protocol step until generated; an index
+  entry (config ``INDEX_CONFIG``, sha256 = ``Dataset.index_key(item)``, diagnostics
+  ``{"sha256": ..., "truth": {...}}``) remembers each scan's content hash and truth, so a
+  second run needs neither the generator nor the files. Files are indexed by (path, size,
+  mtime).
+* **Failures** are cache entries too (``put_failure``: the failed pipeline stage, ``reference``
+  when the fastener's reference scan failed, ``load``, or the method's name when its feature
+  raised ``FeatureError``); they are excluded from regression and reported, never zeros.
+  Unexpected exceptions are reported as errors and *not* cached (retried next run).
+* **Deterministic**: a scan's features depend only on its content, the config and the code,
+  never on the number of workers or the order of completion.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import queue as _queue
+import sys
+import time
+from collections import Counter
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cpd_viewer.config import PipelineConfig, config_from_dict, config_to_dict
+from cpd_viewer.errors import ScanLoadError
+from cpd_viewer.evaluation.datasets import Dataset, ScanItem, source_fingerprint
+from cpd_viewer.evaluation.methods import FeatureError, Method, get_method, load_plugins, plugin_modules
+
+INDEX_CONFIG = "eval-index/1"
+"""``config_hash`` of the scan index entries in the cache."""
+
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
+              "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """One cached quantity per scan: a method under a pipeline config."""
+
+    method: str
+    cfg: PipelineConfig
+
+    @property
+    def label(self) -> str:
+        """``method`` or ``method[k=..]`` style name for reports (k shown when not 16)."""
+        return self.method if self.cfg.normals.k == 16 else f"{self.method}[k={self.cfg.normals.k}]"
+
+
+def _extraction_config(cfg: PipelineConfig) -> dict[str, Any]:
+    """The config dict that determines cached vectors: everything but ``features`` (p)."""
+    d = config_to_dict(cfg)
+    d.pop("features", None)
+    return d
+
+
+def template_fingerprint(template: Any) -> str:
+    """16 hex digits over a template's files (its definition and part points)."""
+    h = hashlib.sha256(template.name.encode())
+    root = getattr(template, "path", None)
+    if root is not None and Path(root).is_dir():
+        for f in sorted(Path(root).iterdir()):
+            if f.is_file() and (f.suffix in (".json", ".ply")):
+                h.update(f.name.encode())
+                h.update(f.read_bytes())
+    else:
+        h.update(json.dumps(template.to_json(), sort_keys=True).encode())
+    return h.hexdigest()[:16]
+
+
+def code_fingerprint() -> str:
+    """Fingerprint of the sources a feature depends on (core stages, pipeline, config)."""
+    return source_fingerprint("cpd_viewer.core", "cpd_viewer.pipeline", "cpd_viewer.config")
+
+
+def spec_key(spec: FeatureSpec, code: str, template_fp: str) -> str:
+    """The cache ``config_hash`` of a spec (see the module docstring)."""
+    m = get_method(spec.method)
+    blob = json.dumps({"method": m.name, "version": m.version, "pipeline": _extraction_config(spec.cfg),
+                       "code": code, "template": template_fp}, sort_keys=True)
+    return f"eval/{m.name}/v{m.version}/{hashlib.sha256(blob.encode()).hexdigest()[:16]}"
+
+
+def pair_sha(scan_sha: str, ref_sha: str) -> str:
+    """Entry key of a reference-based feature: sha256 over both scans' hashes."""
+    return hashlib.sha256(f"{scan_sha}|ref|{ref_sha}".encode()).hexdigest()
+
+
+# -- results --------------------------------------------------------------------------------------
+
+
+@dataclass
+class FailureSummary:
+    """Scans one spec could not use."""
+
+    count: int = 0
+    by_stage: dict[str, int] = field(default_factory=dict)
+    examples: list[str] = field(default_factory=list)
+    """The first few ``scan_id: stage: message`` lines."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"count": self.count, "by_stage": dict(self.by_stage), "examples": list(self.examples)}
+
+
+@dataclass
+class ExtractionReport:
+    """What an extraction did (the counts tests and reports use)."""
+
+    n_scans: int = 0
+    n_entries: int = 0
+    """Scans x specs."""
+    cached: int = 0
+    """Entries already in the cache (found from the index, or by content hash after loading)."""
+    computed: int = 0
+    """Entries computed now with features."""
+    failed_now: int = 0
+    """Failure records written now."""
+    scans_loaded: int = 0
+    """Scans generated or read now (0 when everything was cached)."""
+    errors: list[str] = field(default_factory=list)
+    """Unexpected exceptions (not cached; those scans are excluded and retried next time)."""
+    seconds: float = 0.0
+    workers: int = 0
+    timings_s: dict[str, float] = field(default_factory=dict)
+    """Median seconds per loaded scan: 'load' (generate or read), 'pipeline', each method."""
+    failures: dict[str, FailureSummary] = field(default_factory=dict)
+    """Spec label -> failures (cached ones included)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"n_scans": self.n_scans, "n_entries": self.n_entries, "cached": self.cached, "computed": self.computed,
+                "failed_now": self.failed_now, "scans_loaded": self.scans_loaded, "errors": list(self.errors[:20]),
+                "n_errors": len(self.errors), "seconds": round(self.seconds, 3), "workers": self.workers,
+                "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
+                "failures": {k: v.to_dict() for k, v in self.failures.items()}}
+
+
+@dataclass
+class FeatureTable:
+    """Cached vectors of every (spec, scan) of a dataset, in ``dataset.items`` order."""
+
+    dataset: Dataset
+    specs: list[FeatureSpec]
+    sha256: list[str | None]
+    truth: list[dict[str, float]]
+    """Per scan: the dataset's truth merged with what generation reported (virtual scans)."""
+    vectors: dict[FeatureSpec, list[np.ndarray | None]]
+    failures: dict[FeatureSpec, dict[int, tuple[str, str]]]
+    """spec -> item index -> (stage, message)."""
+
+    @property
+    def items(self) -> list[ScanItem]:
+        return self.dataset.items
+
+    def inputs(self, spec: FeatureSpec, cfg: PipelineConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Regression inputs of the scans that have them.
+
+        Args:
+            spec: Which cached quantity.
+            cfg: The config whose ``features.p`` a derived method (``cpd``) resamples to; default
+                ``spec.cfg``.
+
+        Returns:
+            ``(X, index)``: (n_valid, d) float64 inputs and the (n_valid,) item indices.
+        """
+        m = get_method(spec.method)
+        cfg = cfg or spec.cfg
+        idx, rows = [], []
+        for i, v in enumerate(self.vectors[spec]):
+            if v is not None:
+                idx.append(i)
+                rows.append(m.inputs(v, cfg))
+        if not rows:
+            return np.zeros((0, 0)), np.zeros(0, np.int64)
+        return np.stack(rows), np.asarray(idx, np.int64)
+
+    def failure_summary(self, spec: FeatureSpec, n_examples: int = 5) -> FailureSummary:
+        """Count, per-stage counts and the first messages of a spec's excluded scans."""
+        f = self.failures.get(spec, {})
+        s = FailureSummary(count=len(f), by_stage=dict(Counter(st for st, _ in f.values())))
+        s.examples = [f"{self.items[i].scan_id}: {st}: {msg}" for i, (st, msg) in sorted(f.items())[:n_examples]]
+        return s
+
+
+# -- worker ---------------------------------------------------------------------------------------
+
+_W: dict[str, Any] = {}
+
+
+def _init_worker(dataset: Dataset, template_dir: str | None, cache_root: str, plugins: list[str],
+                 progress_queue: Any, raycast_threads: int) -> None:
+    from cpd_viewer.store.features import FeatureCache
+    from cpd_viewer.synth import camera
+    from cpd_viewer.template import load_template
+
+    camera.RAYCAST_THREADS = raycast_threads
+    load_plugins(plugins)
+    _W.clear()
+    _W.update(dataset=dataset, template=load_template(template_dir), cache=FeatureCache(cache_root),
+              queue=progress_queue)
+
+
+@dataclass
+class _Task:
+    fastener: str
+    todo: list[int]
+    ref: int | None
+    specs: list[tuple[str, dict[str, Any], str]]
+    """(method, pipeline config dict, cache config key)."""
+
+
+@dataclass
+class _Outcome:
+    fastener: str
+    loaded: int = 0
+    cached: int = 0
+    computed: int = 0
+    failed: int = 0
+    errors: list[str] = field(default_factory=list)
+    timings: dict[str, list[float]] = field(default_factory=dict)
+
+
+def _put_entry(entries: list, sha: str, key: str, vec: Any = None, *, stage: str | None = None, message: str = "",
+               diagnostics: dict | None = None) -> None:
+    from cpd_viewer.store.features import CacheEntry
+
+    if stage is None:
+        entries.append(CacheEntry(sha, key, np.asarray(vec, np.float64), dict(diagnostics or {})))
+    else:
+        entries.append(CacheEntry(sha, key, None, dict(diagnostics or {}), stage, (message or stage)[:500]))
+
+
+def _run_fastener(task: _Task) -> _Outcome:
+    from cpd_viewer.pipeline import run_pipeline
+
+    ds: Dataset = _W["dataset"]
+    tpl = _W["template"]
+    cache = _W["cache"]
+    q = _W.get("queue")
+    out = _Outcome(task.fastener)
+    specs = [(get_method(m), config_from_dict(c), key) for m, c, key in task.specs]
+    cfg_ids = {}
+    for _, cfg, _ in specs:  # distinct pipeline runs (p does not matter: features are resampled later)
+        cfg_ids.setdefault(json.dumps(_extraction_config(cfg), sort_keys=True), cfg)
+
+    def tick(name: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        out.timings.setdefault(name, []).append(t1 - t0)
+        return t1
+
+    def run_all(scan: Any, wanted: set[str]) -> dict[str, Any]:
+        res: dict[str, Any] = {}
+        first = None
+        for cid, cfg in cfg_ids.items():
+            if cid in wanted:
+                r = run_pipeline(scan, tpl, cfg, previous=first)
+                first = first or r
+                res[cid] = r
+        return res
+
+    def cid_of(cfg: PipelineConfig) -> str:
+        return json.dumps(_extraction_config(cfg), sort_keys=True)
+
+    # The fastener's reference scan, first.
+    ref_sha: str | None = None
+    ref_scan = None
+    ref_truth: dict[str, float] = {}
+    ref_objs: dict[tuple[str, str], Any] = {}
+    ref_errs: dict[tuple[str, str], str] = {}
+    ref_specs = [s for s in specs if s[0].needs_reference]
+    if ref_specs and task.ref is not None:
+        item = ds.items[task.ref]
+        t0 = time.perf_counter()
+        try:
+            ref_scan, ref_sha, ref_truth = ds.load(item)
+        except ScanLoadError as err:
+            for m, cfg, _ in ref_specs:
+                ref_errs[(m.name, cid_of(cfg))] = f"reference scan {item.scan_id}: load: {err}"
+        else:
+            t0 = tick("load", t0)
+            results = run_all(ref_scan, {cid_of(cfg) for _, cfg, _ in ref_specs})
+            t0 = tick("pipeline", t0)
+            for m, cfg, _ in ref_specs:
+                r = results[cid_of(cfg)]
+                k = (m.name, cid_of(cfg))
+                if m.fails_with(r.failed_stage):
+                    ref_errs[k] = f"reference scan {item.scan_id}: {r.failed_stage} failed: {r.error}"
+                    continue
+                try:
+                    ref_objs[k] = m.reference(r, tpl)  # type: ignore[misc]
+                except FeatureError as err:
+                    ref_errs[k] = f"reference scan {item.scan_id}: {m.name}: {err}"
+
+    for i in task.todo:
+        item = ds.items[i]
+        t0 = time.perf_counter()
+        try:
+            if i == task.ref and ref_scan is not None:
+                scan, sha, truth = ref_scan, ref_sha, ref_truth
+            else:
+                scan, sha, truth = ds.load(item)
+        except ScanLoadError as err:
+            from cpd_viewer.store.features import sha256_file
+
+            if item.path is None:
+                raise
+            sha = sha256_file(item.path)
+            entries: list = []
+            for m, cfg, key in specs:
+                if m.needs_reference and ref_sha is None:
+                    continue
+                _put_entry(entries, pair_sha(sha, ref_sha) if m.needs_reference else sha, key, stage="load",
+                           message=str(err))
+            _put_entry(entries, ds.index_key(item), INDEX_CONFIG, [1.0], diagnostics={"sha256": sha, "truth": {}})  # type: ignore[arg-type]
+            cache.put_many(entries)
+            out.failed += len(entries) - 1
+            if q is not None:
+                q.put(1)
+            continue
+        out.loaded += 1
+        t0 = tick("load", t0)
+        assert sha is not None
+        # what is missing for this scan
+        todo_specs = []
+        for m, cfg, key in specs:
+            if m.needs_reference:
+                if ref_sha is None:
+                    continue  # no reference: reported by the parent, nothing to cache
+                esha = pair_sha(sha, ref_sha)
+            else:
+                esha = sha
+            if (esha, key) not in cache:
+                todo_specs.append((m, cfg, key, esha))
+            else:
+                out.cached += 1
+        entries = []
+        if todo_specs:
+            results = run_all(scan, {cid_of(cfg) for _, cfg, _, _ in todo_specs})
+            t0 = tick("pipeline", t0)
+            for m, cfg, key, esha in todo_specs:
+                r = results[cid_of(cfg)]
+                diag = {"failed_stage": r.failed_stage} if r.failed_stage else {}
+                if m.fails_with(r.failed_stage):
+                    _put_entry(entries, esha, key, stage=str(r.failed_stage), message=str(r.error), diagnostics=diag)
+                    out.failed += 1
+                    continue
+                if m.needs_reference and (m.name, cid_of(cfg)) in ref_errs:
+                    _put_entry(entries, esha, key, stage="reference", message=ref_errs[(m.name, cid_of(cfg))])
+                    out.failed += 1
+                    continue
+                try:
+                    vec = np.asarray(m.feature(r, ref_objs.get((m.name, cid_of(cfg))), tpl), dtype=np.float64)
+                    if vec.ndim != 1 or vec.size == 0 or not np.isfinite(vec).all():
+                        raise FeatureError(f"feature is not a finite non-empty vector (shape {vec.shape})")
+                except FeatureError as err:
+                    _put_entry(entries, esha, key, stage=m.name, message=str(err))
+                    out.failed += 1
+                except Exception as err:  # noqa: BLE001 - reported, not cached, retried next run
+                    out.errors.append(f"{item.scan_id}: {m.name}: {type(err).__name__}: {err}")
+                else:
+                    _put_entry(entries, esha, key, vec)
+                    out.computed += 1
+                t0 = tick(m.name, t0)
+        _put_entry(entries, ds.index_key(item), INDEX_CONFIG, [1.0],  # type: ignore[arg-type]
+                   diagnostics={"sha256": sha, "truth": truth})
+        cache.put_many(entries)
+        if q is not None:
+            q.put(1)
+    return out
+
+
+# -- driver ---------------------------------------------------------------------------------------
+
+
+@contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """Spawned children inherit these: one BLAS/OpenMP/numba thread each."""
+    old = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update({k: "1" for k in THREAD_ENV})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _lookup_index(dataset: Dataset, cache: Any) -> tuple[list[str | None], list[dict[str, float]]]:
+    keys = [dataset.index_key(it) for it in dataset.items]
+    got = cache.get_many([k for k in keys if k], INDEX_CONFIG)
+    shas: list[str | None] = []
+    truths: list[dict[str, float]] = []
+    for it, k in zip(dataset.items, keys):
+        e = got.get(k) if k else None
+        shas.append(None if e is None else e.diagnostics.get("sha256"))
+        truths.append({**dict(it.truth), **({} if e is None else dict(e.diagnostics.get("truth") or {}))})
+    return shas, truths
+
+
+def extract_features(
+    dataset: Dataset,
+    specs: Sequence[FeatureSpec],
+    cache: Any,
+    *,
+    template: Any = None,
+    workers: int = 2,
+    progress: bool = True,
+) -> tuple[FeatureTable, ExtractionReport]:
+    """Cache every spec's vector for every scan of ``dataset``; return them.
+
+    Args:
+        dataset: What to extract (``datasets.open_dataset``).
+        specs: (method, pipeline config) pairs; methods must be registered.
+        cache: A ``FeatureCache``.
+        template: The template (default: the shipped WJ-8); workers load it from its path.
+        workers: Processes (1 = in this process). Results do not depend on it.
+        progress: A tqdm bar on stderr (scans to compute).
+
+    Returns:
+        ``(table, report)``.
+
+    Raises:
+        MethodError: A spec names an unknown method.
+    """
+    from cpd_viewer.template import load_template
+
+    t_start = time.perf_counter()
+    template = template or load_template()
+    template_dir = str(template.path) if template.path is not None else None
+    specs = list(dict.fromkeys(specs))
+    methods: dict[str, Method] = {s.method: get_method(s.method) for s in specs}
+    code, tfp = code_fingerprint(), template_fingerprint(template)
+    keys = {s: spec_key(s, code, tfp) for s in specs}
+    items = dataset.items
+    rep = ExtractionReport(n_scans=len(items), n_entries=len(items) * len(specs))
+    by_f = dataset.by_fastener()
+    index_of = {id(it): i for i, it in enumerate(items)}
+
+    def entry_shas(shas: list[str | None]) -> dict[FeatureSpec, list[str | None]]:
+        out: dict[FeatureSpec, list[str | None]] = {}
+        for s in specs:
+            m = methods[s.method]
+            col: list[str | None] = []
+            for i, it in enumerate(items):
+                sha = shas[i]
+                if sha is None:
+                    col.append(None)
+                elif m.needs_reference:
+                    ref = refs[it.fastener]
+                    rsha = None if ref is None else shas[index_of[id(ref)]]
+                    col.append(None if rsha is None else pair_sha(sha, rsha))
+                else:
+                    col.append(sha)
+            out[s] = col
+        return out
+
+    refs = {f: dataset.reference(f) for f in by_f}
+    shas, _ = _lookup_index(dataset, cache)
+    eshas = entry_shas(shas)
+    present: dict[FeatureSpec, set[str]] = {}
+    for s in specs:
+        known = [e for e in eshas[s] if e is not None]
+        missing = set(cache.missing(known, keys[s])) if known else set()
+        present[s] = set(known) - missing
+    tasks: list[_Task] = []
+    spec_payload = [(s.method, config_to_dict(s.cfg), keys[s]) for s in specs]
+    for f, its in by_f.items():
+        todo = []
+        for it in its:
+            i = index_of[id(it)]
+            need = False
+            for s in specs:
+                m = methods[s.method]
+                if m.needs_reference and refs[f] is None:
+                    continue
+                e = eshas[s][i]
+                if e is None or e not in present[s]:
+                    need = True
+                    break
+            if need:
+                todo.append(i)
+        rep.cached += sum(1 for s in specs for it in its if eshas[s][index_of[id(it)]] in present[s])
+        if todo:
+            ref = refs[f]
+            tasks.append(_Task(f, todo, None if ref is None else index_of[id(ref)], spec_payload))
+
+    n_todo = sum(len(t.todo) for t in tasks)
+    outcomes: list[_Outcome] = []
+    if tasks:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_todo, desc="features", unit="scan", file=sys.stderr, disable=not progress,
+                   dynamic_ncols=True)
+        n_proc = max(1, min(int(workers), len(tasks)))
+        rep.workers = n_proc
+        plugins = plugin_modules()
+        try:
+            if n_proc == 1:
+                _init_worker(dataset, template_dir, str(cache.root), plugins, None, 0)
+                try:
+                    for t in tasks:
+                        o = _run_fastener(t)
+                        outcomes.append(o)
+                        bar.update(len(t.todo))
+                finally:
+                    _W.clear()
+            else:
+                ctx = mp.get_context("spawn")
+                q = ctx.Queue()
+                with _single_threaded_children(), ctx.Pool(
+                    n_proc, initializer=_init_worker,
+                    initargs=(dataset, template_dir, str(cache.root), plugins, q, 1),
+                ) as pool:
+                    pending = [pool.apply_async(_run_fastener, (t,)) for t in tasks]
+                    while pending:
+                        try:
+                            bar.update(q.get(timeout=0.2))
+                        except _queue.Empty:
+                            pass
+                        still = []
+                        for a in pending:
+                            if a.ready():
+                                try:
+                                    outcomes.append(a.get())
+                                except Exception as err:  # noqa: BLE001 - one fastener's crash is reported
+                                    rep.errors.append(f"worker: {type(err).__name__}: {err}")
+                            else:
+                                still.append(a)
+                        pending = still
+                    while True:
+                        try:
+                            bar.update(q.get_nowait())
+                        except _queue.Empty:
+                            break
+        finally:
+            bar.close()
+    timings: dict[str, list[float]] = {}
+    for o in outcomes:
+        rep.scans_loaded += o.loaded
+        rep.cached += o.cached
+        rep.computed += o.computed
+        rep.failed_now += o.failed
+        rep.errors.extend(o.errors)
+        for k, v in o.timings.items():
+            timings.setdefault(k, []).extend(v)
+    rep.timings_s = {k: float(np.median(v)) for k, v in timings.items()}
+
+    # Read everything back from the cache.
+    shas, truths = _lookup_index(dataset, cache)
+    eshas = entry_shas(shas)
+    vectors: dict[FeatureSpec, list[np.ndarray | None]] = {}
+    failures: dict[FeatureSpec, dict[int, tuple[str, str]]] = {}
+    for s in specs:
+        m = methods[s.method]
+        got = cache.get_many([e for e in eshas[s] if e is not None], keys[s])
+        col: list[np.ndarray | None] = []
+        fails: dict[int, tuple[str, str]] = {}
+        for i, it in enumerate(items):
+            e = eshas[s][i]
+            entry = got.get(e) if e is not None else None
+            if entry is not None and entry.ok:
+                col.append(np.asarray(entry.features, np.float64))
+                continue
+            col.append(None)
+            if entry is not None:
+                fails[i] = (str(entry.failed_stage), str(entry.message))
+            elif m.needs_reference and refs[it.fastener] is None:
+                fails[i] = ("reference", f"fastener {it.fastener} has no 0-degree scan to use as reference")
+            elif m.needs_reference and shas[i] is not None:
+                fails[i] = ("reference", "the reference scan could not be loaded")
+            else:
+                fails[i] = ("error", "not computed (see the run's errors)")
+        vectors[s] = col
+        failures[s] = fails
+    table = FeatureTable(dataset, specs, shas, truths, vectors, failures)
+    for s in specs:
+        rep.failures[s.label] = table.failure_summary(s)
+    rep.seconds = time.perf_counter() - t_start
+    return table, rep
+
+
+__all__ = ["ExtractionReport", "FailureSummary", "FeatureSpec", "FeatureTable", "INDEX_CONFIG", "code_fingerprint",
+           "extract_features", "pair_sha", "spec_key", "template_fingerprint"]

@@ -1,0 +1,154 @@
+"""Regressors for low-dimensional baseline features (ICP RMSE, gap mm ...), sklearn-style.
+
+The paper maps every method to a state with the same kind of model. A 10-unit sigmoid net on a
+1-D input can fit a monotone curve, but it can also over- or under-fit one; so scalar baselines
+get :class:`SelectedRegressor`: the net, a linear fit and a monotone (isotonic) fit are each
+scored by an inner fastener-grouped cross-validation *on the training fasteners only*, and the
+best is refitted on the whole training set. The test fasteners never influence the choice, so the
+baselines get their best fair chance and the comparison with CPD stays honest.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from cpd_viewer.evaluation.splits import grouped_kfold
+
+
+def _xy(X: npt.ArrayLike, y: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    Xa = np.asarray(X, dtype=np.float64)
+    if Xa.ndim == 1:
+        Xa = Xa[:, None]
+    if Xa.ndim != 2 or not np.isfinite(Xa).all():
+        raise ValueError(f"X must be a finite (N, d) array, got shape {Xa.shape}")
+    if y is None:
+        return Xa, None
+    ya = np.asarray(y, dtype=np.float64)
+    if ya.shape != (len(Xa),):
+        raise ValueError(f"y must have shape ({len(Xa)},), got {ya.shape}")
+    return Xa, ya
+
+
+class LinearRegressor:
+    """Ordinary least squares ``y = X w + b`` on standardised features."""
+
+    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> LinearRegressor:
+        """Fit; ``groups`` is accepted and ignored. Returns self."""
+        Xa, ya = _xy(X, y)
+        assert ya is not None
+        self.mean_ = Xa.mean(axis=0)
+        self.std_ = np.where(Xa.std(axis=0) > 0, Xa.std(axis=0), 1.0)
+        A = np.column_stack([(Xa - self.mean_) / self.std_, np.ones(len(Xa))])
+        self.coef_, *_ = np.linalg.lstsq(A, ya, rcond=None)
+        return self
+
+    def predict(self, X: npt.ArrayLike) -> np.ndarray:
+        """(N,) degrees."""
+        Xa, _ = _xy(X)
+        return ((Xa - self.mean_) / self.std_) @ self.coef_[:-1] + self.coef_[-1]
+
+
+def pava(y: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """Pool-adjacent-violators: the non-decreasing least-squares fit of ``y`` (in its order)."""
+    n = len(y)
+    w = np.ones(n) if w is None else np.asarray(w, dtype=np.float64)
+    vals, wts, sizes = [], [], []
+    for i in range(n):
+        vals.append(float(y[i]))
+        wts.append(float(w[i]))
+        sizes.append(1)
+        while len(vals) > 1 and vals[-2] > vals[-1]:
+            v2, w2, s2 = vals.pop(), wts.pop(), sizes.pop()
+            v1, w1, s1 = vals.pop(), wts.pop(), sizes.pop()
+            ww = w1 + w2
+            vals.append((v1 * w1 + v2 * w2) / ww)
+            wts.append(ww)
+            sizes.append(s1 + s2)
+    return np.repeat(vals, sizes)
+
+
+class IsotonicRegressor:
+    """Monotone fit of y on the first feature (direction from the training correlation),
+    linear interpolation between fitted points, constant beyond the ends."""
+
+    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> IsotonicRegressor:
+        """Fit; ``groups`` is accepted and ignored. Returns self."""
+        Xa, ya = _xy(X, y)
+        assert ya is not None
+        x = Xa[:, 0]
+        self.sign_ = 1.0 if np.corrcoef(x, ya)[0, 1] >= 0 or np.std(x) == 0 else -1.0
+        order = np.argsort(self.sign_ * x, kind="stable")
+        xs, fit = self.sign_ * x[order], pava(ya[order])
+        # one knot per distinct x (mean fitted value), so np.interp sees increasing abscissae
+        ux, inv = np.unique(xs, return_inverse=True)
+        self.x_ = ux
+        self.y_ = np.bincount(inv, weights=fit) / np.bincount(inv)
+        return self
+
+    def predict(self, X: npt.ArrayLike) -> np.ndarray:
+        """(N,) degrees."""
+        Xa, _ = _xy(X)
+        return np.interp(self.sign_ * Xa[:, 0], self.x_, self.y_)
+
+
+def _candidate(name: str, settings: Any, seed: int) -> Any:
+    if name == "linear":
+        return LinearRegressor()
+    if name == "isotonic":
+        return IsotonicRegressor()
+    from cpd_viewer.evaluation.methods import net_regressor
+
+    return net_regressor(settings, seed)
+
+
+class SelectedRegressor:
+    """The best of ``settings.scalar_candidates`` by inner grouped CV on the training set.
+
+    Args:
+        settings: ``RegressionSettings`` (candidates, inner folds, the net's trainer / size).
+        seed: Seeds the inner folds and the net.
+
+    Fitted attributes: ``chosen_`` (candidate name), ``cv_rmse_deg_`` (candidate -> inner-CV
+    RMSE, degrees), ``model_`` (the chosen candidate refitted on all training samples).
+    """
+
+    def __init__(self, settings: Any, *, seed: int = 0) -> None:
+        self.settings = settings
+        self.seed = seed
+
+    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> SelectedRegressor:
+        """Select and fit. Returns self."""
+        Xa, ya = _xy(X, y)
+        assert ya is not None
+        cands = list(self.settings.scalar_candidates)
+        g = np.asarray(groups) if groups is not None else np.arange(len(Xa)) % max(2, self.settings.inner_folds)
+        self.cv_rmse_deg_: dict[str, float] = {}
+        if len(cands) > 1 and len(np.unique(g)) >= 2:
+            folds = grouped_kfold(g, self.settings.inner_folds, seed=self.seed)
+            for name in cands:
+                pred = np.empty(len(ya))
+                for tr, te in folds:
+                    m = _candidate(name, self.settings, self.seed)
+                    m.fit(Xa[tr], ya[tr], groups=g[tr])
+                    pred[te] = m.predict(Xa[te])
+                self.cv_rmse_deg_[name] = float(np.sqrt(np.mean((pred - ya) ** 2)))
+            self.chosen_ = min(cands, key=lambda n: (self.cv_rmse_deg_[n], cands.index(n)))
+        else:
+            self.chosen_ = cands[0]
+        self.model_ = _candidate(self.chosen_, self.settings, self.seed).fit(Xa, ya, groups=g)
+        return self
+
+    def predict(self, X: npt.ArrayLike) -> np.ndarray:
+        """(N,) degrees."""
+        Xa, _ = _xy(X)
+        return np.asarray(self.model_.predict(Xa), dtype=np.float64)
+
+    def info(self) -> dict[str, Any]:
+        """What was chosen and why (for the JSON)."""
+        return {"chosen": self.chosen_, "inner_cv_rmse_deg": dict(self.cv_rmse_deg_)}
+
+
+__all__ = ["IsotonicRegressor", "LinearRegressor", "SelectedRegressor", "pava"]
