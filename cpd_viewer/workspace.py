@@ -91,6 +91,9 @@ class Settings:
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
     training: TrainingSettings = field(default_factory=TrainingSettings)
     name: str = "workspace"
+    template_fingerprint: str | None = None
+    """sha256 (16 hex) of the template's files when the workspace was made: features and models
+    are only valid for that template (the config hash does not cover it)."""
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -99,6 +102,7 @@ class Settings:
             "template": self.template,
             "pipeline": config_to_dict(self.pipeline),
             "training": asdict(self.training),
+            "template_fingerprint": self.template_fingerprint,
         }
 
     @staticmethod
@@ -111,6 +115,7 @@ class Settings:
                 pipeline=config_from_dict(data.get("pipeline") or {}),
                 training=TrainingSettings(**(data.get("training") or {})),
                 name=str(data.get("name") or "workspace"),
+                template_fingerprint=data.get("template_fingerprint"),
             )
         except (TypeError, ValueError) as err:
             raise WorkspaceError(f"{where}: {err}") from err
@@ -279,7 +284,7 @@ class Workspace:
             (rootp / sub).mkdir(exist_ok=True)
         tpl = None if template is None else str(Path(template).resolve())
         settings = Settings(template=tpl, pipeline=cfg or PipelineConfig(), training=training or TrainingSettings(),
-                            name=rootp.resolve().name)
+                            name=rootp.resolve().name, template_fingerprint=template_fingerprint(tpl))
         _write_json_atomic(rootp / SETTINGS_FILE, settings.to_json())
         return cls(rootp, settings)
 
@@ -342,6 +347,12 @@ class Workspace:
             return None
         p = Path(t)
         return str(p if p.is_absolute() else self.root / p)
+
+    @property
+    def template_changed(self) -> bool:
+        """True when the template's files differ from those the workspace was made with."""
+        fp = self.settings.template_fingerprint
+        return fp is not None and fp != template_fingerprint(self.template_dir)
 
     @property
     def template(self) -> Template:
@@ -872,6 +883,25 @@ class Workspace:
 def _groups_or_none(groups: np.ndarray) -> np.ndarray | None:
     """Fastener groups for the model's validation split, or None when there is only one fastener."""
     return groups if len(np.unique(groups)) >= 2 else None
+
+
+def template_fingerprint(template_dir: str | os.PathLike[str] | None) -> str | None:
+    """16 hex digits over a template directory's files (None when it cannot be read)."""
+    import hashlib
+
+    from cpd_viewer.template import DEFAULT_TEMPLATE_DIR
+
+    root = Path(template_dir) if template_dir is not None else DEFAULT_TEMPLATE_DIR
+    if root.suffix == ".json":
+        root = root.parent
+    h = hashlib.sha256()
+    try:
+        for f in sorted(p for p in root.iterdir() if p.is_file() and p.suffix in (".json", ".ply")):
+            h.update(f.name.encode())
+            h.update(hashlib.sha256(f.read_bytes()).digest())
+    except OSError:
+        return None
+    return h.hexdigest()[:16]
 
 
 def _num(v: str) -> Any:

@@ -231,3 +231,11 @@ def test_workspace_imports_no_gui_or_torch():
     code = "import sys, cpd_viewer.workspace; print(sorted({'viser', 'torch'} & set(sys.modules)))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_template_change_is_detected(tmp_path, tpl_dir):
+    ws = Workspace.init(tmp_path / "w", template=tpl_dir, cfg=small_cfg())
+    assert ws.settings.template_fingerprint and not ws.template_changed
+    ws.close()
+    (tpl_dir / "extra.json").write_text("{}")
+    assert Workspace.open(tmp_path / "w").template_changed

@@ -5,6 +5,11 @@ loosen 270..0) at a reduced camera resolution, most fasteners labelled from the 
 (annotator 'synthetic-truth'), the rest left for you to label, features cached and a model trained,
 so suggestions, the uncertainty queue and retraining work at once. A finished demo is marked by
 DIR/demo.json and reused; an interrupted build is started again.
+
+The demo's pipeline config is the default except ``DEMO_OVERRIDES`` (recorded in
+DIR/workspace.json): the inlier-RMSE limit of registration is raised to 1.5 mm, because the
+rigid bolt template matches the deepest states (bolt 2.25 mm down at 270 degrees) with an RMSE
+just above the default 1.0 mm and those scans would otherwise fail registration.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ from pathlib import Path
 
 from cpd_viewer.commands.serve import add_server_options
 
+DEMO_OVERRIDES = ("registration.max_rmse_mm=1.5",)
+"""Pipeline config changes of the demo workspace (see the module docstring)."""
 MARKER = "demo.json"
 BUILDING = "demo.building"
 
@@ -78,6 +85,10 @@ def build_demo(
     rootp.mkdir(parents=True)
     (rootp / BUILDING).write_text("a demo build started here; it is restarted when found\n")
     t0 = time.perf_counter()
+    if cfg is None:
+        from cpd_viewer.config import PipelineConfig, config_with
+
+        cfg = config_with(PipelineConfig(), list(DEMO_OVERRIDES))
     ws = Workspace.init(rootp, template=template, cfg=cfg, training=training)
     ws.template  # noqa: B018 - fail early on a missing template
     n = fasteners * 14 * repeats

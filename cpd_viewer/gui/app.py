@@ -55,6 +55,7 @@ class ViewerApp:
         self.notifications: list[tuple[str, str, str | None]] = []
         """Every notification shown (title, body, colour): a log, and what tests read."""
         self.training = TrainingJob(self)
+        self.template_changed = workspace.template_changed
         server.gui.configure_theme(
             show_share_button=False,
             control_width="large",

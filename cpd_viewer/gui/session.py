@@ -485,7 +485,11 @@ class Session:
         units = None
         if scan is not None:
             units = scan.units_in_file + (" (auto-detected)" if scan.units_reason.startswith("auto") else "")
-        self.info_md.content = panels.scan_info_markdown(self.row, None if scan is None else scan.n_points, units)
+        info = panels.scan_info_markdown(self.row, None if scan is None else scan.n_points, units)
+        if self.app.template_changed:
+            info = ("⚠ **The fastener template changed since this workspace was made**: cached features and "
+                    "models may be stale (re-extract, retrain).\n\n") + info
+        self.info_md.content = info
         self.history_md.content = panels.history_markdown(self.ws.store.label_history(sid), self.ws.store.flag_history(sid))
 
     def refresh_suggestion(self) -> None:
