@@ -31,9 +31,15 @@ def test_shipped_template_loads(template):
     assert template.path == DEFAULT_TEMPLATE_DIR
     assert template.name == "WJ-8" and template.rod_radius_mm == 6.5 and template.thread_pitch_mm == 3.0
     assert np.allclose(template.nominal_T_scan_template, [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 600], [0, 0, 0, 1]])
-    assert set(template.parts) == {"bolt", "base_plate", "insulation_block"}
-    for name, pts in template.parts.items():
-        assert 2000 <= len(pts) <= 12000, name
+    assert set(template.parts) == {"bolt", "base_plate", "insulation_block", "rod_centerline"}
+    for name in template.registration_parts:
+        assert 2000 <= len(template.parts[name]) <= 12000, name
+    # The nominal clip centerline: a ~1 mm polyline from toe to toe, not a registration part.
+    cl = template.parts["rod_centerline"]
+    assert "rod_centerline" not in template.registration_parts
+    steps = np.linalg.norm(np.diff(cl, axis=0), axis=1)
+    assert 0.8 < np.median(steps) < 1.2 and steps.max() < 2.0
+    assert abs(abs(cl[0, 0]) - 62.5) < 2 and abs(abs(cl[-1, 0]) - 62.5) < 2
     bolt = template.parts["bolt"]
     # bolt head top (z ~55.3) and washer top (~41.3), inside the washer's radius
     assert np.linalg.norm(bolt[:, :2], axis=1).max() < 26.1
@@ -156,7 +162,7 @@ def test_template_command_from_synth(tmp_path, capsys):
     assert _run_template(args) == 0
     tpl = load_template(out)
     assert tpl.name == "X" and len(tpl.crop_boxes) == len(json.loads(BOXES.read_text())["crop_boxes"])
-    assert all(len(p) > 1000 for p in tpl.parts.values())
+    assert all(len(tpl.parts[n]) > 1000 for n in tpl.registration_parts)
     assert "wrote template" in capsys.readouterr().out
 
 

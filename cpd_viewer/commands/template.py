@@ -170,6 +170,12 @@ def run(args: argparse.Namespace) -> int:
             "shadows) at the nominal pose; surfaces below 70 degrees incidence"
         )
         meta["voxel_mm"] = spec.get("voxel_mm", {})
+        # The nominal clip centerline (a polyline, not a registration part): the regional
+        # descriptors bin centerline points by arc length along it.
+        from cpd_viewer.synth import make_fastener
+
+        polyline = make_fastener(None).state(0.0, "tighten").centerline
+        parts["rod_centerline"] = polyline[:: max(1, int(round(1.0 / 0.5)))]  # ~1 mm spacing
     else:
         from cpd_viewer.io import load_scan
 

@@ -101,10 +101,17 @@ def test_variation_within_tolerances_and_deterministic():
     f1 = make_fastener(fastener_rng(1, 2))
     f2 = make_fastener(fastener_rng(1, 2))
     assert np.array_equal(f1.free_centerline, f2.free_centerline)
-    # the free shape differs between fasteners by a few tenths of a mm
+    # the free shape differs between fasteners: placement (+-1 mm), free height, shape modes
     f3 = make_fastener(fastener_rng(1, 3))
     dev = np.linalg.norm(f1.free_centerline[::50] - f3.free_centerline[::50], axis=1)
-    assert 0.2 < np.median(dev) < 3.0
+    assert 0.05 < np.median(dev) < 3.0
+    # ... and the shape perturbation alone scales with shape_variation_mm
+    import dataclasses
+
+    big = dataclasses.replace(FastenerConfig(), shape_variation_mm=0.3)
+    spread = [np.std(FastenerVariation.draw(np.random.default_rng(i), big).shape_modes_mm) for i in range(50)]
+    small = [np.std(FastenerVariation.draw(np.random.default_rng(i), FastenerConfig()).shape_modes_mm) for i in range(50)]
+    assert np.mean(spread) > 4 * np.mean(small)
 
 
 def test_nominal_fastener_matches_design(fasteners):
@@ -118,7 +125,8 @@ def test_nominal_fastener_matches_design(fasteners):
     assert np.abs(np.abs(c[s.washer[0][0] : s.washer[0][1], 0]) - 14).max() < 0.7
     assert f.washer_bottom_z0 == pytest.approx(37.5, abs=0.3)
     assert f.bolt_top_z0 == pytest.approx(f.washer_bottom_z0 + 4 + 14)
-    assert f.free_gap_mm == pytest.approx(1.05 * 2.25 + 0.11)
+    lo, hi = FastenerConfig().arch_gap_at_max_range_mm
+    assert f.free_gap_mm == pytest.approx(1.05 * 2.25 + 0.5 * (lo + hi))
 
 
 def test_state_meshes_have_every_part(fasteners):
