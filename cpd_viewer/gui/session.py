@@ -824,7 +824,7 @@ class Session:
         self.parity_md.content = ""
         if self.parity is None:
             with self.parity_slot:
-                self.parity = self.gui.add_plotly(fig, aspect=1.0)
+                self.parity = self.gui.add_plotly(fig, aspect=1.0, config={"displayModeBar": False})
         else:
             self.parity.figure = fig
 
