@@ -101,12 +101,17 @@ def machine() -> dict[str, object]:
     }
 
 
-def git_commit() -> str | None:
+def git_commit() -> tuple[str | None, bool | None]:
+    """HEAD, and whether the model package or this bench differ from it."""
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True)
-        return out.stdout.strip()
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True)
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--", "cpd_viewer/model", "bench/bench_train.py"],
+            cwd=REPO, capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        return head.stdout.strip(), bool(status.stdout.strip())
     except (OSError, subprocess.CalledProcessError):
-        return None
+        return None, None
 
 
 def rmse(a: np.ndarray, b: np.ndarray) -> float:
@@ -133,12 +138,13 @@ def main() -> int:
     ap.add_argument("--trainers", default="lm,lbfgs,adam")
     ap.add_argument("--ensemble", action="store_true", help="also time a 5-member LM ensemble")
     ap.add_argument("--no-one-thread-variant", dest="one_thread_variant", action="store_false",
-                    help="skip the num_threads=1 runs of L-BFGS and Adam")
+                    help="skip the num_threads=1 run of each trainer")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "train.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
     machine_before = machine()
+    commit, dirty = git_commit()
     t0 = time.perf_counter()
     X, y, groups = make_dataset(50, 9, args.p, seed=0)
     Xte, yte, _ = make_dataset(5, 9, args.p, seed=0, first_fastener=1000)
@@ -177,11 +183,12 @@ def main() -> int:
         }
         print(f"{trainer}: {results[trainer]}", flush=True)
 
-    # Busy-machine variant: Adam and L-BFGS run many small operations, which lose badly to thread
-    # hand-offs when another process shares the two cores; num_threads=1 pins them to one.
+    # Busy-machine variant (one run each): Adam and L-BFGS run many small operations, which lose
+    # badly to thread hand-offs when another process shares the two cores; num_threads=1 pins
+    # training to one thread.
     one_thread: dict[str, object] = {}
     if args.one_thread_variant:
-        for trainer in [t for t in args.trainers.split(",") if t in ("lbfgs", "adam")]:
+        for trainer in args.trainers.split(","):
             model = AngleRegressor(n_hidden=args.n_hidden, trainer=trainer, seed=0, num_threads=1)
             t = time.perf_counter()
             model.fit(X, y, groups=groups)
@@ -223,7 +230,8 @@ def main() -> int:
     out = {
         "benchmark": "train",
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "git_commit": git_commit(),
+        "git_commit": commit,
+        "git_dirty": dirty,
         "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_before,
         "loadavg_after": list(os.getloadavg()),

@@ -47,9 +47,13 @@ def angle_to_state(angle_deg: npt.ArrayLike) -> FloatArray:
 
 def angle_to_travel_mm(angle_deg: npt.ArrayLike, pitch_mm: float) -> FloatArray:
     """Bolt travel ``pitch_mm * angle / 360`` (mm) for a thread pitch in mm."""
-    if not (isinstance(pitch_mm, (int, float)) and math.isfinite(pitch_mm) and pitch_mm > 0):
+    try:
+        pitch = float(pitch_mm)
+    except (TypeError, ValueError):
+        pitch = math.nan
+    if not (math.isfinite(pitch) and pitch > 0):
         raise ValueError(f"pitch_mm must be a finite number > 0 mm, got {pitch_mm!r}")
-    return float(pitch_mm) * np.asarray(angle_deg, dtype=np.float64) / 360.0
+    return pitch * np.asarray(angle_deg, dtype=np.float64) / 360.0
 
 
 def _as_features(X: npt.ArrayLike, name: str = "X", n_features: int | None = None) -> tuple[FloatArray, bool]:

@@ -255,11 +255,12 @@ def test_num_threads_is_restored(problem: Problem) -> None:
     import torch
 
     before = torch.get_num_threads()
+    other = 2 if before == 1 else 1
     seen: list[int] = []
-    AngleRegressor(trainer="adam", max_iter=2, num_threads=1).fit(
+    AngleRegressor(trainer="adam", max_iter=2, num_threads=other).fit(
         problem.X, problem.y, callback=lambda info: seen.append(torch.get_num_threads())
     )
-    assert seen == [1, 1] and torch.get_num_threads() == before
+    assert seen == [other, other] and torch.get_num_threads() == before
     with pytest.raises(TrainingCancelled):
-        AngleRegressor(max_iter=3, num_threads=1).fit(problem.X, problem.y, callback=lambda info: False)
+        AngleRegressor(max_iter=3, num_threads=other).fit(problem.X, problem.y, callback=lambda info: False)
     assert torch.get_num_threads() == before
