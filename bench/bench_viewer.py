@@ -123,6 +123,7 @@ def main() -> int:
         ("p", s.p_slider, [3000, 4000, 5000, 2000, 4500]),
     ):
         server_ms, pipeline_ms, draw_ms, client_ms = [], [], [], []
+        stage_ms: dict[str, list[float]] = {}
         for i in range(args.repeats + 2):  # the first two are warm-up
             v = values[i % len(values)]
             if handle.value == v:
@@ -139,6 +140,9 @@ def main() -> int:
                 continue
             server_ms.append((t1 - t0) * 1e3)
             pipeline_ms.append(s.last_timing["pipeline_ms"])
+            for st, v in s.result.timings_ms.items():
+                if st != "total" and st not in s.result.reused:
+                    stage_ms.setdefault(st, []).append(v)
             draw_ms.append(s.last_timing["draw_ms"])
             if client is not None:
                 client_ms.append((t2 - t0) * 1e3)
@@ -147,6 +151,7 @@ def main() -> int:
             "pipeline_rerun": _stats(pipeline_ms),
             "scene_update": _stats(draw_ms),
             **({"to_websocket_client": _stats(client_ms)} if client_ms else {}),
+            "rerun_stages_median_ms": {st: round(float(np.median(v)), 2) for st, v in stage_ms.items()},
             "reused_stages": list(s.result.reused),
         }
         print(f"{name}: server {results[name]['server_update']['median_ms']:.1f} ms median "
