@@ -53,7 +53,13 @@ def machine_info() -> dict[str, Any]:
 
 
 def git_info(path: str | os.PathLike[str] | None = None) -> dict[str, Any]:
-    """``{"commit": sha or 'unknown', "dirty": bool or None}`` of the checkout holding ``path``."""
+    """``{"commit": sha or 'unknown', "dirty": bool or None}`` of the checkout holding ``path``.
+
+    A run from an exported snapshot (``git archive``, no ``.git``) names its commit with the
+    ``CPD_VIEWER_COMMIT`` environment variable; it is then reported as not dirty.
+    """
+    if os.environ.get("CPD_VIEWER_COMMIT"):
+        return {"commit": os.environ["CPD_VIEWER_COMMIT"], "dirty": False, "snapshot": True}
     where = Path(path) if path is not None else Path(__file__).resolve().parent
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=where,
