@@ -72,28 +72,19 @@ def coloured_pixels(png: bytes, rgb, tol=40) -> int:
 
 def test_page_layer_toggle_and_k_slider(page):
     pg, s = page
-    T0 = time.monotonic()
-    def tick(m): print(f"{time.monotonic()-T0:6.2f} {m}", flush=True)
     pg.wait_for_function("() => window.__viserTestpoints.rendererInfo.render.points > 0", timeout=30_000)
     # Toggle a layer from its checkbox.
-    tick("render ok")
     pg.get_by_role("tab", name="Layers").click()
-    tick("tab")
     pg.get_by_label("Rod points").uncheck()
-    tick("uncheck")
     wait_until(lambda: s.layer_visible["rod"] is False, what="rod hidden")
-    tick("hidden")
     pg.get_by_label("Rod points").check()
     wait_until(lambda: s.layer_visible["rod"] is True, what="rod shown")
-    tick("shown")
     # Move k in the Pipeline tab (the slider's number box).
     pg.get_by_role("tab", name="Pipeline").click()
     box = row(pg, "k (normals)").locator("input.mantine-NumberInput-input")
     box.fill("24")
     box.press("Enter")
-    tick("enter")
     wait_until(lambda: s.result is not None and s.result.config.normals.k == 24, what="k=24 run")
-    tick("k run")
     assert s.wait_idle(30)
     pg.get_by_text("updated in").first.wait_for(timeout=10_000)
     assert "normals" not in s.result.reused and "registration" in s.result.reused
