@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cpd_viewer.config import PipelineConfig, config_from_dict, config_hash, config_to_dict
-from cpd_viewer.errors import CpdError, ModelError, ScanLoadError, StoreError
+from cpd_viewer.errors import CpdError, ModelError, ScanLoadError
 from cpd_viewer.store import ANGLES_DEG, FeatureCache, LabelStore, ScanFilter, sha256_file
 
 if TYPE_CHECKING:
@@ -940,7 +940,6 @@ __all__ = [
     "Progress",
     "RetrainResult",
     "Settings",
-    "StoreError",
     "Suggestion",
     "TrainingSettings",
     "Workspace",

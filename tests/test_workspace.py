@@ -13,7 +13,7 @@ import pytest
 
 from cpd_viewer.config import PipelineConfig, config_hash, config_with
 from cpd_viewer.io import write_ply
-from cpd_viewer.workspace import SYNTHETIC_ANNOTATOR, TrainingSettings, Workspace, WorkspaceError
+from cpd_viewer.workspace import SYNTHETIC_ANNOTATOR, Workspace, WorkspaceError
 from gui.fastener import build_workspace, make_scan, make_template
 
 REPO = Path(__file__).resolve().parent.parent

@@ -33,7 +33,6 @@ from cpd_viewer.gui.picking import distance_mm, nearest_to_ray, point_to_plane_m
 from cpd_viewer.gui.worker import LatestWorker, Ticket
 from cpd_viewer.pipeline import STAGES
 from cpd_viewer.store import ANGLES_DEG, ScanFilter, ScanRow
-from cpd_viewer.types import transform_points
 
 if TYPE_CHECKING:
     from cpd_viewer.gui.app import ViewerApp
