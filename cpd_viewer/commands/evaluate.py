@@ -69,6 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_protocol_options(p)
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write every figure and prediction as JSON")
     p.add_argument("--report", metavar="DIR", help="write report.md and PNG figures to DIR")
+    p.add_argument("--from-json", metavar="JSON",
+                   help="no computation: print the table and (with --report) redraw the report from a saved --json")
     p.add_argument("--prefetch-k", default="", metavar="K,K",
                    help="also cache CPD profiles for these k in the same pass (for a later `sweep`)")
     add_pipeline_options(p)
@@ -155,9 +157,31 @@ def format_table(result: dict) -> str:
     return "\n".join(L)
 
 
+def _from_json(args: argparse.Namespace) -> int:
+    import json
+
+    from cpd_viewer.evaluation.datasets import DatasetError
+
+    try:
+        result = json.loads(Path(args.from_json).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as err:
+        raise DatasetError(f"{args.from_json}: cannot read ({err})") from err
+    if result.get("format") != "cpd_viewer.evaluation/1":
+        raise DatasetError(f"{args.from_json}: not an evaluation result (format {result.get('format')!r})")
+    print(f"from      {args.from_json}: {result.get('command', '')}")
+    print(format_table(result))
+    if args.report:
+        from cpd_viewer.evaluation.report import write_evaluation_report
+
+        print(f"wrote     {write_evaluation_report(result, args.report)} (+ PNG figures)")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from cpd_viewer.evaluation.run import evaluate_dataset, write_json
 
+    if args.from_json:
+        return _from_json(args)
     cfg = pipeline_config_from_args(args)
     ds, cache, template = open_from_args(args)
     proto, settings = settings_from_args(args)

@@ -26,6 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_protocol_options(p, split=False)
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write the grid as JSON")
     p.add_argument("--report", metavar="DIR", help="write sweep.md and sweep_heatmap.png to DIR")
+    p.add_argument("--from-json", metavar="JSON", help="no computation: print and redraw from a saved --json")
     p.add_argument("--config", help="pipeline config JSON (as written beside outputs)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override any config field, e.g. --set plane.threshold_mm=0.2 (repeatable)")
@@ -63,6 +64,24 @@ def format_grid(result: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     from cpd_viewer.evaluation.run import sweep_dataset, write_json
 
+    if args.from_json:
+        import json
+        from pathlib import Path
+
+        from cpd_viewer.evaluation.datasets import DatasetError
+
+        try:
+            result = json.loads(Path(args.from_json).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as err:
+            raise DatasetError(f"{args.from_json}: cannot read ({err})") from err
+        if result.get("format") != "cpd_viewer.sweep/1":
+            raise DatasetError(f"{args.from_json}: not a sweep result (format {result.get('format')!r})")
+        print(format_grid(result))
+        if args.report:
+            from cpd_viewer.evaluation.report import write_sweep_report
+
+            print(f"wrote     {write_sweep_report(result, args.report)} (+ heat map)")
+        return 0
     args.k_list = _ints(args.k, "--k")
     args.p_list = _ints(args.p, "--p")
     ns = argparse.Namespace(**{**vars(args), "k": None, "p": None})

@@ -224,7 +224,8 @@ class FileDataset(Dataset):
         for line, row in enumerate(rows, start=2):
             a = _float(row.get("angle_deg"))
             if a is None or not any(abs(a - s) < 1e-6 for s in ANGLES_DEG):
-                raise DatasetError(f"{self.manifest}:{line}: angle_deg {row.get('angle_deg')!r} is not one of {ANGLES_DEG}")
+                raise DatasetError(
+                    f"{self.manifest}:{line}: angle_deg {row.get('angle_deg')!r} is not one of {ANGLES_DEG}")
             direction = (row.get("direction") or "").strip().lower()
             if direction not in ("", *DIRECTIONS):
                 raise DatasetError(f"{self.manifest}:{line}: direction {direction!r} is not tighten or loosen")

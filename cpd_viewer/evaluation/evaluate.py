@@ -196,10 +196,11 @@ def evaluate_method(
         met = compute_metrics(angle[te], pred, pitch_mm=pitch)
         rec["metrics"] = met.to_dict()
         e = pred - angle[te]
-        rec["per_state"] = {str(int(a)): {"n": int((angle[te] == a).sum()), "rmse_states": _rmse(e[angle[te] == a]) / 45}
-                            for a in ANGLES_DEG if (angle[te] == a).any()}
-        rec["per_direction"] = {d: {"n": int((direction[te] == d).sum()), "rmse_states": _rmse(e[direction[te] == d]) / 45}
-                                for d in ("tighten", "loosen") if (direction[te] == d).any()}
+        at, dt = angle[te], direction[te]
+        rec["per_state"] = {str(int(a)): {"n": int((at == a).sum()), "rmse_states": _rmse(e[at == a]) / 45}
+                            for a in ANGLES_DEG if (at == a).any()}
+        rec["per_direction"] = {d: {"n": int((dt == d).sum()), "rmse_states": _rmse(e[dt == d]) / 45}
+                                for d in ("tighten", "loosen") if (dt == d).any()}
         reps.append(rec)
         for j, i in enumerate(te):
             rows.append([r, items[i].scan_id, items[i].fastener, float(angle[i]), items[i].direction, items[i].repeat,
@@ -218,7 +219,7 @@ def evaluate_method(
         summary["worst_repetition"] = int(scored[int(np.argmax(rs))]["rep"])
     else:
         summary["best_repetition"] = summary["worst_repetition"] = None
-    P = np.array([[row[3], row[6], row[7] if row[7] is not None else np.nan] for row in rows], np.float64).reshape(-1, 3)
+    P = np.array([[row[3], row[6], np.nan if row[7] is None else row[7]] for row in rows], np.float64).reshape(-1, 3)
     dirs = np.array([row[4] for row in rows])
     pooled = compute_metrics(P[:, 0], P[:, 1], pitch_mm=pitch).to_dict()
     has_true = len(P) and np.isfinite(P[:, 2]).all()

@@ -339,7 +339,8 @@ def _run_fastener(task: _Task) -> _Outcome:
                     continue
                 _put_entry(entries, pair_sha(sha, ref_sha) if m.needs_reference else sha, key, stage="load",
                            message=str(err))
-            _put_entry(entries, ds.index_key(item), INDEX_CONFIG, [1.0], diagnostics={"sha256": sha, "truth": {}})  # type: ignore[arg-type]
+            _put_entry(entries, ds.index_key(item), INDEX_CONFIG, [1.0],  # type: ignore[arg-type]
+                       diagnostics={"sha256": sha, "truth": {}})
             cache.put_many(entries)
             out.failed += len(entries) - 1
             if q is not None:

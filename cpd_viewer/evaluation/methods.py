@@ -152,7 +152,8 @@ class Method:
 
     def __post_init__(self) -> None:
         if self.needs not in STAGE_ORDER:
-            raise ValueError(f"method {self.name}: needs must be a stage name ({', '.join(STAGE_ORDER)}), got {self.needs!r}")
+            raise ValueError(
+                f"method {self.name}: needs must be a stage name ({', '.join(STAGE_ORDER)}), got {self.needs!r}")
 
     @property
     def needs_reference(self) -> bool:

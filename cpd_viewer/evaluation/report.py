@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from cpd_viewer.evaluation.evaluate import PAPER_TABLE3_STATES, PAPER_TABLE4_STATES
+from cpd_viewer.evaluation.evaluate import PAPER_TABLE3_STATES
 
 ANGLES = (0, 45, 90, 135, 180, 225, 270)
 COLORS = {"cpd": "#1f77b4", "icp": "#d62728", "gap": "#2ca02c", "centerline-icp": "#ff7f0e"}
@@ -257,7 +257,8 @@ def _provenance_md(result: dict[str, Any]) -> list[str]:
         f"- command: `{result.get('command', '?')}`",
         f"- created: {result.get('created_at', '?')}; cpd_viewer {result.get('cpd_viewer_version', '?')}; commit {git}",
         f"- dataset: {ds.get('kind')} "
-        + (f"`{ds.get('synth')}` seed {ds.get('seed')} scale {ds.get('scale')} ({'x'.join(map(str, ds.get('image_px', [])))} px)"
+        + (f"`{ds.get('synth')}` seed {ds.get('seed')} scale {ds.get('scale')} "
+           f"({'x'.join(map(str, ds.get('image_px', [])))} px)"
            if ds.get("kind") == "synth-virtual" else f"`{ds.get('manifest', '')}`")
         + f": {ds.get('n_scans')} scans of {ds.get('n_fasteners')} fasteners",
         f"- pipeline config `{result.get('config_hash', '?')}` (full config in the JSON)",
@@ -271,13 +272,16 @@ def evaluation_markdown(result: dict[str, Any], figures: dict[str, str]) -> str:
     proto = result["protocol"]
     L = ["# CPD evaluation report", ""]
     L += _provenance_md(result)
-    split = {"holdout": f"fastener-grouped holdout: {proto['n_test_fasteners']} test fasteners x {proto['repetitions']} repetitions",
+    split = {"holdout": f"fastener-grouped holdout: {proto['n_test_fasteners']} test fasteners x "
+                        f"{proto['repetitions']} repetitions",
              "lofo": f"leave one fastener out ({proto['repetitions']} folds)",
              "kfold": f"grouped {proto['k_folds']}-fold"}[proto["split"]]
     reg = result.get("regression", {})
-    L += [f"- protocol: {split}, seed {proto['seed']}; every method uses the same splits; labels are the nominal angles",
+    L += [f"- protocol: {split}, seed {proto['seed']}; every method uses the same splits; "
+          "labels are the nominal angles",
           f"- regression: net n={reg.get('hidden')} sigmoid, trainer {reg.get('trainer')}"
-          f"{', ensemble of ' + str(reg.get('members')) if reg.get('members', 1) > 1 else ''}; scalar baselines: best of "
+          f"{', ensemble of ' + str(reg.get('members')) if reg.get('members', 1) > 1 else ''}; "
+          "scalar baselines: best of "
           f"{', '.join(reg.get('scalar_candidates', []))} by {reg.get('inner_folds')}-fold grouped CV on the training fasteners",
           ""]
     L += ["## RMSE per method (held-out fasteners)", "",
@@ -343,10 +347,26 @@ def evaluation_markdown(result: dict[str, Any], figures: dict[str, str]) -> str:
         for key, fn in figures.items():
             cap = captions.get(key, f"{key.replace('best_worst_', '')}: best and worst repetition (the paper's Fig. 18)")
             L += [f"**{cap}**", "", f"![{key}]({fn})", ""]
+    ps, ks = sorted({p for p, _ in PAPER_TABLE3_STATES}), sorted({k for _, k in PAPER_TABLE3_STATES})
+    L += ["## The paper's Table 3 (CPD RMSE in states per p, k) for reference", "",
+          "| k \\ p | " + " | ".join(str(p) for p in ps) + " |", "|---" * (len(ps) + 1) + "|"]
+    for k in ks:
+        L.append(f"| {k} | " + " | ".join(f"{PAPER_TABLE3_STATES[(p, k)]:.4f}" for p in ps) + " |")
+    L += ["", "Our grid on this dataset is in `sweep.md` when `cpd-viewer sweep` was run beside this report.", ""]
     L += ["## Reproduce", "", f"    {result.get('command', '')}", "",
-          "The JSON beside this report holds every figure above (schema: docstring of "
-          "`cpd_viewer/evaluation/evaluate.py`).", ""]
+          "The JSON written with `--json` holds every figure above and every prediction. Its schema "
+          "(also the docstring of `cpd_viewer/evaluation/evaluate.py`):", "", *_schema_lines(), ""]
     return "\n".join(L)
+
+
+def _schema_lines() -> list[str]:
+    from cpd_viewer.evaluation import evaluate
+
+    doc = evaluate.__doc__ or ""
+    start = doc.find("    {")
+    end = doc.find("\n\n", start)
+    block = doc[start:end if end > 0 else None]
+    return [line for line in block.splitlines()]
 
 
 def write_evaluation_report(result: dict[str, Any], out_dir: str | os.PathLike[str],

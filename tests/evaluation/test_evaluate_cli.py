@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
@@ -107,3 +106,12 @@ def test_bad_input_is_one_line(capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith("error: ") for line in err)
     assert "unknown method 'magic'" in err[-1]
+
+
+def test_report_redraws_from_json(first_run, capsys):
+    root, _, res = first_run
+    assert main(["evaluate", "--from-json", str(root / "out.json"), "--report", str(root / "redraw")]) == 0
+    text = (root / "redraw" / "report.md").read_text()
+    assert res["command"] in text and '"format": "cpd_viewer.evaluation/1"' in text  # the schema is in the report
+    assert (root / "redraw" / "per_state_rmse.png").exists()
+    assert "per-state RMSE" in capsys.readouterr().out
