@@ -148,3 +148,22 @@ def test_screenshot_has_the_coloured_layers(page, tmp_path):
     png = s.screenshot(height=240, width=320, timeout=60)
     assert png is not None and png[:8] == b"\x89PNG\r\n\x1a\n"
     assert coloured_pixels(png, (44, 160, 44)) > 100
+
+
+def test_upload_a_scan_from_the_browser(page, client_app, tmp_path):
+    from cpd_viewer.io import write_ply
+    from cpd_viewer.synth import ScannerConfig, make_fastener, scan_fastener
+    from cpd_viewer.synth.scanner import fastener_rng
+
+    pg, s = page
+    f = make_fastener(fastener_rng(99, 0), fastener_id=0)
+    pts = scan_fastener(f, 45, "tighten", np.random.default_rng(99), ScannerConfig(scale=0.2)).scan.points
+    path = write_ply(tmp_path / "from_browser.ply", pts)
+    n0 = client_app.ws.store.counts().total
+    pg.get_by_role("tab", name="Tools").click()
+    with pg.expect_file_chooser() as fc:
+        pg.get_by_role("button", name="Upload scan").click()
+    fc.value.set_files(str(path))
+    wait_until(lambda: client_app.ws.store.counts().total == n0 + 1, timeout=60, what="uploaded scan registered")
+    wait_until(lambda: "from_browser" in (client_app.ws.store.get_scan(s.scan_id).path or ""), what="upload shown")
+    assert s.wait_idle(60) and s.result is not None
