@@ -190,8 +190,9 @@ def run_pipeline(
                                template.nominal_T_scan_template, cfg.registration,
                                bolt_top_box=(top.min, top.max))
             elif stage == "crop":
-                res = crop(out["preprocess"].points, out["registration"].T_scan_template,  # type: ignore[union-attr]
-                           roi, boxes, top, cfg.crop)
+                pre: PreprocessResult = out["preprocess"]  # type: ignore[assignment]
+                res = crop(pre.source, out["registration"].T_scan_template,  # type: ignore[union-attr]
+                           roi, boxes, top, cfg.crop, index=pre.index)
             elif stage == "normals":
                 rod = out["crop"].rod_points  # type: ignore[union-attr]
                 cache = None

@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cpd_viewer.config import CenterlineConfig
+from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
 from cpd_viewer.core.geometry import voxel_occupancy
 from cpd_viewer.types import Points
@@ -31,6 +32,21 @@ class CenterlineResult:
     rod_radius_mm: float
     n_outliers: int
     diagnostics: Diagnostics
+
+
+def refine_reference(rod_points: Points, normals: Points, neighbors: npt.NDArray[np.int32], r: float,
+                     iterations: int) -> tuple[Points, Points]:
+    """numpy reference of ``kernels.refine_centerline``: (shifted points, refined normals)."""
+    shifted = rod_points - r * normals
+    n_ref = normals
+    for _ in range(iterations):
+        axis_pt = shifted[neighbors].mean(axis=1)
+        v = rod_points - axis_pt
+        ln = np.linalg.norm(v, axis=1)
+        good = ln > 1e-9
+        n_ref = np.where(good[:, None], v / np.where(good, ln, 1.0)[:, None], n_ref)
+        shifted = rod_points - r * n_ref
+    return shifted, n_ref
 
 
 def extract_centerline(
@@ -57,16 +73,11 @@ def extract_centerline(
         return CenterlineResult(shifted, np.zeros(0, np.int64), normals, r, 0, diag.build())
     n_ref = normals
     if cfg.refine_iterations and neighbors is not None and neighbors.shape[1] >= 2:
-        for _ in range(cfg.refine_iterations):
-            axis_pt = shifted[neighbors].mean(axis=1)
-            v = rod_points - axis_pt
-            ln = np.linalg.norm(v, axis=1)
-            good = ln > 1e-9
-            n_new = np.where(good[:, None], v / np.where(good, ln, 1.0)[:, None], n_ref)
-            shifted = rod_points - r * n_new
-            n_ref = n_new
-        moved = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n_ref, normals), -1, 1)))
-        diag.metric(refine_median_change_deg=float(np.median(moved)))
+        shifted, n_ref = kernels.refine_centerline(
+            np.ascontiguousarray(rod_points, dtype=np.float64), np.ascontiguousarray(normals, dtype=np.float64),
+            np.ascontiguousarray(neighbors), float(r), int(cfg.refine_iterations))
+        cosang = np.einsum("ij,ij->i", n_ref, normals)
+        diag.metric(refine_median_change_deg=float(np.degrees(np.arccos(np.clip(np.median(cosang), -1, 1)))))
     occ = voxel_occupancy(shifted, cfg.outlier_voxel_mm)
     keep = np.flatnonzero(occ >= cfg.min_voxel_count)
     n_out = len(shifted) - len(keep)

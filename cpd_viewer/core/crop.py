@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cpd_viewer.config import CropConfig
+from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
 from cpd_viewer.core.geometry import to_frame, voxel_downsample, voxel_occupancy
 from cpd_viewer.types import Points, Transform
@@ -49,6 +50,24 @@ class CropResult:
     diagnostics: Diagnostics
 
 
+def classify_reference(
+    points: Points, T_scan_template: Transform, roi: CropBox, boxes: tuple[CropBox, ...] | list[CropBox],
+    bolt_top: CropBox,
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], dict[str, int], int]:
+    """numpy reference of ``kernels.crop_pass``: (rod indices, bolt-top indices, removed per box
+    name, points in the ROI); boxes are tested largest first."""
+    p_t = to_frame(T_scan_template, points)
+    idx = np.flatnonzero(np.all((p_t >= roi.min) & (p_t <= roi.max), axis=1))
+    n_roi = len(idx)
+    removed = {b.name: 0 for b in boxes}
+    for b in sorted(boxes, key=lambda b: -float(np.prod(b.max - b.min))):
+        inside = np.all((p_t[idx] >= b.min) & (p_t[idx] <= b.max), axis=1)
+        removed[b.name] += int(inside.sum())
+        idx = idx[~inside]
+    top = np.flatnonzero(np.all((p_t >= bolt_top.min) & (p_t <= bolt_top.max), axis=1))
+    return idx, top, removed, n_roi
+
+
 def crop(
     points: Points,
     T_scan_template: Transform,
@@ -56,32 +75,38 @@ def crop(
     boxes: tuple[CropBox, ...] | list[CropBox],
     bolt_top: CropBox,
     cfg: CropConfig,
+    *,
+    index: npt.NDArray[np.int64] | None = None,
 ) -> CropResult:
     """Split the preprocessed cloud into rod points and bolt-top points.
 
     Args:
-        points: (N, 3) preprocessed scan points (scan frame, mm).
+        points: (N, 3) preprocessed scan points (scan frame, mm); with ``index``, the points
+            ``points[index]`` are used (the preprocess stage's ``source`` and ``index``: no copy).
         T_scan_template: the registered pose.
         roi: keep-box (template frame); boxes: removal boxes (template frame); bolt_top: the box
             whose points the bolt-top plane is fitted to.
     """
     diag = DiagnosticsBuilder("crop")
-    p_t = to_frame(T_scan_template, points)
-    in_roi = np.all((p_t >= roi.min) & (p_t <= roi.max), axis=1)
-    idx = np.flatnonzero(in_roi)
-    n_roi = len(idx)
     m = cfg.box_margin_mm
     used = tuple(CropBox(b.name, b.min - m, b.max + m) for b in boxes)
+    # Largest boxes first: most removed points then leave after one test.
+    order = sorted(range(len(used)), key=lambda i: -float(np.prod(used[i].max - used[i].min)))
+    box_lo = np.array([used[i].min for i in order], dtype=np.float64).reshape(-1, 3)
+    box_hi = np.array([used[i].max for i in order], dtype=np.float64).reshape(-1, 3)
+    T = np.asarray(T_scan_template, dtype=np.float64)
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    sel = np.arange(len(pts), dtype=np.int64) if index is None else np.ascontiguousarray(index, dtype=np.int64)
+    rod_idx, top_idx, removed_sorted, n_roi = kernels.crop_pass(
+        pts, sel, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]),
+        np.asarray(roi.min, float), np.asarray(roi.max, float), box_lo, box_hi,
+        np.asarray(bolt_top.min, float), np.asarray(bolt_top.max, float))
     removed: dict[str, int] = {b.name: 0 for b in used}
-    # Largest boxes first: each test then runs on fewer remaining points.
-    for b in sorted(used, key=lambda b: -float(np.prod(b.max - b.min))):
-        q = p_t[idx]
-        inside = np.all((q >= b.min) & (q <= b.max), axis=1)
-        removed[b.name] += int(inside.sum())
-        idx = idx[~inside]
-    rod_full = points[idx]
-    top_mask = np.all((p_t >= bolt_top.min) & (p_t <= bolt_top.max), axis=1)
-    bolt_top_points = points[top_mask]
+    for j, i in enumerate(order):
+        removed[used[i].name] += int(removed_sorted[j])
+    n_roi = int(n_roi)
+    rod_full = kernels.take_rows(pts, rod_idx)
+    bolt_top_points = kernels.take_rows(pts, top_idx)
 
     # Isolated points (unorganized scans keep their flying pixels until here).
     n_isolated = 0

@@ -1,10 +1,11 @@
-"""Small geometric kernels shared by the stages (pure numpy)."""
+"""Small geometric kernels shared by the stages (numpy, numba kernels from ``kernels``)."""
 
 from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
 
+from cpd_viewer.core import kernels
 from cpd_viewer.types import Points, Transform
 
 
@@ -17,12 +18,19 @@ def voxel_keys(points: Points, voxel_mm: float) -> npt.NDArray[np.int64]:
 
 
 def voxel_downsample(points: Points, voxel_mm: float) -> tuple[Points, npt.NDArray[np.int64]]:
-    """Centroid of the points in each voxel.
+    """Centroid of the points in each voxel (numba hashing, one pass).
 
     Returns:
-        (M, 3) centroids (ordered by voxel key, deterministic) and the (N,) voxel index of each
-        input point.
+        (M, 3) centroids, voxels in the order their first point appears (deterministic), and
+        the (N,) voxel index of each input point.
     """
+    if len(points) == 0 or voxel_mm <= 0:
+        return points.copy(), np.arange(len(points))
+    return kernels.voxel_centroids(np.ascontiguousarray(points, dtype=np.float64), float(voxel_mm))
+
+
+def voxel_downsample_reference(points: Points, voxel_mm: float) -> tuple[Points, npt.NDArray[np.int64]]:
+    """numpy reference of ``voxel_downsample`` (voxels ordered by key instead): the test oracle."""
     if len(points) == 0 or voxel_mm <= 0:
         return points.copy(), np.arange(len(points))
     _, inverse, counts = np.unique(voxel_keys(points, voxel_mm), return_inverse=True, return_counts=True)
@@ -34,11 +42,44 @@ def voxel_downsample(points: Points, voxel_mm: float) -> tuple[Points, npt.NDArr
 
 
 def voxel_occupancy(points: Points, voxel_mm: float) -> npt.NDArray[np.int64]:
-    """(N,) number of points sharing each point's voxel."""
+    """(N,) number of points sharing each point's voxel (numba hashing)."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return kernels.voxel_counts(np.ascontiguousarray(points, dtype=np.float64), float(voxel_mm))
+
+
+def voxel_occupancy_reference(points: Points, voxel_mm: float) -> npt.NDArray[np.int64]:
+    """numpy reference of ``voxel_occupancy``."""
     if len(points) == 0:
         return np.zeros(0, dtype=np.int64)
     _, inverse, counts = np.unique(voxel_keys(points, voxel_mm), return_inverse=True, return_counts=True)
     return counts[inverse]
+
+
+def knn(points: Points, k: int) -> npt.NDArray[np.int32]:
+    """(N, k) indices of each point's k nearest neighbours sorted by distance (itself first unless
+    duplicated): exact, a numba uniform-grid search (2x faster than ``cKDTree`` at k = 32)."""
+    n = len(points)
+    k_eff = min(k, n)
+    if k_eff == 0:
+        return np.zeros((n, 0), np.int32)
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    ext = float(np.max(p.max(axis=0) - p.min(axis=0))) if n > 1 else 1.0
+    h0 = max(ext / 64.0, 1e-9)
+    r_k = float(kernels.kth_distance_sample(p, k_eff, 64, h0)) if n > 64 else ext
+    # Cell ~ the typical k-th neighbour distance; no more than ~8 M cells.
+    span = p.max(axis=0) - p.min(axis=0)
+    h = max(1.05 * r_k, 1e-9, float(np.cbrt(np.prod(span + 1e-9) / 8e6)))
+    return kernels.knn_grid(p, k_eff, h)
+
+
+def knn_reference(points: Points, k: int) -> npt.NDArray[np.int32]:
+    """``cKDTree`` reference of ``knn``."""
+    from scipy.spatial import cKDTree
+
+    k_eff = min(k, len(points))
+    _, idx = cKDTree(points).query(points, k=k_eff)
+    return np.asarray(idx, dtype=np.int32).reshape(len(points), k_eff)
 
 
 def to_frame(T_a_b: Transform, p_a: Points) -> Points:

@@ -19,10 +19,11 @@ import numpy as np
 import numpy.typing as npt
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
-from scipy.spatial import cKDTree
 
 from cpd_viewer.config import NormalsConfig
+from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
+from cpd_viewer.core.geometry import knn as knn
 from cpd_viewer.types import Points
 
 K_CACHE = 32
@@ -49,16 +50,9 @@ class NormalsResult:
     diagnostics: Diagnostics
 
 
-def knn(points: Points, k: int) -> npt.NDArray[np.int32]:
-    """(N, k) indices of each point's k nearest neighbours (itself first)."""
-    k_eff = min(k, len(points))
-    _, idx = cKDTree(points).query(points, k=k_eff)
-    idx = np.asarray(idx, dtype=np.int32).reshape(len(points), k_eff)
-    return idx
-
-
 def covariances(points: Points, neighbors: npt.NDArray[np.int32]) -> npt.NDArray[np.float64]:
-    """(N, 6) neighbourhood covariances as (xx, yy, zz, xy, xz, yz), mm^2."""
+    """(N, 6) neighbourhood covariances as (xx, yy, zz, xy, xz, yz), mm^2 (numpy reference of
+    ``kernels.pca_normals``)."""
     c = points - points.mean(axis=0)
     nb = c[neighbors]  # (N, k, 3)
     mean = nb.mean(axis=1)
@@ -161,7 +155,7 @@ def estimate_normals(
     if neighbors is None or neighbors.shape[0] != n or neighbors.shape[1] < k:
         neighbors = knn(points, max(k, K_CACHE))
     nb = neighbors[:, :k]
-    raw, eig = smallest_eigvec_sym3(covariances(points, nb))
+    raw, eig = kernels.pca_normals(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(neighbors), k)
     view = np.asarray(cfg.viewpoint, dtype=np.float64)
     facing = np.einsum("ij,ij->i", raw, view - points)
     if cfg.orientation == "camera":

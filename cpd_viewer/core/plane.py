@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cpd_viewer.config import PlaneConfig
+from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
 from cpd_viewer.types import Points
 
@@ -51,6 +52,31 @@ def _fit_lsq(p: Points) -> tuple[np.ndarray, float, np.ndarray]:
     return n, float(-n @ c), c
 
 
+def sample_triples(n: int, count: int, seed: int) -> npt.NDArray[np.int64]:
+    """(count, 3) random index triples with 3 distinct entries each, deterministic in ``seed``."""
+    rng = np.random.default_rng(seed)
+    tri = rng.integers(0, n, size=(count, 3))
+    for _ in range(100):
+        bad = (tri[:, 0] == tri[:, 1]) | (tri[:, 0] == tri[:, 2]) | (tri[:, 1] == tri[:, 2])
+        if not bad.any():
+            break
+        tri[bad] = rng.integers(0, n, size=(int(bad.sum()), 3))
+    return tri
+
+
+def msac_reference(points: Points, tri: npt.NDArray[np.int64], t2: float) -> tuple[np.ndarray, float, float]:
+    """numpy reference of ``kernels.msac_best``: (normal, d, cost) of the best hypothesis."""
+    a, b, c = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
+    nrm = np.cross(b - a, c - a)
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-9
+    nrm = nrm[ok] / ln[ok, None]
+    d = -np.einsum("ij,ij->i", nrm, a[ok])
+    cost = np.minimum((points @ nrm.T + d) ** 2, t2).sum(axis=0)
+    j = int(np.argmin(cost))
+    return nrm[j], float(d[j]), float(cost[j])
+
+
 def fit_plane_msac(points: Points, cfg: PlaneConfig, *, up: npt.ArrayLike = (0.0, 0.0, -1.0), max_points: int = 5000) -> PlaneResult:
     """Fit the dominant plane of ``points`` with MSAC and a least-squares refinement.
 
@@ -66,28 +92,12 @@ def fit_plane_msac(points: Points, cfg: PlaneConfig, *, up: npt.ArrayLike = (0.0
     if n_pts < max(3, cfg.min_inliers):
         diag.fail(f"only {n_pts} points on the bolt's upper surface (need {max(3, cfg.min_inliers)})")
         return PlaneResult(up_v, 0.0, np.zeros(3), np.zeros(0, np.int64), float("inf"), n_pts, 0.0, diag.build())
-    rng = np.random.default_rng(cfg.seed)
     sub = points if n_pts <= max_points else points[np.linspace(0, n_pts - 1, max_points).astype(np.int64)]
-    t2 = cfg.threshold_mm**2
-    # Hypotheses in batches: 3 distinct random points each.
-    best_cost, best_n, best_d = np.inf, up_v, 0.0
-    batch = 64
-    for start in range(0, cfg.iterations, batch):
-        m = min(batch, cfg.iterations - start)
-        tri = np.stack([rng.choice(len(sub), 3, replace=False) for _ in range(m)])
-        a, b, c = sub[tri[:, 0]], sub[tri[:, 1]], sub[tri[:, 2]]
-        nrm = np.cross(b - a, c - a)
-        ln = np.linalg.norm(nrm, axis=1)
-        ok = ln > 1e-9
-        if not ok.any():
-            continue
-        nrm = nrm[ok] / ln[ok, None]
-        d = -np.einsum("ij,ij->i", nrm, a[ok])
-        res = sub @ nrm.T + d  # (S, m)
-        cost = np.minimum(res * res, t2).sum(axis=0)
-        j = int(np.argmin(cost))
-        if cost[j] < best_cost:
-            best_cost, best_n, best_d = float(cost[j]), nrm[j], float(d[j])
+    tri = sample_triples(len(sub), cfg.iterations, cfg.seed)
+    best_n, best_d, best_cost = kernels.msac_best(np.ascontiguousarray(sub, dtype=np.float64), tri,
+                                                  cfg.threshold_mm**2)
+    if not np.isfinite(best_cost):  # every hypothesis degenerate (collinear points)
+        best_n, best_d = up_v, 0.0
     inl = np.flatnonzero(np.abs(points @ best_n + best_d) < cfg.threshold_mm)
     if len(inl) >= 3:
         # Two refinement rounds: least squares on inliers, re-select inliers.

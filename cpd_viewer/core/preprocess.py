@@ -10,12 +10,14 @@ on the centerline (voxel occupancy).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
 
 from cpd_viewer.config import PreprocessConfig
+from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
 from cpd_viewer.core.geometry import to_frame
 from cpd_viewer.types import Points, Transform
@@ -23,10 +25,10 @@ from cpd_viewer.types import Points, Transform
 
 @dataclass(frozen=True)
 class PreprocessResult:
-    points: Points
-    """(M, 3) kept points, scan frame, mm."""
+    source: Points = field(repr=False)
+    """(N, 3) the input scan points (the caller's array, not a copy), scan frame, mm."""
     index: npt.NDArray[np.int64]
-    """(M,) index of each kept point in the input scan's points."""
+    """(M,) index of each kept point in ``source``."""
     roi_min: npt.NDArray[np.float64]
     """ROI box corner (template frame at the nominal pose, margin included), mm."""
     roi_max: npt.NDArray[np.float64]
@@ -36,6 +38,17 @@ class PreprocessResult:
     n_roi: int
     n_flying: int
     diagnostics: Diagnostics
+
+    @cached_property
+    def points(self) -> Points:
+        """(M, 3) kept points, scan frame, mm (gathered on first use: later stages read
+        ``source[index]`` directly)."""
+        return kernels.take_rows(self.source, self.index)
+
+    def thinned(self, max_points: int) -> Points:
+        """At most ~``max_points`` of the kept points, a deterministic stride (scan order)."""
+        step = max(1, -(-len(self.index) // max(1, max_points)))
+        return kernels.take_rows(self.source, np.ascontiguousarray(self.index[::step]))
 
 
 def flying_pixel_mask(
@@ -58,6 +71,25 @@ def flying_pixel_mask(
                 nb = pad[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
                 count += np.abs(nb - depth) < threshold_mm
     return np.isfinite(depth) & (count >= min_neighbors)
+
+
+def preprocess_reference(
+    points: Points, lo: npt.NDArray[np.float64], hi: npt.NDArray[np.float64], T: Transform, cfg: PreprocessConfig,
+    organized_shape: tuple[int, int] | None, pixel_index: npt.NDArray[np.int64] | None,
+) -> npt.NDArray[np.int64]:
+    """numpy reference of the kernels ``preprocess`` uses: indices kept (box already grown)."""
+    p_t = to_frame(T, points)
+    idx = np.flatnonzero(np.all((p_t >= lo) & (p_t <= hi), axis=1))
+    if organized_shape is not None and pixel_index is not None and len(idx):
+        w = organized_shape[1]
+        pix = pixel_index[idx]
+        rows, cols = pix // w, pix % w
+        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        depth = np.full((r1 - r0, c1 - c0), np.nan)
+        depth[rows - r0, cols - c0] = points[idx, 2]
+        good = flying_pixel_mask(depth, cfg.flying_pixel_threshold_mm, cfg.flying_pixel_min_neighbors)
+        idx = idx[good[rows - r0, cols - c0]]
+    return idx
 
 
 def preprocess(
@@ -84,35 +116,27 @@ def preprocess(
     n_input = len(points)
 
     # 1. ROI: a cheap scan-frame bounding box of the rotated ROI first, then the exact test.
+    T = np.asarray(T_scan_template_nominal, dtype=np.float64)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    c_scan = corners @ T_scan_template_nominal[:3, :3].T + T_scan_template_nominal[:3, 3]
+    c_scan = corners @ T[:3, :3].T + T[:3, 3]
     smin, smax = c_scan.min(axis=0), c_scan.max(axis=0)
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    mask = (x >= smin[0]) & (x <= smax[0]) & (y >= smin[1]) & (y <= smax[1]) & (z >= smin[2]) & (z <= smax[2])
-    idx = np.flatnonzero(mask)
-    R = T_scan_template_nominal[:3, :3]
-    if not np.allclose(np.abs(R), np.round(np.abs(R)), atol=1e-9):  # not axis-aligned: exact test
-        p_t = to_frame(T_scan_template_nominal, points[idx])
-        idx = idx[np.all((p_t >= lo) & (p_t <= hi), axis=1)]
+    R = T[:3, :3]
+    exact = not np.allclose(np.abs(R), np.round(np.abs(R)), atol=1e-9)  # not axis-aligned
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    idx = kernels.roi_indices(pts, np.ascontiguousarray(R), np.ascontiguousarray(T[:3, 3]), lo, hi, smin, smax, exact)
     n_roi = len(idx)
 
     # 2. Flying pixels on the grid (organized scans only).
     n_flying = 0
     if organized_shape is not None and pixel_index is not None and n_roi:
-        h, w = organized_shape
-        pix = pixel_index[idx]
-        rows, cols = pix // w, pix % w
-        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-        depth = np.full((r1 - r0, c1 - c0), np.nan)
-        depth[rows - r0, cols - c0] = points[idx, 2]
-        good = flying_pixel_mask(depth, cfg.flying_pixel_threshold_mm, cfg.flying_pixel_min_neighbors)
-        keep = good[rows - r0, cols - c0]
-        n_flying = int((~keep).sum())
+        keep = kernels.flying_pixel_keep(pts, np.ascontiguousarray(pixel_index, dtype=np.int64), idx,
+                                         int(organized_shape[1]), float(cfg.flying_pixel_threshold_mm),
+                                         int(cfg.flying_pixel_min_neighbors))
+        n_flying = int(n_roi - np.count_nonzero(keep))
         idx = idx[keep]
     elif organized_shape is None:
         diag.metric(note="unorganized scan: no pixel-grid outlier filter")
 
-    kept = points[idx]
     diag.metric(n_input=n_input, n_roi=n_roi, n_flying=n_flying, n_kept=len(idx))
     if n_input == 0:
         diag.fail("the scan has no points")
@@ -123,7 +147,7 @@ def preprocess(
     if n_roi and n_flying > 0.1 * n_roi:
         diag.warn(f"{n_flying / n_roi:.1%} of ROI points removed as flying pixels")
     return PreprocessResult(
-        points=kept,
+        source=pts,
         index=idx,
         roi_min=lo,
         roi_max=hi,

@@ -1,0 +1,712 @@
+"""numba kernels of the hot loops: one pass over the points where numpy would make several.
+
+Each kernel has a plain-numpy reference (in the stage module or ``geometry``) that the tests
+compare it with. ``cache=True`` keeps the compiled code beside this file, so only the first
+process after an install pays the compilation (~10-20 s for all kernels); ``warm_up()`` forces
+it, e.g. before a benchmark. Everything here is single-threaded: throughput comes from running
+scans in parallel processes, not threads inside one scan.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+_JIT = {"cache": True, "nogil": True, "fastmath": False}
+
+# --- preprocess: ROI + flying pixels on the pixel grid ---------------------------------------
+
+
+@nb.njit(**_JIT)
+def roi_indices(points, R, t, lo, hi, smin, smax, exact):
+    """Indices of points inside the template-frame box [lo, hi] placed by (R, t) = T_scan_box.
+
+    ``smin``/``smax`` is the scan-frame bounding box of the placed box (a cheap first test);
+    ``exact`` adds the rotated test (needed when R is not axis-aligned)."""
+    n = points.shape[0]
+    out = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        x = points[i, 0]
+        y = points[i, 1]
+        z = points[i, 2]
+        if x < smin[0] or x > smax[0] or y < smin[1] or y > smax[1] or z < smin[2] or z > smax[2]:
+            continue
+        if exact:
+            dx = x - t[0]
+            dy = y - t[1]
+            dz = z - t[2]
+            ok = True
+            for a in range(3):
+                v = dx * R[0, a] + dy * R[1, a] + dz * R[2, a]
+                if v < lo[a] or v > hi[a]:
+                    ok = False
+                    break
+            if not ok:
+                continue
+        out[m] = i
+        m += 1
+    return out[:m]
+
+
+@nb.njit(**_JIT)
+def flying_pixel_keep(points, pixel_index, idx, width, threshold, min_neighbors):
+    """(len(idx),) bool: pixel ``pixel_index[idx[j]]`` has >= min_neighbors 8-neighbours (among the
+    ``idx`` points) whose depth differs by less than ``threshold``.
+
+    The depth image spans the rows the points occupy, full width, one NaN pixel of padding on
+    every side. Rows are tracked incrementally (pixel order is row-major), so there is about one
+    integer division per image row rather than per point."""
+    m = idx.shape[0]
+    keep = np.zeros(m, np.bool_)
+    if m == 0:
+        return keep
+    pmin = pixel_index[idx[0]]
+    pmax = pmin
+    for j in range(m):
+        p = pixel_index[idx[j]]
+        pmin = min(pmin, p)
+        pmax = max(pmax, p)
+    r0 = pmin // width
+    r1 = pmax // width
+    w = width + 2
+    depth = np.full((r1 - r0 + 3) * w, np.nan)
+    q = np.empty(m, np.int64)
+    row_start = -1
+    row_end = -1
+    off = 0
+    for j in range(m):
+        p = pixel_index[idx[j]]
+        if p < row_start or p >= row_end:
+            r = p // width
+            row_start = r * width
+            row_end = row_start + width
+            off = (r - r0 + 1) * w + 1 - row_start  # padded index = p + off
+        qq = p + off
+        q[j] = qq
+        depth[qq] = points[idx[j], 2]
+    for j in range(m):
+        qq = q[j]
+        d = depth[qq]
+        cnt = 0
+        if abs(depth[qq - w - 1] - d) < threshold:  # NaN compares False
+            cnt += 1
+        if abs(depth[qq - w] - d) < threshold:
+            cnt += 1
+        if abs(depth[qq - w + 1] - d) < threshold:
+            cnt += 1
+        if abs(depth[qq - 1] - d) < threshold:
+            cnt += 1
+        if abs(depth[qq + 1] - d) < threshold:
+            cnt += 1
+        if abs(depth[qq + w - 1] - d) < threshold:
+            cnt += 1
+        if abs(depth[qq + w] - d) < threshold:
+            cnt += 1
+        if abs(depth[qq + w + 1] - d) < threshold:
+            cnt += 1
+        keep[j] = cnt >= min_neighbors
+    return keep
+
+
+@nb.njit(**_JIT)
+def take_rows(points, idx):
+    """``points[idx]`` for (N, 3) float64 points (3x faster than numpy fancy indexing)."""
+    out = np.empty((idx.shape[0], 3))
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        out[j, 0] = points[i, 0]
+        out[j, 1] = points[i, 1]
+        out[j, 2] = points[i, 2]
+    return out
+
+
+# --- crop: every box in one pass ---------------------------------------------------------------
+
+
+@nb.njit(**_JIT)
+def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_hi):
+    """Classify the scan points ``points[index]`` by template-frame boxes placed by
+    T_scan_template = (R, t).
+
+    Returns (rod, top, removed_per_box, n_roi): indices into ``points`` of the points inside the
+    ROI and outside every removal box (tested in the given order, the first hit counts), of
+    the points inside the top box, the count each box removed, and the points in the ROI."""
+    n = index.shape[0]
+    nb_ = box_lo.shape[0]
+    rod = np.empty(n, np.int64)
+    top = np.empty(n, np.int64)
+    removed = np.zeros(nb_, np.int64)
+    nr = 0
+    nt = 0
+    n_roi = 0
+    for j in range(n):
+        i = index[j]
+        dx = points[i, 0] - t[0]
+        dy = points[i, 1] - t[1]
+        dz = points[i, 2] - t[2]
+        x = dx * R[0, 0] + dy * R[1, 0] + dz * R[2, 0]
+        y = dx * R[0, 1] + dy * R[1, 1] + dz * R[2, 1]
+        z = dx * R[0, 2] + dy * R[1, 2] + dz * R[2, 2]
+        if top_lo[0] <= x <= top_hi[0] and top_lo[1] <= y <= top_hi[1] and top_lo[2] <= z <= top_hi[2]:
+            top[nt] = i
+            nt += 1
+        if not (roi_lo[0] <= x <= roi_hi[0] and roi_lo[1] <= y <= roi_hi[1] and roi_lo[2] <= z <= roi_hi[2]):
+            continue
+        n_roi += 1
+        hit = -1
+        for b in range(nb_):
+            if box_lo[b, 0] <= x <= box_hi[b, 0] and box_lo[b, 1] <= y <= box_hi[b, 1] and box_lo[b, 2] <= z <= box_hi[b, 2]:
+                hit = b
+                break
+        if hit >= 0:
+            removed[hit] += 1
+        else:
+            rod[nr] = i
+            nr += 1
+    return rod[:nr].copy(), top[:nt].copy(), removed, n_roi
+
+
+# --- voxel hashing ------------------------------------------------------------------------------
+
+
+@nb.njit(**_JIT)
+def _voxel_ids(points, voxel):
+    """(N,) voxel id of each point, ids numbered by first occurrence; and the voxel count.
+
+    Open-addressing hash of the integer voxel coordinates (exact, no collisions merge)."""
+    n = points.shape[0]
+    cap = 1
+    while cap < 2 * n + 16:
+        cap <<= 1
+    mask = cap - 1
+    keys = np.empty((cap, 3), np.int64)
+    slot_id = np.full(cap, -1, np.int64)
+    ids = np.empty(n, np.int64)
+    nv = 0
+    for i in range(n):
+        a = np.int64(np.floor(points[i, 0] / voxel))
+        b = np.int64(np.floor(points[i, 1] / voxel))
+        c = np.int64(np.floor(points[i, 2] / voxel))
+        hsh = (a * 73856093) ^ (b * 19349663) ^ (c * 83492791)
+        s = hsh & mask
+        while True:
+            v = slot_id[s]
+            if v < 0:
+                slot_id[s] = nv
+                keys[s, 0] = a
+                keys[s, 1] = b
+                keys[s, 2] = c
+                ids[i] = nv
+                nv += 1
+                break
+            if keys[s, 0] == a and keys[s, 1] == b and keys[s, 2] == c:
+                ids[i] = v
+                break
+            s = (s + 1) & mask
+    return ids, nv
+
+
+@nb.njit(**_JIT)
+def voxel_centroids(points, voxel):
+    """Centroid per voxel (voxels in first-occurrence order) and the (N,) voxel of each point."""
+    ids, nv = _voxel_ids(points, voxel)
+    out = np.zeros((nv, 3))
+    cnt = np.zeros(nv, np.int64)
+    for i in range(points.shape[0]):
+        v = ids[i]
+        out[v, 0] += points[i, 0]
+        out[v, 1] += points[i, 1]
+        out[v, 2] += points[i, 2]
+        cnt[v] += 1
+    for v in range(nv):
+        out[v, 0] /= cnt[v]
+        out[v, 1] /= cnt[v]
+        out[v, 2] /= cnt[v]
+    return out, ids
+
+
+@nb.njit(**_JIT)
+def voxel_counts(points, voxel):
+    """(N,) number of points sharing each point's voxel."""
+    ids, nv = _voxel_ids(points, voxel)
+    cnt = np.zeros(nv, np.int64)
+    for i in range(points.shape[0]):
+        cnt[ids[i]] += 1
+    out = np.empty(points.shape[0], np.int64)
+    for i in range(points.shape[0]):
+        out[i] = cnt[ids[i]]
+    return out
+
+
+# --- k nearest neighbours on a uniform grid ---------------------------------------------------
+
+
+@nb.njit(**_JIT)
+def _grid(points, h):
+    n = points.shape[0]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for a in range(3):
+        lo[a] = points[0, a]
+        hi[a] = points[0, a]
+    for i in range(n):
+        for a in range(3):
+            lo[a] = min(lo[a], points[i, a])
+            hi[a] = max(hi[a], points[i, a])
+    nx = int((hi[0] - lo[0]) / h) + 1
+    ny = int((hi[1] - lo[1]) / h) + 1
+    nz = int((hi[2] - lo[2]) / h) + 1
+    cell = np.empty(n, np.int64)
+    for i in range(n):
+        cx = int((points[i, 0] - lo[0]) / h)
+        cy = int((points[i, 1] - lo[1]) / h)
+        cz = int((points[i, 2] - lo[2]) / h)
+        cell[i] = (cx * ny + cy) * nz + cz
+    ncell = nx * ny * nz
+    start = np.zeros(ncell + 1, np.int64)
+    for i in range(n):
+        start[cell[i] + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        c = cell[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    return lo, nx, ny, nz, start, order
+
+
+@nb.njit(inline="always", **_JIT)
+def _insert(od, oi, cnt, k, dd, q):
+    """Keep the k smallest (dd, q) sorted by dd in od/oi (equal dd: the earlier candidate first)."""
+    if cnt < k:
+        b = cnt - 1
+        cnt += 1
+    elif dd < od[k - 1]:
+        b = k - 2
+    else:
+        return cnt
+    while b >= 0 and od[b] > dd:
+        od[b + 1] = od[b]
+        oi[b + 1] = oi[b]
+        b -= 1
+    od[b + 1] = dd
+    oi[b + 1] = q
+    return cnt
+
+
+@nb.njit(**_JIT)
+def kth_distance_sample(points, k, n_sample, h0):
+    """Median k-th neighbour distance of ``n_sample`` evenly spread points (searched within a
+    3x3x3 block of cells of size h0): the cell-size heuristic of ``knn_grid``."""
+    n = points.shape[0]
+    lo, nx, ny, nz, start, order = _grid(points, h0)
+    step = max(1, n // n_sample)
+    res = np.empty(n_sample)
+    od = np.empty(k)
+    oi = np.empty(k, np.int64)
+    m = 0
+    for s in range(0, n, step):
+        if m >= n_sample:
+            break
+        px = points[s, 0]
+        py = points[s, 1]
+        pz = points[s, 2]
+        cx = int((px - lo[0]) / h0)
+        cy = int((py - lo[1]) / h0)
+        cz = int((pz - lo[2]) / h0)
+        cnt = 0
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                base = (ax * ny + ay) * nz
+                for tt in range(start[base + max(cz - 1, 0)], start[base + min(cz + 2, nz)]):
+                    q = order[tt]
+                    dx = points[q, 0] - px
+                    dy = points[q, 1] - py
+                    dz = points[q, 2] - pz
+                    cnt = _insert(od, oi, cnt, k, dx * dx + dy * dy + dz * dz, q)
+        if cnt == k:
+            res[m] = np.sqrt(od[k - 1])
+            m += 1
+    return np.median(res[:m]) if m > 0 else h0
+
+
+@nb.njit(**_JIT)
+def knn_grid(points, k, h):
+    """(N, k) int32 indices of each point's k nearest neighbours, sorted by distance (ties by
+    index), exact: a uniform grid of cell size h, the 3x3x3 block first, then larger blocks
+    while the k-th distance exceeds the radius the searched block guarantees."""
+    n = points.shape[0]
+    lo, nx, ny, nz, start, order = _grid(points, h)
+    out = np.empty((n, k), np.int32)
+    cand = np.empty(256, np.int64)
+    od = np.empty(k)
+    oi = np.empty(k, np.int64)
+    ncell = nx * ny * nz
+    big = 1e300
+    for c in range(ncell):
+        s0 = start[c]
+        s1 = start[c + 1]
+        if s1 == s0:
+            continue
+        cz = c % nz
+        cy = (c // nz) % ny
+        cx = c // (ny * nz)
+        # Candidates of the 3x3x3 block, shared by the points of this cell; the cell's own
+        # points first, so the k-buffer fills with near points and most later ones are rejected.
+        m = 0
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                base = (ax * ny + ay) * nz
+                m += start[base + min(cz + 2, nz)] - start[base + max(cz - 1, 0)]
+        if m > cand.shape[0]:
+            cand = np.empty(2 * m, np.int64)
+        m = 0
+        for tt in range(s0, s1):
+            cand[m] = order[tt]
+            m += 1
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                base = (ax * ny + ay) * nz
+                for az in range(max(cz - 1, 0), min(cz + 2, nz)):
+                    cc = base + az
+                    if cc == c:
+                        continue
+                    for tt in range(start[cc], start[cc + 1]):
+                        cand[m] = order[tt]
+                        m += 1
+        for t in range(s0, s1):
+            i = order[t]
+            px = points[i, 0]
+            py = points[i, 1]
+            pz = points[i, 2]
+            cnt = 0
+            for j in range(m):  # (the insertion of _insert, written out: 1.7x faster here)
+                q = cand[j]
+                dx = points[q, 0] - px
+                dy = points[q, 1] - py
+                dz = points[q, 2] - pz
+                dd = dx * dx + dy * dy + dz * dz
+                if cnt < k:
+                    b = cnt - 1
+                    cnt += 1
+                elif dd < od[k - 1]:
+                    b = k - 2
+                else:
+                    continue
+                while b >= 0 and od[b] > dd:
+                    od[b + 1] = od[b]
+                    oi[b + 1] = oi[b]
+                    b -= 1
+                od[b + 1] = dd
+                oi[b + 1] = q
+            R = 1
+            while True:
+                # Radius the searched (2R+1)^3 block guarantees (a side at the grid edge is complete).
+                g = big
+                if cx - R > 0:
+                    g = min(g, px - (lo[0] + (cx - R) * h))
+                if cx + R + 1 < nx:
+                    g = min(g, lo[0] + (cx + R + 1) * h - px)
+                if cy - R > 0:
+                    g = min(g, py - (lo[1] + (cy - R) * h))
+                if cy + R + 1 < ny:
+                    g = min(g, lo[1] + (cy + R + 1) * h - py)
+                if cz - R > 0:
+                    g = min(g, pz - (lo[2] + (cz - R) * h))
+                if cz + R + 1 < nz:
+                    g = min(g, lo[2] + (cz + R + 1) * h - pz)
+                if (cnt == k and od[k - 1] <= g * g) or g >= big:
+                    break
+                R += 1  # add the shell of the next block
+                for ax in range(max(cx - R, 0), min(cx + R + 1, nx)):
+                    for ay in range(max(cy - R, 0), min(cy + R + 1, ny)):
+                        base = (ax * ny + ay) * nz
+                        side = abs(ax - cx) == R or abs(ay - cy) == R
+                        for az in range(max(cz - R, 0), min(cz + R + 1, nz)):
+                            if not side and abs(az - cz) != R:
+                                continue
+                            for tt in range(start[base + az], start[base + az + 1]):
+                                q = order[tt]
+                                dx = points[q, 0] - px
+                                dy = points[q, 1] - py
+                                dz = points[q, 2] - pz
+                                dd = dx * dx + dy * dy + dz * dz
+                                if cnt < k:
+                                    b = cnt - 1
+                                    cnt += 1
+                                elif dd < od[k - 1]:
+                                    b = k - 2
+                                else:
+                                    continue
+                                while b >= 0 and od[b] > dd:
+                                    od[b + 1] = od[b]
+                                    oi[b + 1] = oi[b]
+                                    b -= 1
+                                od[b + 1] = dd
+                                oi[b + 1] = q
+            for r in range(k):
+                out[i, r] = oi[min(r, cnt - 1)]
+    return out
+
+
+@nb.njit(**_JIT)
+def nearest_within(points_q, tree_points, h, max_dist):
+    """(M,) distance and index of each query's nearest ``tree_points`` point within ``max_dist``
+    (inf and -1 beyond): a grid of cell size h >= max_dist, 3x3x3 cells."""
+    lo, nx, ny, nz, start, order = _grid(tree_points, h)
+    m = points_q.shape[0]
+    dist = np.full(m, np.inf)
+    idx = np.full(m, -1, np.int64)
+    md2 = max_dist * max_dist
+    for i in range(m):
+        px = points_q[i, 0]
+        py = points_q[i, 1]
+        pz = points_q[i, 2]
+        cx = int(np.floor((px - lo[0]) / h))
+        cy = int(np.floor((py - lo[1]) / h))
+        cz = int(np.floor((pz - lo[2]) / h))
+        best = md2
+        bi = -1
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                base = (ax * ny + ay) * nz
+                z0 = max(cz - 1, 0)
+                z1 = min(cz + 2, nz)
+                if z1 <= z0:
+                    continue
+                for tt in range(start[base + z0], start[base + z1]):
+                    q = order[tt]
+                    dx = tree_points[q, 0] - px
+                    dy = tree_points[q, 1] - py
+                    dz = tree_points[q, 2] - pz
+                    dd = dx * dx + dy * dy + dz * dz
+                    if dd <= best:
+                        if dd < best or bi < 0 or q < bi:
+                            best = dd
+                            bi = q
+        if bi >= 0:
+            dist[i] = np.sqrt(best)
+            idx[i] = bi
+    return dist, idx
+
+
+# --- normals: covariance and the closed-form 3x3 eigen solve, per point -------------------
+
+
+@nb.njit(**_JIT)
+def _eig_sym3(a, b, c, d, e, f):
+    """Eigenvalues (descending) and the unit eigenvector of the smallest of [[a d e][d b f][e f c]]
+    (the same closed form as ``normals.smallest_eigvec_sym3``)."""
+    q = (a + b + c) / 3.0
+    p1 = d * d + e * e + f * f
+    p2 = (a - q) ** 2 + (b - q) ** 2 + (c - q) ** 2 + 2.0 * p1
+    p = np.sqrt(p2 / 6.0)
+    if not p > 1e-300:
+        return q, q, q, 0.0, 0.0, 1.0
+    ba = (a - q) / p
+    bb = (b - q) / p
+    bc = (c - q) / p
+    bd = d / p
+    be = e / p
+    bf = f / p
+    det = ba * (bb * bc - bf * bf) - bd * (bd * bc - bf * be) + be * (bd * bf - bb * be)
+    r = min(max(det / 2.0, -1.0), 1.0)
+    phi = np.arccos(r) / 3.0
+    l1 = q + 2.0 * p * np.cos(phi)
+    l3 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    l2 = 3.0 * q - l1 - l3
+    # rows of A - l3 I; the eigenvector is the largest cross product of two rows
+    r0x, r0y, r0z = a - l3, d, e
+    r1x, r1y, r1z = d, b - l3, f
+    r2x, r2y, r2z = e, f, c - l3
+    c01x, c01y, c01z = r0y * r1z - r0z * r1y, r0z * r1x - r0x * r1z, r0x * r1y - r0y * r1x
+    c02x, c02y, c02z = r0y * r2z - r0z * r2y, r0z * r2x - r0x * r2z, r0x * r2y - r0y * r2x
+    c12x, c12y, c12z = r1y * r2z - r1z * r2y, r1z * r2x - r1x * r2z, r1x * r2y - r1y * r2x
+    n01 = c01x * c01x + c01y * c01y + c01z * c01z
+    n02 = c02x * c02x + c02y * c02y + c02z * c02z
+    n12 = c12x * c12x + c12y * c12y + c12z * c12z
+    if n01 >= n02:
+        if n01 >= n12:
+            vx, vy, vz, nn = c01x, c01y, c01z, n01
+        else:
+            vx, vy, vz, nn = c12x, c12y, c12z, n12
+    elif n02 >= n12:
+        vx, vy, vz, nn = c02x, c02y, c02z, n02
+    else:
+        vx, vy, vz, nn = c12x, c12y, c12z, n12
+    norm = np.sqrt(max(nn, 1e-300))
+    if norm < 1e-150:
+        return l1, l2, l3, 0.0, 0.0, 1.0
+    return l1, l2, l3, vx / norm, vy / norm, vz / norm
+
+
+@nb.njit(**_JIT)
+def pca_normals(points, neighbors, k):
+    """(N, 3) unit normals (PCA sign) and (N, 3) eigenvalues (descending) from the first k
+    neighbours of each point (covariance over the neighbourhood, divided by k)."""
+    n = points.shape[0]
+    normals = np.empty((n, 3))
+    eig = np.empty((n, 3))
+    # centre on the cloud mean, as the numpy reference does (keeps the sums well conditioned)
+    cx = 0.0
+    cy = 0.0
+    cz = 0.0
+    for i in range(n):
+        cx += points[i, 0]
+        cy += points[i, 1]
+        cz += points[i, 2]
+    cx /= n
+    cy /= n
+    cz /= n
+    for i in range(n):
+        mx = 0.0
+        my = 0.0
+        mz = 0.0
+        for j in range(k):
+            q = neighbors[i, j]
+            mx += points[q, 0] - cx
+            my += points[q, 1] - cy
+            mz += points[q, 2] - cz
+        mx /= k
+        my /= k
+        mz /= k
+        sxx = 0.0
+        syy = 0.0
+        szz = 0.0
+        sxy = 0.0
+        sxz = 0.0
+        syz = 0.0
+        for j in range(k):
+            q = neighbors[i, j]
+            x = points[q, 0] - cx - mx
+            y = points[q, 1] - cy - my
+            z = points[q, 2] - cz - mz
+            sxx += x * x
+            syy += y * y
+            szz += z * z
+            sxy += x * y
+            sxz += x * z
+            syz += y * z
+        l1, l2, l3, vx, vy, vz = _eig_sym3(sxx / k, syy / k, szz / k, sxy / k, sxz / k, syz / k)
+        normals[i, 0] = vx
+        normals[i, 1] = vy
+        normals[i, 2] = vz
+        eig[i, 0] = l1
+        eig[i, 1] = l2
+        eig[i, 2] = l3
+    return normals, eig
+
+
+# --- centerline: mean of the neighbours' shifted points ------------------------------------
+
+
+@nb.njit(**_JIT)
+def refine_centerline(points, normals, neighbors, radius, iterations):
+    """Shift along -normal by ``radius``; then ``iterations`` times replace each normal by the
+    unit direction from the mean of its neighbours' shifted points to the point, and re-shift.
+    Returns (shifted (N, 3), refined normals (N, 3))."""
+    n = points.shape[0]
+    k = neighbors.shape[1]
+    nrm = normals.copy()
+    sh = np.empty((n, 3))
+    for i in range(n):
+        for a in range(3):
+            sh[i, a] = points[i, a] - radius * nrm[i, a]
+    new = np.empty((n, 3))
+    for _ in range(iterations):
+        for i in range(n):
+            ax = 0.0
+            ay = 0.0
+            az = 0.0
+            for j in range(k):
+                q = neighbors[i, j]
+                ax += sh[q, 0]
+                ay += sh[q, 1]
+                az += sh[q, 2]
+            vx = points[i, 0] - ax / k
+            vy = points[i, 1] - ay / k
+            vz = points[i, 2] - az / k
+            ln = np.sqrt(vx * vx + vy * vy + vz * vz)
+            if ln > 1e-9:
+                new[i, 0] = vx / ln
+                new[i, 1] = vy / ln
+                new[i, 2] = vz / ln
+            else:
+                new[i, 0] = nrm[i, 0]
+                new[i, 1] = nrm[i, 1]
+                new[i, 2] = nrm[i, 2]
+        for i in range(n):
+            for a in range(3):
+                nrm[i, a] = new[i, a]
+                sh[i, a] = points[i, a] - radius * nrm[i, a]
+    return sh, nrm
+
+
+# --- MSAC: score many plane hypotheses -----------------------------------------------------
+
+
+@nb.njit(**_JIT)
+def msac_best(points, tri, t2):
+    """Best plane (normal, d, cost) among the 3-point hypotheses ``tri`` (M, 3) by the MSAC cost
+    sum(min(r^2, t2)). Degenerate triples are skipped; ties keep the earlier hypothesis."""
+    best_cost = np.inf
+    bn = np.array([0.0, 0.0, 1.0])
+    bd = 0.0
+    n = points.shape[0]
+    for h in range(tri.shape[0]):
+        a = tri[h, 0]
+        b = tri[h, 1]
+        c = tri[h, 2]
+        ux = points[b, 0] - points[a, 0]
+        uy = points[b, 1] - points[a, 1]
+        uz = points[b, 2] - points[a, 2]
+        vx = points[c, 0] - points[a, 0]
+        vy = points[c, 1] - points[a, 1]
+        vz = points[c, 2] - points[a, 2]
+        nx = uy * vz - uz * vy
+        ny = uz * vx - ux * vz
+        nz = ux * vy - uy * vx
+        ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if not ln > 1e-9:
+            continue
+        nx /= ln
+        ny /= ln
+        nz /= ln
+        d = -(nx * points[a, 0] + ny * points[a, 1] + nz * points[a, 2])
+        cost = 0.0
+        for i in range(n):
+            r = points[i, 0] * nx + points[i, 1] * ny + points[i, 2] * nz + d
+            r2 = r * r
+            cost += r2 if r2 < t2 else t2
+            if cost >= best_cost:
+                break
+        if cost < best_cost:
+            best_cost = cost
+            bn[0] = nx
+            bn[1] = ny
+            bn[2] = nz
+            bd = d
+    return bn, bd, best_cost
+
+
+def warm_up() -> None:
+    """Compile (or load from the on-disk cache) every kernel on tiny inputs."""
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(64, 3))
+    R, t = np.eye(3), np.zeros(3)
+    lo, hi = -np.ones(3), np.ones(3)
+    idx = roi_indices(p, R, t, lo, hi, lo, hi, True)
+    flying_pixel_keep(p, np.arange(64, dtype=np.int64), idx, 8, 1.0, 3)
+    crop_pass(p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi)
+    take_rows(p, idx)
+    voxel_centroids(p, 0.5)
+    voxel_counts(p, 0.5)
+    kth_distance_sample(p, 4, 8, 1.0)
+    nbrs = knn_grid(p, 8, 1.0)
+    nearest_within(p, p, 1.0, 0.5)
+    pca_normals(p, nbrs, 8)
+    refine_centerline(p, p / np.linalg.norm(p, axis=1, keepdims=True), nbrs, 1.0, 1)
+    msac_best(p, np.array([[0, 1, 2]], np.int64), 0.01)
