@@ -39,6 +39,7 @@ import torch  # noqa: E402
 
 from cpd_viewer import __version__  # noqa: E402
 from cpd_viewer.model import AngleRegressor, EnsembleRegressor  # noqa: E402
+from cpd_viewer.model.regressor import DEFAULT_NUM_THREADS  # noqa: E402
 
 ANGLES_DEG = np.arange(7) * 45.0  # states 1..7
 
@@ -151,27 +152,27 @@ def main() -> int:
     t_data = time.perf_counter() - t0
     const_rmse = rmse(np.full_like(yte, y.mean()), yte)
 
-    results: dict[str, object] = {}
-    fitted: dict[str, AngleRegressor] = {}
-    for trainer in args.trainers.split(","):
-        times, runs = [], []
-        for r in range(args.repeats):
-            model = AngleRegressor(n_hidden=args.n_hidden, trainer=trainer, seed=0)
-            t = time.perf_counter()
+    def run_trainer(trainer: str, num_threads: int | None) -> tuple[dict[str, object], AngleRegressor]:
+        times, cpu, runs = [], [], []
+        for _ in range(args.repeats):
+            model = AngleRegressor(n_hidden=args.n_hidden, trainer=trainer, seed=0, num_threads=num_threads)
+            c0, t0 = time.process_time(), time.perf_counter()
             model.fit(X, y, groups=groups)
-            times.append(time.perf_counter() - t)
+            times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
             runs.append(model)
         model = runs[0]
-        fitted[trainer] = model
         pred = model.predict(Xte)
-        results[trainer] = {
+        out = {
             "fit_s_median": statistics.median(times),
             "fit_s_min": min(times),
             "fit_s_all": times,
+            "cpu_s_all": cpu,  # process CPU time: with one thread, what the fit costs on an idle core
+            "loadavg_1min_after": os.getloadavg()[0],
             "epochs": model.n_iter_,
             "best_epoch": model.best_iter_,
             "stop_reason": model.stop_reason_,
-            "s_per_epoch": statistics.median(times) / max(1, model.n_iter_),
+            "s_per_epoch_min": min(times) / max(1, model.n_iter_),
             "lm_trials_per_epoch": (
                 float(np.mean([h["trials"] for h in model.history_])) if trainer == "lm" and model.history_ else None
             ),
@@ -180,24 +181,23 @@ def main() -> int:
             "heldout_rmse_deg": rmse(pred, yte),
             "heldout_rmse_state": rmse(pred, yte) / 45.0,
             "identical_repeats": all(np.array_equal(m.predict(Xte), pred) for m in runs[1:]),
+            "threads": num_threads or DEFAULT_NUM_THREADS[trainer] or torch.get_num_threads(),
         }
-        print(f"{trainer}: {results[trainer]}", flush=True)
+        return out, model
 
-    # Busy-machine variant (one run each): Adam and L-BFGS run many small operations, which lose
-    # badly to thread hand-offs when another process shares the two cores; num_threads=1 pins
-    # training to one thread.
+    # As specified: torch.set_num_threads(args.threads), with each trainer's default num_threads
+    # (Adam defaults to 1 thread: DEFAULT_NUM_THREADS). Then the busy-machine variant: L-BFGS runs
+    # many small operations and the Cholesky has many barriers; both lose to thread hand-offs
+    # when another process shares the two cores, so num_threads=1 pins training to one thread
+    # (results differ from the 2-thread ones in the last bits).
+    results: dict[str, object] = {}
     one_thread: dict[str, object] = {}
-    if args.one_thread_variant:
-        for trainer in args.trainers.split(","):
-            model = AngleRegressor(n_hidden=args.n_hidden, trainer=trainer, seed=0, num_threads=1)
-            t = time.perf_counter()
-            model.fit(X, y, groups=groups)
-            one_thread[trainer] = {
-                "fit_s": time.perf_counter() - t,
-                "epochs": model.n_iter_,
-                "heldout_rmse_deg": rmse(model.predict(Xte), yte),
-                "same_predictions_as_2_threads": bool(np.allclose(model.predict(Xte), fitted[trainer].predict(Xte), atol=1e-6)),
-            }
+    fitted: dict[str, AngleRegressor] = {}
+    for trainer in args.trainers.split(","):
+        results[trainer], fitted[trainer] = run_trainer(trainer, None)
+        print(f"{trainer}: {results[trainer]}", flush=True)
+        if args.one_thread_variant and trainer != "adam":
+            one_thread[trainer], _ = run_trainer(trainer, 1)
             print(f"{trainer} (num_threads=1): {one_thread[trainer]}", flush=True)
 
     ensemble_result = None

@@ -38,6 +38,10 @@ DEFAULT_MAX_ITER = {"lm": 100, "lbfgs": 1000, "adam": 300}
 default is 1000, reached only when validation keeps improving."""
 DEFAULT_PATIENCE = {"lm": 6, "lbfgs": 20, "adam": 20}
 """Early-stopping patience per trainer when ``patience`` is None (LM: MATLAB's ``max_fail = 6``)."""
+DEFAULT_NUM_THREADS: dict[str, int | None] = {"lm": None, "lbfgs": None, "adam": 1}
+"""torch threads per trainer when ``num_threads`` is None (None: torch's current setting). Adam's
+mini-batch steps are too small to gain from threads, and with another process on the 2 cores its
+fit took 90-126 s on 2 threads against 6-9 s on one (bench/results/train.json)."""
 
 
 def angle_to_state(angle_deg: npt.ArrayLike) -> FloatArray:
@@ -231,9 +235,10 @@ class AngleRegressor(_Estimator):
         lr: Adam initial learning rate (cosine-annealed to lr / 100 over ``max_iter`` epochs).
         batch_size: Adam mini-batch size.
         num_threads: torch intra-op threads while fitting (set for the duration of ``fit``, then
-            restored; process-wide, like ``threadpoolctl``). None keeps torch's setting. 1 suits
-            Adam and L-BFGS (many small operations) on a busy machine; BLAS results can depend on
-            the thread count, so pin it for bitwise reproducibility across machines.
+            restored; process-wide, like ``threadpoolctl``). None takes
+            ``DEFAULT_NUM_THREADS[trainer]`` (Adam 1, else torch's setting). 1 also suits L-BFGS
+            and LM when another process shares the cores; BLAS results can depend on the thread
+            count, so pin it for bitwise reproducibility across machines.
         seed: seeds the weight init, the validation split and Adam's shuffling.
     """
 
@@ -384,7 +389,8 @@ class AngleRegressor(_Estimator):
 
         gen = torch.Generator().manual_seed(int(self.seed))
         params0 = init_params(int(self.n_hidden), Xa.shape[1], gen)
-        with _torch_threads(self.num_threads):
+        threads = self.num_threads if self.num_threads is not None else DEFAULT_NUM_THREADS[self.trainer]
+        with _torch_threads(threads):
             result = self._train(params0, data, callback, gen)
         self._set_fitted(result.params, x_scaler, y_mean, y_std)
         self.n_iter_ = result.n_iter
