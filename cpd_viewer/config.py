@@ -45,29 +45,47 @@ class PreprocessConfig:
 
 @dataclass(frozen=True)
 class RegistrationConfig:
-    """Coarse search then point-to-point ICP of the template onto the scan."""
+    """Place the template on the scan: a coarse search, then a fine fit, then a check."""
+
+    method: Literal["features", "icp"] = "features"
+    """'features' (default): the bolt head's flat top gives the bolt axis (x, y), the base plate's
+    top plane gives height and tilt, the plate's outline gives the yaw; then the registration
+    parts are checked against the scan (fitness, RMSE). Accurate where the clip, block and rail
+    vary from fastener to fastener, and the bolt sinks with its angle. Needs the template's
+    axis and plane parts. 'icp': a yaw grid of seeds, then point-to-point ICP of the
+    registration parts (any template)."""
 
     coarse_yaw_range_deg: float = 15.0
-    """Coarse search covers nominal yaw +- this (degrees)."""
+    """Coarse search covers nominal yaw +- this (degrees); 3 more are added for the pose jitter."""
 
-    coarse_yaw_step_deg: float = 5.0
-    """Step of the coarse yaw grid (degrees)."""
+    coarse_yaw_step_deg: float = 1.0
+    """'features': step of the yaw grid the plate outline is scored on (degrees)."""
+
+    icp_seed_step_deg: float = 5.0
+    """'icp': yaw step between the ICP seeds (degrees)."""
 
     coarse_translation_range_mm: float = 20.0
     """Coarse search covers the nominal position +- this in x and y (mm)."""
 
+    scan_points: int = 300_000
+    """Scan points registration looks at: a deterministic stride of the preprocessed scan."""
+
     scan_voxel_mm: float = 1.5
-    """Voxel size the scan is thinned to for registration (mm)."""
+    """'icp': voxel size the scan is thinned to (mm)."""
+
+    outline_cell_mm: float = 1.0
+    """'features': cell of the grid the plate outline is traced on (mm); raised to 2.2x the
+    scan's point spacing when the scan is sparser."""
 
     template_points: int = 3000
-    """Template points used by ICP (deterministic subsample)."""
+    """Template points used by ICP and by the fitness/RMSE check (deterministic subsample)."""
 
     max_correspondence_mm: float = 2.0
-    """Final ICP stage: pairs farther apart than this are ignored (mm). Coarser stages use
-    4x and 2x this."""
+    """Fitness and RMSE count template points within this of a scan point (mm). 'icp': the final
+    ICP stage's correspondence distance (coarser stages use 4x and 2x)."""
 
     max_iterations: int = 40
-    """ICP iterations per stage."""
+    """'icp': iterations per ICP stage. 'features': yaw refinements (stops earlier on convergence)."""
 
     min_fitness: float = 0.5
     """Below this inlier fraction of template points, registration fails."""
@@ -75,13 +93,21 @@ class RegistrationConfig:
     max_rmse_mm: float = 1.0
     """Above this inlier RMSE (mm), registration fails."""
 
+    max_tilt_deg: float = 10.0
+    """A result tilted more than this from the nominal pose is absurd: registration fails."""
+
     def __post_init__(self) -> None:
-        for name in ("coarse_yaw_step_deg", "scan_voxel_mm", "max_correspondence_mm"):
+        if self.method not in ("features", "icp"):
+            raise ValueError(f"method must be 'features' or 'icp', got {self.method!r}")
+        for name in ("coarse_yaw_step_deg", "icp_seed_step_deg", "scan_voxel_mm", "max_correspondence_mm",
+                     "outline_cell_mm", "max_tilt_deg"):
             _positive(name, getattr(self, name))
         if self.coarse_yaw_range_deg < 0 or self.coarse_translation_range_mm < 0:
             raise ValueError("coarse search ranges must be >= 0")
         if self.template_points < 10:
             raise ValueError(f"template_points must be >= 10, got {self.template_points}")
+        if self.scan_points < 1000:
+            raise ValueError(f"scan_points must be >= 1000, got {self.scan_points}")
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
         if not 0 < self.min_fitness <= 1:

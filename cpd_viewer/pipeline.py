@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.config import PipelineConfig, config_hash
+from cpd_viewer.config import PipelineConfig, RegistrationConfig, config_hash
 from cpd_viewer.core.centerline import CenterlineResult, extract_centerline
 from cpd_viewer.core.crop import CropBox, CropResult, crop
 from cpd_viewer.core.diagnostics import Diagnostics
@@ -25,7 +25,7 @@ from cpd_viewer.core.features import FeaturesResult, cpd_features
 from cpd_viewer.core.normals import NormalsResult, estimate_normals
 from cpd_viewer.core.plane import PlaneResult, fit_plane_msac
 from cpd_viewer.core.preprocess import PreprocessResult, preprocess
-from cpd_viewer.core.registration import RegistrationResult, register
+from cpd_viewer.core.registration import RegistrationModel, RegistrationResult, prepare_model, register
 from cpd_viewer.scan import Scan
 from cpd_viewer.template import Template
 from cpd_viewer.types import Points, as_points
@@ -130,6 +130,28 @@ def scan_fingerprint(points: Points) -> str:
     return h.hexdigest()[:16]
 
 
+_MODELS: dict[tuple[int, int], tuple[Template, RegistrationModel]] = {}
+
+
+def registration_model(template: Template, cfg: RegistrationConfig) -> RegistrationModel:
+    """The template prepared for ``register`` (cached per template object and point budget)."""
+    key = (id(template), cfg.template_points)
+    hit = _MODELS.get(key)
+    if hit is not None and hit[0] is template:
+        return hit[1]
+    parts = template.parts
+    axis = template.axis_part or ("bolt" if "bolt" in parts else None)
+    plane = template.plane_part or ("base_plate" if "base_plate" in parts else None)
+    model = prepare_model(
+        parts, template.registration_parts, axis_part=axis, plane_part=plane,
+        axis_travel_mm=template.thread_pitch_mm * template.max_angle_deg / 360.0,
+        template_points=cfg.template_points, bolt_top_box=(template.bolt_top_box.min, template.bolt_top_box.max))
+    if len(_MODELS) > 8:
+        _MODELS.clear()
+    _MODELS[key] = (template, model)
+    return model
+
+
 def _boxes(tpl: Template) -> tuple[CropBox, tuple[CropBox, ...], CropBox]:
     roi = CropBox("roi", tpl.roi.min, tpl.roi.max)
     boxes = tuple(CropBox(b.name, b.min, b.max) for b in tpl.crop_boxes)
@@ -186,9 +208,9 @@ def run_pipeline(
                 res = preprocess(pts, roi.min, roi.max, template.nominal_T_scan_template, cfg.preprocess,
                                  organized_shape=shape, pixel_index=pix)
             elif stage == "registration":
-                res = register(out["preprocess"].points, template.registration_points,  # type: ignore[union-attr]
-                               template.nominal_T_scan_template, cfg.registration,
-                               bolt_top_box=(top.min, top.max))
+                pre = out["preprocess"]  # type: ignore[assignment]
+                res = register(pre.thinned(cfg.registration.scan_points), registration_model(template, cfg.registration),
+                               template.nominal_T_scan_template, cfg.registration)
             elif stage == "crop":
                 pre: PreprocessResult = out["preprocess"]  # type: ignore[assignment]
                 res = crop(pre.source, out["registration"].T_scan_template,  # type: ignore[union-attr]

@@ -72,6 +72,12 @@ class Template:
     midpoint_gap: dict[str, Any] = field(default_factory=dict)
     path: Path | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    axis_part: str | None = None
+    """The part with a flat round top centred on the template z axis (the bolt head): its centre
+    gives the bolt axis in registration. JSON ``axis_part``; default 'bolt' when that part exists."""
+    plane_part: str | None = None
+    """The part whose top is the template's z = 0 plane (the base plate): height, tilt and, from
+    its outline, the yaw. JSON ``plane_part``; default 'base_plate' when that part exists."""
 
     @property
     def registration_points(self) -> Points:
@@ -90,6 +96,8 @@ class Template:
             "nominal_T_scan_template": np.asarray(self.nominal_T_scan_template).tolist(),
             "parts": {n: f"{n}.ply" for n in self.parts},
             "registration_parts": list(self.registration_parts),
+            **({"axis_part": self.axis_part} if self.axis_part else {}),
+            **({"plane_part": self.plane_part} if self.plane_part else {}),
             "roi": {"min": self.roi.min.tolist(), "max": self.roi.max.tolist()},
             "crop_boxes": [b.to_json() for b in self.crop_boxes],
             "bolt_top_box": {"min": self.bolt_top_box.min.tolist(), "max": self.bolt_top_box.max.tolist()},
@@ -132,6 +140,11 @@ def load_template(path: str | os.PathLike[str] | None = None) -> Template:
         missing = [n for n in reg if n not in parts]
         if missing:
             raise TemplateError(f"{jpath}: registration_parts {missing} are not in parts")
+        axis_part = spec.get("axis_part", "bolt" if "bolt" in parts else None)
+        plane_part = spec.get("plane_part", "base_plate" if "base_plate" in parts else None)
+        for key, val in (("axis_part", axis_part), ("plane_part", plane_part)):
+            if val is not None and val not in parts:
+                raise TemplateError(f"{jpath}: {key} {val!r} is not in parts")
         T = as_transform(spec["nominal_T_scan_template"], "nominal_T_scan_template")
         tpl = Template(
             name=str(spec["name"]),
@@ -147,6 +160,8 @@ def load_template(path: str | os.PathLike[str] | None = None) -> Template:
             midpoint_gap=dict(spec.get("midpoint_gap", {})),
             path=jpath.parent,
             meta=dict(spec.get("meta", {})),
+            axis_part=axis_part,
+            plane_part=plane_part,
         )
     except KeyError as err:
         raise TemplateError(f"{jpath}: missing field {err}") from err

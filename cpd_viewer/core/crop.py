@@ -50,6 +50,21 @@ class CropResult:
     diagnostics: Diagnostics
 
 
+_GRID_CELL_MM = 2.0
+_GRID_CACHE: dict[bytes, tuple] = {}
+
+
+def _box_grid(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple:
+    """``kernels.box_lists`` for these boxes (cached: the boxes rarely change)."""
+    key = np.concatenate([box_lo.ravel(), box_hi.ravel(), lo, hi]).tobytes()
+    hit = _GRID_CACHE.get(key)
+    if hit is None:
+        if len(_GRID_CACHE) > 16:
+            _GRID_CACHE.clear()
+        hit = _GRID_CACHE[key] = kernels.box_lists(box_lo, box_hi, lo, hi, _GRID_CELL_MM)
+    return hit
+
+
 def classify_reference(
     points: Points, T_scan_template: Transform, roi: CropBox, boxes: tuple[CropBox, ...] | list[CropBox],
     bolt_top: CropBox,
@@ -97,10 +112,12 @@ def crop(
     T = np.asarray(T_scan_template, dtype=np.float64)
     pts = np.ascontiguousarray(points, dtype=np.float64)
     sel = np.arange(len(pts), dtype=np.int64) if index is None else np.ascontiguousarray(index, dtype=np.int64)
+    roi_lo, roi_hi = np.asarray(roi.min, float), np.asarray(roi.max, float)
+    grid = _box_grid(box_lo, box_hi, roi_lo, roi_hi)
     rod_idx, top_idx, removed_sorted, n_roi = kernels.crop_pass(
-        pts, sel, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]),
-        np.asarray(roi.min, float), np.asarray(roi.max, float), box_lo, box_hi,
-        np.asarray(bolt_top.min, float), np.asarray(bolt_top.max, float))
+        pts, sel, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), roi_lo, roi_hi, box_lo, box_hi,
+        np.asarray(bolt_top.min, float), np.asarray(bolt_top.max, float), grid[0], grid[1], _GRID_CELL_MM,
+        *grid[2:])
     removed: dict[str, int] = {b.name: 0 for b in used}
     for j, i in enumerate(order):
         removed[used[i].name] += int(removed_sorted[j])

@@ -125,13 +125,16 @@ def take_rows(points, idx):
 
 
 @nb.njit(**_JIT)
-def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_hi):
+def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_hi, x0, y0, cell, nx, ny,
+              cell_start, cell_boxes):
     """Classify the scan points ``points[index]`` by template-frame boxes placed by
     T_scan_template = (R, t).
 
-    Returns (rod, top, removed_per_box, n_roi): indices into ``points`` of the points inside the
-    ROI and outside every removal box (tested in the given order, the first hit counts), of
-    the points inside the top box, the count each box removed, and the points in the ROI."""
+    A point is tested only against the boxes listed for its (x, y) cell of a grid over the ROI
+    (``cell_start``/``cell_boxes``: CSR lists of box numbers, in test order, from
+    ``box_lists``). Returns (rod, top, removed_per_box, n_roi): indices into ``points`` of the
+    points inside the ROI and outside every removal box (the first hit in box order counts),
+    of the points inside the top box, the count each box removed, and the points in the ROI."""
     n = index.shape[0]
     nb_ = box_lo.shape[0]
     rod = np.empty(n, np.int64)
@@ -140,6 +143,7 @@ def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_h
     nr = 0
     nt = 0
     n_roi = 0
+    inv = 1.0 / cell
     for j in range(n):
         i = index[j]
         dx = points[i, 0] - t[0]
@@ -154,8 +158,12 @@ def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_h
         if not (roi_lo[0] <= x <= roi_hi[0] and roi_lo[1] <= y <= roi_hi[1] and roi_lo[2] <= z <= roi_hi[2]):
             continue
         n_roi += 1
+        cx = min(max(int(np.floor((x - x0) * inv)), 0), nx - 1)
+        cy = min(max(int(np.floor((y - y0) * inv)), 0), ny - 1)
+        c = cx * ny + cy
         hit = -1
-        for b in range(nb_):
+        for e in range(cell_start[c], cell_start[c + 1]):
+            b = cell_boxes[e]
             if box_lo[b, 0] <= x <= box_hi[b, 0] and box_lo[b, 1] <= y <= box_hi[b, 1] and box_lo[b, 2] <= z <= box_hi[b, 2]:
                 hit = b
                 break
@@ -165,6 +173,28 @@ def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_h
             rod[nr] = i
             nr += 1
     return rod[:nr].copy(), top[:nt].copy(), removed, n_roi
+
+
+def box_lists(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+              cell: float) -> tuple[float, float, int, int, np.ndarray, np.ndarray]:
+    """A 2D grid over [lo, hi] (x, y) and, per cell, the boxes (numbers, ascending) whose x-y
+    extent touches the cell: the lookup ``crop_pass`` uses. Returns (x0, y0, nx, ny, start, boxes)."""
+    x0, y0 = float(lo[0]), float(lo[1])
+    nx = max(1, int(np.ceil((hi[0] - x0) / cell)))
+    ny = max(1, int(np.ceil((hi[1] - y0) / cell)))
+    lists: list[list[int]] = [[] for _ in range(nx * ny)]
+    for b in range(len(box_lo)):
+        ix0 = max(0, int(np.floor((box_lo[b, 0] - x0) / cell)))
+        ix1 = min(nx - 1, int(np.floor((box_hi[b, 0] - x0) / cell)))
+        iy0 = max(0, int(np.floor((box_lo[b, 1] - y0) / cell)))
+        iy1 = min(ny - 1, int(np.floor((box_hi[b, 1] - y0) / cell)))
+        for ix in range(ix0, ix1 + 1):
+            for iy in range(iy0, iy1 + 1):
+                lists[ix * ny + iy].append(b)
+    start = np.zeros(nx * ny + 1, np.int64)
+    start[1:] = np.cumsum([len(v) for v in lists])
+    flat = np.array([b for v in lists for b in v], dtype=np.int64)
+    return x0, y0, nx, ny, start, flat
 
 
 # --- voxel hashing ------------------------------------------------------------------------------
@@ -254,14 +284,15 @@ def _grid(points, h):
         for a in range(3):
             lo[a] = min(lo[a], points[i, a])
             hi[a] = max(hi[a], points[i, a])
-    nx = int((hi[0] - lo[0]) / h) + 1
-    ny = int((hi[1] - lo[1]) / h) + 1
-    nz = int((hi[2] - lo[2]) / h) + 1
+    inv = 1.0 / h
+    nx = int((hi[0] - lo[0]) * inv) + 1
+    ny = int((hi[1] - lo[1]) * inv) + 1
+    nz = int((hi[2] - lo[2]) * inv) + 1
     cell = np.empty(n, np.int64)
     for i in range(n):
-        cx = int((points[i, 0] - lo[0]) / h)
-        cy = int((points[i, 1] - lo[1]) / h)
-        cz = int((points[i, 2] - lo[2]) / h)
+        cx = min(int((points[i, 0] - lo[0]) * inv), nx - 1)
+        cy = min(int((points[i, 1] - lo[1]) * inv), ny - 1)
+        cz = min(int((points[i, 2] - lo[2]) * inv), nz - 1)
         cell[i] = (cx * ny + cy) * nz + cz
     ncell = nx * ny * nz
     start = np.zeros(ncell + 1, np.int64)
@@ -314,9 +345,9 @@ def kth_distance_sample(points, k, n_sample, h0):
         px = points[s, 0]
         py = points[s, 1]
         pz = points[s, 2]
-        cx = int((px - lo[0]) / h0)
-        cy = int((py - lo[1]) / h0)
-        cz = int((pz - lo[2]) / h0)
+        cx = min(int((px - lo[0]) / h0), nx - 1)
+        cy = min(int((py - lo[1]) / h0), ny - 1)
+        cz = min(int((pz - lo[2]) / h0), nz - 1)
         cnt = 0
         for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
             for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
@@ -457,6 +488,7 @@ def nearest_within(points_q, tree_points, h, max_dist):
     """(M,) distance and index of each query's nearest ``tree_points`` point within ``max_dist``
     (inf and -1 beyond): a grid of cell size h >= max_dist, 3x3x3 cells."""
     lo, nx, ny, nz, start, order = _grid(tree_points, h)
+    inv = 1.0 / h
     m = points_q.shape[0]
     dist = np.full(m, np.inf)
     idx = np.full(m, -1, np.int64)
@@ -465,9 +497,9 @@ def nearest_within(points_q, tree_points, h, max_dist):
         px = points_q[i, 0]
         py = points_q[i, 1]
         pz = points_q[i, 2]
-        cx = int(np.floor((px - lo[0]) / h))
-        cy = int(np.floor((py - lo[1]) / h))
-        cz = int(np.floor((pz - lo[2]) / h))
+        cx = int(np.floor((px - lo[0]) * inv))
+        cy = int(np.floor((py - lo[1]) * inv))
+        cz = int(np.floor((pz - lo[2]) * inv))
         best = md2
         bi = -1
         for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
@@ -692,6 +724,158 @@ def msac_best(points, tri, t2):
     return bn, bd, best_cost
 
 
+# --- registration helpers -------------------------------------------------------------------
+
+
+@nb.njit(**_JIT)
+def to_frame_in_box(points, R, t, lo, hi):
+    """Points expressed in the frame of T_scan_frame = (R, t), ``p_f = R^T (p - t)``, keeping those
+    inside the frame's box [lo, hi]."""
+    n = points.shape[0]
+    out = np.empty((n, 3))
+    m = 0
+    for i in range(n):
+        dx = points[i, 0] - t[0]
+        dy = points[i, 1] - t[1]
+        dz = points[i, 2] - t[2]
+        x = dx * R[0, 0] + dy * R[1, 0] + dz * R[2, 0]
+        if x < lo[0] or x > hi[0]:
+            continue
+        y = dx * R[0, 1] + dy * R[1, 1] + dz * R[2, 1]
+        if y < lo[1] or y > hi[1]:
+            continue
+        z = dx * R[0, 2] + dy * R[1, 2] + dz * R[2, 2]
+        if z < lo[2] or z > hi[2]:
+            continue
+        out[m, 0] = x
+        out[m, 1] = y
+        out[m, 2] = z
+        m += 1
+    return out[:m]
+
+
+@nb.njit(**_JIT)
+def outline_scores(points2, segs, yaws_rad, tol):
+    """For each yaw, how many 2D points (rotated by -yaw) lie within ``tol`` of any segment
+    ``segs[e] = (ax, ay, bx, by)``."""
+    ny = yaws_rad.shape[0]
+    ne = segs.shape[0]
+    out = np.zeros(ny, np.int64)
+    t2 = tol * tol
+    for a in range(ny):
+        c = np.cos(yaws_rad[a])
+        s = np.sin(yaws_rad[a])
+        cnt = 0
+        for i in range(points2.shape[0]):
+            x = c * points2[i, 0] + s * points2[i, 1]
+            y = -s * points2[i, 0] + c * points2[i, 1]
+            for e in range(ne):
+                ax = segs[e, 0]
+                ay = segs[e, 1]
+                ux = segs[e, 2] - ax
+                uy = segs[e, 3] - ay
+                L2 = ux * ux + uy * uy
+                tt = ((x - ax) * ux + (y - ay) * uy) / L2
+                tt = min(max(tt, 0.0), 1.0)
+                dx = x - ax - tt * ux
+                dy = y - ay - tt * uy
+                if dx * dx + dy * dy <= t2:
+                    cnt += 1
+                    break
+        out[a] = cnt
+    return out
+
+
+
+@nb.njit(**_JIT)
+def cylinder_select(points, R, t, cx, cy, r_lo, r_hi, z_lo, z_hi, stride):
+    """Every ``stride``-th point (in the frame of T_scan_frame = (R, t)) with r_lo <= |xy - c| < r_hi
+    and z_lo <= z <= z_hi, in that frame."""
+    n = points.shape[0]
+    out = np.empty((n // stride + 1, 3))
+    m = 0
+    lo2 = r_lo * r_lo
+    hi2 = r_hi * r_hi
+    for i in range(0, n, stride):
+        dx = points[i, 0] - t[0]
+        dy = points[i, 1] - t[1]
+        dz = points[i, 2] - t[2]
+        z = dx * R[0, 2] + dy * R[1, 2] + dz * R[2, 2]
+        if z < z_lo or z > z_hi:
+            continue
+        x = dx * R[0, 0] + dy * R[1, 0] + dz * R[2, 0]
+        y = dx * R[0, 1] + dy * R[1, 1] + dz * R[2, 1]
+        d2 = (x - cx) * (x - cx) + (y - cy) * (y - cy)
+        if d2 < lo2 or d2 >= hi2:
+            continue
+        out[m, 0] = x
+        out[m, 1] = y
+        out[m, 2] = z
+        m += 1
+    return out[:m]
+
+
+@nb.njit(**_JIT)
+def plate_grid(points, R, t, x0, y0, cell, nx, ny, band, high):
+    """Height classes on a grid in the plate frame of T_scan_plate = (R, t): per cell, whether
+    it holds a plate-top point (|z| < band) and a high point (z > high); the plate-top points'
+    (x, y) and cell (ix * ny + iy)."""
+    n = points.shape[0]
+    inv = 1.0 / cell
+    g_plate = np.zeros(nx * ny, np.uint8)
+    g_high = np.zeros(nx * ny, np.uint8)
+    xy = np.empty((n, 2))
+    cells = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        dx = points[i, 0] - t[0]
+        dy = points[i, 1] - t[1]
+        dz = points[i, 2] - t[2]
+        x = dx * R[0, 0] + dy * R[1, 0] + dz * R[2, 0]
+        ix = int(np.floor((x - x0) * inv))
+        if ix < 0 or ix >= nx:
+            continue
+        y = dx * R[0, 1] + dy * R[1, 1] + dz * R[2, 1]
+        iy = int(np.floor((y - y0) * inv))
+        if iy < 0 or iy >= ny:
+            continue
+        z = dx * R[0, 2] + dy * R[1, 2] + dz * R[2, 2]
+        c = ix * ny + iy
+        if abs(z) < band:
+            g_plate[c] = 1
+            xy[m, 0] = x
+            xy[m, 1] = y
+            cells[m] = c
+            m += 1
+        elif z > high:
+            g_high[c] = 1
+    return g_plate, g_high, xy[:m], cells[:m]
+
+
+
+@nb.njit(**_JIT)
+def pixel_lines(index, pixel_index, width, step):
+    """The entries of ``index`` whose pixel (``pixel_index[index[j]]``) lies on a row or a column
+    that is a multiple of ``step``: a lattice of full-resolution lines. Straight edges keep
+    their full-resolution position (a regular stride would quantise edges nearly parallel to
+    the pixel grid to its coarser spacing)."""
+    out = np.empty(index.shape[0], np.int64)
+    m = 0
+    row_start = -1
+    row_end = -1
+    row_ok = False
+    for j in range(index.shape[0]):
+        p = pixel_index[index[j]]
+        if p < row_start or p >= row_end:
+            r = p // width
+            row_start = r * width
+            row_end = row_start + width
+            row_ok = r % step == 0
+        if row_ok or (p - row_start) % step == 0:
+            out[m] = index[j]
+            m += 1
+    return out[:m]
+
 def warm_up() -> None:
     """Compile (or load from the on-disk cache) every kernel on tiny inputs."""
     rng = np.random.default_rng(0)
@@ -700,7 +884,8 @@ def warm_up() -> None:
     lo, hi = -np.ones(3), np.ones(3)
     idx = roi_indices(p, R, t, lo, hi, lo, hi, True)
     flying_pixel_keep(p, np.arange(64, dtype=np.int64), idx, 8, 1.0, 3)
-    crop_pass(p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi)
+    x0, y0, nx, ny, cs, cb = box_lists(lo[None] * 0.5, hi[None] * 0.5, lo * 2, hi * 2, 1.0)
+    crop_pass(p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi, x0, y0, 1.0, nx, ny, cs, cb)
     take_rows(p, idx)
     voxel_centroids(p, 0.5)
     voxel_counts(p, 0.5)
@@ -710,3 +895,8 @@ def warm_up() -> None:
     pca_normals(p, nbrs, 8)
     refine_centerline(p, p / np.linalg.norm(p, axis=1, keepdims=True), nbrs, 1.0, 1)
     msac_best(p, np.array([[0, 1, 2]], np.int64), 0.01)
+    to_frame_in_box(p, R, t, lo, hi)
+    outline_scores(p[:, :2].copy(), np.array([[0.0, 0.0, 1.0, 0.0]]), np.zeros(2), 0.5)
+    cylinder_select(p, R, t, 0.0, 0.0, 0.0, 1.0, -1.0, 1.0, 1)
+    plate_grid(p, R, t, -2.0, -2.0, 0.5, 8, 8, 0.5, 1.0)
+    pixel_lines(idx, np.arange(64, dtype=np.int64), 8, 2)

@@ -38,6 +38,10 @@ class PreprocessResult:
     n_roi: int
     n_flying: int
     diagnostics: Diagnostics
+    pixel_index: npt.NDArray[np.int64] | None = field(default=None, repr=False)
+    """Organized scans: the scan's (N,) row-major pixel of each ``source`` point (else None)."""
+    width: int = 0
+    """Organized scans: the image width (pixels)."""
 
     @cached_property
     def points(self) -> Points:
@@ -46,9 +50,19 @@ class PreprocessResult:
         return kernels.take_rows(self.source, self.index)
 
     def thinned(self, max_points: int) -> Points:
-        """At most ~``max_points`` of the kept points, a deterministic stride (scan order)."""
-        step = max(1, -(-len(self.index) // max(1, max_points)))
-        return kernels.take_rows(self.source, np.ascontiguousarray(self.index[::step]))
+        """About ``max_points`` of the kept points, deterministic. Organized scans: every row and
+        column that is a multiple of s (a lattice of full-resolution lines, so straight edges
+        keep their full-resolution position); else a stride over the points."""
+        n = len(self.index)
+        if n <= max_points:
+            return self.points
+        if self.pixel_index is not None and self.width > 0:
+            f = max_points / n  # the lattice keeps (2 s - 1) / s^2 of the pixels
+            step = max(2, int(np.ceil((1.0 + np.sqrt(max(1.0 - f, 0.0))) / f)))
+            sel = kernels.pixel_lines(self.index, self.pixel_index, self.width, step)
+        else:
+            sel = np.ascontiguousarray(self.index[:: -(-n // max(1, max_points))])
+        return kernels.take_rows(self.source, sel)
 
 
 def flying_pixel_mask(
@@ -156,4 +170,6 @@ def preprocess(
         n_roi=n_roi,
         n_flying=n_flying,
         diagnostics=diag.build(),
+        pixel_index=None if organized_shape is None or pixel_index is None else np.asarray(pixel_index),
+        width=0 if organized_shape is None else int(organized_shape[1]),
     )
