@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from cpd_viewer.config import PipelineConfig, config_from_dict, config_to_dict
-from cpd_viewer.errors import ScanLoadError
+from cpd_viewer.errors import CpdError, ScanLoadError
 from cpd_viewer.evaluation.datasets import Dataset, ScanItem, source_fingerprint
 from cpd_viewer.evaluation.methods import FeatureError, Method, get_method, load_plugins, plugin_modules
 
@@ -61,6 +61,10 @@ INDEX_CONFIG = "eval-index/1"
 
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+class ExtractionError(CpdError):
+    """The extraction cannot start (e.g. a plugin or the template fails to load in the worker)."""
 
 
 @dataclass(frozen=True)
@@ -217,15 +221,18 @@ _W: dict[str, Any] = {}
 
 def _init_worker(dataset: Dataset, template_dir: str | None, cache_root: str, plugins: list[str],
                  progress_queue: Any, raycast_threads: int) -> None:
-    from cpd_viewer.store.features import FeatureCache
-    from cpd_viewer.synth import camera
-    from cpd_viewer.template import load_template
-
-    camera.RAYCAST_THREADS = raycast_threads
-    load_plugins(plugins)
     _W.clear()
-    _W.update(dataset=dataset, template=load_template(template_dir), cache=FeatureCache(cache_root),
-              queue=progress_queue)
+    try:  # an initializer that raises makes a Pool respawn workers forever: fail the tasks instead
+        from cpd_viewer.store.features import FeatureCache
+        from cpd_viewer.synth import camera
+        from cpd_viewer.template import load_template
+
+        camera.RAYCAST_THREADS = raycast_threads
+        load_plugins(plugins)
+        _W.update(dataset=dataset, template=load_template(template_dir), cache=FeatureCache(cache_root),
+                  queue=progress_queue)
+    except Exception as err:  # noqa: BLE001 - re-raised by every task of this worker
+        _W["init_error"] = f"worker start-up failed: {type(err).__name__}: {err}"
 
 
 @dataclass
@@ -261,6 +268,8 @@ def _put_entry(entries: list, sha: str, key: str, vec: Any = None, *, stage: str
 def _run_fastener(task: _Task) -> _Outcome:
     from cpd_viewer.pipeline import run_pipeline
 
+    if "init_error" in _W:
+        raise RuntimeError(_W["init_error"])
     ds: Dataset = _W["dataset"]
     tpl = _W["template"]
     cache = _W["cache"]
@@ -528,6 +537,8 @@ def extract_features(
         try:
             if n_proc == 1:
                 _init_worker(dataset, template_dir, str(cache.root), plugins, None, 0)
+                if "init_error" in _W:
+                    raise ExtractionError(_W.pop("init_error"))
                 try:
                     for t in tasks:
                         o = _run_fastener(t)
@@ -610,5 +621,5 @@ def extract_features(
     return table, rep
 
 
-__all__ = ["ExtractionReport", "FailureSummary", "FeatureSpec", "FeatureTable", "INDEX_CONFIG", "code_fingerprint",
+__all__ = ["ExtractionError", "ExtractionReport", "FailureSummary", "FeatureSpec", "FeatureTable", "INDEX_CONFIG", "code_fingerprint",
            "extract_features", "pair_sha", "spec_key", "template_fingerprint"]
