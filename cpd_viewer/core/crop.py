@@ -8,7 +8,7 @@ The same pass collects the points of the bolt's upper surface for the plane stag
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -48,6 +48,9 @@ class CropResult:
     roi: CropBox
     T_scan_template: Transform
     diagnostics: Diagnostics
+    rod_index: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    """(R_full,) index (into the input ``points``) of each full-resolution rod point kept, before
+    the voxel downsampling: the scan points the rod points were averaged from."""
 
 
 _GRID_CELL_MM = 2.0
@@ -132,6 +135,7 @@ def crop(
         lonely = occ < 2
         n_isolated = int(lonely.sum())
         rod_full = rod_full[~lonely]
+        rod_idx = rod_idx[~lonely]
     rod, _ = voxel_downsample(rod_full, cfg.voxel_size_mm) if cfg.voxel_size_mm > 0 else (rod_full, None)
 
     diag.metric(n_roi=n_roi, rod_points_full=len(rod_full), rod_points=len(rod), bolt_top_points=len(bolt_top_points),
@@ -154,4 +158,5 @@ def crop(
         roi=roi,
         T_scan_template=T_scan_template,
         diagnostics=diag.build(),
+        rod_index=rod_idx,
     )

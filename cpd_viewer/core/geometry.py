@@ -69,7 +69,7 @@ def knn(points: Points, k: int) -> npt.NDArray[np.int32]:
     r_k = float(kernels.kth_distance_sample(p, k_eff, 64, h0)) if n > 64 else ext
     # Cell ~ the typical k-th neighbour distance; no more than ~8 M cells.
     span = p.max(axis=0) - p.min(axis=0)
-    h = max(1.05 * r_k, 1e-9, float(np.cbrt(np.prod(span + 1e-9) / 8e6)))
+    h = max(1.2 * r_k, 1e-9, float(np.cbrt(np.prod(span + 1e-9) / 8e6)))
     return kernels.knn_grid(p, k_eff, h)
 
 

@@ -366,17 +366,27 @@ def kth_distance_sample(points, k, n_sample, h0):
 
 @nb.njit(**_JIT)
 def knn_grid(points, k, h):
-    """(N, k) int32 indices of each point's k nearest neighbours, sorted by distance (ties by
-    index), exact: a uniform grid of cell size h, the 3x3x3 block first, then larger blocks
-    while the k-th distance exceeds the radius the searched block guarantees."""
+    """(N, k) int32 indices of each point's k nearest neighbours, sorted by distance, exact.
+
+    A uniform grid of cell size h. The points of one cell share the candidates of its 3x3x3
+    block (their coordinates gathered into contiguous arrays); a query first keeps the
+    candidates within 1.5x (squared) the previous query's k-th distance and sorts only those
+    (falls back to all of them when too few), then, while the k-th distance exceeds the radius
+    the searched block guarantees, adds the shell of the next larger block."""
     n = points.shape[0]
     lo, nx, ny, nz, start, order = _grid(points, h)
     out = np.empty((n, k), np.int32)
-    cand = np.empty(256, np.int64)
-    od = np.empty(k)
-    oi = np.empty(k, np.int64)
+    cap = 512
+    cand = np.empty(cap, np.int64)
+    cxs = np.empty(cap)
+    cys = np.empty(cap)
+    czs = np.empty(cap)
+    d = np.empty(cap)
+    sd = np.empty(cap)
+    si = np.empty(cap, np.int64)
     ncell = nx * ny * nz
     big = 1e300
+    tau = -1.0
     for c in range(ncell):
         s0 = start[c]
         s1 = start[c + 1]
@@ -385,54 +395,69 @@ def knn_grid(points, k, h):
         cz = c % nz
         cy = (c // nz) % ny
         cx = c // (ny * nz)
-        # Candidates of the 3x3x3 block, shared by the points of this cell; the cell's own
-        # points first, so the k-buffer fills with near points and most later ones are rejected.
         m = 0
         for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
             for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
                 base = (ax * ny + ay) * nz
                 m += start[base + min(cz + 2, nz)] - start[base + max(cz - 1, 0)]
-        if m > cand.shape[0]:
-            cand = np.empty(2 * m, np.int64)
+        if m > cap:
+            cap = 2 * m
+            cand = np.empty(cap, np.int64)
+            cxs = np.empty(cap)
+            cys = np.empty(cap)
+            czs = np.empty(cap)
+            d = np.empty(cap)
+            sd = np.empty(cap)
+            si = np.empty(cap, np.int64)
         m = 0
-        for tt in range(s0, s1):
-            cand[m] = order[tt]
-            m += 1
         for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
             for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
                 base = (ax * ny + ay) * nz
-                for az in range(max(cz - 1, 0), min(cz + 2, nz)):
-                    cc = base + az
-                    if cc == c:
-                        continue
-                    for tt in range(start[cc], start[cc + 1]):
-                        cand[m] = order[tt]
-                        m += 1
+                for tt in range(start[base + max(cz - 1, 0)], start[base + min(cz + 2, nz)]):
+                    q = order[tt]
+                    cand[m] = q
+                    cxs[m] = points[q, 0]
+                    cys[m] = points[q, 1]
+                    czs[m] = points[q, 2]
+                    m += 1
         for t in range(s0, s1):
             i = order[t]
             px = points[i, 0]
             py = points[i, 1]
             pz = points[i, 2]
+            for j in range(m):
+                dx = cxs[j] - px
+                dy = cys[j] - py
+                dz = czs[j] - pz
+                d[j] = dx * dx + dy * dy + dz * dz
             cnt = 0
-            for j in range(m):  # (the insertion of _insert, written out: 1.7x faster here)
-                q = cand[j]
-                dx = points[q, 0] - px
-                dy = points[q, 1] - py
-                dz = points[q, 2] - pz
-                dd = dx * dx + dy * dy + dz * dz
-                if cnt < k:
-                    b = cnt - 1
-                    cnt += 1
-                elif dd < od[k - 1]:
-                    b = k - 2
-                else:
+            if tau > 0.0:
+                th = 1.5 * tau
+                for j in range(m):
+                    if d[j] <= th:
+                        sd[cnt] = d[j]
+                        si[cnt] = cand[j]
+                        cnt += 1
+            if cnt < k:
+                for j in range(m):
+                    sd[j] = d[j]
+                    si[j] = cand[j]
+                cnt = m
+            # The k smallest of sd[:cnt], sorted, into sd[:kk] (bounded insertion sort).
+            kk = min(k, cnt)
+            for a in range(1, cnt):
+                vd = sd[a]
+                vi = si[a]
+                if a >= kk and vd >= sd[kk - 1]:
                     continue
-                while b >= 0 and od[b] > dd:
-                    od[b + 1] = od[b]
-                    oi[b + 1] = oi[b]
+                b = min(a, kk) - 1
+                while b >= 0 and sd[b] > vd:
+                    if b + 1 < kk:
+                        sd[b + 1] = sd[b]
+                        si[b + 1] = si[b]
                     b -= 1
-                od[b + 1] = dd
-                oi[b + 1] = q
+                sd[b + 1] = vd
+                si[b + 1] = vi
             R = 1
             while True:
                 # Radius the searched (2R+1)^3 block guarantees (a side at the grid edge is complete).
@@ -449,7 +474,7 @@ def knn_grid(points, k, h):
                     g = min(g, pz - (lo[2] + (cz - R) * h))
                 if cz + R + 1 < nz:
                     g = min(g, lo[2] + (cz + R + 1) * h - pz)
-                if (cnt == k and od[k - 1] <= g * g) or g >= big:
+                if (kk == k and sd[k - 1] <= g * g) or g >= big:
                     break
                 R += 1  # add the shell of the next block
                 for ax in range(max(cx - R, 0), min(cx + R + 1, nx)):
@@ -465,21 +490,22 @@ def knn_grid(points, k, h):
                                 dy = points[q, 1] - py
                                 dz = points[q, 2] - pz
                                 dd = dx * dx + dy * dy + dz * dz
-                                if cnt < k:
-                                    b = cnt - 1
-                                    cnt += 1
-                                elif dd < od[k - 1]:
+                                if kk < k:
+                                    b = kk - 1
+                                    kk += 1
+                                elif dd < sd[k - 1]:
                                     b = k - 2
                                 else:
                                     continue
-                                while b >= 0 and od[b] > dd:
-                                    od[b + 1] = od[b]
-                                    oi[b + 1] = oi[b]
+                                while b >= 0 and sd[b] > dd:
+                                    sd[b + 1] = sd[b]
+                                    si[b + 1] = si[b]
                                     b -= 1
-                                od[b + 1] = dd
-                                oi[b + 1] = q
+                                sd[b + 1] = dd
+                                si[b + 1] = q
+            tau = sd[kk - 1]
             for r in range(k):
-                out[i, r] = oi[min(r, cnt - 1)]
+                out[i, r] = si[min(r, kk - 1)]
     return out
 
 

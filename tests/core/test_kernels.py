@@ -1,0 +1,180 @@
+"""Each numba kernel against its plain numpy / scipy reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from cpd_viewer.config import PreprocessConfig
+from cpd_viewer.core import kernels
+from cpd_viewer.core.centerline import refine_reference
+from cpd_viewer.core.crop import CropBox, classify_reference, crop
+from cpd_viewer.core.geometry import (
+    knn,
+    knn_reference,
+    voxel_downsample,
+    voxel_downsample_reference,
+    voxel_occupancy,
+    voxel_occupancy_reference,
+)
+from cpd_viewer.core.normals import covariances, smallest_eigvec_sym3
+from cpd_viewer.core.plane import msac_reference, sample_triples
+from cpd_viewer.core.preprocess import preprocess, preprocess_reference
+from cpd_viewer.types import rotation_about
+
+from .shapes import arc_tube, random_rigid
+
+
+def _cloud(rng, kind: str) -> np.ndarray:
+    if kind == "tube":
+        return arc_tube(rng, spacing=0.4)[0]
+    if kind == "uniform":
+        return rng.uniform(-20, 20, (6000, 3))
+    # clusters far apart plus isolated points: the grid's ring search and edges
+    c = np.concatenate([rng.normal(0, 0.3, (2000, 3)), rng.normal(50, 2.0, (2000, 3)), rng.uniform(-100, 100, (30, 3))])
+    return c
+
+
+@pytest.mark.parametrize("kind", ["tube", "uniform", "clusters"])
+@pytest.mark.parametrize("k", [1, 8, 32])
+def test_knn_matches_ckdtree(rng, kind, k):
+    p = _cloud(rng, kind)
+    ours = knn(p, k)
+    ref = knn_reference(p, k)
+    assert ours.shape == ref.shape == (len(p), k) and ours.dtype == np.int32
+    d_ours = np.linalg.norm(p[ours] - p[:, None], axis=2)
+    d_ref = np.linalg.norm(p[ref] - p[:, None], axis=2)
+    np.testing.assert_allclose(d_ours, d_ref, rtol=0, atol=1e-12)  # same distances, sorted
+    assert (ours[:, 0] == np.arange(len(p))).all()  # no duplicates: itself first
+
+
+def test_knn_with_duplicates_and_tiny_inputs(rng):
+    p = np.repeat(rng.normal(size=(50, 3)), 3, axis=0)
+    d = np.linalg.norm(p[knn(p, 5)] - p[:, None], axis=2)
+    d_ref = np.linalg.norm(p[knn_reference(p, 5)] - p[:, None], axis=2)
+    np.testing.assert_allclose(d, d_ref, atol=1e-12)
+    assert knn(p[:3], 8).shape == (3, 3)
+
+
+def test_voxel_downsample_and_occupancy_match_numpy(rng):
+    p = rng.uniform(-5, 5, (20000, 3))
+    for v in (0.3, 1.0, 2.5):
+        c, inv = voxel_downsample(p, v)
+        c_ref, inv_ref = voxel_downsample_reference(p, v)
+        assert len(c) == len(c_ref)
+        # Same centroids (the numba version numbers voxels by first occurrence).
+        np.testing.assert_allclose(c[inv], c_ref[inv_ref], atol=1e-12)
+        np.testing.assert_array_equal(voxel_occupancy(p, v), voxel_occupancy_reference(p, v))
+
+
+def test_pca_normals_match_numpy(rng):
+    pts, _, _ = arc_tube(rng, spacing=0.5)
+    nb = knn(pts, 16)
+    raw, eig = kernels.pca_normals(pts, nb, 16)
+    vec, eig_ref = smallest_eigvec_sym3(covariances(pts, nb))
+    np.testing.assert_allclose(eig, eig_ref, rtol=1e-9, atol=1e-12)
+    assert np.all(np.abs(np.einsum("ij,ij->i", raw, vec)) > 1 - 1e-9)
+    raw12, _ = kernels.pca_normals(pts, nb, 12)  # the first k of a larger neighbour list
+    vec12, _ = smallest_eigvec_sym3(covariances(pts, nb[:, :12]))
+    assert np.all(np.abs(np.einsum("ij,ij->i", raw12, vec12)) > 1 - 1e-9)
+
+
+def test_centerline_refinement_matches_numpy(rng):
+    pts, n_true, _ = arc_tube(rng, spacing=0.5)
+    nb = knn(pts, 16)
+    n0 = n_true + rng.normal(0, 0.05, n_true.shape)
+    n0 /= np.linalg.norm(n0, axis=1, keepdims=True)
+    for it in (0, 1, 3):
+        sh, nr = kernels.refine_centerline(pts, n0, nb, 6.5, it)
+        sh_ref, nr_ref = refine_reference(pts, n0, nb, 6.5, it)
+        np.testing.assert_allclose(sh, sh_ref, atol=1e-9)
+        np.testing.assert_allclose(nr, nr_ref, atol=1e-9)
+
+
+def test_msac_scoring_matches_numpy(rng):
+    R = rotation_about(rng.normal(size=3), 0.4)
+    p = np.c_[rng.uniform(-10, 10, (1500, 2)), rng.normal(0, 0.05, 1500)] @ R.T
+    p = np.vstack([p, rng.uniform(-10, 10, (500, 3))])
+    tri = sample_triples(len(p), 200, seed=1)
+    n, d, cost = kernels.msac_best(p, tri, 0.15**2)
+    n_ref, d_ref, cost_ref = msac_reference(p, tri, 0.15**2)
+    assert cost == pytest.approx(cost_ref, rel=1e-9)
+    np.testing.assert_allclose(n, n_ref, atol=1e-12)
+    assert d == pytest.approx(d_ref, abs=1e-9)
+    assert (tri[:, 0] != tri[:, 1]).all() and (tri[:, 0] != tri[:, 2]).all() and (tri[:, 1] != tri[:, 2]).all()
+
+
+def test_crop_pass_matches_numpy(rng):
+    p = rng.uniform(-60, 60, (50000, 3))
+    T = random_rigid(rng, 20.0, 10.0)
+    roi = CropBox("roi", np.array([-40.0, -45, -30]), np.array([45.0, 40, 35]))
+    boxes = tuple(CropBox(f"b{i % 3}", lo, lo + rng.uniform(2, 30, 3)) for i, lo in
+                  enumerate(rng.uniform(-50, 30, (40, 3))))
+    top = CropBox("top", np.array([-5.0, -5, 10]), np.array([5.0, 5, 20]))
+    idx = np.sort(rng.choice(len(p), 40000, replace=False))
+    ref_rod, ref_top, ref_removed, ref_roi = classify_reference(p[idx], T, roi, boxes, top)
+    from cpd_viewer.config import CropConfig
+
+    res = crop(p, T, roi, boxes, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10), index=idx)
+    assert res.n_roi == ref_roi and res.removed == ref_removed
+    np.testing.assert_array_equal(np.sort(res.bolt_top_points, axis=0), np.sort(p[idx][ref_top], axis=0))
+    # rod points before the isolated-point filter: rebuild it from the kernel directly
+    assert set(res.rod_index) <= set(idx[ref_rod])
+    assert len(set(idx[ref_rod]) - set(res.rod_index)) == res.n_isolated
+
+
+def test_preprocess_kernels_match_numpy(rng):
+    h, w = 90, 120
+    rows, cols = np.mgrid[0:h, 0:w]
+    z = 600.0 + 3.0 * (cols > 70) + rng.normal(0, 0.02, (h, w))
+    grid = np.stack([cols * 0.8 - 48, rows * 0.8 - 36, z], axis=-1)
+    grid[rng.random((h, w)) < 0.05] = np.nan
+    fly = rng.random((h, w)) < 0.01
+    grid[fly, 2] += rng.uniform(-20, 20, fly.sum())
+    from cpd_viewer.scan import Scan
+
+    scan = Scan.from_organized(grid)
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0]) @ rotation_about([0, 0, 1], 0.3)
+    T[:3, 3] = [2.0, -1.0, 600.0]
+    cfg = PreprocessConfig(roi_margin_mm=2.0)
+    lo, hi = np.array([-30.0, -25, -8]), np.array([30.0, 20, 8])
+    res = preprocess(scan.points, lo, hi, T, cfg, organized_shape=scan.organized_shape, pixel_index=scan.pixel_index)
+    ref = preprocess_reference(scan.points, lo - 2.0, hi + 2.0, T, cfg, scan.organized_shape, scan.pixel_index)
+    np.testing.assert_array_equal(res.index, ref)
+    assert res.n_flying > 0
+    np.testing.assert_array_equal(res.points, scan.points[ref])
+
+
+def test_pixel_lines_and_nearest_within(rng):
+    w = 37
+    pix = np.sort(rng.choice(40 * w, 1000, replace=False)).astype(np.int64)
+    idx = np.arange(1000, dtype=np.int64)
+    sel = kernels.pixel_lines(idx, pix, w, 4)
+    r, c = pix // w, pix % w
+    np.testing.assert_array_equal(sel, idx[(r % 4 == 0) | (c % 4 == 0)])
+    tree = rng.uniform(0, 30, (3000, 3))
+    q = rng.uniform(-5, 35, (2000, 3))
+    d, i = kernels.nearest_within(q, tree, 1.5, 1.5)
+    d_ref, i_ref = cKDTree(tree).query(q, distance_upper_bound=1.5)
+    np.testing.assert_allclose(d, d_ref, atol=1e-12)
+    ok = np.isfinite(d_ref)
+    np.testing.assert_array_equal(i[ok], i_ref[ok])
+    assert (i[~ok] == -1).all()
+
+
+def test_outline_scores_match_numpy(rng):
+    segs = np.array([[-10.0, -5.0, 10.0, -5.0], [10.0, -5.0, 10.0, 5.0]])
+    p = rng.uniform(-12, 12, (500, 2))
+    yaws = np.radians([-3.0, 0.0, 2.0])
+    got = kernels.outline_scores(p, segs, yaws, 0.7)
+    for a, g in zip(yaws, got):
+        c, s = np.cos(a), np.sin(a)
+        q = p @ np.array([[c, -s], [s, c]])  # rotate by -a
+        dmin = np.full(len(q), np.inf)
+        for ax, ay, bx, by in segs:
+            u = np.array([bx - ax, by - ay])
+            t = np.clip(((q - [ax, ay]) @ u) / (u @ u), 0, 1)
+            dmin = np.minimum(dmin, np.linalg.norm(q - ([ax, ay] + t[:, None] * u), axis=1))
+        assert g == int((dmin <= 0.7).sum())
