@@ -224,7 +224,7 @@ def run_pipeline(
             elif stage == "centerline":
                 nres: NormalsResult = out["normals"]  # type: ignore[assignment]
                 res = extract_centerline(out["crop"].rod_points, nres.normals,  # type: ignore[union-attr]
-                                         template.rod_radius_mm, cfg.centerline, neighbors=nres.neighbors[:, :nres.k])
+                                         template.rod_radius_mm, cfg.centerline, neighbors=nres.neighbors, k=nres.k)
             elif stage == "plane":
                 T = out["registration"].T_scan_template  # type: ignore[union-attr]
                 res = fit_plane_msac(out["crop"].bolt_top_points, cfg.plane, up=T[:3, 2])  # type: ignore[union-attr]

@@ -56,6 +56,7 @@ def extract_centerline(
     cfg: CenterlineConfig,
     *,
     neighbors: npt.NDArray[np.int32] | None = None,
+    k: int | None = None,
 ) -> CenterlineResult:
     """Shift rod points inward by ``rod_radius_mm`` and drop isolated results.
 
@@ -63,7 +64,8 @@ def extract_centerline(
         rod_points: (N, 3) rod surface points, scan frame, mm.
         normals: (N, 3) outward unit normals.
         rod_radius_mm: the bar's radius (cfg.rod_radius_mm overrides it when set).
-        neighbors: (N, k) neighbour indices (the normals stage's), needed for refinement.
+        neighbors: (N, K) neighbour indices sorted by distance (the normals stage's), needed
+            for refinement; the first ``k`` columns are used (all when k is None).
     """
     diag = DiagnosticsBuilder("centerline")
     r = cfg.rod_radius_mm if cfg.rod_radius_mm is not None else rod_radius_mm
@@ -72,10 +74,11 @@ def extract_centerline(
         diag.fail("no rod points")
         return CenterlineResult(shifted, np.zeros(0, np.int64), normals, r, 0, diag.build())
     n_ref = normals
-    if cfg.refine_iterations and neighbors is not None and neighbors.shape[1] >= 2:
+    kk = 0 if neighbors is None else (neighbors.shape[1] if k is None else min(int(k), neighbors.shape[1]))
+    if cfg.refine_iterations and neighbors is not None and kk >= 2:
         shifted, n_ref = kernels.refine_centerline(
             np.ascontiguousarray(rod_points, dtype=np.float64), np.ascontiguousarray(normals, dtype=np.float64),
-            np.ascontiguousarray(neighbors), float(r), int(cfg.refine_iterations))
+            np.ascontiguousarray(neighbors), kk, float(r), int(cfg.refine_iterations))
         cosang = np.einsum("ij,ij->i", n_ref, normals)
         diag.metric(refine_median_change_deg=float(np.degrees(np.arccos(np.clip(np.median(cosang), -1, 1)))))
     occ = voxel_occupancy(shifted, cfg.outlier_voxel_mm)

@@ -50,41 +50,66 @@ def roi_indices(points, R, t, lo, hi, smin, smax, exact):
 
 
 @nb.njit(**_JIT)
-def flying_pixel_keep(points, pixel_index, idx, width, threshold, min_neighbors):
-    """(len(idx),) bool: pixel ``pixel_index[idx[j]]`` has >= min_neighbors 8-neighbours (among the
-    ``idx`` points) whose depth differs by less than ``threshold``.
+def take_rows(points, idx):
+    """``points[idx]`` for (N, 3) float64 points (3x faster than numpy fancy indexing)."""
+    out = np.empty((idx.shape[0], 3))
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        out[j, 0] = points[i, 0]
+        out[j, 1] = points[i, 1]
+        out[j, 2] = points[i, 2]
+    return out
 
-    The depth image spans the rows the points occupy, full width, one NaN pixel of padding on
-    every side. Rows are tracked incrementally (pixel order is row-major), so there is about one
-    integer division per image row rather than per point."""
-    m = idx.shape[0]
-    keep = np.zeros(m, np.bool_)
-    if m == 0:
-        return keep
-    pmin = pixel_index[idx[0]]
-    pmax = pmin
-    for j in range(m):
-        p = pixel_index[idx[j]]
-        pmin = min(pmin, p)
-        pmax = max(pmax, p)
-    r0 = pmin // width
-    r1 = pmax // width
+
+@nb.njit(**_JIT)
+def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, smax, exact, threshold,
+                      min_neighbors):
+    """ROI test and flying-pixel filter of an organized scan in two passes.
+
+    Pass 1 puts the depth of every point inside the ROI (``roi_indices``' test) into a padded
+    (H + 2) x (W + 2) image; pass 2 keeps those with >= ``min_neighbors`` 8-neighbours (ROI
+    points only) within ``threshold`` in depth (as ``flying_pixel_mask`` does on a depth image).
+    Returns (kept indices, number of ROI points)."""
+    n = points.shape[0]
     w = width + 2
-    depth = np.full((r1 - r0 + 3) * w, np.nan)
-    q = np.empty(m, np.int64)
+    depth = np.full((height + 2) * w, np.nan)
+    roi = np.empty(n, np.int64)
+    q = np.empty(n, np.int64)
+    m = 0
     row_start = -1
     row_end = -1
     off = 0
-    for j in range(m):
-        p = pixel_index[idx[j]]
+    for i in range(n):
+        x = points[i, 0]
+        y = points[i, 1]
+        z = points[i, 2]
+        if x < smin[0] or x > smax[0] or y < smin[1] or y > smax[1] or z < smin[2] or z > smax[2]:
+            continue
+        if exact:
+            dx = x - t[0]
+            dy = y - t[1]
+            dz = z - t[2]
+            ok = True
+            for a in range(3):
+                v = dx * R[0, a] + dy * R[1, a] + dz * R[2, a]
+                if v < lo[a] or v > hi[a]:
+                    ok = False
+                    break
+            if not ok:
+                continue
+        p = pixel_index[i]
         if p < row_start or p >= row_end:
             r = p // width
             row_start = r * width
             row_end = row_start + width
-            off = (r - r0 + 1) * w + 1 - row_start  # padded index = p + off
+            off = (r + 1) * w + 1 - row_start  # padded index = p + off
         qq = p + off
-        q[j] = qq
-        depth[qq] = points[idx[j], 2]
+        depth[qq] = z
+        roi[m] = i
+        q[m] = qq
+        m += 1
+    keep = np.empty(m, np.int64)
+    nk = 0
     for j in range(m):
         qq = q[j]
         d = depth[qq]
@@ -105,20 +130,10 @@ def flying_pixel_keep(points, pixel_index, idx, width, threshold, min_neighbors)
             cnt += 1
         if abs(depth[qq + w + 1] - d) < threshold:
             cnt += 1
-        keep[j] = cnt >= min_neighbors
-    return keep
-
-
-@nb.njit(**_JIT)
-def take_rows(points, idx):
-    """``points[idx]`` for (N, 3) float64 points (3x faster than numpy fancy indexing)."""
-    out = np.empty((idx.shape[0], 3))
-    for j in range(idx.shape[0]):
-        i = idx[j]
-        out[j, 0] = points[i, 0]
-        out[j, 1] = points[i, 1]
-        out[j, 2] = points[i, 2]
-    return out
+        if cnt >= min_neighbors:
+            keep[nk] = roi[j]
+            nk += 1
+    return keep[:nk], m
 
 
 # --- crop: every box in one pass ---------------------------------------------------------------
@@ -604,33 +619,18 @@ def _eig_sym3(a, b, c, d, e, f):
 @nb.njit(**_JIT)
 def pca_normals(points, neighbors, k):
     """(N, 3) unit normals (PCA sign) and (N, 3) eigenvalues (descending) from the first k
-    neighbours of each point (covariance over the neighbourhood, divided by k)."""
+    neighbours of each point: the covariance of the neighbourhood (divided by k), accumulated
+    in one pass relative to the point itself (no cancellation: neighbourhoods are small)."""
     n = points.shape[0]
     normals = np.empty((n, 3))
     eig = np.empty((n, 3))
-    # centre on the cloud mean, as the numpy reference does (keeps the sums well conditioned)
-    cx = 0.0
-    cy = 0.0
-    cz = 0.0
     for i in range(n):
-        cx += points[i, 0]
-        cy += points[i, 1]
-        cz += points[i, 2]
-    cx /= n
-    cy /= n
-    cz /= n
-    for i in range(n):
-        mx = 0.0
-        my = 0.0
-        mz = 0.0
-        for j in range(k):
-            q = neighbors[i, j]
-            mx += points[q, 0] - cx
-            my += points[q, 1] - cy
-            mz += points[q, 2] - cz
-        mx /= k
-        my /= k
-        mz /= k
+        px = points[i, 0]
+        py = points[i, 1]
+        pz = points[i, 2]
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
         sxx = 0.0
         syy = 0.0
         szz = 0.0
@@ -639,16 +639,23 @@ def pca_normals(points, neighbors, k):
         syz = 0.0
         for j in range(k):
             q = neighbors[i, j]
-            x = points[q, 0] - cx - mx
-            y = points[q, 1] - cy - my
-            z = points[q, 2] - cz - mz
+            x = points[q, 0] - px
+            y = points[q, 1] - py
+            z = points[q, 2] - pz
+            sx += x
+            sy += y
+            sz += z
             sxx += x * x
             syy += y * y
             szz += z * z
             sxy += x * y
             sxz += x * z
             syz += y * z
-        l1, l2, l3, vx, vy, vz = _eig_sym3(sxx / k, syy / k, szz / k, sxy / k, sxz / k, syz / k)
+        mx = sx / k
+        my = sy / k
+        mz = sz / k
+        l1, l2, l3, vx, vy, vz = _eig_sym3(sxx / k - mx * mx, syy / k - my * my, szz / k - mz * mz,
+                                           sxy / k - mx * my, sxz / k - mx * mz, syz / k - my * mz)
         normals[i, 0] = vx
         normals[i, 1] = vy
         normals[i, 2] = vz
@@ -658,16 +665,32 @@ def pca_normals(points, neighbors, k):
     return normals, eig
 
 
+@nb.njit(**_JIT)
+def orient_to_viewpoint(raw, points, view):
+    """``raw`` normals flipped where they face away from the point ``view``: (normals, flipped)."""
+    n = raw.shape[0]
+    out = np.empty((n, 3))
+    flip = np.empty(n, np.bool_)
+    for i in range(n):
+        f = raw[i, 0] * (view[0] - points[i, 0]) + raw[i, 1] * (view[1] - points[i, 1]) + raw[i, 2] * (view[2] - points[i, 2])
+        fl = f < 0.0
+        flip[i] = fl
+        sgn = -1.0 if fl else 1.0
+        out[i, 0] = sgn * raw[i, 0]
+        out[i, 1] = sgn * raw[i, 1]
+        out[i, 2] = sgn * raw[i, 2]
+    return out, flip
+
+
 # --- centerline: mean of the neighbours' shifted points ------------------------------------
 
 
 @nb.njit(**_JIT)
-def refine_centerline(points, normals, neighbors, radius, iterations):
+def refine_centerline(points, normals, neighbors, k, radius, iterations):
     """Shift along -normal by ``radius``; then ``iterations`` times replace each normal by the
-    unit direction from the mean of its neighbours' shifted points to the point, and re-shift.
-    Returns (shifted (N, 3), refined normals (N, 3))."""
+    unit direction from the mean of its first k neighbours' shifted points to the point, and
+    re-shift. Returns (shifted (N, 3), refined normals (N, 3))."""
     n = points.shape[0]
-    k = neighbors.shape[1]
     nrm = normals.copy()
     sh = np.empty((n, 3))
     for i in range(n):
@@ -754,13 +777,13 @@ def msac_best(points, tri, t2):
 
 
 @nb.njit(**_JIT)
-def to_frame_in_box(points, R, t, lo, hi):
-    """Points expressed in the frame of T_scan_frame = (R, t), ``p_f = R^T (p - t)``, keeping those
-    inside the frame's box [lo, hi]."""
+def to_frame_in_box(points, R, t, lo, hi, stride=1):
+    """Every ``stride``-th point expressed in the frame of T_scan_frame = (R, t),
+    ``p_f = R^T (p - t)``, keeping those inside the frame's box [lo, hi]."""
     n = points.shape[0]
-    out = np.empty((n, 3))
+    out = np.empty((n // stride + 1, 3))
     m = 0
-    for i in range(n):
+    for i in range(0, n, stride):
         dx = points[i, 0] - t[0]
         dy = points[i, 1] - t[1]
         dz = points[i, 2] - t[2]
@@ -902,6 +925,30 @@ def pixel_lines(index, pixel_index, width, step):
             m += 1
     return out[:m]
 
+
+@nb.njit(**_JIT)
+def lattice_points(points, index, pixel_index, width, step):
+    """``points[pixel_lines(index, pixel_index, width, step)]`` in one pass."""
+    out = np.empty((index.shape[0], 3))
+    m = 0
+    row_start = -1
+    row_end = -1
+    row_ok = False
+    for j in range(index.shape[0]):
+        i = index[j]
+        p = pixel_index[i]
+        if p < row_start or p >= row_end:
+            r = p // width
+            row_start = r * width
+            row_end = row_start + width
+            row_ok = r % step == 0
+        if row_ok or (p - row_start) % step == 0:
+            out[m, 0] = points[i, 0]
+            out[m, 1] = points[i, 1]
+            out[m, 2] = points[i, 2]
+            m += 1
+    return out[:m]
+
 def warm_up() -> None:
     """Compile (or load from the on-disk cache) every kernel on tiny inputs."""
     rng = np.random.default_rng(0)
@@ -909,7 +956,6 @@ def warm_up() -> None:
     R, t = np.eye(3), np.zeros(3)
     lo, hi = -np.ones(3), np.ones(3)
     idx = roi_indices(p, R, t, lo, hi, lo, hi, True)
-    flying_pixel_keep(p, np.arange(64, dtype=np.int64), idx, 8, 1.0, 3)
     x0, y0, nx, ny, cs, cb = box_lists(lo[None] * 0.5, hi[None] * 0.5, lo * 2, hi * 2, 1.0)
     crop_pass(p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi, x0, y0, 1.0, nx, ny, cs, cb)
     take_rows(p, idx)
@@ -918,11 +964,14 @@ def warm_up() -> None:
     kth_distance_sample(p, 4, 8, 1.0)
     nbrs = knn_grid(p, 8, 1.0)
     nearest_within(p, p, 1.0, 0.5)
-    pca_normals(p, nbrs, 8)
-    refine_centerline(p, p / np.linalg.norm(p, axis=1, keepdims=True), nbrs, 1.0, 1)
+    nr, _ = pca_normals(p, nbrs, 8)
+    orient_to_viewpoint(nr, p, np.zeros(3))
+    refine_centerline(p, p / np.linalg.norm(p, axis=1, keepdims=True), nbrs, 8, 1.0, 1)
     msac_best(p, np.array([[0, 1, 2]], np.int64), 0.01)
-    to_frame_in_box(p, R, t, lo, hi)
+    to_frame_in_box(p, R, t, lo, hi, 1)
+    roi_flying_pixels(p, np.arange(64, dtype=np.int64), 8, 8, R, t, lo, hi, lo, hi, True, 1.0, 3)
     outline_scores(p[:, :2].copy(), np.array([[0.0, 0.0, 1.0, 0.0]]), np.zeros(2), 0.5)
     cylinder_select(p, R, t, 0.0, 0.0, 0.0, 1.0, -1.0, 1.0, 1)
     plate_grid(p, R, t, -2.0, -2.0, 0.5, 8, 8, 0.5, 1.0)
     pixel_lines(idx, np.arange(64, dtype=np.int64), 8, 2)
+    lattice_points(p, idx, np.arange(64, dtype=np.int64), 8, 2)

@@ -157,24 +157,27 @@ def estimate_normals(
     nb = neighbors[:, :k]
     raw, eig = kernels.pca_normals(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(neighbors), k)
     view = np.asarray(cfg.viewpoint, dtype=np.float64)
-    facing = np.einsum("ij,ij->i", raw, view - points)
     if cfg.orientation == "camera":
-        flip = facing < 0
+        normals, flip = kernels.orient_to_viewpoint(raw, np.ascontiguousarray(points, dtype=np.float64), view)
+        facing_fraction = 1.0  # by construction
     else:
+        facing = np.einsum("ij,ij->i", raw, view - points)
         flip = _propagate_signs(raw, nb, facing)
-    normals = np.where(flip[:, None], -raw, raw)
+        normals = np.where(flip[:, None], -raw, raw)
+        facing_fraction = float((np.einsum("ij,ij->i", normals, view - points) > 0).mean())
     total = eig.sum(axis=1)
     variation = np.where(total > 0, eig[:, 2] / np.maximum(total, 1e-300), 1.0 / 3.0)
     # Consistency over a deterministic sample of neighbour pairs.
     sample = np.arange(0, n, max(1, n // 5000))
     pair = np.einsum("ij,ikj->ik", normals[sample], normals[nb[sample, 1:]])
     consistency = float((pair > 0).mean())
-    facing_fraction = float((np.einsum("ij,ij->i", normals, view - points) > 0).mean())
-    med_var = float(np.median(variation))
-    diag.metric(k=k, n_points=n, median_surface_variation=med_var,
-                p95_surface_variation=float(np.percentile(variation, 95)),
+    # Distribution figures on the same sample (the full arrays are in the result).
+    v_s = variation[sample]
+    med_var, p95_var = (float(x) for x in np.percentile(v_s, [50, 95]))
+    ratio = eig[sample, 1] / np.maximum(eig[sample, 0], 1e-300)
+    diag.metric(k=k, n_points=n, median_surface_variation=med_var, p95_surface_variation=p95_var,
                 flipped_fraction=float(flip.mean()), consistency=consistency, facing_camera=facing_fraction,
-                median_eig_ratio_l2_l1=float(np.median(eig[:, 1] / np.maximum(eig[:, 0], 1e-300))))
+                median_eig_ratio_l2_l1=float(np.median(ratio)))
     if med_var > 0.05:
         diag.warn(f"median surface variation {med_var:.3f} > 0.05: neighbourhoods are not surface-like (noise, k too small?)")
     if consistency < 0.9:

@@ -59,9 +59,8 @@ class PreprocessResult:
         if self.pixel_index is not None and self.width > 0:
             f = max_points / n  # the lattice keeps (2 s - 1) / s^2 of the pixels
             step = max(2, int(np.ceil((1.0 + np.sqrt(max(1.0 - f, 0.0))) / f)))
-            sel = kernels.pixel_lines(self.index, self.pixel_index, self.width, step)
-        else:
-            sel = np.ascontiguousarray(self.index[:: -(-n // max(1, max_points))])
+            return kernels.lattice_points(self.source, self.index, self.pixel_index, self.width, step)
+        sel = np.ascontiguousarray(self.index[:: -(-n // max(1, max_points))])
         return kernels.take_rows(self.source, sel)
 
 
@@ -137,18 +136,20 @@ def preprocess(
     R = T[:3, :3]
     exact = not np.allclose(np.abs(R), np.round(np.abs(R)), atol=1e-9)  # not axis-aligned
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    idx = kernels.roi_indices(pts, np.ascontiguousarray(R), np.ascontiguousarray(T[:3, 3]), lo, hi, smin, smax, exact)
-    n_roi = len(idx)
+    Rc, tc = np.ascontiguousarray(R), np.ascontiguousarray(T[:3, 3])
 
-    # 2. Flying pixels on the grid (organized scans only).
+    # 2. Flying pixels on the grid (organized scans only), in the same two passes.
     n_flying = 0
-    if organized_shape is not None and pixel_index is not None and n_roi:
-        keep = kernels.flying_pixel_keep(pts, np.ascontiguousarray(pixel_index, dtype=np.int64), idx,
-                                         int(organized_shape[1]), float(cfg.flying_pixel_threshold_mm),
-                                         int(cfg.flying_pixel_min_neighbors))
-        n_flying = int(n_roi - np.count_nonzero(keep))
-        idx = idx[keep]
-    elif organized_shape is None:
+    if organized_shape is not None and pixel_index is not None:
+        h, w = int(organized_shape[0]), int(organized_shape[1])
+        idx, n_roi = kernels.roi_flying_pixels(pts, np.ascontiguousarray(pixel_index, dtype=np.int64), h, w, Rc, tc,
+                                               lo, hi, smin, smax, exact, float(cfg.flying_pixel_threshold_mm),
+                                               int(cfg.flying_pixel_min_neighbors))
+        n_roi = int(n_roi)
+        n_flying = n_roi - len(idx)
+    else:
+        idx = kernels.roi_indices(pts, Rc, tc, lo, hi, smin, smax, exact)
+        n_roi = len(idx)
         diag.metric(note="unorganized scan: no pixel-grid outlier filter")
 
     diag.metric(n_input=n_input, n_roi=n_roi, n_flying=n_flying, n_kept=len(idx))

@@ -559,7 +559,8 @@ def _check_fit(src: Points, T_scan_template: Transform, pts: Points, dist: float
     lo = pts.min(axis=0) - dist
     hi = pts.max(axis=0) + dist
     R, t = _frame(T_scan_template)
-    tgt = kernels.to_frame_in_box(src, R, t, lo, hi)
+    # Every other scan point is enough: the template is sparser (1.5 mm voxels) than the scan.
+    tgt = kernels.to_frame_in_box(src, R, t, lo, hi, 2 if len(src) > 100_000 else 1)
     if len(tgt) == 0:
         return 0.0, float("inf")
     d, _ = kernels.nearest_within(np.ascontiguousarray(pts), tgt, max(dist, 1e-6), dist)
@@ -604,7 +605,7 @@ def _register_icp(src: Points, T_nom: Transform, model: RegistrationModel, cfg: 
     margin = cfg.coarse_translation_range_mm + 4 * cfg.max_correspondence_mm
     lo = tpl.min(axis=0) - margin
     hi = tpl.max(axis=0) + margin
-    q = kernels.to_frame_in_box(src, *_frame(T_nom), lo, hi)
+    q = kernels.to_frame_in_box(src, *_frame(T_nom), lo, hi, 1)
     tpl_fine = tpl[stride_subsample(len(tpl), cfg.template_points)]
     tpl_coarse = tpl[stride_subsample(len(tpl), max(100, cfg.template_points // 5))]
     scan_t, _ = voxel_downsample(q, cfg.scan_voxel_mm)

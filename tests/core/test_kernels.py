@@ -86,8 +86,8 @@ def test_centerline_refinement_matches_numpy(rng):
     n0 = n_true + rng.normal(0, 0.05, n_true.shape)
     n0 /= np.linalg.norm(n0, axis=1, keepdims=True)
     for it in (0, 1, 3):
-        sh, nr = kernels.refine_centerline(pts, n0, nb, 6.5, it)
-        sh_ref, nr_ref = refine_reference(pts, n0, nb, 6.5, it)
+        sh, nr = kernels.refine_centerline(pts, n0, nb, 12, 6.5, it)
+        sh_ref, nr_ref = refine_reference(pts, n0, nb[:, :12], 6.5, it)
         np.testing.assert_allclose(sh, sh_ref, atol=1e-9)
         np.testing.assert_allclose(nr, nr_ref, atol=1e-9)
 
