@@ -317,7 +317,10 @@ def _frame(T: Transform) -> tuple[np.ndarray, np.ndarray]:
 def _find_axis(src: Points, T_nom: Transform, model: RegistrationModel,
                search_mm: float) -> tuple[np.ndarray, float, int, float] | str:
     """Centre (x, y, nominal frame) and height of the axis part's flat top in the scan, its point
-    count and the RMS radius of those points relative to a full disk's; or why it was not found."""
+    count and the RMS radius of those points relative to a full disk's; or why it was not found.
+
+    Plateaus are the peaks of the height histogram near the nominal axis (the bolt head's top,
+    the washer, ...); the highest one that is a full disk of the top's radius wins."""
     assert model.axis_top_z is not None
     R = model.axis_top_radius_mm
     zt = model.axis_top_z
@@ -326,12 +329,29 @@ def _find_axis(src: Points, T_nom: Transform, model: RegistrationModel,
                                    zt + 8.0, 1)
     if len(cand) < 30:
         return f"no points at the bolt top's height within {search_mm + R:.0f} mm of the nominal bolt axis"
-    # The flat top is the densest 1 mm slice of heights.
     lo = float(cand[:, 2].min())
     hist = np.bincount(((cand[:, 2] - lo) / 0.5).astype(np.int64))
     smooth = hist + np.r_[hist[1:], 0] + np.r_[0, hist[:-1]]
-    z_level = lo + 0.5 * (int(np.argmax(smooth)) + 0.5)
+    pad = np.r_[-1, smooth, -1]
+    peaks = [b for b in range(len(smooth)) if smooth[b] >= 0.25 * smooth.max()
+             and smooth[b] >= pad[b] and smooth[b] > pad[b + 2]]
+    reason = "no flat plateau at the bolt top's height"
+    for b in sorted(peaks, reverse=True)[:4]:
+        found = _disk_at(cand, lo + 0.5 * (b + 0.5), R)
+        if isinstance(found, str):
+            reason = found
+            continue
+        if 0.85 < found[3] < 1.1:
+            return found
+        reason = f"the plateau found is not a full disk of radius {R:.1f} mm (radial fill {found[3]:.2f})"
+    return reason
+
+
+def _disk_at(cand: Points, z_level: float, R: float) -> tuple[np.ndarray, float, int, float] | str:
+    """The disk of radius R at height ~z_level in ``cand``: centre, height, points, radial fill."""
     top = cand[np.abs(cand[:, 2] - z_level) < 1.0]
+    if len(top) < 30:
+        return "no flat plateau at the bolt top's height"
     z_level = float(np.median(top[:, 2]))
     top = cand[np.abs(cand[:, 2] - z_level) < 0.75]
     if len(top) < 30:
@@ -479,10 +499,6 @@ def _register_features(src: Points, T_nom: Transform, model: RegistrationModel, 
     c, z_top, n_top, fill = found
     diag.metric(axis_xy_mm=[round(float(c[0]), 3), round(float(c[1]), 3)], axis_top_points=n_top,
                 axis_top_fill=round(fill, 3))
-    if not 0.85 < fill < 1.1:
-        diag.fail(f"bolt axis: the plateau found is not a full disk of radius {model.axis_top_radius_mm:.1f} mm "
-                  f"(radial fill {fill:.2f})")
-        return None
     plate = _fit_plate(src, T_nom, c, z_top, model)
     if isinstance(plate, str):
         diag.fail(f"plate plane: {plate}")

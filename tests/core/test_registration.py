@@ -52,13 +52,14 @@ def test_accuracy_across_angles_and_fasteners(template, fastener_id):
         assert res.method == "features" and res.T_coarse is not None
 
 
-@pytest.mark.parametrize("dx,dy,yaw", [(20, 20, 15), (-20, -20, -15), (20, -20, -15), (-20, 20, 15), (0, 0, 15)])
-def test_robust_to_20mm_and_15deg_off_nominal(template, dx, dy, yaw):
+@pytest.mark.parametrize("dx,dy,dz,yaw,angle", [(20, 20, 5, 15, 0), (-20, -20, -5, -15, 270), (20, -20, 5, -15, 270),
+                                                 (-20, 20, -5, 15, 135), (0, 0, 0, 15, 90)])
+def test_robust_to_20mm_and_15deg_off_nominal(template, dx, dy, dz, yaw, angle):
+    """The coarse search range (+ the pose jitter in height and tilt)."""
     rng = np.random.default_rng(abs(dx) + abs(dy) + abs(yaw))
     tilt = rotation_about([1.0, 0.3, 0.0], np.radians(rng.uniform(-1, 1)))
-    T = NOMINAL_T_SCAN_TEMPLATE @ make_transform(rotation_about([0, 0, 1], np.radians(yaw)) @ tilt,
-                                                 [dx, dy, rng.uniform(-5, 5)])
-    s = _scan(1, 135, seed=7, T=T)
+    T = NOMINAL_T_SCAN_TEMPLATE @ make_transform(rotation_about([0, 0, 1], np.radians(yaw)) @ tilt, [dx, dy, dz])
+    s = _scan(1, angle, seed=7, T=T)
     res = run_pipeline(s.scan, template, stop_after="registration").registration
     assert res.ok, res.diagnostics.messages
     e = pose_error(res.T_scan_template, s.truth.T_scan_template)
