@@ -468,15 +468,19 @@ def _edge_angles(p: Points, segs: np.ndarray, yaw_deg: float, strip: float = 3.0
         o = (s - a) @ nrm
         b = np.floor(t / bin_mm).astype(np.int64)
         order = np.lexsort((-o, b))
-        first = np.r_[True, b[order][1:] != b[order][:-1]]
+        bs = b[order]
+        first = np.empty(len(bs), bool)
+        first[0] = True
+        np.not_equal(bs[1:], bs[:-1], out=first[1:])
         tt, oo = t[order][first], o[order][first]
         if len(tt) < min_bins:
             continue
-        coef = np.zeros(2)
-        for _ in range(5):
-            A = np.c_[tt, np.ones_like(tt)]
-            coef = np.linalg.lstsq(A, oo, rcond=None)[0]
-            res = oo - A @ coef
+        slope = 0.0
+        for _ in range(5):  # straight line o = slope * t + c, trimmed at 3 robust sigmas
+            tm, om = tt.mean(), oo.mean()
+            dt = tt - tm
+            slope = float(dt @ (oo - om) / max(float(dt @ dt), 1e-12))
+            res = oo - om - slope * dt
             sigma = 1.4826 * float(np.median(np.abs(res))) + 1e-3
             keep = np.abs(res) < 3.0 * sigma
             if keep.all() or keep.sum() < min_bins:
@@ -484,7 +488,7 @@ def _edge_angles(p: Points, segs: np.ndarray, yaw_deg: float, strip: float = 3.0
             tt, oo = tt[keep], oo[keep]
         if len(tt) < min_bins or float(np.ptp(tt)) < 0.3 * L:
             continue
-        angles.append(float(np.degrees(np.arctan(coef[0]))))
+        angles.append(float(np.degrees(np.arctan(slope))))
         weights.append(len(tt) * L**2)
     return angles, weights
 
@@ -547,14 +551,20 @@ def _register_features(src: Points, T_nom: Transform, model: RegistrationModel, 
     converged = False
     it = 0
     n_edges = 0
-    for it in range(1, min(cfg.max_iterations, 10) + 1):
+    last = 0.0
+    for it in range(1, min(cfg.max_iterations, 8) + 1):
         angles, weights = _edge_angles(edge, model.outline, yaw)
         n_edges = len(angles)
         if n_edges < 2:
             break
         delta = -float(np.average(angles, weights=weights))
+        if it > 1 and delta * last < 0 and abs(delta) < 0.05:
+            yaw += 0.5 * delta  # the edge points' re-binning makes it flip by ~0.01 degrees: split
+            converged = True
+            break
         yaw += delta
-        if abs(delta) < 0.002:
+        last = delta
+        if abs(delta) < 0.005:
             converged = True
             break
     diag.metric(outline_edges=n_edges)
