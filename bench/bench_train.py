@@ -39,7 +39,6 @@ import torch  # noqa: E402
 
 from cpd_viewer import __version__  # noqa: E402
 from cpd_viewer.model import AngleRegressor, EnsembleRegressor  # noqa: E402
-from cpd_viewer.model.regressor import DEFAULT_NUM_THREADS  # noqa: E402
 
 ANGLES_DEG = np.arange(7) * 45.0  # states 1..7
 
@@ -130,6 +129,61 @@ def time_predict(fn, x: np.ndarray, repeats: int = 2000) -> dict[str, float]:
     return {"median_ms": statistics.median(times) * 1e3, "min_ms": min(times) * 1e3, "p99_ms": float(np.percentile(times, 99)) * 1e3}
 
 
+def min_time(fn, repeats: int = 7) -> float:
+    """Minimum wall time of ``fn()`` over ``repeats`` calls: filters out time lost to other processes."""
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def lm_cost_model(model: AngleRegressor, X: np.ndarray, threads: int) -> dict[str, float]:
+    """Fastest time of one LM epoch at the fit's sizes, and the fit time it adds up to.
+
+    On a shared machine a fit's wall time includes whatever other processes took; the minimum
+    over repeats of a short, faithful replay of one epoch (J J^T, gradient norm, then per damping
+    trial the step and the new residuals) does not, so the sum estimates the fit on idle cores.
+    """
+    from cpd_viewer.model import lm
+    from cpd_viewer.model.net import Params
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        Xt = torch.from_numpy((X[model.train_index_] - model.mean_) / model.std_)
+        w = {k: torch.from_numpy(np.asarray(v)) for k, v in model.weights_.items()}
+        params = Params(w["W1"], w["b1"], w["W2"], w["b2"].reshape(()))
+        trials = float(np.mean([h["trials"] for h in model.history_]))
+        mu = float(np.median([h["mu"] for h in model.history_]))
+        yt = torch.from_numpy((model.y_mean_ - model.y_mean_) + np.zeros(len(Xt)))
+        K1 = lm.input_gram(Xt)
+        lin = lm.linearise(params, Xt)
+        r = lin.out - yt
+        buffer = torch.empty(len(Xt), len(Xt), dtype=torch.float64)
+
+        def epoch() -> None:
+            system = lm.SampleSpaceSystem(lin, Xt, K1, r, params, method=model.lm_solver, buffer=buffer)
+            system.grad_norm()
+            for k in range(max(1, round(trials))):
+                delta = system.step(mu * 10**k)
+                lm.linearise(Params.from_flat(params.flat() + delta, params.n_hidden, params.n_features), Xt)
+
+        out = {
+            "threads": threads,
+            "solver": model.lm_solver,
+            "n_fit_part": len(Xt),
+            "trials_per_epoch": trials,
+            "input_gram_s": min_time(lambda: lm.input_gram(Xt), 3),
+            "epoch_s": min_time(epoch, 5),
+        }
+    finally:
+        torch.set_num_threads(previous)
+    out["fit_s_estimate"] = out["input_gram_s"] + model.n_iter_ * out["epoch_s"]
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=3, help="fits per trainer (median reported)")
@@ -138,8 +192,9 @@ def main() -> int:
     ap.add_argument("--n-hidden", type=int, default=10)
     ap.add_argument("--trainers", default="lm,lbfgs,adam")
     ap.add_argument("--ensemble", action="store_true", help="also time a 5-member LM ensemble")
-    ap.add_argument("--no-one-thread-variant", dest="one_thread_variant", action="store_false",
-                    help="skip the num_threads=1 run of each trainer")
+    ap.add_argument("--no-torch-threads-variant", dest="torch_threads_variant", action="store_false",
+                    help="skip the runs with num_threads=None (torch's --threads for training)")
+    ap.add_argument("--repeats-torch-threads", type=int, default=1, help="fits per trainer in that variant")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "train.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -152,9 +207,9 @@ def main() -> int:
     t_data = time.perf_counter() - t0
     const_rmse = rmse(np.full_like(yte, y.mean()), yte)
 
-    def run_trainer(trainer: str, num_threads: int | None) -> tuple[dict[str, object], AngleRegressor]:
+    def run_trainer(trainer: str, num_threads: int | None, repeats: int) -> tuple[dict[str, object], AngleRegressor]:
         times, cpu, runs = [], [], []
-        for _ in range(args.repeats):
+        for _ in range(repeats):
             model = AngleRegressor(n_hidden=args.n_hidden, trainer=trainer, seed=0, num_threads=num_threads)
             c0, t0 = time.process_time(), time.perf_counter()
             model.fit(X, y, groups=groups)
@@ -181,24 +236,29 @@ def main() -> int:
             "heldout_rmse_deg": rmse(pred, yte),
             "heldout_rmse_state": rmse(pred, yte) / 45.0,
             "identical_repeats": all(np.array_equal(m.predict(Xte), pred) for m in runs[1:]),
-            "threads": num_threads or DEFAULT_NUM_THREADS[trainer] or torch.get_num_threads(),
+            "threads": num_threads or torch.get_num_threads(),
         }
         return out, model
 
-    # As specified: torch.set_num_threads(args.threads), with each trainer's default num_threads
-    # (Adam defaults to 1 thread: DEFAULT_NUM_THREADS). Then the busy-machine variant: L-BFGS runs
-    # many small operations and the Cholesky has many barriers; both lose to thread hand-offs
-    # when another process shares the two cores, so num_threads=1 pins training to one thread
-    # (results differ from the 2-thread ones in the last bits).
+    # Library defaults (num_threads=1: training pinned to one thread), then as the issue specifies
+    # the bench, torch.set_num_threads(args.threads) for training too (num_threads=None). On a
+    # shared machine the second is where other processes hurt: Adam and L-BFGS run many small
+    # operations, LM many memory-bound ones, each waiting for a descheduled thread. Results of
+    # the two differ in the last bits (BLAS reductions depend on the thread count).
     results: dict[str, object] = {}
-    one_thread: dict[str, object] = {}
+    torch_threads: dict[str, object] = {}
     fitted: dict[str, AngleRegressor] = {}
     for trainer in args.trainers.split(","):
-        results[trainer], fitted[trainer] = run_trainer(trainer, None)
+        results[trainer], fitted[trainer] = run_trainer(trainer, 1, args.repeats)
         print(f"{trainer}: {results[trainer]}", flush=True)
-        if args.one_thread_variant and trainer != "adam":
-            one_thread[trainer], _ = run_trainer(trainer, 1)
-            print(f"{trainer} (num_threads=1): {one_thread[trainer]}", flush=True)
+        if args.torch_threads_variant:
+            torch_threads[trainer], _ = run_trainer(trainer, None, args.repeats_torch_threads)
+            print(f"{trainer} ({args.threads} torch threads): {torch_threads[trainer]}", flush=True)
+
+    lm_idle: list[dict[str, float]] = []
+    if "lm" in fitted:
+        lm_idle = [lm_cost_model(fitted["lm"], X, thr) for thr in sorted({args.threads, 1})]
+        print(f"lm cost model: {lm_idle}", flush=True)
 
     ensemble_result = None
     if args.ensemble:
@@ -255,7 +315,8 @@ def main() -> int:
         "data_gen_s": t_data,
         "constant_predictor_heldout_rmse_deg": const_rmse,
         "trainers": results,
-        "trainers_num_threads_1": one_thread,
+        "trainers_torch_threads": torch_threads,
+        "lm_idle_estimate": lm_idle,
         "ensemble": ensemble_result,
         "predict": latency,
         "targets": {"lm_fit_s": 30, "lbfgs_fit_s": 30, "adam_fit_s": 30, "predict_one_scan_ms": 1},

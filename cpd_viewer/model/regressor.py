@@ -38,12 +38,6 @@ DEFAULT_MAX_ITER = {"lm": 100, "lbfgs": 1000, "adam": 300}
 default is 1000, reached only when validation keeps improving."""
 DEFAULT_PATIENCE = {"lm": 6, "lbfgs": 20, "adam": 20}
 """Early-stopping patience per trainer when ``patience`` is None (LM: MATLAB's ``max_fail = 6``)."""
-DEFAULT_NUM_THREADS: dict[str, int | None] = {"lm": None, "lbfgs": None, "adam": 1}
-"""torch threads per trainer when ``num_threads`` is None (None: torch's current setting). Adam's
-mini-batch steps are too small to gain from threads, and with another process on the 2 cores its
-fit took 90-126 s on 2 threads against 6-9 s on one (bench/results/train.json)."""
-
-
 def angle_to_state(angle_deg: npt.ArrayLike) -> FloatArray:
     """Continuous tightness state ``1 + angle / 45`` (0 deg -> 1, 270 deg -> 7); not clipped."""
     return 1.0 + np.asarray(angle_deg, dtype=np.float64) / DEG_PER_STATE
@@ -231,14 +225,19 @@ class AngleRegressor(_Estimator):
         mu_max: LM stops when the damping exceeds this.
         min_grad: LM stops when the objective's gradient norm falls below this.
         lm_space: 'auto' (sample space when N <= P), 'sample' or 'weight': where the LM step is solved.
+        lm_solver: how the N x N sample-space system is solved: 'lanczos' (one shift-invariant
+            Krylov basis per epoch serves every damping trial, converged to 1e-13; falls back to
+            Cholesky when it does not converge) or 'cholesky' (one factorisation per trial). The
+            steps agree to rounding; Lanczos was ~3x cheaper per epoch on the bench data.
         lbfgs_history: L-BFGS memory (pairs).
         lr: Adam initial learning rate (cosine-annealed to lr / 100 over ``max_iter`` epochs).
         batch_size: Adam mini-batch size.
         num_threads: torch intra-op threads while fitting (set for the duration of ``fit``, then
-            restored; process-wide, like ``threadpoolctl``). None takes
-            ``DEFAULT_NUM_THREADS[trainer]`` (Adam 1, else torch's setting). 1 also suits L-BFGS
-            and LM when another process shares the cores; BLAS results can depend on the thread
-            count, so pin it for bitwise reproducibility across machines.
+            restored; process-wide, like ``threadpoolctl``); None keeps torch's setting. One by
+            default: with another process on the 2 cores, 2-thread fits on the bench data took
+            2-15x longer than 1-thread ones (many small or memory-bound operations, each waiting
+            for a descheduled thread); pass 2 on a dedicated machine. BLAS results can depend on
+            the thread count, so keep it fixed for bitwise reproducibility.
         seed: seeds the weight init, the validation split and Adam's shuffling.
     """
 
@@ -257,10 +256,11 @@ class AngleRegressor(_Estimator):
         mu_max: float = 1e10,
         min_grad: float = 1e-7,
         lm_space: Literal["auto", "sample", "weight"] = "auto",
+        lm_solver: Literal["lanczos", "cholesky"] = "lanczos",
         lbfgs_history: int = 50,
         lr: float = 1e-3,
         batch_size: int = 64,
-        num_threads: int | None = None,
+        num_threads: int | None = 1,
         seed: int = 0,
     ) -> None:
         self.n_hidden = n_hidden
@@ -275,6 +275,7 @@ class AngleRegressor(_Estimator):
         self.mu_max = mu_max
         self.min_grad = min_grad
         self.lm_space = lm_space
+        self.lm_solver = lm_solver
         self.lbfgs_history = lbfgs_history
         self.lr = lr
         self.batch_size = batch_size
@@ -302,6 +303,8 @@ class AngleRegressor(_Estimator):
             )
         if self.lm_space not in ("auto", "sample", "weight"):
             raise ValueError(f"lm_space must be 'auto', 'sample' or 'weight', got {self.lm_space!r}")
+        if self.lm_solver not in ("lanczos", "cholesky"):
+            raise ValueError(f"lm_solver must be 'lanczos' or 'cholesky', got {self.lm_solver!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not (isinstance(self.batch_size, (int, np.integer)) and self.batch_size >= 1):
@@ -389,8 +392,7 @@ class AngleRegressor(_Estimator):
 
         gen = torch.Generator().manual_seed(int(self.seed))
         params0 = init_params(int(self.n_hidden), Xa.shape[1], gen)
-        threads = self.num_threads if self.num_threads is not None else DEFAULT_NUM_THREADS[self.trainer]
-        with _torch_threads(threads):
+        with _torch_threads(self.num_threads):
             result = self._train(params0, data, callback, gen)
         self._set_fitted(result.params, x_scaler, y_mean, y_std)
         self.n_iter_ = result.n_iter
@@ -424,7 +426,7 @@ class AngleRegressor(_Estimator):
             result = trainers.train_lm(
                 params0, data, monitor, max_epochs=max_epochs, mu0=self.mu0, mu_dec=self.mu_dec,
                 mu_inc=self.mu_inc, mu_max=self.mu_max, min_grad=self.min_grad,
-                weight_decay=self.weight_decay, space=self.lm_space,
+                weight_decay=self.weight_decay, space=self.lm_space, solver=self.lm_solver,
             )  # fmt: skip
         elif self.trainer == "lbfgs":
             result = trainers.train_lbfgs(

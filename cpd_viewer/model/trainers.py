@@ -104,7 +104,8 @@ class TrainResult:
     stop_reason: str
     """Why training ended: 'max_iter', 'early_stopping', 'min_grad', 'mu_max', 'converged'."""
     history: list[dict[str, float | None]] = field(default_factory=list)
-    """Per epoch: epoch, train_loss, val_loss, mu, lr, trials (LM damping trials = Cholesky solves)."""
+    """Per epoch: epoch, train_loss, val_loss, mu, lr; LM: trials (damping values tried) and
+    cholesky (how many of them needed an N x N / P x P Cholesky)."""
     train_loss: float = math.nan
     """Train MSE (standardised) of the returned weights."""
     val_loss: float | None = None
@@ -156,6 +157,7 @@ class _Monitor:
         mu: float | None = None,
         lr: float | None = None,
         trials: int | None = None,
+        cholesky: int | None = None,
     ) -> bool:
         """Record an epoch; True when early stopping says stop. Raises ``TrainingCancelled``."""
         tl = self.train_loss(params) if train_loss is None else train_loss
@@ -169,7 +171,9 @@ class _Monitor:
         else:  # no validation part: the latest weights are the result
             self.best_train, self.best_epoch = tl, epoch
             self.best_params = params.clone()
-        self.history.append({"epoch": epoch, "train_loss": tl, "val_loss": vl, "mu": mu, "lr": lr, "trials": trials})
+        self.history.append(
+            {"epoch": epoch, "train_loss": tl, "val_loss": vl, "mu": mu, "lr": lr, "trials": trials, "cholesky": cholesky}
+        )
         if self.callback is not None:
             ys = self.data.y_std
             info = TrainInfo(
@@ -203,6 +207,7 @@ class _Monitor:
 
 
 _MU_MIN = 1e-12  # floor of the LM damping: below it J J^T + mu I is singular to rounding anyway
+_LANCZOS_BACKOFF = 5  # epochs on Cholesky after a Lanczos solve did not converge
 
 
 def train_lm(
@@ -218,12 +223,14 @@ def train_lm(
     min_grad: float,
     weight_decay: float,
     space: str = "auto",
+    solver: str = "lanczos",
 ) -> TrainResult:
     """Levenberg-Marquardt (MATLAB ``trainlm`` rules) with the step solved in sample or weight space.
 
     Each epoch tries ``mu``, ``mu * mu_inc``, ... until a step lowers the objective (then
     ``mu *= mu_dec``); it stops when ``mu`` exceeds ``mu_max``. ``space='auto'`` solves the N x N
-    sample-space system when N <= P and the P x P weight-space one otherwise (same step).
+    sample-space system when N <= P and the P x P weight-space one otherwise (same step);
+    ``solver`` picks how the sample-space system is solved (``lm.SampleSpaceSystem``).
     """
     X, y, w = data.Xt, data.yt, data.wt
     N = len(X)
@@ -249,22 +256,26 @@ def train_lm(
     mu = mu0
     epoch = 0
     stop = "max_iter"
+    buffer = torch.empty(N, N, dtype=X.dtype) if use_sample else None  # J J^T, reused every epoch
+    skip_lanczos = 0  # epochs left on Cholesky after Lanczos failed to converge
     while epoch < max_epochs:
         theta = params.flat()
-        grad = 2.0 * (lm.jt_vec(lin, X, r) + lam * theta) / total_w
-        if float(grad.norm()) < min_grad:
-            stop = "min_grad"
-            break
         if use_sample:
-            JJt = lm.jjt(lin, K1)  # type: ignore[arg-type]
+            method = "cholesky" if skip_lanczos else solver
+            system = lm.SampleSpaceSystem(lin, X, K1, r, params, lam, method=method, buffer=buffer)  # type: ignore[arg-type]
+            grad_norm = system.grad_norm()
         else:
             J = lm.explicit_jacobian(lin, X)
+            grad_norm = float((J.T @ r + lam * theta).norm())
+        if 2.0 * grad_norm / total_w < min_grad:  # gradient of the mean objective
+            stop = "min_grad"
+            break
         accepted = False
         trials = 0
         while mu <= mu_max:
             trials += 1
             if use_sample:
-                delta = lm.lm_step_sample_space(lin, X, K1, r, params, mu, lam, JJt=JJt)  # type: ignore[arg-type]
+                delta = system.step(mu)
             else:
                 delta = lm.lm_step_weight_space(J, r, theta, mu, lam)
             if delta is not None:
@@ -281,7 +292,11 @@ def train_lm(
             break
         epoch += 1
         train_mse = float((r @ r) / total_w)
-        if monitor.end_epoch(epoch, params, train_mse, mu=mu, trials=trials):
+        n_chol = system.n_cholesky if use_sample else trials
+        if use_sample and solver == "lanczos":
+            # a fallback means this spectrum does not suit Lanczos: stay on Cholesky a while
+            skip_lanczos = _LANCZOS_BACKOFF if (method == "lanczos" and n_chol) else max(0, skip_lanczos - 1)
+        if monitor.end_epoch(epoch, params, train_mse, mu=mu, trials=trials, cholesky=n_chol):
             stop = "early_stopping"
             break
     return monitor.result(epoch, stop)

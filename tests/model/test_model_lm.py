@@ -65,10 +65,11 @@ def test_sample_space_step_equals_weight_space_step(lam: float, weighted: bool, 
     K1 = lm.input_gram(X)
     JJt = lm.jjt(lin, K1)
     JJt_before = JJt.clone()
-    got = lm.lm_step_sample_space(lin, X, K1, r, params, mu, lam, JJt=JJt)
-    assert got is not None
-    torch.testing.assert_close(got, expected, rtol=1e-8, atol=1e-10)
-    assert torch.equal(JJt, JJt_before)  # the diagonal shift is undone exactly
+    for method in ("cholesky", "lanczos"):
+        got = lm.lm_step_sample_space(lin, X, K1, r, params, mu, lam, JJt=JJt, method=method)
+        assert got is not None
+        torch.testing.assert_close(got, expected, rtol=1e-8, atol=1e-10)
+        assert torch.equal(JJt, JJt_before)  # the diagonal shift is undone exactly
     got_w = lm.lm_step_weight_space(lm.explicit_jacobian(lin, X), r, theta, mu, lam)
     assert got_w is not None
     torch.testing.assert_close(got_w, expected, rtol=1e-8, atol=1e-10)
@@ -91,3 +92,44 @@ def test_failed_cholesky_returns_none() -> None:
     lin = lm.linearise(params, X)
     r = forward(params, X) - y
     assert lm.lm_step_sample_space(lin, X, lm.input_gram(X), r, params, mu=-1e6) is None
+
+
+def test_shifted_lanczos_solves_every_shift_from_one_basis() -> None:
+    g = torch.Generator().manual_seed(2)
+    # CPD-like spectrum: a few large eigenvalues over a tiny bulk
+    Q, _ = torch.linalg.qr(torch.randn(300, 300, generator=g, dtype=torch.float64))
+    ev = torch.cat([torch.logspace(2, 6, 12, dtype=torch.float64), torch.rand(288, generator=g, dtype=torch.float64) * 5])
+    A = (Q * ev) @ Q.T
+    b = torch.randn(300, generator=g, dtype=torch.float64)
+    solver = lm.ShiftedLanczos(A, b, max_iter=100)
+    for c in (1e3, 1e4, 1e2, 10.0):
+        x = solver.solve(c)
+        assert x is not None
+        expected = torch.linalg.solve(A + c * torch.eye(300, dtype=torch.float64), b)
+        assert float((x - expected).norm() / expected.norm()) < 1e-10
+    assert solver.n_iter < 60  # far fewer matvecs than N
+    assert lm.ShiftedLanczos(A, b, max_iter=3).solve(10.0) is None  # not converged: caller falls back
+
+
+def test_lanczos_fallback_to_cholesky_gives_the_same_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    X, y, params, _ = _problem(12, 6, 3, seed=8)
+    lin = lm.linearise(params, X)
+    r = forward(params, X) - y
+    K1 = lm.input_gram(X)
+    direct = lm.SampleSpaceSystem(lin, X, K1, r, params, method="cholesky")
+    monkeypatch.setattr(lm.ShiftedLanczos, "solve", lambda self, c: None)
+    fallback = lm.SampleSpaceSystem(lin, X, K1, r, params, method="lanczos")
+    torch.testing.assert_close(fallback.step(0.5), direct.step(0.5), rtol=0, atol=0)
+    assert fallback.n_cholesky == 1 and direct.n_cholesky == 1
+
+
+@pytest.mark.parametrize("lam", [0.0, 0.3])
+def test_gradient_norm_from_the_sample_space_matrix(lam: float) -> None:
+    X, y, params, w = _problem(10, 5, 3, seed=4)
+    s = torch.sqrt(w)
+    J = _autograd_jacobian(params, X, s)
+    r = s * (forward(params, X) - y)
+    lin = lm.linearise(params, X, s)
+    system = lm.SampleSpaceSystem(lin, X, lm.input_gram(X), r, params, lam)
+    expected = float((J.T @ r + lam * params.flat()).norm())
+    assert system.grad_norm() == pytest.approx(expected, rel=1e-10)
