@@ -206,7 +206,7 @@ def run_pipeline(
             t0 = time.perf_counter()
             if stage == "preprocess":
                 res = preprocess(pts, roi.min, roi.max, template.nominal_T_scan_template, cfg.preprocess,
-                                 organized_shape=shape, pixel_index=pix)
+                                 organized_shape=shape, pixel_index=pix, sample_points=cfg.registration.scan_points)
             elif stage == "registration":
                 pre = out["preprocess"]  # type: ignore[assignment]
                 res = register(pre.thinned(cfg.registration.scan_points), registration_model(template, cfg.registration),

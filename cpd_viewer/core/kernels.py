@@ -62,14 +62,24 @@ def take_rows(points, idx):
 
 
 @nb.njit(**_JIT)
+def lattice_step_for(n, budget):
+    """The step s whose lattice of rows and columns keeps about ``budget`` of n pixels (it keeps
+    (2 s - 1) / s^2 of them); at least 2."""
+    f = budget / max(n, 1)
+    return max(2, int(np.ceil((1.0 + np.sqrt(max(1.0 - f, 0.0))) / f)))
+
+
+@nb.njit(**_JIT)
 def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, smax, exact, threshold,
-                      min_neighbors):
+                      min_neighbors, lattice_budget):
     """ROI test and flying-pixel filter of an organized scan in two passes.
 
     Pass 1 puts the depth of every point inside the ROI (``roi_indices``' test) into a padded
     (H + 2) x (W + 2) image; pass 2 keeps those with >= ``min_neighbors`` 8-neighbours (ROI
-    points only) within ``threshold`` in depth (as ``flying_pixel_mask`` does on a depth image).
-    Returns (kept indices, number of ROI points)."""
+    points only) within ``threshold`` in depth (as ``flying_pixel_mask`` does on a depth image),
+    and (``lattice_budget`` > 0) also gathers the kept points on the rows and columns that are
+    multiples of ``lattice_step_for(n_roi, lattice_budget)`` (``lattice_points``).
+    Returns (kept indices, number of ROI points, lattice points)."""
     n = points.shape[0]
     w = width + 2
     depth = np.full((height + 2) * w, np.nan)
@@ -110,6 +120,12 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
         m += 1
     keep = np.empty(m, np.int64)
     nk = 0
+    lattice_step = lattice_step_for(m, lattice_budget) if lattice_budget > 0 else 0
+    lat = np.empty((m if lattice_step > 0 else 0, 3))
+    nl = 0
+    row_start = -1
+    row_end = -1
+    row_ok = False
     for j in range(m):
         qq = q[j]
         d = depth[qq]
@@ -131,9 +147,22 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
         if abs(depth[qq + w + 1] - d) < threshold:
             cnt += 1
         if cnt >= min_neighbors:
-            keep[nk] = roi[j]
+            i = roi[j]
+            keep[nk] = i
             nk += 1
-    return keep[:nk], m
+            if lattice_step > 0:
+                p = pixel_index[i]
+                if p < row_start or p >= row_end:
+                    r = p // width
+                    row_start = r * width
+                    row_end = row_start + width
+                    row_ok = r % lattice_step == 0
+                if row_ok or (p - row_start) % lattice_step == 0:
+                    lat[nl, 0] = points[i, 0]
+                    lat[nl, 1] = points[i, 1]
+                    lat[nl, 2] = points[i, 2]
+                    nl += 1
+    return keep[:nk], m, lat[:nl].copy()
 
 
 # --- crop: every box in one pass ---------------------------------------------------------------
@@ -173,9 +202,9 @@ def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_h
         if not (roi_lo[0] <= x <= roi_hi[0] and roi_lo[1] <= y <= roi_hi[1] and roi_lo[2] <= z <= roi_hi[2]):
             continue
         n_roi += 1
-        cx = min(max(int(np.floor((x - x0) * inv)), 0), nx - 1)
-        cy = min(max(int(np.floor((y - y0) * inv)), 0), ny - 1)
-        c = cx * ny + cy
+        cx = int((x - x0) * inv)  # >= 0 inside the ROI, which the grid starts at
+        cy = int((y - y0) * inv)
+        c = min(max(cx, 0), nx - 1) * ny + min(max(cy, 0), ny - 1)
         hit = -1
         for e in range(cell_start[c], cell_start[c + 1]):
             b = cell_boxes[e]
@@ -969,7 +998,7 @@ def warm_up() -> None:
     refine_centerline(p, p / np.linalg.norm(p, axis=1, keepdims=True), nbrs, 8, 1.0, 1)
     msac_best(p, np.array([[0, 1, 2]], np.int64), 0.01)
     to_frame_in_box(p, R, t, lo, hi, 1)
-    roi_flying_pixels(p, np.arange(64, dtype=np.int64), 8, 8, R, t, lo, hi, lo, hi, True, 1.0, 3)
+    roi_flying_pixels(p, np.arange(64, dtype=np.int64), 8, 8, R, t, lo, hi, lo, hi, True, 1.0, 3, 2)
     outline_scores(p[:, :2].copy(), np.array([[0.0, 0.0, 1.0, 0.0]]), np.zeros(2), 0.5)
     cylinder_select(p, R, t, 0.0, 0.0, 0.0, 1.0, -1.0, 1.0, 1)
     plate_grid(p, R, t, -2.0, -2.0, 0.5, 8, 8, 0.5, 1.0)

@@ -42,6 +42,9 @@ class PreprocessResult:
     """Organized scans: the scan's (N,) row-major pixel of each ``source`` point (else None)."""
     width: int = 0
     """Organized scans: the image width (pixels)."""
+    sample: Points | None = field(default=None, repr=False)
+    """``thinned(sample_points)``, gathered in the filter's pass (``preprocess(sample_points=)``)."""
+    sample_points: int = 0
 
     @cached_property
     def points(self) -> Points:
@@ -56,10 +59,11 @@ class PreprocessResult:
         n = len(self.index)
         if n <= max_points:
             return self.points
+        if self.sample is not None and self.sample_points == max_points:
+            return self.sample
         if self.pixel_index is not None and self.width > 0:
-            f = max_points / n  # the lattice keeps (2 s - 1) / s^2 of the pixels
-            step = max(2, int(np.ceil((1.0 + np.sqrt(max(1.0 - f, 0.0))) / f)))
-            return kernels.lattice_points(self.source, self.index, self.pixel_index, self.width, step)
+            return kernels.lattice_points(self.source, self.index, self.pixel_index, self.width,
+                                          kernels.lattice_step_for(self.n_roi, max_points))
         sel = np.ascontiguousarray(self.index[:: -(-n // max(1, max_points))])
         return kernels.take_rows(self.source, sel)
 
@@ -114,6 +118,7 @@ def preprocess(
     *,
     organized_shape: tuple[int, int] | None = None,
     pixel_index: npt.NDArray[np.int64] | None = None,
+    sample_points: int = 0,
 ) -> PreprocessResult:
     """Cut the ROI and remove flying pixels.
 
@@ -122,6 +127,7 @@ def preprocess(
         roi_min, roi_max: template-frame ROI box (mm) before the margin.
         T_scan_template_nominal: where the fastener is expected.
         organized_shape, pixel_index: the pixel grid of an organized scan (see ``Scan``).
+        sample_points: also gather ``thinned(sample_points)`` in the filter's pass (registration's).
     """
     diag = DiagnosticsBuilder("preprocess")
     lo = np.asarray(roi_min, float) - cfg.roi_margin_mm
@@ -142,12 +148,15 @@ def preprocess(
     n_flying = 0
     if organized_shape is not None and pixel_index is not None:
         h, w = int(organized_shape[0]), int(organized_shape[1])
-        idx, n_roi = kernels.roi_flying_pixels(pts, np.ascontiguousarray(pixel_index, dtype=np.int64), h, w, Rc, tc,
-                                               lo, hi, smin, smax, exact, float(cfg.flying_pixel_threshold_mm),
-                                               int(cfg.flying_pixel_min_neighbors))
+        idx, n_roi, sample = kernels.roi_flying_pixels(
+            pts, np.ascontiguousarray(pixel_index, dtype=np.int64), h, w, Rc, tc, lo, hi, smin, smax, exact,
+            float(cfg.flying_pixel_threshold_mm), int(cfg.flying_pixel_min_neighbors), int(sample_points))
         n_roi = int(n_roi)
         n_flying = n_roi - len(idx)
+        if len(idx) <= sample_points:
+            sample = None  # thinned() returns all points
     else:
+        sample = None
         idx = kernels.roi_indices(pts, Rc, tc, lo, hi, smin, smax, exact)
         n_roi = len(idx)
         diag.metric(note="unorganized scan: no pixel-grid outlier filter")
@@ -173,4 +182,6 @@ def preprocess(
         diagnostics=diag.build(),
         pixel_index=None if organized_shape is None or pixel_index is None else np.asarray(pixel_index),
         width=0 if organized_shape is None else int(organized_shape[1]),
+        sample=None if organized_shape is None or pixel_index is None else sample,
+        sample_points=int(sample_points),
     )

@@ -145,6 +145,15 @@ def test_preprocess_kernels_match_numpy(rng):
     np.testing.assert_array_equal(res.index, ref)
     assert res.n_flying > 0
     np.testing.assert_array_equal(res.points, scan.points[ref])
+    # The registration sample gathered in the same pass is the lattice of the kept points.
+    budget = len(ref) // 3
+    fused = preprocess(scan.points, lo, hi, T, cfg, organized_shape=scan.organized_shape,
+                       pixel_index=scan.pixel_index, sample_points=budget)
+    assert fused.sample is not None and fused.thinned(budget) is fused.sample
+    step = kernels.lattice_step_for(fused.n_roi, budget)
+    np.testing.assert_array_equal(fused.sample, kernels.lattice_points(scan.points, ref, scan.pixel_index, w, step))
+    assert 0.5 * budget < len(fused.sample) <= 1.2 * budget
+    np.testing.assert_array_equal(fused.thinned(budget + 1), fused.sample)  # recomputed, same step here
 
 
 def test_pixel_lines_and_nearest_within(rng):
