@@ -413,10 +413,11 @@ def knn_grid(points, k, h):
     """(N, k) int32 indices of each point's k nearest neighbours, sorted by distance, exact.
 
     A uniform grid of cell size h. The points of one cell share the candidates of its 3x3x3
-    block (their coordinates gathered into contiguous arrays); a query first keeps the
-    candidates within 1.5x (squared) the previous query's k-th distance and sorts only those
-    (falls back to all of them when too few), then, while the k-th distance exceeds the radius
-    the searched block guarantees, adds the shell of the next larger block."""
+    block (their coordinates gathered into contiguous arrays). A query keeps the candidates
+    within 1.5x (squared) the previous query's k-th distance (all of them when too few), sorts
+    those by a counting sort into 64 distance buckets and an insertion pass (nearly sorted:
+    cheap, few mispredicted branches), then, while the k-th distance exceeds the radius the
+    searched block guarantees, adds the shell of the next larger block."""
     n = points.shape[0]
     lo, nx, ny, nz, start, order = _grid(points, h)
     out = np.empty((n, k), np.int32)
@@ -428,6 +429,11 @@ def knn_grid(points, k, h):
     d = np.empty(cap)
     sd = np.empty(cap)
     si = np.empty(cap, np.int64)
+    bk = np.empty(cap, np.int64)
+    od = np.empty(cap)
+    oi = np.empty(cap, np.int64)
+    NB = 64
+    cntb = np.zeros(NB + 1, np.int64)
     ncell = nx * ny * nz
     big = 1e300
     tau = -1.0
@@ -444,8 +450,8 @@ def knn_grid(points, k, h):
             for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
                 base = (ax * ny + ay) * nz
                 m += start[base + min(cz + 2, nz)] - start[base + max(cz - 1, 0)]
-        if m > cap:
-            cap = 2 * m
+        if max(m, k) > cap:
+            cap = 2 * max(m, k)
             cand = np.empty(cap, np.int64)
             cxs = np.empty(cap)
             cys = np.empty(cap)
@@ -453,6 +459,9 @@ def knn_grid(points, k, h):
             d = np.empty(cap)
             sd = np.empty(cap)
             si = np.empty(cap, np.int64)
+            bk = np.empty(cap, np.int64)
+            od = np.empty(cap)
+            oi = np.empty(cap, np.int64)
         m = 0
         for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
             for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
@@ -475,33 +484,47 @@ def knn_grid(points, k, h):
                 dz = czs[j] - pz
                 d[j] = dx * dx + dy * dy + dz * dz
             cnt = 0
+            th = 1.5 * tau
             if tau > 0.0:
-                th = 1.5 * tau
                 for j in range(m):
                     if d[j] <= th:
                         sd[cnt] = d[j]
                         si[cnt] = cand[j]
                         cnt += 1
             if cnt < k:
+                th = 0.0
                 for j in range(m):
                     sd[j] = d[j]
                     si[j] = cand[j]
+                    th = max(th, d[j])
                 cnt = m
-            # The k smallest of sd[:cnt], sorted, into sd[:kk] (bounded insertion sort).
-            kk = min(k, cnt)
+            # Sort sd[:cnt] into od/oi: counting sort by bucket, then an insertion pass.
+            scale = NB / (th * 1.000001 + 1e-300)
+            for b in range(NB + 1):
+                cntb[b] = 0
+            for j in range(cnt):
+                b = min(int(sd[j] * scale), NB - 1)
+                bk[j] = b
+                cntb[b + 1] += 1
+            for b in range(NB):
+                cntb[b + 1] += cntb[b]
+            for j in range(cnt):
+                b = bk[j]
+                pos = cntb[b]
+                cntb[b] = pos + 1
+                od[pos] = sd[j]
+                oi[pos] = si[j]
             for a in range(1, cnt):
-                vd = sd[a]
-                vi = si[a]
-                if a >= kk and vd >= sd[kk - 1]:
-                    continue
-                b = min(a, kk) - 1
-                while b >= 0 and sd[b] > vd:
-                    if b + 1 < kk:
-                        sd[b + 1] = sd[b]
-                        si[b + 1] = si[b]
+                vd = od[a]
+                vi = oi[a]
+                b = a - 1
+                while b >= 0 and od[b] > vd:
+                    od[b + 1] = od[b]
+                    oi[b + 1] = oi[b]
                     b -= 1
-                sd[b + 1] = vd
-                si[b + 1] = vi
+                od[b + 1] = vd
+                oi[b + 1] = vi
+            kk = min(k, cnt)
             R = 1
             while True:
                 # Radius the searched (2R+1)^3 block guarantees (a side at the grid edge is complete).
@@ -518,9 +541,9 @@ def knn_grid(points, k, h):
                     g = min(g, pz - (lo[2] + (cz - R) * h))
                 if cz + R + 1 < nz:
                     g = min(g, lo[2] + (cz + R + 1) * h - pz)
-                if (kk == k and sd[k - 1] <= g * g) or g >= big:
+                if (kk == k and od[k - 1] <= g * g) or g >= big:
                     break
-                R += 1  # add the shell of the next block
+                R += 1  # add the shell of the next block into the sorted k-buffer od/oi
                 for ax in range(max(cx - R, 0), min(cx + R + 1, nx)):
                     for ay in range(max(cy - R, 0), min(cy + R + 1, ny)):
                         base = (ax * ny + ay) * nz
@@ -537,19 +560,19 @@ def knn_grid(points, k, h):
                                 if kk < k:
                                     b = kk - 1
                                     kk += 1
-                                elif dd < sd[k - 1]:
+                                elif dd < od[k - 1]:
                                     b = k - 2
                                 else:
                                     continue
-                                while b >= 0 and sd[b] > dd:
-                                    sd[b + 1] = sd[b]
-                                    si[b + 1] = si[b]
+                                while b >= 0 and od[b] > dd:
+                                    od[b + 1] = od[b]
+                                    oi[b + 1] = oi[b]
                                     b -= 1
-                                sd[b + 1] = dd
-                                si[b + 1] = q
-            tau = sd[kk - 1]
+                                od[b + 1] = dd
+                                oi[b + 1] = q
+            tau = od[kk - 1]
             for r in range(k):
-                out[i, r] = si[min(r, kk - 1)]
+                out[i, r] = oi[min(r, kk - 1)]
     return out
 
 
