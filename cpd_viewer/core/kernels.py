@@ -71,7 +71,7 @@ def lattice_step_for(n, budget):
 
 @nb.njit(**_JIT)
 def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, smax, exact, threshold,
-                      min_neighbors, lattice_budget):
+                      min_neighbors, lattice_budget, depth, roi, q):
     """ROI test and flying-pixel filter of an organized scan in two passes.
 
     Pass 1 puts the depth of every point inside the ROI (``roi_indices``' test) into a padded
@@ -79,12 +79,12 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
     points only) within ``threshold`` in depth (as ``flying_pixel_mask`` does on a depth image),
     and (``lattice_budget`` > 0) also gathers the kept points on the rows and columns that are
     multiples of ``lattice_step_for(n_roi, lattice_budget)`` (``lattice_points``).
+    ``depth`` (>= (H + 2) (W + 2) floats), ``roi`` and ``q`` (>= N int64) are scratch buffers
+    the caller may reuse (fresh memory costs a page fault per 4 KB).
     Returns (kept indices, number of ROI points, lattice points)."""
     n = points.shape[0]
     w = width + 2
-    depth = np.full((height + 2) * w, np.nan)
-    roi = np.empty(n, np.int64)
-    q = np.empty(n, np.int64)
+    depth[: (height + 2) * w] = np.nan
     m = 0
     row_start = -1
     row_end = -1
@@ -121,7 +121,10 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
     keep = np.empty(m, np.int64)
     nk = 0
     lattice_step = lattice_step_for(m, lattice_budget) if lattice_budget > 0 else 0
-    lat = np.empty((m if lattice_step > 0 else 0, 3))
+    # At most the lattice's pixels of the whole image.
+    n_lat = min(m, ((height + lattice_step - 1) // lattice_step) * width
+                + ((width + lattice_step - 1) // lattice_step) * height) if lattice_step > 0 else 0
+    lat = np.empty((n_lat, 3))
     nl = 0
     row_start = -1
     row_end = -1
@@ -162,7 +165,7 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
                     lat[nl, 1] = points[i, 1]
                     lat[nl, 2] = points[i, 2]
                     nl += 1
-    return keep[:nk], m, lat[:nl].copy()
+    return keep[:nk], m, lat[:nl]
 
 
 # --- crop: every box in one pass ---------------------------------------------------------------
@@ -1021,7 +1024,8 @@ def warm_up() -> None:
     refine_centerline(p, p / np.linalg.norm(p, axis=1, keepdims=True), nbrs, 8, 1.0, 1)
     msac_best(p, np.array([[0, 1, 2]], np.int64), 0.01)
     to_frame_in_box(p, R, t, lo, hi, 1)
-    roi_flying_pixels(p, np.arange(64, dtype=np.int64), 8, 8, R, t, lo, hi, lo, hi, True, 1.0, 3, 2)
+    roi_flying_pixels(p, np.arange(64, dtype=np.int64), 8, 8, R, t, lo, hi, lo, hi, True, 1.0, 3, 2, np.empty(100),
+                      np.empty(64, np.int64), np.empty(64, np.int64))
     outline_scores(p[:, :2].copy(), np.array([[0.0, 0.0, 1.0, 0.0]]), np.zeros(2), 0.5)
     cylinder_select(p, R, t, 0.0, 0.0, 0.0, 1.0, -1.0, 1.0, 1)
     plate_grid(p, R, t, -2.0, -2.0, 0.5, 8, 8, 0.5, 1.0)

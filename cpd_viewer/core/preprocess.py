@@ -10,6 +10,7 @@ on the centerline (voxel occupancy).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -66,6 +67,20 @@ class PreprocessResult:
                                           kernels.lattice_step_for(self.n_roi, max_points))
         sel = np.ascontiguousarray(self.index[:: -(-n // max(1, max_points))])
         return kernels.take_rows(self.source, sel)
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(name: str, size: int, dtype: type) -> np.ndarray:
+    """A per-thread reusable buffer of at least ``size`` elements (contents undefined)."""
+    bufs = getattr(_SCRATCH, "bufs", None)
+    if bufs is None:
+        bufs = _SCRATCH.bufs = {}
+    buf = bufs.get(name)
+    if buf is None or len(buf) < size or buf.dtype != dtype:
+        buf = bufs[name] = np.empty(max(size, 1), dtype=dtype)
+    return buf
 
 
 def flying_pixel_mask(
@@ -150,7 +165,9 @@ def preprocess(
         h, w = int(organized_shape[0]), int(organized_shape[1])
         idx, n_roi, sample = kernels.roi_flying_pixels(
             pts, np.ascontiguousarray(pixel_index, dtype=np.int64), h, w, Rc, tc, lo, hi, smin, smax, exact,
-            float(cfg.flying_pixel_threshold_mm), int(cfg.flying_pixel_min_neighbors), int(sample_points))
+            float(cfg.flying_pixel_threshold_mm), int(cfg.flying_pixel_min_neighbors), int(sample_points),
+            _scratch("depth", (h + 2) * (w + 2), np.float64), _scratch("roi", len(pts), np.int64),
+            _scratch("q", len(pts), np.int64))
         n_roi = int(n_roi)
         n_flying = n_roi - len(idx)
         if len(idx) <= sample_points:
