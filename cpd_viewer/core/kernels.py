@@ -79,12 +79,14 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
     points only) within ``threshold`` in depth (as ``flying_pixel_mask`` does on a depth image),
     and (``lattice_budget`` > 0) also gathers the kept points on the rows and columns that are
     multiples of ``lattice_step_for(n_roi, lattice_budget)`` (``lattice_points``).
-    ``depth`` (>= (H + 2) (W + 2) floats), ``roi`` and ``q`` (>= N int64) are scratch buffers
-    the caller may reuse (fresh memory costs a page fault per 4 KB).
+    ``depth`` (>= (H + 2) (W + 2) float32: depth differences are compared in float32), ``roi``
+    and ``q`` (>= N int32) are scratch buffers the caller may reuse (fresh memory costs a page
+    fault per 4 KB).
     Returns (kept indices, number of ROI points, lattice points)."""
     n = points.shape[0]
     w = width + 2
-    depth[: (height + 2) * w] = np.nan
+    depth[: (height + 2) * w] = np.float32(np.nan)
+    thr = np.float32(threshold)
     m = 0
     row_start = -1
     row_end = -1
@@ -114,7 +116,7 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
             row_end = row_start + width
             off = (r + 1) * w + 1 - row_start  # padded index = p + off
         qq = p + off
-        depth[qq] = z
+        depth[qq] = np.float32(z)
         roi[m] = i
         q[m] = qq
         m += 1
@@ -133,21 +135,21 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
         qq = q[j]
         d = depth[qq]
         cnt = 0
-        if abs(depth[qq - w - 1] - d) < threshold:  # NaN compares False
+        if abs(depth[qq - w - 1] - d) < thr:  # NaN compares False
             cnt += 1
-        if abs(depth[qq - w] - d) < threshold:
+        if abs(depth[qq - w] - d) < thr:
             cnt += 1
-        if abs(depth[qq - w + 1] - d) < threshold:
+        if abs(depth[qq - w + 1] - d) < thr:
             cnt += 1
-        if abs(depth[qq - 1] - d) < threshold:
+        if abs(depth[qq - 1] - d) < thr:
             cnt += 1
-        if abs(depth[qq + 1] - d) < threshold:
+        if abs(depth[qq + 1] - d) < thr:
             cnt += 1
-        if abs(depth[qq + w - 1] - d) < threshold:
+        if abs(depth[qq + w - 1] - d) < thr:
             cnt += 1
-        if abs(depth[qq + w] - d) < threshold:
+        if abs(depth[qq + w] - d) < thr:
             cnt += 1
-        if abs(depth[qq + w + 1] - d) < threshold:
+        if abs(depth[qq + w + 1] - d) < thr:
             cnt += 1
         if cnt >= min_neighbors:
             i = roi[j]
@@ -1024,8 +1026,8 @@ def warm_up() -> None:
     refine_centerline(p, p / np.linalg.norm(p, axis=1, keepdims=True), nbrs, 8, 1.0, 1)
     msac_best(p, np.array([[0, 1, 2]], np.int64), 0.01)
     to_frame_in_box(p, R, t, lo, hi, 1)
-    roi_flying_pixels(p, np.arange(64, dtype=np.int64), 8, 8, R, t, lo, hi, lo, hi, True, 1.0, 3, 2, np.empty(100),
-                      np.empty(64, np.int64), np.empty(64, np.int64))
+    roi_flying_pixels(p, np.arange(64, dtype=np.int64), 8, 8, R, t, lo, hi, lo, hi, True, 1.0, 3, 2,
+                      np.empty(100, np.float32), np.empty(64, np.int32), np.empty(64, np.int32))
     outline_scores(p[:, :2].copy(), np.array([[0.0, 0.0, 1.0, 0.0]]), np.zeros(2), 0.5)
     cylinder_select(p, R, t, 0.0, 0.0, 0.0, 1.0, -1.0, 1.0, 1)
     plate_grid(p, R, t, -2.0, -2.0, 0.5, 8, 8, 0.5, 1.0)

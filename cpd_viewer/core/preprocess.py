@@ -88,11 +88,16 @@ def flying_pixel_mask(
 ) -> npt.NDArray[np.bool_]:
     """(H, W) True where a valid pixel has >= ``min_neighbors`` 8-neighbours within ``threshold_mm``.
 
+    Depths and their differences are float32 (as in ``kernels.roi_flying_pixels``: the image is
+    half the memory traffic; 3e-5 mm resolution at 600 mm).
+
     Args:
         depth: (H, W) depth (mm) with NaN for invalid pixels.
     """
+    depth = np.asarray(depth, dtype=np.float32)
+    threshold_mm = np.float32(threshold_mm)
     h, w = depth.shape
-    pad = np.full((h + 2, w + 2), np.nan)
+    pad = np.full((h + 2, w + 2), np.nan, dtype=np.float32)
     pad[1:-1, 1:-1] = depth
     count = np.zeros((h, w), dtype=np.int8)
     with np.errstate(invalid="ignore"):
@@ -166,8 +171,8 @@ def preprocess(
         idx, n_roi, sample = kernels.roi_flying_pixels(
             pts, np.ascontiguousarray(pixel_index, dtype=np.int64), h, w, Rc, tc, lo, hi, smin, smax, exact,
             float(cfg.flying_pixel_threshold_mm), int(cfg.flying_pixel_min_neighbors), int(sample_points),
-            _scratch("depth", (h + 2) * (w + 2), np.float64), _scratch("roi", len(pts), np.int64),
-            _scratch("q", len(pts), np.int64))
+            _scratch("depth", (h + 2) * (w + 2), np.float32), _scratch("roi", len(pts), np.int32),
+            _scratch("q", len(pts), np.int32))
         n_roi = int(n_roi)
         n_flying = n_roi - len(idx)
         if len(idx) <= sample_points:
