@@ -29,44 +29,62 @@ class RodRadiusEstimate:
     """The bar radius measured from the scan (the clip's bar has a +-0.1 mm tolerance)."""
 
     radius_mm: float
-    """Median over local neighbourhoods of the normal-convergence radius (mm)."""
+    """Median over short pieces of the bar of a least-squares circle fit (mm)."""
     spread_mm: float
-    """Half the 25-75 % inter-quantile range of the local estimates (mm)."""
-    n_neighborhoods: int
+    """Half the 25-75 % inter-quantile range of the piece estimates (mm)."""
+    n_pieces: int
 
 
 def estimate_rod_radius(
-    rod_points: Points, normals: Points, *, neighborhood: int = 200, stride: int = 40
+    rod_points: Points, normals: Points, *, neighborhood: int = 150, stride: int = 40
 ) -> RodRadiusEstimate:
-    """Radius at which the surface normals of a neighbourhood converge onto one axis point.
+    """Bar radius from circle fits to cross-sections of short pieces of the rod.
 
-    For points ``p_i`` on a tube with outward normals ``n_i``, ``p_i - r n_i`` is the same axis
-    point for every i of a short piece; least squares over r gives
-    ``r = sum (p_i - p_mean) . (n_i - n_mean) / sum |n_i - n_mean|^2``.
+    For each piece (``neighborhood`` points around every ``stride``-th point): the local axis is
+    the direction the surface normals spread least in (normals of a tube are perpendicular to its
+    axis), the points are projected onto the plane across it, and a circle is fitted (algebraic
+    fit, then Gauss-Newton on the geometric distance); the median over pieces is robust to the
+    few that straddle a bend or an edge. A piece spans ~60 degrees of the section, enough at
+    0.03 mm noise. Independent of the template's radius; within ~0.02 mm on synthetic scans.
 
     Args:
-        rod_points: (N, 3) rod surface points (mm). normals: (N, 3) outward unit normals.
-        neighborhood: points per local piece (~3 mm of bar at 0.5 mm spacing).
-        stride: one piece centred on every ``stride``-th point.
+        rod_points: (N, 3) rod surface points (mm). normals: (N, 3) unit normals (any sign).
     """
     n = len(rod_points)
-    if n < max(20, neighborhood // 4):
-        return RodRadiusEstimate(float("nan"), float("nan"), 0)
+    nan = float("nan")
+    if n < 50:
+        return RodRadiusEstimate(nan, nan, 0)
     k = min(neighborhood, n)
-    centres = rod_points[::stride]
-    _, nb = cKDTree(rod_points).query(centres, k=k)
-    P = rod_points[nb]
-    N = normals[nb]
-    dp = P - P.mean(axis=1, keepdims=True)
-    dn = N - N.mean(axis=1, keepdims=True)
-    den = (dn * dn).sum(axis=(1, 2))
-    good = den > 1e-6 * k  # the normals must spread (a flat piece has no axis)
-    lam = (dp * dn).sum(axis=(1, 2))[good] / den[good]
-    lam = lam[np.isfinite(lam) & (lam > 0)]
-    if len(lam) == 0:
-        return RodRadiusEstimate(float("nan"), float("nan"), 0)
-    q25, q50, q75 = np.percentile(lam, [25, 50, 75])
-    return RodRadiusEstimate(float(q50), float((q75 - q25) / 2), int(len(lam)))
+    _, nb = cKDTree(rod_points).query(rod_points[::stride], k=k)
+    Q = rod_points[nb]
+    M = normals[nb]
+    _, vec = np.linalg.eigh(np.einsum("nki,nkj->nij", M, M))
+    axis = vec[:, :, 0]
+    helper = np.where(np.abs(axis[:, [0]]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(axis, e1)
+    X = Q - Q.mean(axis=1, keepdims=True)
+    u = np.einsum("nki,ni->nk", X, e1)
+    v = np.einsum("nki,ni->nk", X, e2)
+    A = np.stack([u, v, np.ones_like(u)], axis=-1)
+    b = -(u * u + v * v)
+    AtA = np.einsum("nki,nkj->nij", A, A) + 1e-12 * np.eye(3)
+    sol = np.linalg.solve(AtA, np.einsum("nki,nk->ni", A, b)[..., None])[..., 0]
+    cx, cy = -sol[:, 0] / 2, -sol[:, 1] / 2
+    r = np.sqrt(np.maximum(cx * cx + cy * cy - sol[:, 2], 0.0))
+    for _ in range(5):
+        du, dv = u - cx[:, None], v - cy[:, None]
+        d = np.sqrt(du * du + dv * dv) + 1e-12
+        J = np.stack([-du / d, -dv / d, -np.ones_like(d)], axis=-1)
+        JtJ = np.einsum("nki,nkj->nij", J, J) + 1e-9 * np.eye(3)
+        step = np.linalg.solve(JtJ, -np.einsum("nki,nk->ni", J, d - r[:, None])[..., None])[..., 0]
+        cx, cy, r = cx + step[:, 0], cy + step[:, 1], r + step[:, 2]
+    good = np.isfinite(r) & (r > 0)
+    if not good.any():
+        return RodRadiusEstimate(nan, nan, 0)
+    q25, q50, q75 = np.percentile(r[good], [25, 50, 75])
+    return RodRadiusEstimate(float(q50), float((q75 - q25) / 2), int(good.sum()))
 
 
 @dataclass(frozen=True)
@@ -89,26 +107,38 @@ def measure_arch_gap(
     block_points_t: Points,
     radius_mm: float,
     *,
-    slab_half_width_mm: float = 3.0,
-    arch_y_range: tuple[float, float] = (15.0, 45.0),
+    footprint_min: tuple[float, float] = (-45.0, 18.0),
+    footprint_max: tuple[float, float] = (45.0, 40.0),
+    bin_mm: float = 2.0,
+    min_bin_points: int = 5,
 ) -> ArchGap:
-    """Midpoint gap (the paper's 'centerline clearance' method).
+    """Smallest gap between the clip's underside and the insulation block top (midpoint gap).
+
+    The underside of the arch is hidden from the camera, so it is the centerline minus the bar
+    radius. Centerline points over the block's footprint are binned along x; the gap is the
+    smallest bin median of (z - radius) minus the block top (median of the block-top points).
 
     Args:
         centerline_t: (C, 3) centerline points in the template frame.
-        block_points_t: (B, 3) scan points on the insulation block top, template frame.
-        radius_mm: bar radius to subtract from the axis height.
-        slab_half_width_mm: centerline points with |x| below this are the arch's middle.
-        arch_y_range: y range (template frame) that holds the middle arch.
+        block_points_t: (B, 3) scan points on the block's top, template frame.
+        radius_mm: the bar radius (measured: the bar has a +-0.1 mm tolerance).
+        footprint_min, footprint_max: the block's xy footprint (template frame).
     """
-    sel = (np.abs(centerline_t[:, 0]) < slab_half_width_mm) & (centerline_t[:, 1] > arch_y_range[0]) & (
-        centerline_t[:, 1] < arch_y_range[1]
-    )
+    lo, hi = np.asarray(footprint_min, float), np.asarray(footprint_max, float)
+    sel = np.all((centerline_t[:, :2] >= lo) & (centerline_t[:, :2] <= hi), axis=1)
     arch = centerline_t[sel]
     nan = float("nan")
-    if len(arch) < 5 or len(block_points_t) < 20:
+    if len(arch) < min_bin_points or len(block_points_t) < 20:
         return ArchGap(nan, nan, nan, radius_mm, int(len(arch)), int(len(block_points_t)))
-    z_axis = float(np.median(arch[:, 2]))
+    b = np.floor((arch[:, 0] - lo[0]) / bin_mm).astype(np.int64)
+    order = np.argsort(b, kind="stable")
+    b, z = b[order], arch[order, 2]
+    starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
+    ends = np.r_[starts[1:], len(b)]
+    medians = [float(np.median(z[s:e])) for s, e in zip(starts, ends) if e - s >= min_bin_points]
+    if not medians:
+        return ArchGap(nan, nan, nan, radius_mm, int(len(arch)), int(len(block_points_t)))
+    z_axis = min(medians)
     z_block = float(np.median(block_points_t[:, 2]))
     return ArchGap(z_axis - radius_mm - z_block, z_axis, z_block, radius_mm, int(len(arch)), int(len(block_points_t)))
 
@@ -152,6 +182,8 @@ class Descriptors:
     gap: ArchGap
     bolt_top_z_mm: float
     """Height of the fitted bolt-top plane above the base plate at the bolt axis."""
+    cpd_quantiles: npt.NDArray[np.float64]
+    """(64,) the CPD profile of the re-extracted (measured-radius) centerline, as quantiles."""
 
     def vector(self) -> npt.NDArray[np.float64]:
         """Flat vector: profile bins, then gap, bolt-top height, radius (NaN where unmeasured)."""
@@ -161,15 +193,27 @@ class Descriptors:
 def compute_descriptors(result, template, *, n_bins: int = 64) -> Descriptors:
     """Descriptors of a successful ``PipelineResult`` with its ``Template``.
 
-    Needs the template's nominal clip centerline (part ``rod_centerline``) for the profile and
-    its ``midpoint_gap.block_top_box`` for the gap.
+    The bar radius is measured (``estimate_rod_radius``) and the centerline re-extracted with it
+    (the pipeline's centerline uses the template's nominal radius, as the paper does; a bar
+    0.1 mm thinner than nominal puts that centerline 0.1 mm too deep, which is 12 degrees of bolt
+    travel). Needs the template's nominal clip centerline (part ``rod_centerline``) for the
+    profile and its ``midpoint_gap.block_top_box`` for the gap.
     """
+    from dataclasses import replace
+
+    from cpd_viewer.core.centerline import extract_centerline
+    from cpd_viewer.core.features import resample_sorted
+
     if not result.ok:
         raise ValueError(f"no descriptors: {result.failed_stage} failed: {result.error}")
     T = result.registration.T_scan_template
-    cl_t = to_frame(T, result.centerline.points)
-    rad = estimate_rod_radius(result.crop.rod_points, result.normals.normals)  # PCA normals: independent of r
+    nres = result.normals
+    rad = estimate_rod_radius(result.crop.rod_points, nres.normals)
     r = rad.radius_mm if np.isfinite(rad.radius_mm) else template.rod_radius_mm
+    cfg_c = replace(result.config.centerline, rod_radius_mm=r)
+    cl = extract_centerline(result.crop.rod_points, nres.normals, r, cfg_c, neighbors=nres.neighbors[:, : nres.k])
+    cl_t = to_frame(T, cl.points)
+    distances = np.abs(result.plane.signed_distance(cl.points))
     # Block top from the preprocessed cloud (the crop removed the block from the rod points).
     mg = template.midpoint_gap or {}
     box = mg.get("block_top_box")
@@ -177,20 +221,20 @@ def compute_descriptors(result, template, *, n_bins: int = 64) -> Descriptors:
         lo, hi = np.asarray(box["min"], float), np.asarray(box["max"], float)
         pre_t = to_frame(T, result.preprocess.points)
         block = pre_t[np.all((pre_t >= lo) & (pre_t <= hi), axis=1)]
-        y_range = (lo[1] - 5.0, hi[1] + 5.0)
+        # The block's footprint: the top box grown back by its inset (it stays clear of the edges).
+        foot_lo, foot_hi = (lo[0] - 2.0, lo[1] - 2.0), (hi[0] + 2.0, hi[1] + 2.0)
     else:
         block = np.zeros((0, 3))
-        y_range = (15.0, 45.0)
-    gap = measure_arch_gap(cl_t, block, r, slab_half_width_mm=float(mg.get("slab_half_width_mm", 3.0)),
-                           arch_y_range=y_range)
+        foot_lo, foot_hi = (-45.0, 18.0), (45.0, 40.0)
+    gap = measure_arch_gap(cl_t, block, r, footprint_min=foot_lo, footprint_max=foot_hi)
     nominal = template.parts.get("rod_centerline")
     if nominal is not None and len(nominal) > 1:
         prof, cnt = clip_profile(cl_t, nominal, n_bins=n_bins)
     else:
         prof, cnt = np.full(n_bins, np.nan), np.zeros(n_bins, np.int64)
     # Bolt-top plane height at the bolt axis, in the template frame.
-    axis_scan = T[:3, 3]
     up = T[:3, 2]
     denom = float(result.plane.normal @ up)
-    s = -(result.plane.normal @ axis_scan + result.plane.offset) / denom if abs(denom) > 1e-6 else float("nan")
-    return Descriptors(prof, cnt, rad, gap, float(s))
+    top = -(result.plane.normal @ T[:3, 3] + result.plane.offset) / denom if abs(denom) > 1e-6 else float("nan")
+    return Descriptors(prof, cnt, rad, gap, float(top), resample_sorted(distances, 64) if len(distances) > 1 else
+                       np.full(64, np.nan))

@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.core.features import resample_sorted
 from cpd_viewer.descriptors import compute_descriptors
 from cpd_viewer.evaluation.methods import FeatureError, Method, RegressionSettings, register_method
 from cpd_viewer.evaluation.splits import grouped_kfold
@@ -26,13 +25,25 @@ N_QUANTILES = 64
 N_BINS = 64
 
 
+def fill_along(profile: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Empty bins (NaN: under the washer, cropped) take the linear interpolation of their
+    neighbours along the clip, so every scan yields a finite vector of the same meaning."""
+    ok = np.isfinite(profile)
+    if not ok.any():
+        raise FeatureError("no centerline point matched the template's nominal clip centerline")
+    idx = np.arange(len(profile))
+    return np.interp(idx, idx[ok], profile[ok])
+
+
 def cpd_plus_features(result, reference, template) -> npt.NDArray[np.float64]:
-    """(N_QUANTILES + N_BINS + 3,) vector; NaN where a descriptor was not measurable."""
+    """(N_QUANTILES + N_BINS + 3,) finite vector (see the module docstring)."""
     if not result.ok:
         raise FeatureError(f"{result.failed_stage} failed: {result.error}")
     d = compute_descriptors(result, template, n_bins=N_BINS)
-    q = resample_sorted(result.features.distances, N_QUANTILES)
-    return np.r_[q, d.vector()]
+    if not np.isfinite(d.gap.gap_mm):
+        raise FeatureError(f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
+    radius = d.radius.radius_mm if np.isfinite(d.radius.radius_mm) else template.rod_radius_mm
+    return np.r_[d.cpd_quantiles, fill_along(d.profile), d.gap.gap_mm, d.bolt_top_z_mm, radius]
 
 
 class RidgeCV:
@@ -100,6 +111,6 @@ def ridge_regressor(settings: RegressionSettings, seed: int) -> Any:
 
 
 register_method(Method(
-    name="cpd-plus", feature=cpd_plus_features, regressor=ridge_regressor, needs="features", version="1",
+    name="cpd-plus", feature=cpd_plus_features, regressor=ridge_regressor, needs="features", version="3",
     description="CPD quantiles + clip height profile + arch gap (measured bar radius) + bolt top; grouped-CV ridge",
 ))
