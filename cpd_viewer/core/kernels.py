@@ -636,17 +636,19 @@ def _eig_sym3(a, b, c, d, e, f):
     p = np.sqrt(p2 / 6.0)
     if not p > 1e-300:
         return q, q, q, 0.0, 0.0, 1.0
-    ba = (a - q) / p
-    bb = (b - q) / p
-    bc = (c - q) / p
-    bd = d / p
-    be = e / p
-    bf = f / p
+    ip = 1.0 / p
+    ba = (a - q) * ip
+    bb = (b - q) * ip
+    bc = (c - q) * ip
+    bd = d * ip
+    be = e * ip
+    bf = f * ip
     det = ba * (bb * bc - bf * bf) - bd * (bd * bc - bf * be) + be * (bd * bf - bb * be)
     r = min(max(det / 2.0, -1.0), 1.0)
-    phi = np.arccos(r) / 3.0
-    l1 = q + 2.0 * p * np.cos(phi)
-    l3 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    cphi = np.cos(np.arccos(r) / 3.0)  # phi in [0, pi/3]
+    sphi = np.sqrt(max(1.0 - cphi * cphi, 0.0))
+    l1 = q + 2.0 * p * cphi
+    l3 = q - p * (cphi + 1.7320508075688772 * sphi)  # q + 2 p cos(phi + 2 pi / 3)
     l2 = 3.0 * q - l1 - l3
     # rows of A - l3 I; the eigenvector is the largest cross product of two rows
     r0x, r0y, r0z = a - l3, d, e
