@@ -725,6 +725,21 @@ def pca_normals(points, neighbors, k):
 
 
 @nb.njit(**_JIT)
+def sign_consistency(normals, neighbors, k, step):
+    """Fraction of (point, neighbour j < k) pairs, over every ``step``-th point, whose normals
+    have a positive dot product."""
+    agree = 0
+    total = 0
+    for i in range(0, normals.shape[0], step):
+        for j in range(1, k):
+            q = neighbors[i, j]
+            if normals[i, 0] * normals[q, 0] + normals[i, 1] * normals[q, 1] + normals[i, 2] * normals[q, 2] > 0.0:
+                agree += 1
+            total += 1
+    return agree / max(total, 1)
+
+
+@nb.njit(**_JIT)
 def orient_to_viewpoint(raw, points, view):
     """``raw`` normals flipped where they face away from the point ``view``: (normals, flipped)."""
     n = raw.shape[0]
@@ -1025,6 +1040,7 @@ def warm_up() -> None:
     nearest_within(p, p, 1.0, 0.5)
     nr, _ = pca_normals(p, nbrs, 8)
     orient_to_viewpoint(nr, p, np.zeros(3))
+    sign_consistency(nr, nbrs, 8, 2)
     refine_centerline(p, p / np.linalg.norm(p, axis=1, keepdims=True), nbrs, 8, 1.0, 1)
     msac_best(p, np.array([[0, 1, 2]], np.int64), 0.01)
     to_frame_in_box(p, R, t, lo, hi, 1)

@@ -165,12 +165,13 @@ def estimate_normals(
         flip = _propagate_signs(raw, nb, facing)
         normals = np.where(flip[:, None], -raw, raw)
         facing_fraction = float((np.einsum("ij,ij->i", normals, view - points) > 0).mean())
-    total = eig.sum(axis=1)
-    variation = np.where(total > 0, eig[:, 2] / np.maximum(total, 1e-300), 1.0 / 3.0)
+    total = eig[:, 0] + eig[:, 1] + eig[:, 2]
+    variation = eig[:, 2] / np.maximum(total, 1e-300)
+    variation[total <= 0] = 1.0 / 3.0
     # Consistency over a deterministic sample of neighbour pairs.
-    sample = np.arange(0, n, max(1, n // 5000))
-    pair = np.einsum("ij,ikj->ik", normals[sample], normals[nb[sample, 1:]])
-    consistency = float((pair > 0).mean())
+    step = max(1, n // 5000)
+    sample = np.arange(0, n, step)
+    consistency = float(kernels.sign_consistency(normals, neighbors, k, step))
     # Distribution figures on the same sample (the full arrays are in the result).
     v_s = variation[sample]
     med_var, p95_var = (float(x) for x in np.percentile(v_s, [50, 95]))
