@@ -113,3 +113,13 @@ def test_model_is_prepared_once_per_template(template):
     assert registration_model(template, cfg) is m
     assert m.has_features and abs(m.axis_top_radius_mm - 18.0) < 0.5 and len(m.outline) >= 3
     assert registration_model(template, replace(cfg, template_points=500)).fit_points.shape[0] <= 1000
+
+
+def test_unorganized_shuffled_scan_registers(template):
+    """No pixel grid (a PLY in any point order): the same accuracy from a plain stride."""
+    s = _scan(2, 180, seed=21)
+    pts = s.scan.points[np.random.default_rng(0).permutation(s.scan.n_points)]
+    res = run_pipeline(pts, template, stop_after="registration").registration
+    assert res.ok, res.diagnostics.messages
+    e = pose_error(res.T_scan_template, s.truth.T_scan_template)
+    assert e["yaw_deg"] < 0.3 and e["xy_mm"] < 0.5 and e["z_mm"] < 0.2, e
