@@ -1,4 +1,5 @@
-"""The compute core: pure stages ``fn(arrays, cfg) -> Result`` (numpy, scipy; no viser, no torch)."""
+"""The compute core: pure stages ``fn(arrays, cfg) -> Result`` (numpy, scipy, open3d, numba kernels in
+``kernels``; no viser, no torch, no file I/O)."""
 
 from cpd_viewer.core.centerline import CenterlineResult as CenterlineResult
 from cpd_viewer.core.centerline import extract_centerline as extract_centerline
@@ -16,6 +17,9 @@ from cpd_viewer.core.plane import fit_plane_msac as fit_plane_msac
 from cpd_viewer.core.preprocess import PreprocessResult as PreprocessResult
 from cpd_viewer.core.preprocess import preprocess as preprocess
 from cpd_viewer.core.registration import IcpResult as IcpResult
+from cpd_viewer.core.registration import RegistrationModel as RegistrationModel
 from cpd_viewer.core.registration import RegistrationResult as RegistrationResult
+from cpd_viewer.core.registration import icp_multiscale as icp_multiscale
 from cpd_viewer.core.registration import icp_point_to_point as icp_point_to_point
+from cpd_viewer.core.registration import prepare_model as prepare_model
 from cpd_viewer.core.registration import register as register
