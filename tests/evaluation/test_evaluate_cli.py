@@ -7,6 +7,8 @@ import json
 import pytest
 
 from cpd_viewer.cli import main
+from cpd_viewer.evaluation.datasets import source_fingerprint
+from cpd_viewer.evaluation.extract import code_fingerprint
 from cpd_viewer.store.features import FeatureCache
 
 from .conftest import EVAL_SETS
@@ -16,8 +18,16 @@ SETS = [a for s in EVAL_SETS for a in ("--set", s)]
 METHODS = ("cpd", "icp", "gap", "centerline-icp")
 
 
+_AT_START: dict[str, tuple[str, str]] = {}
+
+
+def _sources() -> tuple[str, str]:
+    return code_fingerprint(), source_fingerprint("cpd_viewer.synth", "cpd_viewer.scan")
+
+
 @pytest.fixture(scope="module")
 def first_run(tmp_path_factory):
+    _AT_START["sources"] = _sources()
     root = tmp_path_factory.mktemp("eval")
     args = ["evaluate", *SYNTH, "--split", "lofo", "--cache", str(root / "cache"), "--json", str(root / "out.json"),
             "--report", str(root / "report"), "--no-progress", "--workers", "2", "--prefetch-k", "8", *SETS]
@@ -77,6 +87,8 @@ def test_second_run_computes_nothing(first_run, capsys):
     res2 = json.loads(out2.read_text())
     with FeatureCache(cache_dir) as c:
         after = c.stats()
+    if _sources() != _AT_START["sources"]:  # cache keys include them: a concurrent edit means new keys
+        pytest.skip("cpd_viewer core/synth sources changed while the test ran")
     assert after == before
     ex = res2["extraction"]
     assert ex["computed"] == 0 and ex["scans_loaded"] == 0 and ex["cached"] == ex["n_entries"] == 42 * 5
@@ -91,6 +103,8 @@ def test_sweep_reuses_the_prefetched_k(first_run, capsys):
                  "--test-fasteners", "1", "--repetitions", "2", "--json", str(out), "--report", str(root / "sweep"),
                  "--no-progress", "--set", "registration.max_rmse_mm=2.0"]) == 0
     res = json.loads(out.read_text())
+    if _sources() != _AT_START["sources"]:
+        pytest.skip("cpd_viewer core/synth sources changed while the test ran")
     assert res["format"] == "cpd_viewer.sweep/1" and res["extraction"]["computed"] == 0
     assert set(res["cells"]) == {"200,8", "500,8", "200,16", "500,16"}
     assert all(len(c["per_repetition_states"]) == 2 for c in res["cells"].values())
