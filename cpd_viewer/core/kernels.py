@@ -636,6 +636,31 @@ def _eig_sym3(a, b, c, d, e, f):
     p = np.sqrt(p2 / 6.0)
     if not p > 1e-300:
         return q, q, q, 0.0, 0.0, 1.0
+    # Smallest eigenvalue by Newton on the characteristic cubic from below (monotone for a
+    # positive semi-definite matrix: the cubic is concave left of its inflection); the
+    # trigonometric closed form when it does not settle fast (a near-double smallest root).
+    c1 = a + b + c
+    c2 = a * b + a * c + b * c - p1
+    c3 = a * b * c + 2.0 * d * e * f - a * f * f - b * e * e - c * d * d
+    lam = c3 / c2 if c2 > 1e-300 else 0.0  # left of the root: g(c3 / c2) <= 0
+    done = False
+    for _ in range(12):
+        g = ((lam - c1) * lam + c2) * lam - c3
+        dg = (3.0 * lam - 2.0 * c1) * lam + c2
+        if not dg > 0.0:
+            break
+        step = g / dg
+        lam -= step
+        if abs(step) <= 1e-13 * c1:
+            done = True
+            break
+    if done and lam <= q:
+        l3 = lam
+        s_ = c1 - l3
+        disc = max(s_ * s_ - 4.0 * (c2 - l3 * s_), 0.0)
+        l1 = 0.5 * (s_ + np.sqrt(disc))
+        l2 = s_ - l1
+        return _eig_vector(a, b, c, d, e, f, l1, l2, l3)
     ip = 1.0 / p
     ba = (a - q) * ip
     bb = (b - q) * ip
@@ -650,6 +675,12 @@ def _eig_sym3(a, b, c, d, e, f):
     l1 = q + 2.0 * p * cphi
     l3 = q - p * (cphi + 1.7320508075688772 * sphi)  # q + 2 p cos(phi + 2 pi / 3)
     l2 = 3.0 * q - l1 - l3
+    return _eig_vector(a, b, c, d, e, f, l1, l2, l3)
+
+
+@nb.njit(**_JIT)
+def _eig_vector(a, b, c, d, e, f, l1, l2, l3):
+    """(l1, l2, l3, unit eigenvector of l3) of [[a d e][d b f][e f c]]."""
     # rows of A - l3 I; the eigenvector is the largest cross product of two rows
     r0x, r0y, r0z = a - l3, d, e
     r1x, r1y, r1z = d, b - l3, f

@@ -187,3 +187,18 @@ def test_outline_scores_match_numpy(rng):
             t = np.clip(((q - [ax, ay]) @ u) / (u @ u), 0, 1)
             dmin = np.minimum(dmin, np.linalg.norm(q - ([ax, ay] + t[:, None] * u), axis=1))
         assert g == int((dmin <= 0.7).sum())
+
+
+def test_eigen_solver_kernel_matches_eigh_including_degenerate_cases(rng):
+    mats = []
+    for scale in ([1, 1, 1e-3], [1, 1e-3, 1e-3 * (1 + 1e-9)], [1, 1, 1], [1, 0.5, 0.0], [2e-4, 1e-4, 1e-8]):
+        for _ in range(50):
+            Q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+            mats.append(Q @ np.diag(np.array(scale) * rng.uniform(0.9, 1.1, 3)) @ Q.T)
+    for S in mats:
+        S = (S + S.T) / 2
+        l1, l2, l3, vx, vy, vz = kernels._eig_sym3(S[0, 0], S[1, 1], S[2, 2], S[0, 1], S[0, 2], S[1, 2])
+        w, v = np.linalg.eigh(S)
+        np.testing.assert_allclose([l1, l2, l3], w[::-1], rtol=1e-7, atol=1e-12 * w.max())
+        if w[1] - w[0] > 1e-6 * w[2]:  # the smallest eigenvector is defined
+            assert abs(np.dot([vx, vy, vz], v[:, 0])) > 1 - 1e-6
