@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cpd_viewer.descriptors import compute_descriptors
-from cpd_viewer.evaluation.methods import FeatureError, Method, RegressionSettings, register_method
+from cpd_viewer.evaluation.methods import FeatureError, Method, RegressionSettings, register_method, scalar_regressor
 from cpd_viewer.evaluation.splits import grouped_kfold
 
 N_QUANTILES = 64
@@ -113,4 +113,21 @@ def ridge_regressor(settings: RegressionSettings, seed: int) -> Any:
 register_method(Method(
     name="cpd-plus", feature=cpd_plus_features, regressor=ridge_regressor, needs="features", version="3",
     description="CPD quantiles + clip height profile + arch gap (measured bar radius) + bolt top; grouped-CV ridge",
+))
+
+
+def gap_plus_feature(result, reference, template) -> npt.NDArray[np.float64]:
+    """(1,) the arch gap measured with the scan's own bar radius (``descriptors.measure_arch_gap``)."""
+    if not result.ok:
+        raise FeatureError(f"{result.failed_stage} failed: {result.error}")
+    d = compute_descriptors(result, template, n_bins=N_BINS)
+    if not np.isfinite(d.gap.gap_mm):
+        raise FeatureError(f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
+    return np.array([d.gap.gap_mm])
+
+
+register_method(Method(
+    name="gap-plus", feature=gap_plus_feature, regressor=scalar_regressor, needs="features", version="1",
+    description="midpoint gap with the bar radius measured from the scan (circle fits) and the centerline "
+                "re-extracted with it; the smallest binned underside over the block; same scalar regression as gap",
 ))
