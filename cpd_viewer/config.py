@@ -122,8 +122,11 @@ class CropConfig:
     box_margin_mm: float = 0.0
     """Grow (>0) or shrink (<0) every removal box by this on each side (mm)."""
 
-    voxel_size_mm: float = 0.5
-    """Rod points are voxel-downsampled to this (centroid per voxel), mm. 0 keeps every point."""
+    voxel_size_mm: float = 0.6
+    """Rod points are voxel-downsampled to this (centroid per voxel), mm. 0 keeps every point.
+    0.6 mm (~2.5 camera pixels at 600 mm) leaves ~28 k points on the WJ-8 clip; 0.5 mm leaves
+    ~38 k, puts the centerline 0.006 mm closer to the true axis (median) and costs ~35 % more in
+    normals and centerline (bench/results/pipeline.json)."""
 
     min_rod_points: int = 500
     """Fewer rod points than this after cropping is a failed stage."""
