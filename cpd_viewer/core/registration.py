@@ -394,8 +394,8 @@ def _fit_plate(src: Points, T_nom: Transform, c: np.ndarray, z_top: float,
     band = 0.5 * model.axis_travel_mm + 4.0
     Rn, tn = _frame(T_nom)
     p = kernels.cylinder_select(src, Rn, tn, float(c[0]), float(c[1]), r_lo, r_hi, z0 - band, z0 + band, 1)
-    if len(p) > 20000:
-        p = p[:: len(p) // 20000 + 1]
+    if len(p) > 8000:
+        p = p[:: len(p) // 8000 + 1]
     if len(p) < 50:
         return "too few points on the base plate around the bolt"
     p = p[np.abs(p[:, 2] - np.median(p[:, 2])) < 1.0]
@@ -424,12 +424,14 @@ def _outline_points(src: Points, T_scan_plate: Transform, half_extent: float, ce
     n = int(np.ceil(2 * half_extent / cell))
     Rp, tp = _frame(T_scan_plate)
     g_plate, g_high, xy, cells = kernels.plate_grid(src, Rp, tp, -half_extent, -half_extent, cell, n, n, band, high_mm)
-    # Closing fills the gaps of a thinned sample (and narrow shadows) inside the plate region.
-    g_p = ndimage.binary_closing(g_plate.reshape(n, n).astype(bool), structure=np.ones((5, 5), bool))
+    # Closing (5 x 5) fills the gaps of a thinned sample (and narrow shadows) inside the plate
+    # region; square filters are separable: max/min filters instead of generic morphology.
+    g_p = ndimage.minimum_filter(ndimage.maximum_filter(g_plate.reshape(n, n), size=5, mode="constant", cval=0),
+                                 size=5, mode="constant", cval=1)
     r = int(np.ceil(clear_mm / cell))
-    g_h = ndimage.maximum_filter(g_high.reshape(n, n), size=2 * r + 1) > 0
-    inner = ndimage.binary_erosion(g_p, structure=np.ones((3, 3), bool), border_value=1)
-    edge = (g_p & ~inner & ~g_h).ravel()
+    g_h = ndimage.maximum_filter(g_high.reshape(n, n), size=2 * r + 1, mode="constant", cval=0)
+    inner = ndimage.minimum_filter(g_p, size=3, mode="constant", cval=1)
+    edge = ((g_p > 0) & (inner == 0) & (g_h == 0)).ravel()
     return np.ascontiguousarray(xy[edge[cells]])
 
 
