@@ -1,13 +1,10 @@
-"""``cpd-plus``: the paper's CPD profile plus descriptors that carry over between fasteners.
+"""Our methods beyond the paper, registered with the evaluation (``cpd_viewer.featuresets``).
 
-Features (``cpd_viewer.descriptors``): the sorted CPD profile at 64 quantiles, the clip's
-centerline height along its length (64 arc-length bins, template frame: referenced to the base
-plate), the middle arch's gap to the insulation block (with the bar radius measured from the
-scan), the bolt-top height and the measured bar radius. Regressor: standardised ridge
-regression whose penalty is picked by an inner fastener-grouped cross-validation of the
-training set (linear models generalise across fasteners better than the net on these
-features; see the README's accuracy section for the comparison), optionally bagged over
-fasteners for an uncertainty.
+``gap-plus``: the midpoint gap measured with the scan's own bar radius (circle fits to
+cross-sections) and the centerline re-extracted with it; the same scalar regression protocol
+as the paper's ``gap`` baseline, so only the measurement differs. ``cpd-plus``: CPD quantiles +
+the clip's height profile + gap + bolt top + radius, standardised ridge regression with the
+penalty picked by an inner fastener-grouped cross-validation (``RidgeCV``).
 """
 
 from __future__ import annotations
@@ -17,33 +14,26 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.descriptors import compute_descriptors
 from cpd_viewer.evaluation.methods import FeatureError, Method, RegressionSettings, register_method, scalar_regressor
 from cpd_viewer.evaluation.splits import grouped_kfold
-
-N_QUANTILES = 64
-N_BINS = 64
+from cpd_viewer.featuresets import FeatureSetError, feature_vector
 
 
-def fill_along(profile: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    """Empty bins (NaN: under the washer, cropped) take the linear interpolation of their
-    neighbours along the clip, so every scan yields a finite vector of the same meaning."""
-    ok = np.isfinite(profile)
-    if not ok.any():
-        raise FeatureError("no centerline point matched the template's nominal clip centerline")
-    idx = np.arange(len(profile))
-    return np.interp(idx, idx[ok], profile[ok])
+def _feature(name: str):
+    """The evaluation's ``feature(result, reference, template)`` for a named feature set."""
+
+    def fn(result, reference, template) -> npt.NDArray[np.float64]:
+        try:
+            return feature_vector(name, result, template)
+        except FeatureSetError as err:
+            raise FeatureError(str(err)) from err
+
+    fn.__name__ = fn.__qualname__ = f"{name.replace('-', '_')}_feature"
+    return fn
 
 
-def cpd_plus_features(result, reference, template) -> npt.NDArray[np.float64]:
-    """(N_QUANTILES + N_BINS + 3,) finite vector (see the module docstring)."""
-    if not result.ok:
-        raise FeatureError(f"{result.failed_stage} failed: {result.error}")
-    d = compute_descriptors(result, template, n_bins=N_BINS)
-    if not np.isfinite(d.gap.gap_mm):
-        raise FeatureError(f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
-    radius = d.radius.radius_mm if np.isfinite(d.radius.radius_mm) else template.rod_radius_mm
-    return np.r_[d.cpd_quantiles, fill_along(d.profile), d.gap.gap_mm, d.bolt_top_z_mm, radius]
+cpd_plus_features = _feature("cpd-plus")
+gap_plus_feature = _feature("gap-plus")
 
 
 class RidgeCV:
@@ -114,16 +104,6 @@ register_method(Method(
     name="cpd-plus", feature=cpd_plus_features, regressor=ridge_regressor, needs="features", version="3",
     description="CPD quantiles + clip height profile + arch gap (measured bar radius) + bolt top; grouped-CV ridge",
 ))
-
-
-def gap_plus_feature(result, reference, template) -> npt.NDArray[np.float64]:
-    """(1,) the arch gap measured with the scan's own bar radius (``descriptors.measure_arch_gap``)."""
-    if not result.ok:
-        raise FeatureError(f"{result.failed_stage} failed: {result.error}")
-    d = compute_descriptors(result, template, n_bins=N_BINS)
-    if not np.isfinite(d.gap.gap_mm):
-        raise FeatureError(f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
-    return np.array([d.gap.gap_mm])
 
 
 register_method(Method(

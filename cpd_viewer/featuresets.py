@@ -1,0 +1,87 @@
+"""Named regression inputs computed from a finished ``PipelineResult``: one place for the
+evaluation methods and the workspace's model to agree on what a feature vector means.
+
+=============  =================================================================================
+``cpd``        the paper's: sorted centerline-to-bolt-top distances resampled to ``features.p``
+               (the template's nominal bar radius, as the paper).
+``gap-plus``   ours: the middle arch's gap to the insulation block (mm), with the bar radius
+               measured from the scan and the centerline re-extracted with it
+               (``cpd_viewer.descriptors``). One number, anchored to the paper's definition of
+               270 degrees ("the arch just touches the block").
+``cpd-plus``   CPD quantiles (measured radius) + the clip's height profile + gap + bolt top +
+               radius: the combination we explored (see the README's accuracy section).
+=============  =================================================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from cpd_viewer.descriptors import compute_descriptors
+
+N_QUANTILES = 64
+N_BINS = 64
+
+
+class FeatureSetError(ValueError):
+    """The scan does not allow this feature set (e.g. the arch gap is not measurable)."""
+
+
+def fill_along(profile: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Empty bins (NaN: under the washer, cropped) take the linear interpolation of their
+    neighbours along the clip, so every scan yields a finite vector of the same meaning."""
+    ok = np.isfinite(profile)
+    if not ok.any():
+        raise FeatureSetError("no centerline point matched the template's nominal clip centerline")
+    idx = np.arange(len(profile))
+    return np.interp(idx, idx[ok], profile[ok])
+
+
+def _checked(result):
+    if not result.ok:
+        raise FeatureSetError(f"{result.failed_stage} failed: {result.error}")
+    return result
+
+
+def cpd_vector(result, template) -> npt.NDArray[np.float64]:
+    return np.asarray(_checked(result).feature_vector, dtype=np.float64)
+
+
+def gap_plus_vector(result, template) -> npt.NDArray[np.float64]:
+    d = compute_descriptors(_checked(result), template, n_bins=N_BINS)
+    if not np.isfinite(d.gap.gap_mm):
+        raise FeatureSetError(
+            f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
+    return np.array([d.gap.gap_mm])
+
+
+def cpd_plus_vector(result, template) -> npt.NDArray[np.float64]:
+    d = compute_descriptors(_checked(result), template, n_bins=N_BINS)
+    if not np.isfinite(d.gap.gap_mm):
+        raise FeatureSetError(
+            f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
+    radius = d.radius.radius_mm if np.isfinite(d.radius.radius_mm) else template.rod_radius_mm
+    return np.r_[d.cpd_quantiles, fill_along(d.profile), d.gap.gap_mm, d.bolt_top_z_mm, radius]
+
+
+FEATURE_SETS: dict[str, Callable[[object, object], npt.NDArray[np.float64]]] = {
+    "cpd": cpd_vector,
+    "gap-plus": gap_plus_vector,
+    "cpd-plus": cpd_plus_vector,
+}
+"""Feature-set name -> ``fn(pipeline_result, template) -> (d,) finite float vector``."""
+
+
+def feature_vector(name: str, result, template) -> npt.NDArray[np.float64]:
+    """The named feature set's vector for one scan; ``FeatureSetError`` when it cannot be computed."""
+    try:
+        fn = FEATURE_SETS[name]
+    except KeyError:
+        raise FeatureSetError(f"unknown feature set {name!r}; known: {', '.join(FEATURE_SETS)}") from None
+    v = fn(result, template)
+    if not np.all(np.isfinite(v)):
+        raise FeatureSetError(f"{name}: the feature vector has NaN/inf")
+    return v
