@@ -16,7 +16,7 @@ import numpy.typing as npt
 from cpd_viewer.config import CropConfig
 from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
-from cpd_viewer.core.geometry import to_frame, voxel_downsample, voxel_occupancy
+from cpd_viewer.core.geometry import to_frame
 from cpd_viewer.types import Points, Transform
 
 
@@ -125,31 +125,27 @@ def crop(
     for j, i in enumerate(order):
         removed[used[i].name] += int(removed_sorted[j])
     n_roi = int(n_roi)
-    rod_full = kernels.take_rows(pts, rod_idx)
     bolt_top_points = kernels.take_rows(pts, top_idx)
 
-    # Isolated points (unorganized scans keep their flying pixels until here).
-    n_isolated = 0
-    if len(rod_full):
-        occ = voxel_occupancy(rod_full, 1.5)
-        lonely = occ < 2
-        n_isolated = int(lonely.sum())
-        rod_full = rod_full[~lonely]
-        rod_idx = rod_idx[~lonely]
-    rod, _ = voxel_downsample(rod_full, cfg.voxel_size_mm) if cfg.voxel_size_mm > 0 else (rod_full, None)
+    # Isolated points (unorganized scans keep their flying pixels until here): fewer than 2
+    # points in a 1.5 mm voxel; then the voxel centroids. One kernel, no copies of the points.
+    n_candidates = len(rod_idx)
+    rod, rod_idx = kernels.rod_voxels(pts, rod_idx, 1.5, 2, float(cfg.voxel_size_mm))
+    n_isolated = n_candidates - len(rod_idx)
+    n_full = len(rod_idx)
 
-    diag.metric(n_roi=n_roi, rod_points_full=len(rod_full), rod_points=len(rod), bolt_top_points=len(bolt_top_points),
+    diag.metric(n_roi=n_roi, rod_points_full=n_full, rod_points=len(rod), bolt_top_points=len(bolt_top_points),
                 removed=dict(removed), n_isolated=n_isolated)
     if len(rod) < cfg.min_rod_points:
         diag.fail(f"only {len(rod)} rod points left after the crops (need {cfg.min_rod_points}): "
                   "registration off, clip missing, or boxes too large")
-    elif n_roi and len(rod_full) < 0.02 * n_roi:
-        diag.warn(f"the rod is only {len(rod_full) / n_roi:.1%} of the ROI points")
+    elif n_roi and n_full < 0.02 * n_roi:
+        diag.warn(f"the rod is only {n_full / n_roi:.1%} of the ROI points")
     if len(bolt_top_points) < 30:
         diag.warn(f"only {len(bolt_top_points)} points on the bolt's upper surface")
     return CropResult(
         rod_points=rod,
-        rod_points_full=len(rod_full),
+        rod_points_full=n_full,
         bolt_top_points=bolt_top_points,
         removed=removed,
         n_roi=n_roi,

@@ -249,11 +249,10 @@ def box_lists(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.nda
 
 
 @nb.njit(**_JIT)
-def _voxel_ids(points, voxel):
-    """(N,) voxel id of each point, ids numbered by first occurrence; and the voxel count.
-
-    Open-addressing hash of the integer voxel coordinates (exact, no collisions merge)."""
-    n = points.shape[0]
+def _voxel_ids(points, index, voxel):
+    """(M,) voxel id of each point ``points[index[j]]``, ids numbered by first occurrence; and
+    the voxel count. Open-addressing hash of the integer voxel coordinates (exact)."""
+    n = index.shape[0]
     cap = 1
     while cap < 2 * n + 16:
         cap <<= 1
@@ -262,10 +261,21 @@ def _voxel_ids(points, voxel):
     slot_id = np.full(cap, -1, np.int64)
     ids = np.empty(n, np.int64)
     nv = 0
-    for i in range(n):
+    la = np.int64(-(1 << 62))  # the previous point's voxel: scans come in pixel order, so
+    lb = la                    # neighbours share voxels and most points skip the table
+    lc = la
+    lid = -1
+    for j in range(n):
+        i = index[j]
         a = np.int64(np.floor(points[i, 0] / voxel))
         b = np.int64(np.floor(points[i, 1] / voxel))
         c = np.int64(np.floor(points[i, 2] / voxel))
+        if a == la and b == lb and c == lc:
+            ids[j] = lid
+            continue
+        la = a
+        lb = b
+        lc = c
         hsh = (a * 73856093) ^ (b * 19349663) ^ (c * 83492791)
         s = hsh & mask
         while True:
@@ -275,24 +285,24 @@ def _voxel_ids(points, voxel):
                 keys[s, 0] = a
                 keys[s, 1] = b
                 keys[s, 2] = c
-                ids[i] = nv
+                ids[j] = nv
                 nv += 1
                 break
             if keys[s, 0] == a and keys[s, 1] == b and keys[s, 2] == c:
-                ids[i] = v
+                ids[j] = v
                 break
             s = (s + 1) & mask
+        lid = ids[j]
     return ids, nv
 
 
 @nb.njit(**_JIT)
-def voxel_centroids(points, voxel):
-    """Centroid per voxel (voxels in first-occurrence order) and the (N,) voxel of each point."""
-    ids, nv = _voxel_ids(points, voxel)
+def _centroids(points, index, ids, nv):
     out = np.zeros((nv, 3))
     cnt = np.zeros(nv, np.int64)
-    for i in range(points.shape[0]):
-        v = ids[i]
+    for j in range(index.shape[0]):
+        i = index[j]
+        v = ids[j]
         out[v, 0] += points[i, 0]
         out[v, 1] += points[i, 1]
         out[v, 2] += points[i, 2]
@@ -301,20 +311,56 @@ def voxel_centroids(points, voxel):
         out[v, 0] /= cnt[v]
         out[v, 1] /= cnt[v]
         out[v, 2] /= cnt[v]
-    return out, ids
+    return out
+
+
+@nb.njit(**_JIT)
+def voxel_centroids(points, voxel):
+    """Centroid per voxel (voxels in first-occurrence order) and the (N,) voxel of each point."""
+    index = np.arange(points.shape[0])
+    ids, nv = _voxel_ids(points, index, voxel)
+    return _centroids(points, index, ids, nv), ids
 
 
 @nb.njit(**_JIT)
 def voxel_counts(points, voxel):
     """(N,) number of points sharing each point's voxel."""
-    ids, nv = _voxel_ids(points, voxel)
+    index = np.arange(points.shape[0])
+    ids, nv = _voxel_ids(points, index, voxel)
     cnt = np.zeros(nv, np.int64)
-    for i in range(points.shape[0]):
-        cnt[ids[i]] += 1
-    out = np.empty(points.shape[0], np.int64)
-    for i in range(points.shape[0]):
-        out[i] = cnt[ids[i]]
+    for j in range(index.shape[0]):
+        cnt[ids[j]] += 1
+    out = np.empty(index.shape[0], np.int64)
+    for j in range(index.shape[0]):
+        out[j] = cnt[ids[j]]
     return out
+
+
+@nb.njit(**_JIT)
+def rod_voxels(points, index, iso_voxel, min_count, voxel):
+    """The rod points ``points[index]``: drop those with fewer than ``min_count`` points in their
+    ``iso_voxel`` voxel, then the centroid per ``voxel`` voxel (0: the points themselves).
+    Returns (centroids, kept index)."""
+    ids, nv = _voxel_ids(points, index, iso_voxel)
+    cnt = np.zeros(nv, np.int64)
+    for j in range(index.shape[0]):
+        cnt[ids[j]] += 1
+    kept = np.empty(index.shape[0], np.int64)
+    m = 0
+    for j in range(index.shape[0]):
+        if cnt[ids[j]] >= min_count:
+            kept[m] = index[j]
+            m += 1
+    kept = kept[:m].copy()
+    if voxel > 0:
+        ids2, nv2 = _voxel_ids(points, kept, voxel)
+        return _centroids(points, kept, ids2, nv2), kept
+    out = np.empty((m, 3))
+    for j in range(m):
+        out[j, 0] = points[kept[j], 0]
+        out[j, 1] = points[kept[j], 1]
+        out[j, 2] = points[kept[j], 2]
+    return out, kept
 
 
 # --- k nearest neighbours on a uniform grid ---------------------------------------------------
@@ -1065,6 +1111,8 @@ def warm_up() -> None:
     take_rows(p, idx)
     voxel_centroids(p, 0.5)
     voxel_counts(p, 0.5)
+    rod_voxels(p, idx, 1.5, 2, 0.5)
+    rod_voxels(p, idx, 1.5, 2, 0.0)
     kth_distance_sample(p, 4, 8, 1.0)
     nbrs = knn_grid(p, 8, 1.0)
     nearest_within(p, p, 1.0, 0.5)

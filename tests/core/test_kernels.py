@@ -202,3 +202,16 @@ def test_eigen_solver_kernel_matches_eigh_including_degenerate_cases(rng):
         np.testing.assert_allclose([l1, l2, l3], w[::-1], rtol=1e-7, atol=1e-12 * w.max())
         if w[1] - w[0] > 1e-6 * w[2]:  # the smallest eigenvector is defined
             assert abs(np.dot([vx, vy, vz], v[:, 0])) > 1 - 1e-6
+
+
+def test_rod_voxels_match_numpy(rng):
+    p = np.concatenate([rng.uniform(0, 20, (20000, 3)), rng.uniform(-200, 200, (300, 3))])  # + isolated points
+    idx = np.sort(rng.choice(len(p), 15000, replace=False))
+    cent, kept = kernels.rod_voxels(p, idx, 1.5, 2, 0.6)
+    q = p[idx]
+    keep_ref = voxel_occupancy_reference(q, 1.5) >= 2
+    np.testing.assert_array_equal(kept, idx[keep_ref])
+    ref, _ = voxel_downsample_reference(q[keep_ref], 0.6)
+    np.testing.assert_allclose(np.sort(cent, axis=0), np.sort(ref, axis=0), atol=1e-12)
+    pts0, kept0 = kernels.rod_voxels(p, idx, 1.5, 2, 0.0)
+    np.testing.assert_array_equal(pts0, p[kept0])
