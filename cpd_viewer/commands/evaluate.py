@@ -25,7 +25,7 @@ from pathlib import Path
 
 from cpd_viewer.commands import add_pipeline_options, pipeline_config_from_args
 
-DEFAULT_METHODS = "cpd,icp,gap,centerline-icp"
+DEFAULT_METHODS = "cpd,icp,gap,centerline-icp,gap-plus,cpd-plus"
 
 
 def add_dataset_options(p: argparse.ArgumentParser) -> None:

@@ -8,7 +8,8 @@ fastener-grouped splits, metrics in states / degrees / mm, reports, the (p, k) s
                               protocol=Protocol(split="lofo"))
 
 Modules: ``datasets`` (synth directory, manifest, virtual synthetic), ``methods`` (the method
-registry: cpd, icp, gap, centerline-icp; how to add one), ``regressors`` (scalar-baseline
+registry: the paper's cpd, icp, gap, centerline-icp; how to add one), ``cpd_plus`` (ours:
+gap-plus, cpd-plus; registered on import of the package), ``regressors`` (scalar-baseline
 regressors), ``extract`` (per-fastener extraction on both cores through the feature cache),
 ``evaluate`` (the protocol and the JSON schema), ``run`` (one-call API), ``report`` (Markdown
 and PNG figures), ``splits`` and ``metrics``.
@@ -28,6 +29,7 @@ from cpd_viewer.evaluation.extract import FeatureSpec as FeatureSpec
 from cpd_viewer.evaluation.extract import FeatureTable as FeatureTable
 from cpd_viewer.evaluation.extract import extract_features as extract_features
 from cpd_viewer.evaluation.methods import FeatureError as FeatureError
+from cpd_viewer.evaluation import cpd_plus as _cpd_plus  # noqa: F401 - registers gap-plus and cpd-plus
 from cpd_viewer.evaluation.methods import Method as Method
 from cpd_viewer.evaluation.methods import MethodError as MethodError
 from cpd_viewer.evaluation.methods import RegressionSettings as RegressionSettings
