@@ -19,7 +19,9 @@ test: setup-browser
 	$(PY) -m pytest -q
 
 bench: setup
-	$(PY) -m cpd_viewer bench
+	$(PY) bench/bench_pipeline.py
+	$(PY) bench/bench_viewer.py
+	$(PY) bench/bench_train.py
 
 clean:
 	rm -rf .venv .pytest_cache

@@ -3,19 +3,29 @@
 ::
 
     WORKSPACE/
-      workspace.json        format, template path, pipeline config, training settings
+      workspace.json        format, template path, pipeline config, model feature set, training settings
       cpd_viewer.sqlite     LabelStore: scans, append-only labels and flags, models, predictions
       scans/                imported scan files (copied in; the database stores relative paths)
       models/               trained ensembles (``*.pt`` + ``*.json`` sidecars)
-      features/             FeatureCache keyed by (scan sha256, pipeline config hash)
+      features/             FeatureCache: the CPD vector keyed by (scan sha256, pipeline config hash),
+                            the model's feature set by (scan sha256, ``feature_key``)
 
 ``Workspace.init(root)`` creates one, ``Workspace.open(root)`` opens it. Everything that writes
 goes through the store (one transaction per write) or an atomic file replace.
+
+The model's inputs are a named feature set (``cpd_viewer.featuresets``; ``model_features`` in
+workspace.json): ``gap-plus`` by default (the middle arch's gap to the insulation block with the
+bar radius measured from the scan), ``cpd`` (the paper's vector, kept as the reference) or
+``cpd-plus``. Its vectors are cached under ``feature_key(config_hash, name)``, which also holds a
+fingerprint of the code that computes them; a scan whose feature set cannot be computed (the
+pipeline failed, or e.g. the arch gap is not measurable) is a recorded failure under that key
+(stage = the pipeline stage, or the feature set's name), never a zero vector.
 """
 
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import logging
 import math
@@ -35,10 +45,11 @@ import numpy as np
 
 from cpd_viewer.config import PipelineConfig, config_from_dict, config_hash, config_to_dict
 from cpd_viewer.errors import CpdError, ModelError, ScanLoadError
-from cpd_viewer.store import ANGLES_DEG, FeatureCache, LabelStore, ScanFilter, sha256_file
+from cpd_viewer.store import ANGLES_DEG, CacheEntry, FeatureCache, LabelStore, ScanFilter, sha256_file
 
 if TYPE_CHECKING:
     from cpd_viewer.model import EnsembleRegressor, TrainInfo
+    from cpd_viewer.store import ModelRecord
     from cpd_viewer.pipeline import PipelineResult
     from cpd_viewer.scan import Scan
     from cpd_viewer.template import Template
@@ -53,6 +64,55 @@ SYNTHETIC_ANNOTATOR = "synthetic-truth"
 """Annotator of labels taken from a synthetic manifest's truth."""
 IMPORTED_CONFIG = "imported"
 """Config hash recorded on labels that came from a file, not from someone looking at a pipeline."""
+
+FEATURE_SET_INFO: dict[str, str] = {
+    "gap-plus": "the middle arch's gap to the insulation block (mm), bar radius measured from the scan",
+    "cpd": "the paper's sorted centerline-to-bolt-top distances (p values), the reference",
+    "cpd-plus": "CPD quantiles + clip height profile + arch gap + bolt top + bar radius",
+}
+"""The feature sets a workspace model can use (the names of ``cpd_viewer.featuresets.FEATURE_SETS``), described."""
+DEFAULT_FEATURES = "gap-plus"
+"""Feature set of a new workspace."""
+LEGACY_FEATURES = "cpd"
+"""Feature set of a workspace.json written before the setting existed (its models are CPD models)."""
+HIDDEN_UNITS: dict[str, int] = {"cpd": 10, "gap-plus": 3, "cpd-plus": 3}
+"""Hidden units per feature set when ``TrainingSettings.n_hidden`` is None. 'cpd' keeps the
+paper's n = 10. Measured by fastener-grouped CV on the demo workspace (5 fasteners x 14 states,
+scale 0.5, 3 seeds; ``cpd-viewer demo``): gap-plus n = 1/2/3/5 gave 0.124/0.127/0.123/0.123
+states over all 5 fasteners, 0.164/0.153/0.152/0.159 over the 3 labelled ones, so the 1-D input
+gets a 3-unit net; cpd-plus (131 inputs, ~40 labels) n = 3/10 gave 1.29/1.25 states (worst seed
+1.45/1.54): the smaller net, within the seed spread and a third of the weights."""
+
+
+def feature_key(cfg_hash: str, feature_set: str) -> str:
+    """The feature-cache key of a feature set's vectors under a pipeline config.
+
+    'cpd' is the pipeline's own output, keyed by the config hash as it always was; the others
+    add the set's name and ``features_fingerprint()``, so a change of the code that computes
+    them (descriptors, feature sets, core stages) never serves a stale vector.
+    """
+    if feature_set not in FEATURE_SET_INFO:
+        raise WorkspaceError(f"unknown feature set {feature_set!r}; known: {', '.join(FEATURE_SET_INFO)}")
+    return cfg_hash if feature_set == "cpd" else f"{cfg_hash}/{feature_set}/{features_fingerprint()}"
+
+
+@functools.lru_cache(maxsize=1)
+def features_fingerprint() -> str:
+    """16 hex digits over the sources a feature-set vector depends on (read once per process)."""
+    import hashlib
+    import importlib.util
+
+    h = hashlib.sha256()
+    for name in ("cpd_viewer.descriptors", "cpd_viewer.featuresets", "cpd_viewer.core", "cpd_viewer.pipeline",
+                 "cpd_viewer.config"):
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:  # pragma: no cover - a broken install
+            raise WorkspaceError(f"cannot fingerprint {name}: module not found")
+        origin = Path(spec.origin)
+        for f in sorted(origin.parent.glob("*.py")) if origin.name == "__init__.py" else [origin]:
+            h.update(f"{name}/{f.name}\0".encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 class WorkspaceError(CpdError):
@@ -73,7 +133,9 @@ class TrainingSettings:
     cv_folds: int = 5
     """Fastener-grouped folds (at most the number of fasteners)."""
     trainer: str = "lm"
-    n_hidden: int = 10
+    n_hidden: int | None = None
+    """Hidden units; None: the feature set's default (``HIDDEN_UNITS``: the paper's 10 for 'cpd',
+    3 for the one-number 'gap-plus')."""
     max_iter: int | None = None
     seed: int = 0
 
@@ -82,6 +144,12 @@ class TrainingSettings:
             raise ValueError("n_members and cv_members must be >= 1")
         if self.cv_folds < 2:
             raise ValueError(f"cv_folds must be >= 2, got {self.cv_folds}")
+        if self.n_hidden is not None and self.n_hidden < 1:
+            raise ValueError(f"n_hidden must be >= 1 (or None for the feature set's default), got {self.n_hidden}")
+
+    def hidden_units(self, feature_set: str) -> int:
+        """The net's hidden units for a feature set."""
+        return self.n_hidden if self.n_hidden is not None else HIDDEN_UNITS.get(feature_set, 10)
 
 
 @dataclass(frozen=True)
@@ -94,6 +162,12 @@ class Settings:
     template_fingerprint: str | None = None
     """sha256 (16 hex) of the template's files when the workspace was made: features and models
     are only valid for that template (the config hash does not cover it)."""
+    model_features: str = DEFAULT_FEATURES
+    """The feature set the model is trained on and predicts from (``FEATURE_SET_INFO``)."""
+
+    def __post_init__(self) -> None:
+        if self.model_features not in FEATURE_SET_INFO:
+            raise ValueError(f"model_features must be one of {', '.join(FEATURE_SET_INFO)}, got {self.model_features!r}")
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -101,6 +175,7 @@ class Settings:
             "name": self.name,
             "template": self.template,
             "pipeline": config_to_dict(self.pipeline),
+            "model_features": self.model_features,
             "training": asdict(self.training),
             "template_fingerprint": self.template_fingerprint,
         }
@@ -116,6 +191,7 @@ class Settings:
                 training=TrainingSettings(**(data.get("training") or {})),
                 name=str(data.get("name") or "workspace"),
                 template_fingerprint=data.get("template_fingerprint"),
+                model_features=str(data.get("model_features", LEGACY_FEATURES)),
             )
         except (TypeError, ValueError) as err:
             raise WorkspaceError(f"{where}: {err}") from err
@@ -162,10 +238,17 @@ class ImportResult:
 
 @dataclass
 class FeaturesReport:
+    """What ``compute_features`` did, counted for the model's feature set."""
+
     computed: int = 0
+    """Scans whose vector was computed now."""
     failed: int = 0
+    """Scans recorded as failures now (pipeline or feature set)."""
     cached: int = 0
+    """Scans that had both entries already (vector or failure)."""
     errors: list[str] = field(default_factory=list)
+    failed_stages: dict[str, int] = field(default_factory=dict)
+    """Failures of this run per stage (a pipeline stage, or the feature set's name)."""
 
 
 @dataclass(frozen=True)
@@ -205,13 +288,46 @@ class Suggestion:
     model_version: int
 
 
+@dataclass(frozen=True)
+class FeatureOutcome:
+    """One scan's vector of one feature set, or why there is none."""
+
+    vector: np.ndarray | None
+    stage: str | None = None
+    """The pipeline stage that failed, or the feature set's name when only the set failed."""
+    message: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.vector is not None
+
+
+def feature_set_outcome(result: PipelineResult, template: Template, feature_set: str) -> FeatureOutcome:
+    """The feature set's vector of a pipeline result (``cpd_viewer.featuresets``), failures named."""
+    from cpd_viewer.featuresets import FeatureSetError, feature_vector
+
+    if not result.ok:
+        return FeatureOutcome(None, result.failed_stage or "unknown", result.error or "")
+    try:
+        return FeatureOutcome(np.asarray(feature_vector(feature_set, result, template), np.float64))
+    except FeatureSetError as err:
+        return FeatureOutcome(None, feature_set, str(err))
+    except (ValueError, np.linalg.LinAlgError) as err:  # a degenerate scan must not stop a batch
+        return FeatureOutcome(None, feature_set, f"{type(err).__name__}: {err}")
+
+
 # -- feature extraction in worker processes ---------------------------------------------------
 
 _TEMPLATES: dict[str, Any] = {}
 
 
-def _extract_worker(path: str, units: str, template_dir: str | None, cfg_json: str) -> tuple[bool, Any, str | None, str | None, dict]:
-    """Run the pipeline on one file (in a worker process). Returns (ok, features, stage, message, summary)."""
+def _extract_worker(path: str, units: str, template_dir: str | None, cfg_json: str,
+                    feature_set: str = "cpd") -> tuple[FeatureOutcome, FeatureOutcome, dict]:
+    """Run the pipeline on one file (in a worker process).
+
+    Returns:
+        (the CPD vector's outcome, the feature set's outcome, a small stage summary).
+    """
     from cpd_viewer.io import load_scan
     from cpd_viewer.pipeline import run_pipeline
     from cpd_viewer.template import load_template
@@ -223,12 +339,29 @@ def _extract_worker(path: str, units: str, template_dir: str | None, cfg_json: s
     try:
         scan = load_scan(path, units=units)
     except ScanLoadError as err:
-        return False, None, "load", str(err), {}
+        failed = FeatureOutcome(None, "load", str(err))
+        return failed, failed, {}
     res = run_pipeline(scan, _TEMPLATES[key], cfg)
-    summary = _small_summary(res)
-    if res.ok:
-        return True, np.asarray(res.feature_vector, np.float32), None, None, summary
-    return False, None, res.failed_stage, res.error, summary
+    cpd = feature_set_outcome(res, _TEMPLATES[key], "cpd")
+    fs = cpd if feature_set == "cpd" else feature_set_outcome(res, _TEMPLATES[key], feature_set)
+    return cpd, fs, _small_summary(res)
+
+
+def _cache_entries(sha: str, keys: tuple[str, str], outcomes: tuple[FeatureOutcome, FeatureOutcome],
+                   summary: dict[str, Any]) -> list[CacheEntry]:
+    """Cache entries of one scan: the CPD vector and the feature set's (one when they share a key)."""
+    out = []
+    for key, o in dict(zip(keys, outcomes)).items():
+        if o.ok:
+            out.append(CacheEntry(sha, key, np.asarray(o.vector, np.float32), summary))
+        else:
+            out.append(CacheEntry(sha, key, None, summary, o.stage or "unknown", o.message or ""))
+    return out
+
+
+def _status(scan_id: int, o: FeatureOutcome) -> tuple[int, bool, str | None, str | None]:
+    """A ``LabelStore.put_stage_statuses`` row."""
+    return (int(scan_id), True, None, None) if o.ok else (int(scan_id), False, o.stage or "unknown", o.message)
 
 
 def _small_summary(res: PipelineResult) -> dict[str, Any]:
@@ -272,11 +405,18 @@ class Workspace:
         template: str | os.PathLike[str] | None = None,
         cfg: PipelineConfig | None = None,
         training: TrainingSettings | None = None,
+        features: str = DEFAULT_FEATURES,
     ) -> Workspace:
-        """Create a workspace (or open the existing one at ``root``, unchanged)."""
+        """Create a workspace (or open the existing one at ``root``, unchanged).
+
+        Args:
+            features: The model's feature set (``FEATURE_SET_INFO``).
+        """
         rootp = Path(root)
         if (rootp / SETTINGS_FILE).exists():
             return cls.open(rootp)
+        if features not in FEATURE_SET_INFO:
+            raise WorkspaceError(f"unknown feature set {features!r}; known: {', '.join(FEATURE_SET_INFO)}")
         if rootp.exists() and not rootp.is_dir():
             raise WorkspaceError(f"{rootp}: exists and is not a directory")
         rootp.mkdir(parents=True, exist_ok=True)
@@ -284,7 +424,8 @@ class Workspace:
             (rootp / sub).mkdir(exist_ok=True)
         tpl = None if template is None else str(Path(template).resolve())
         settings = Settings(template=tpl, pipeline=cfg or PipelineConfig(), training=training or TrainingSettings(),
-                            name=rootp.resolve().name, template_fingerprint=template_fingerprint(tpl))
+                            name=rootp.resolve().name, template_fingerprint=template_fingerprint(tpl),
+                            model_features=features)
         _write_json_atomic(rootp / SETTINGS_FILE, settings.to_json())
         return cls(rootp, settings)
 
@@ -339,6 +480,74 @@ class Workspace:
             _write_json_atomic(self.root / SETTINGS_FILE, self.settings.to_json())
             self._models.clear()
         self.store.put_config(cfg)
+        self._activate_compatible()
+
+    def _activate_compatible(self) -> ModelRecord | None:
+        """Make the newest model of the current feature set and config the active one (or none)."""
+        usable = self.compatible_models()
+        rec = usable[-1] if usable else None
+        cur = self.store.get_active_model()
+        if cur is not None and self.incompatibility(cur) is None:
+            return cur  # the user's choice among usable versions stays
+        if cur is not None or rec is not None:
+            self.store.set_active_model(None if rec is None else rec.version)
+        return rec
+
+    @property
+    def model_features(self) -> str:
+        """The feature set the model is trained on and predicts from."""
+        return self.settings.model_features
+
+    @property
+    def feature_key(self) -> str:
+        """Cache and stage-status key of the model's feature set under the workspace config."""
+        return feature_key(self.config_hash, self.model_features)
+
+    def set_model_features(self, name: str) -> ModelRecord | None:
+        """Make ``name`` the model's feature set (written to workspace.json).
+
+        Its vectors are computed on demand (``compute_features``; ``retrain`` does it for the
+        labelled scans). The newest registered model of that feature set and config becomes the
+        active one (None when there is none yet: no suggestions until a retrain).
+
+        Returns:
+            The model now active, or None.
+
+        Raises:
+            WorkspaceError: Unknown feature set.
+        """
+        if name not in FEATURE_SET_INFO:
+            raise WorkspaceError(f"unknown feature set {name!r}; known: {', '.join(FEATURE_SET_INFO)}")
+        with self._lock:
+            self.settings = replace(self.settings, model_features=name)
+            _write_json_atomic(self.root / SETTINGS_FILE, self.settings.to_json())
+        return self._activate_compatible()
+
+    # -- model compatibility -----------------------------------------------------------------
+    @staticmethod
+    def model_feature_set(rec: ModelRecord) -> str:
+        """The feature set a registered model was trained on ('cpd' for models older than the setting)."""
+        return str((rec.metrics or {}).get("feature_set") or LEGACY_FEATURES)
+
+    def incompatibility(self, rec: ModelRecord) -> str | None:
+        """Why a registered model cannot serve this workspace now (None when it can)."""
+        fs = self.model_feature_set(rec)
+        if fs != self.model_features:
+            return (f"model v{rec.version} was trained on feature set {fs!r}, the workspace uses "
+                    f"{self.model_features!r}: retrain, or switch the feature set to {fs!r}")
+        if rec.config_hash != self.config_hash:
+            return (f"model v{rec.version} was trained under pipeline config {rec.config_hash}, the workspace "
+                    f"config is {self.config_hash}: retrain, or switch back to that config")
+        return None
+
+    def compatible_models(self) -> list[ModelRecord]:
+        """Registered models of the workspace's feature set and config, oldest first."""
+        return [r for r in self.store.list_models() if self.incompatibility(r) is None]
+
+    def active_model(self) -> ModelRecord | None:
+        """The active model when it fits the workspace's feature set and config, else None."""
+        rec = self.store.get_active_model()
+        return rec if rec is not None and self.incompatibility(rec) is None else None
 
     @property
     def template_dir(self) -> str | None:
@@ -534,27 +743,52 @@ class Workspace:
 
     # -- features --------------------------------------------------------------------------
     def features_of(self, scan_id: int) -> np.ndarray | None:
+        """The scan's cached vector of the model's feature set (None: not computed, or failed)."""
+        return self._cached(scan_id, self.feature_key)
+
+    def cpd_features_of(self, scan_id: int) -> np.ndarray | None:
+        """The scan's cached CPD vector under the workspace config (the stage plots, the cold start)."""
+        return self._cached(scan_id, self.config_hash)
+
+    def _cached(self, scan_id: int, key: str) -> np.ndarray | None:
         s = self.store.get_scan(scan_id)
         if s is None:
             return None
-        e = self.cache.get(s.sha256, self.config_hash)
+        e = self.cache.get(s.sha256, key)
         return None if e is None or not e.ok else e.features
 
-    def record_result(self, scan_id: int, result: PipelineResult) -> None:
-        """Store a pipeline result computed elsewhere (the app's live run) under the workspace config."""
+    def feature_failure(self, scan_id: int) -> tuple[str, str] | None:
+        """(stage, message) when the model's feature set is recorded as failed for this scan."""
+        s = self.store.get_scan(scan_id)
+        e = None if s is None else self.cache.get(s.sha256, self.feature_key)
+        return None if e is None or e.ok else (e.failed_stage or "unknown", e.message or "")
+
+    def has_features(self, scan_id: int) -> bool:
+        """True when both cache entries of the scan (CPD, feature set) exist, as vector or failure."""
+        s = self.store.get_scan(scan_id)
+        return s is not None and all((s.sha256, k) in self.cache for k in {self.config_hash, self.feature_key})
+
+    def record_result(self, scan_id: int, result: PipelineResult, outcome: FeatureOutcome | None = None) -> None:
+        """Store a pipeline result computed elsewhere (the app's live run) under the workspace config.
+
+        Args:
+            outcome: The model feature set's vector of ``result`` when the caller has it
+                (``feature_set_outcome``); computed here when None.
+        """
         if result.config_hash != self.config_hash:
             return
         s = self.store.get_scan(scan_id)
         if s is None:
             return
-        summary = _small_summary(result)
-        if result.ok:
-            self.cache.put(s.sha256, self.config_hash, result.feature_vector, summary)
-            self.store.put_stage_status(scan_id, self.config_hash, ok=True)
-        else:
-            self.cache.put_failure(s.sha256, self.config_hash, result.failed_stage or "unknown", result.error or "", summary)
-            self.store.put_stage_status(scan_id, self.config_hash, ok=False, failed_stage=result.failed_stage,
-                                        message=result.error)
+        fs = self.model_features
+        keys = (self.config_hash, self.feature_key)
+        cpd = feature_set_outcome(result, self.template, "cpd")
+        if outcome is None:
+            outcome = cpd if fs == "cpd" else feature_set_outcome(result, self.template, fs)
+        self.cache.put_many(_cache_entries(s.sha256, keys, (cpd, outcome), _small_summary(result)))
+        self.store.put_stage_statuses(self.config_hash, [_status(scan_id, cpd)])
+        if keys[1] != keys[0]:
+            self.store.put_stage_statuses(keys[1], [_status(scan_id, outcome)])
 
     def compute_features(
         self,
@@ -566,15 +800,21 @@ class Workspace:
     ) -> FeaturesReport:
         """Features (via the cache) for the given scans (default: all), missing ones computed.
 
+        Each run of the pipeline caches two vectors: the CPD vector under the config hash and
+        the model's feature set under ``feature_key`` (one entry when the set is 'cpd'). A scan
+        whose feature set cannot be computed is cached as a failure and its stage status
+        recorded (the browser's "a stage failed" filter; excluded from training).
+
         Args:
             workers: processes (default: both cores, ``min(2, os.cpu_count())``); 1 runs in-process.
             progress: called with (done, total).
         """
-        h = self.config_hash
+        h, fk, fs = self.config_hash, self.feature_key, self.model_features
         ids = list(scan_ids) if scan_ids is not None else self.store.scan_ids("all")
         recs = {i: self.store.get_scan(i) for i in ids}
         recs = {i: r for i, r in recs.items() if r is not None}
-        missing = set(self.cache.missing([r.sha256 for r in recs.values()], h))
+        shas = [r.sha256 for r in recs.values()]
+        missing = set(self.cache.missing(shas, h)) | set(self.cache.missing(shas, fk))
         todo = [i for i, r in recs.items() if r.sha256 in missing]
         rep = FeaturesReport(cached=len(recs) - len(todo))
         total = len(todo)
@@ -582,21 +822,22 @@ class Workspace:
             progress(0, total)
         if todo:
             cfg_json = json.dumps(config_to_dict(self.cfg))
-            args = [(str(self.store.resolve(recs[i].path)), recs[i].units or "auto", self.template_dir, cfg_json) for i in todo]
+            args = [(str(self.store.resolve(recs[i].path)), recs[i].units or "auto", self.template_dir, cfg_json, fs)
+                    for i in todo]
             n_workers = workers or min(2, os.cpu_count() or 1)
-            statuses: list[tuple[int, bool, str | None, str | None]] = []
+            statuses: dict[str, list[tuple[int, bool, str | None, str | None]]] = {h: [], fk: []}
 
-            def take(i: int, out: tuple) -> None:
-                ok, feats, stage, msg, summary = out
-                sha = recs[i].sha256
-                if ok:
-                    self.cache.put(sha, h, feats, summary)
+            def take(i: int, out: tuple[FeatureOutcome, FeatureOutcome, dict]) -> None:
+                cpd, fso, summary = out
+                self.cache.put_many(_cache_entries(recs[i].sha256, (h, fk), (cpd, fso), summary))
+                statuses[h].append(_status(i, cpd))
+                if fk != h:
+                    statuses[fk].append(_status(i, fso))
+                if fso.ok:
                     rep.computed += 1
-                    statuses.append((i, True, None, None))
                 else:
-                    self.cache.put_failure(sha, h, stage or "unknown", msg or "", summary)
                     rep.failed += 1
-                    statuses.append((i, False, stage or "unknown", msg))
+                    rep.failed_stages[fso.stage or "unknown"] = rep.failed_stages.get(fso.stage or "unknown", 0) + 1
                 if progress:
                     progress(rep.computed + rep.failed, total)
 
@@ -620,35 +861,70 @@ class Workspace:
                             for f in futs:
                                 f.cancel()
                             break
-            if statuses:
-                self.store.put_stage_statuses(h, statuses)
-        self.store.sync_from_cache(self.cache, h)
+            for key, st in statuses.items():
+                if st:
+                    self.store.put_stage_statuses(key, st)
+        for key in {h, fk}:
+            self.store.sync_from_cache(self.cache, key)
         return rep
 
     # -- models ----------------------------------------------------------------------------
     def training_arrays(self):
-        """``LabelStore.training_arrays`` under the workspace config."""
-        return self.store.training_arrays(self.config_hash, self.cache)
+        """``LabelStore.training_arrays`` of the model's feature set under the workspace config."""
+        return self.store.training_arrays(self.feature_key, self.cache)
+
+    def labelled_feature_values(self, feature_set: str = "gap-plus") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Labels and cached one-number feature values of every labelled scan that has them.
+
+        For the app's "gap vs label" plot: ``gap-plus`` is one number (the arch gap, mm).
+
+        Returns:
+            (angles_deg (n,), values (n,), scan_ids (n,)); empty when the set is not cached.
+        """
+        ta = self.store.training_arrays(feature_key(self.config_hash, feature_set), self.cache)
+        if not len(ta.y) or ta.X.shape[1] != 1:
+            return np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
+        return ta.y.copy(), ta.X[:, 0].astype(np.float64), ta.scan_ids.copy()
 
     def load_model(self, version: int | None = None) -> EnsembleRegressor | None:
-        """A registered model (the active one when None); None when there is none for this config."""
+        """A registered model (the active one when None); None when there is none.
+
+        Raises:
+            ModelError: The model was trained on another feature set or pipeline config (the
+                message says which and what to do), or its files are missing or corrupt.
+        """
         rec = self.store.get_active_model() if version is None else self.store.get_model(version)
         if rec is None or rec.path is None:
             return None
+        why = self.incompatibility(rec)
+        if why is not None:
+            raise ModelError(why)
         with self._lock:
             if rec.version in self._models:
                 return self._models[rec.version]
-        from cpd_viewer.model import load_model
+        from cpd_viewer.model import load_model, read_metadata
 
         p = Path(rec.path)
-        model = load_model(p if p.is_absolute() else self.root / p, expected_config_hash=self.config_hash)
+        p = p if p.is_absolute() else self.root / p
+        meta = read_metadata(p)
+        extra = meta.get("metadata") or {}
+        fs = extra.get("feature_set", LEGACY_FEATURES)
+        if fs != self.model_features:
+            raise ModelError(f"{p}: trained on feature set {fs!r}, the workspace uses {self.model_features!r}")
+        # A 'cpd' model records its pipeline config natively; the others beside it (see retrain).
+        expected = self.config_hash if meta.get("config_hash") is not None else None
+        if expected is None and extra.get("pipeline_config_hash") != self.config_hash:
+            raise ModelError(f"{p}: trained under pipeline config {extra.get('pipeline_config_hash') or '(none recorded)'}, "
+                             f"the workspace config is {self.config_hash}; retrain")
+        model = load_model(p, expected_config_hash=expected)
         with self._lock:
             self._models[rec.version] = model  # type: ignore[assignment]
         return model  # type: ignore[return-value]
 
     def suggestion(self, scan_id: int, features: np.ndarray | None = None) -> Suggestion | None:
-        """The active model's estimate: stored prediction, else computed from ``features``."""
-        rec = self.store.get_active_model()
+        """The active model's estimate: stored prediction, else computed from ``features`` (the
+        model feature set's vector; the cached one when None). None without a usable model."""
+        rec = self.active_model()
         if rec is None:
             return None
         pred = self.store.get_prediction(scan_id, rec.version)
@@ -678,7 +954,7 @@ class Workspace:
         if model is None:
             return 0
         scans = self.store.list_scans("all")
-        m = self.cache.load_matrix([r.scan.sha256 for r in scans], self.config_hash)
+        m = self.cache.load_matrix([r.scan.sha256 for r in scans], self.feature_key)
         if not len(m.sha256) or m.X.shape[1] != model.n_features_in_:
             return 0
         by_sha = {r.scan.sha256: r.scan.id for r in scans}
@@ -718,23 +994,30 @@ class Workspace:
                 raise TrainingCancelled("retrain cancelled")
 
         # 1. Features of the labelled scans (5 % of the bar).
-        labelled = [r.scan_id for r in self.store.training_set(self.config_hash)]
+        fs = self.model_features
+        labelled = [r.scan_id for r in self.store.training_set(self.feature_key)]
         if len(labelled) < 2:
             raise WorkspaceError(f"need at least 2 labelled scans to train, have {len(labelled)}")
         report("features", 0.0, f"features for {len(labelled)} labelled scans")
         self.compute_features(labelled, progress=lambda d, n: report("features", 0.05 * d / max(n, 1),
                                                                      f"features {d}/{n}"), cancel=cancel)
         check_cancel()
+        if fs != self.model_features:
+            raise WorkspaceError(f"the feature set changed to {self.model_features!r} during the retrain; retrain again")
         ta = self.training_arrays()
         X, y, groups = ta.X.astype(np.float64), ta.y, ta.groups
         n = len(y)
         if n < 2:
-            raise WorkspaceError(f"need at least 2 labelled scans with features, have {n} ({len(ta.excluded)} excluded)")
+            why = ""
+            if ta.excluded:
+                first = next(iter(ta.excluded.values()))
+                why = f"; {len(ta.excluded)} labelled scans have no {fs} features, e.g. {first}"
+            raise WorkspaceError(f"need at least 2 labelled scans with {fs} features, have {n}{why}")
         states = sorted({int(a) for a in y})
         if len(states) < 2:
             raise WorkspaceError(f"all {n} labels are {states[0]} deg: label at least two different states first")
 
-        base = AngleRegressor(n_hidden=st.n_hidden, trainer=st.trainer, max_iter=st.max_iter, seed=st.seed)
+        base = AngleRegressor(n_hidden=st.hidden_units(fs), trainer=st.trainer, max_iter=st.max_iter, seed=st.seed)
         n_groups = len(np.unique(groups))
         folds = grouped_kfold(groups, min(st.cv_folds, n_groups), seed=st.seed) if n_groups >= 2 else []
         cv_work = len(folds) * st.cv_members
@@ -782,6 +1065,9 @@ class Workspace:
             "excluded": len(ta.excluded),
             "trainer": st.trainer,
             "n_members": st.n_members,
+            "n_hidden": st.hidden_units(fs),
+            "feature_set": fs,
+            "feature_key": self.feature_key,
             "p": int(X.shape[1]),
             "k": int(self.cfg.normals.k),
             "cv_predictions": {  # for the parity plot of this version
@@ -798,10 +1084,17 @@ class Workspace:
         while path.exists():
             path = self.models_dir / f"model-{stamp}-{ta.training_set_id[:8]}-{i}.pt"
             i += 1
-        model.save(path, config=self.cfg, metadata={"metrics": {"cv": cv}, "workspace": self.settings.name})
+        meta: dict[str, Any] = {"metrics": {"cv": cv}, "workspace": self.settings.name, "feature_set": fs,
+                                "feature_key": self.feature_key}
+        if fs == "cpd":
+            model.save(path, config=self.cfg, metadata=meta)
+        else:  # the model file's config check wants features.p inputs: record the config beside it
+            meta.update(pipeline_config=config_to_dict(self.cfg), pipeline_config_hash=self.config_hash)
+            model.save(path, metadata=meta)
         version = self.store.register_model(
             config_hash=self.config_hash, trainer=st.trainer, n_labels=n, metrics=metrics,
-            path=str(path.relative_to(self.root)), training_set_id=ta.training_set_id, activate=True,
+            path=str(path.relative_to(self.root)), training_set_id=ta.training_set_id,
+            activate=fs == self.model_features,
         )
         with self._lock:
             self._models[version] = model
@@ -828,7 +1121,7 @@ class Workspace:
         if not rows:
             return None
         counts = self.store.counts().per_state
-        rec = self.store.get_active_model()
+        rec = self.active_model()
         if rec is not None:
             preds = [r for r in rows if r.prediction is not None]
             if preds:
@@ -867,7 +1160,7 @@ class Workspace:
 
     # -- export ----------------------------------------------------------------------------
     def export_labels_csv(self, path: str | os.PathLike[str], *, include_unlabelled: bool = False) -> int:
-        """Current labels with their features (workspace config) as CSV; returns the rows written."""
+        """Current labels with the CPD vector (workspace config) as CSV; returns the rows written."""
         return self.store.export_labels_csv(path, self.cache.lookup(self.config_hash), include_unlabelled=include_unlabelled)
 
     def export_labels_csv_bytes(self, *, include_unlabelled: bool = False) -> bytes:
@@ -935,7 +1228,12 @@ def _guess_fastener(path: Path) -> str | None:
 
 
 __all__ = [
+    "DEFAULT_FEATURES",
+    "FEATURE_SET_INFO",
     "FORMAT",
+    "HIDDEN_UNITS",
+    "FeatureOutcome",
+    "FeaturesReport",
     "ImportResult",
     "Progress",
     "RetrainResult",
@@ -944,4 +1242,7 @@ __all__ = [
     "TrainingSettings",
     "Workspace",
     "WorkspaceError",
+    "feature_key",
+    "feature_set_outcome",
+    "features_fingerprint",
 ]

@@ -192,8 +192,13 @@ def test_set_config_changes_hash_and_refuses_old_models(built, tmp_path):
     assert ws.config_hash != old and Workspace.open(dest).config_hash == ws.config_hash
     from cpd_viewer.errors import ModelError
 
-    with pytest.raises(ModelError):
-        ws.load_model()
+    old_version = ws.store.list_models()[-1].version
+    assert ws.active_model() is None and ws.suggestion(1) is None  # no model of this config: no suggestions
+    with pytest.raises(ModelError, match="pipeline config"):
+        ws.load_model(old_version)
+    ws.set_config(config_with(ws.cfg, ["normals.k=16"]))  # back: the old model serves again
+    assert ws.config_hash == old and ws.active_model().version == old_version
+    ws.set_config(config_with(ws.cfg, ["normals.k=20"]))
     assert ws.features_of(1) is None  # not computed under the new config yet
     ws.close()
 
@@ -211,7 +216,8 @@ def test_cli_init_and_import(tmp_path, tpl_dir):
     write_ply(src / "f03_x.ply", make_scan(45, seed=9, step=2.0))
     w = tmp_path / "cli_ws"
     env_py = sys.executable
-    r = subprocess.run([env_py, "-m", "cpd_viewer", "init", str(w), "--template", str(tpl_dir), "--p", "200"],
+    r = subprocess.run([env_py, "-m", "cpd_viewer", "init", str(w), "--template", str(tpl_dir), "--p", "200",
+                        "--features", "cpd"],
                        capture_output=True, text=True, cwd=REPO, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "created workspace" in r.stdout

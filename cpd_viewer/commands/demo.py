@@ -2,14 +2,16 @@
 
 The demo: a few synthetic WJ-8 fasteners through the paper's 14-state protocol (tighten 0..270,
 loosen 270..0) at a reduced camera resolution, most fasteners labelled from the synthetic truth
-(annotator 'synthetic-truth'), the rest left for you to label, features cached and a model trained,
-so suggestions, the uncertainty queue and retraining work at once. A finished demo is marked by
-DIR/demo.json and reused; an interrupted build is started again.
+(annotator 'synthetic-truth'), the rest left for you to label, features cached and a model trained
+on the default feature set (gap-plus: the middle arch's gap to the insulation block with the bar
+radius measured from each scan; ``--features cpd`` for the paper's vector), so suggestions, the
+uncertainty queue and retraining work at once. The build prints the model's fastener-grouped
+cross-validated RMSE. A finished demo is marked by DIR/demo.json and reused; an interrupted build
+is started again.
 
-The demo's pipeline config is the default except ``DEMO_OVERRIDES`` (recorded in
-DIR/workspace.json): the inlier-RMSE limit of registration is raised to 1.5 mm, because the
-rigid bolt template matches the deepest states (bolt 2.25 mm down at 270 degrees) with an RMSE
-just above the default 1.0 mm and those scans would otherwise fail registration.
+The demo uses the default pipeline config (recorded in DIR/workspace.json): the 'features'
+registration registers every demo scan, the deepest states included (the 1.5 mm inlier-RMSE
+limit earlier demos needed for ICP is gone).
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ from pathlib import Path
 
 from cpd_viewer.commands.serve import add_server_options
 
-DEMO_OVERRIDES = ("registration.max_rmse_mm=1.5",)
-"""Pipeline config changes of the demo workspace (see the module docstring)."""
+DEMO_OVERRIDES: tuple[str, ...] = ()
+"""Pipeline config changes of the demo workspace (``SECTION.FIELD=VALUE``; none: the default)."""
 MARKER = "demo.json"
 BUILDING = "demo.building"
 
@@ -43,6 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=1, help="scans per state and direction (default 1)")
     p.add_argument("--scale", type=float, default=0.5, help="camera resolution factor (default 0.5: 640 x 512)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--features", default="gap-plus", metavar="NAME",
+                   help="the model's feature set: gap-plus (default), cpd (the paper's) or cpd-plus")
     p.add_argument("--rebuild", action="store_true", help="delete a previous demo in the directory and build again")
     p.add_argument("--no-serve", action="store_true", help="only build the workspace")
     p.set_defaults(func=run)
@@ -68,6 +72,7 @@ def build_demo(
     cfg=None,
     template: str | None = None,
     training=None,
+    features: str = "gap-plus",
     log=_log,
     progress: bool = True,
 ) -> Path:
@@ -89,7 +94,7 @@ def build_demo(
         from cpd_viewer.config import PipelineConfig, config_with
 
         cfg = config_with(PipelineConfig(), list(DEMO_OVERRIDES))
-    ws = Workspace.init(rootp, template=template, cfg=cfg, training=training)
+    ws = Workspace.init(rootp, template=template, cfg=cfg, training=training, features=features)
     ws.template  # noqa: B018 - fail early on a missing template
     n = fasteners * 14 * repeats
     log(f"scanning {fasteners} synthetic fasteners x 14 states x {repeats} (scale {scale}): {n} scans")
@@ -108,7 +113,8 @@ def build_demo(
         print(f"\rdemo: features {done}/{total}", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
     rep = ws.compute_features(progress=bar, workers=workers)
-    log(f"features: {rep.computed} computed, {rep.failed} failed")
+    stages = ", ".join(f"{n} at {st}" for st, n in sorted(rep.failed_stages.items()))
+    log(f"features ({ws.model_features}): {rep.computed} computed, {rep.failed} failed" + (f" ({stages})" if stages else ""))
     last = [0.0]
 
     def prog(p) -> None:
@@ -119,16 +125,20 @@ def build_demo(
             print(f"\rdemo: training {100 * p.fraction:3.0f}% {p.message:<48}", end="" if p.phase != "done" else "\n",
                   file=sys.stderr, flush=True)
 
+    cv_info = None
     try:
         rr = ws.retrain(progress=prog)
         cv = (rr.metrics.get("cv") or {})
-        log(f"model v{rr.version}: fastener-grouped CV RMSE {cv.get('rmse_deg', float('nan')):.1f} deg "
-            f"({cv.get('rmse_states', float('nan')):.2f} states) on {rr.n_labels} labels")
+        cv_info = {k: cv.get(k) for k in ("rmse_deg", "rmse_states", "rmse_mm")}
+        log(f"model v{rr.version} ({ws.model_features}): fastener-grouped CV RMSE {cv.get('rmse_deg', float('nan')):.1f} deg "
+            f"({cv.get('rmse_states', float('nan')):.3f} states, {cv.get('rmse_mm', float('nan')):.3f} mm) on "
+            f"{rr.n_labels} labels, {rr.metrics.get('n_fasteners')} fasteners, {rr.metrics.get('cv_folds')} folds")
     except CpdError as err:
         log(f"no model trained ({err}); retrain in the app once scans are labelled")
     c = ws.store.counts()
     info = {"fasteners": fasteners, "labelled_fasteners": sorted(labelled_ids), "repeats": repeats, "scale": scale,
-            "seed": seed, "scans": c.total, "labelled": c.labelled, "build_seconds": round(time.perf_counter() - t0, 1)}
+            "seed": seed, "scans": c.total, "labelled": c.labelled, "feature_set": ws.model_features,
+            "feature_failures": rep.failed, "cv": cv_info, "build_seconds": round(time.perf_counter() - t0, 1)}
     (rootp / MARKER).write_text(json.dumps(info, indent=2) + "\n")
     (rootp / BUILDING).unlink(missing_ok=True)
     ws.close()
@@ -140,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     root = Path(args.workspace)
     if args.rebuild or not is_demo(root):
         build_demo(root, fasteners=args.fasteners, labelled=args.labelled, repeats=args.repeats, scale=args.scale,
-                   seed=args.seed)
+                   seed=args.seed, features=args.features)
     else:
         _log(f"using the demo in {root} (--rebuild to make a new one)")
     if args.no_serve:

@@ -218,7 +218,23 @@ def model_markdown(rec: ModelRecord | None) -> str:
     return "\n".join(lines)
 
 
-def model_option(rec: ModelRecord) -> str:
+def model_option(rec: ModelRecord, feature_set: str) -> str:
     cv = (rec.metrics or {}).get("cv") or {}
     r = cv.get("rmse_deg")
-    return f"v{rec.version} · {rec.n_labels} labels" + (f" · CV {r:.1f}°" if isinstance(r, (int, float)) else "")
+    return (f"v{rec.version} · {feature_set} · {rec.n_labels} labels"
+            + (f" · CV {r:.1f}°" if isinstance(r, (int, float)) else ""))
+
+
+def feature_set_markdown(name: str) -> str:
+    """One line on what the model's feature set is."""
+    from cpd_viewer.workspace import FEATURE_SET_INFO
+
+    return f"_Model inputs: **{name}**, {FEATURE_SET_INFO.get(name, '?')}._"
+
+
+def no_model_markdown(feature_set: str, n_registered: int) -> str:
+    """The model panel when no registered model serves the workspace's feature set and config."""
+    if not n_registered:
+        return "_No model trained yet._"
+    return (f"_No model for feature set **{feature_set}** under this pipeline config yet "
+            f"({n_registered} other version(s) registered): press Retrain, or switch the feature set back._")

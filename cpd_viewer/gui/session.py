@@ -33,6 +33,7 @@ from cpd_viewer.gui.picking import distance_mm, nearest_to_ray, point_to_plane_m
 from cpd_viewer.gui.worker import LatestWorker, Ticket
 from cpd_viewer.pipeline import STAGES
 from cpd_viewer.store import ANGLES_DEG, ScanFilter, ScanRow
+from cpd_viewer.workspace import FEATURE_SET_INFO
 
 if TYPE_CHECKING:
     from cpd_viewer.gui.app import ViewerApp
@@ -232,6 +233,9 @@ class Session:
         self.apply_cfg_btn.on_click(lambda e: self.apply_config())
 
         with tabs.add_tab("Model", viser.Icon.BRAIN):
+            self.features_dd = g.add_dropdown("Feature set", tuple(FEATURE_SET_INFO), initial_value=self.ws.model_features,
+                                              hint="what the model is trained on and predicts from (shared by every browser)")
+            self.features_md = g.add_markdown(panels.feature_set_markdown(self.ws.model_features))
             self.model_md = g.add_markdown(panels.model_markdown(None))
             self.retrain_btn = g.add_button("Retrain", color="green", icon=viser.Icon.PLAYER_PLAY)
             self.train_md = g.add_markdown("")
@@ -250,6 +254,7 @@ class Session:
             self.model_dd = g.add_dropdown("Model version", ("(none)",), initial_value="(none)")
             self.use_model_btn = g.add_button("Use this model for suggestions", icon=viser.Icon.CHECK)
             self.parity_btn = g.add_button("Show its parity plot", icon=viser.Icon.CHART_DOTS, color="gray")
+        self.features_dd.on_update(lambda e: self._user(self.set_feature_set, self.features_dd.value))
         self.retrain_btn.on_click(lambda e: self.retrain())
         self.parity_btn.on_click(lambda e: self.show_parity(self.model_dd.value))
         self.use_model_btn.on_click(lambda e: self.use_model(self.model_dd.value))
@@ -493,14 +498,15 @@ class Session:
 
     def refresh_suggestion(self) -> None:
         sid = self.scan_id
-        rec = self.ws.store.get_active_model()
+        rec = self.ws.active_model()
         if sid is None:
             self.suggestion = None
             self.suggest_md.content = panels.suggestion_markdown(None, None, None, hidden=False)
             return
-        feats = None
+        feats = None  # None: the cached vector of the model's feature set
         r = self.result
-        if r is not None and r.ok and self.loaded_id == sid and r.config_hash == self.ws.config_hash:
+        if (self.ws.model_features == "cpd" and r is not None and r.ok and self.loaded_id == sid
+                and r.config_hash == self.ws.config_hash):
             feats = r.feature_vector
         try:
             self.suggestion = self.ws.suggestion(sid, feats)
@@ -630,7 +636,7 @@ class Session:
         # Feed the cache when looking at the workspace config (the features are then free).
         if res.config_hash == self.ws.config_hash:
             try:
-                if self.ws.features_of(scan_id) is None:
+                if not self.ws.has_features(scan_id):
                     self.ws.record_result(scan_id, res)
             except CpdError as err:
                 log.warning("cannot cache features: %s", err)
@@ -829,13 +835,37 @@ class Session:
 
     def refresh_models(self) -> None:
         recs = self.ws.store.list_models()
-        active = self.ws.store.get_active_model()
-        opts = tuple(panels.model_option(r) for r in reversed(recs)) or ("(none)",)
+        active = self.ws.active_model()
+        fs = self.ws.model_features
+        opts = tuple(panels.model_option(r, self.ws.model_feature_set(r)) for r in reversed(recs)) or ("(none)",)
         with self._quiet():
+            if self.features_dd.value != fs:
+                self.features_dd.value = fs
             self.model_dd.options = opts
             if active is not None:
-                self.model_dd.value = panels.model_option(active)
-        self.model_md.content = panels.model_markdown(active)
+                self.model_dd.value = panels.model_option(active, fs)
+        self.features_md.content = panels.feature_set_markdown(fs)
+        self.model_md.content = panels.model_markdown(active) if active is not None else panels.no_model_markdown(
+            fs, len(recs))
+
+    def set_feature_set(self, name: str) -> None:
+        """Switch the workspace model's feature set (every browser follows)."""
+        if name == self.ws.model_features:
+            return
+        try:
+            rec = self.ws.set_model_features(name)
+        except CpdError as err:
+            self.notify("Cannot switch the feature set", str(err), color="red")
+            return
+        if rec is not None and not self.ws.store.get_predictions(rec.version):
+            try:
+                self.ws.predict_all(rec.version)
+            except CpdError as err:
+                log.warning("predictions of v%s failed: %s", rec.version, err)
+        self.app.model_changed()
+        self.notify("Feature set", f"Model inputs now {name!r}: "
+                    + (f"suggestions from model v{rec.version}" if rec is not None else "retrain to get suggestions"),
+                    auto_close=4)
 
     def use_model(self, option: str) -> None:
         if not option.startswith("v"):
