@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import resource
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -19,21 +17,12 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def machine() -> dict[str, Any]:
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        mem_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    except (ValueError, OSError):
-        mem_gib = float("nan")
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    return {"cpu": cpu, "cores": os.cpu_count(), "ram_gib": round(mem_gib, 1), "python": sys.version.split()[0],
-            "platform": platform.platform(), "loadavg_at_start": [round(x, 2) for x in load]}
+    """``cpd_viewer.provenance.machine_info`` with the load average named as measured: at the start."""
+    from cpd_viewer.provenance import machine_info
+
+    m = machine_info()
+    m["loadavg_at_start"] = m.pop("loadavg")
+    return m
 
 
 def versions(*names: str) -> dict[str, str]:

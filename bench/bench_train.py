@@ -76,29 +76,12 @@ def make_dataset(
 
 
 def machine() -> dict[str, object]:
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    ram_gb = None
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal"):
-                ram_gb = round(int(line.split()[1]) / 1024**2, 1)
-    except OSError:
-        pass
-    return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "ram_gb": ram_gb,
-        "platform": platform.platform(),
-        "torch_threads": torch.get_num_threads(),
-        "loadavg_1_5_15": list(os.getloadavg()),
-    }
+    """The machine (``cpd_viewer.provenance``) and torch's thread count."""
+    import torch
+
+    from cpd_viewer.provenance import machine_info
+
+    return {**machine_info(), "torch_threads": torch.get_num_threads()}
 
 
 def git_commit() -> tuple[str | None, bool | None]:

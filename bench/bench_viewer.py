@@ -19,9 +19,7 @@ import contextlib
 import io
 import json
 import os
-import platform
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -33,25 +31,9 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "bench"))
 
-
-def _machine() -> dict:
-    cpu = platform.processor()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": sys.version.split()[0], "platform": platform.platform(),
-            "loadavg_at_start": [round(x, 2) for x in os.getloadavg()]}
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+from _common import git_commit, machine  # noqa: E402
 
 
 def _stats(ms: list[float]) -> dict:
@@ -161,8 +143,8 @@ def main() -> int:
     data = {
         "bench": "viewer",
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "commit": _commit(),
-        "machine": _machine(),
+        "commit": git_commit(),
+        "machine": machine(),
         "versions": {"numpy": np.__version__, "viser": viser.__version__},
         "input": {**scan_info, "rod_points": int(len(r.crop.rod_points)), "centerline_points": int(len(r.centerline.points)),
                   "display_budget": s.ctx.budget, "normals_drawn": s.ctx.counts.get("normals", (0, 0))[0]},

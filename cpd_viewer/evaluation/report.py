@@ -8,9 +8,7 @@ Files are written to temporary names and renamed into place.
 from __future__ import annotations
 
 import os
-import platform
 import subprocess
-import sys
 import tempfile
 from collections import Counter
 from collections.abc import Callable
@@ -29,27 +27,10 @@ COLORS = {"cpd": "#1f77b4", "icp": "#d62728", "gap": "#2ca02c", "centerline-icp"
 
 
 def machine_info() -> dict[str, Any]:
-    """CPU model, cores, RAM, Python, platform and library versions."""
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        ram = round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1)
-    except (ValueError, OSError, AttributeError):
-        ram = None
-    versions = {}
-    for name in ("numpy", "scipy", "torch", "open3d", "matplotlib"):
-        mod = sys.modules.get(name)
-        if mod is not None:
-            versions[name] = getattr(mod, "__version__", "?")
-    load = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
-    return {"cpu": cpu, "cores": os.cpu_count(), "ram_gib": ram, "python": sys.version.split()[0],
-            "platform": platform.platform(), "versions": versions, "loadavg": load}
+    """CPU model, cores, RAM, Python, platform, load average and library versions."""
+    from cpd_viewer.provenance import machine_info as _machine_info
+
+    return _machine_info(("numpy", "scipy", "torch", "open3d", "matplotlib"))
 
 
 def git_info(path: str | os.PathLike[str] | None = None) -> dict[str, Any]:

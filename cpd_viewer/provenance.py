@@ -1,0 +1,42 @@
+"""Where a figure came from: the machine it was measured on and the commit of the code.
+
+One place for the benchmarks (``bench/``) and the evaluation reports, so every JSON states its
+machine the same way.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def machine_info(versions_of: tuple[str, ...] = ()) -> dict[str, Any]:
+    """CPU model, cores, RAM (GiB), Python, platform, the load average now, and the versions of
+    the named modules that are imported (not importing any)."""
+    try:
+        ram: float | None = round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1)
+    except (ValueError, OSError, AttributeError):
+        ram = None
+    load = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
+    out: dict[str, Any] = {"cpu": cpu_model(), "cores": os.cpu_count(), "ram_gib": ram,
+                           "python": sys.version.split()[0], "platform": platform.platform(), "loadavg": load}
+    if versions_of:
+        out["versions"] = {n: getattr(sys.modules[n], "__version__", "?") for n in versions_of if n in sys.modules}
+    return out
+
+
+__all__ = ["cpu_model", "machine_info"]
