@@ -15,7 +15,7 @@ from .conftest import EVAL_SETS
 
 SYNTH = ["--synth", "3x1", "--scale", "0.2", "--seed", "0"]
 SETS = [a for s in EVAL_SETS for a in ("--set", s)]
-METHODS = ("cpd", "icp", "gap", "centerline-icp")
+METHODS = ("cpd", "icp", "gap", "centerline-icp", "gap-plus", "cpd-plus")  # the default list
 
 
 _AT_START: dict[str, tuple[str, str]] = {}
@@ -91,7 +91,7 @@ def test_second_run_computes_nothing(first_run, capsys):
         pytest.skip("cpd_viewer core/synth sources changed while the test ran")
     assert after == before
     ex = res2["extraction"]
-    assert ex["computed"] == 0 and ex["scans_loaded"] == 0 and ex["cached"] == ex["n_entries"] == 42 * 5
+    assert ex["computed"] == 0 and ex["scans_loaded"] == 0 and ex["cached"] == ex["n_entries"] == 42 * (len(METHODS) + 1)  # + the prefetched k
     for name in METHODS:  # deterministic: the same predictions
         assert res2["methods"][name]["predictions"] == res["methods"][name]["predictions"]
 
