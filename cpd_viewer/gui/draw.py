@@ -46,7 +46,7 @@ class Layer:
 LAYERS: tuple[Layer, ...] = (
     Layer("raw", "Raw scan", (175, 175, 175), True, "scan", "every point of the file"),
     Layer("preprocessed", "Preprocessed (ROI)", (80, 80, 80), False, "preprocess", "ROI cut, flying pixels removed; ROI box"),
-    Layer("template", "ICP template", (255, 127, 14), True, "registration", "bolt template at T_scan_template"),
+    Layer("template", "Registered template", (255, 127, 14), True, "registration", "bolt template at T_scan_template"),
     Layer("boxes", "Crop boxes", (214, 39, 40), True, "crop", "AABBs (template frame) that remove bolt, plate, block"),
     Layer("rod", "Rod points", (44, 160, 44), True, "crop", "what the crops leave: the elastic rod"),
     Layer("normals", "Normals (oriented)", (23, 190, 207), False, "normals", "kNN PCA normals after orientation"),
@@ -200,7 +200,7 @@ def _(res: RegistrationResult, ctx: DrawContext) -> None:
     ctx.scene.add_frame(f"{ctx.layer(key)}/frame", axes_length=20.0, axes_radius=0.8, wxyz=wxyz, position=pos)
     top = res.T_scan_template[:3, :3] @ np.array([0, 0, 60.0]) + res.T_scan_template[:3, 3]
     rmse = f"{res.rmse:.3f} mm" if np.isfinite(res.rmse) else "n/a"
-    ctx.scene.add_label(f"{ctx.layer(key)}/label", f"ICP fitness {res.fitness:.3f}, RMSE {rmse}", position=top,
+    ctx.scene.add_label(f"{ctx.layer(key)}/label", f"{res.method} registration: fitness {res.fitness:.3f}, RMSE {rmse}", position=top,
                         font_screen_scale=0.8)
 
 

@@ -205,11 +205,17 @@ class Session:
             self.p_slider = g.add_slider("p (features)", 100, 10_000, 100, c.features.p)
             with g.add_folder("Advanced", expand_by_default=False):
                 self.voxel_num = g.add_number("Rod voxel (mm)", c.crop.voxel_size_mm, min=0.0, max=5.0, step=0.05)
-                self.scan_voxel_num = g.add_number("ICP scan voxel (mm)", c.registration.scan_voxel_mm, min=0.2, max=10.0, step=0.1)
+                self.reg_method_dd = g.add_dropdown(
+                    "Registration", ("features", "icp"), initial_value=c.registration.method,
+                    hint="features: bolt axis + plate plane + plate outline (default); icp: yaw seeds + point-to-point ICP")
+                self.scan_voxel_num = g.add_number("ICP scan voxel (mm)", c.registration.scan_voxel_mm, min=0.2, max=10.0, step=0.1,
+                                                   hint="icp method: the scan is thinned to this voxel")
                 rr = c.centerline.rod_radius_mm or self.ws.template.rod_radius_mm
                 self.radius_num = g.add_number("Rod radius (mm)", rr, min=1.0, max=20.0, step=0.1)
-                self.icp_dist_num = g.add_number("ICP distance (mm)", c.registration.max_correspondence_mm, min=0.1, max=20.0, step=0.1)
-                self.icp_iter_num = g.add_number("ICP iterations", c.registration.max_iterations, min=1, max=500, step=1)
+                self.icp_dist_num = g.add_number("ICP distance (mm)", c.registration.max_correspondence_mm, min=0.1, max=20.0, step=0.1,
+                                                 hint="fitness / RMSE correspondence distance; icp method: the final ICP stage's")
+                self.icp_iter_num = g.add_number("ICP iterations", c.registration.max_iterations, min=1, max=500, step=1,
+                                                 hint="icp method: iterations of each ICP stage")
                 self.msac_num = g.add_number("MSAC threshold (mm)", c.plane.threshold_mm, min=0.01, max=5.0, step=0.01)
                 self.reset_cfg_btn = g.add_button("Reset to workspace config", icon=viser.Icon.REFRESH)
                 self.apply_cfg_btn = g.add_button("Make this the workspace config", color="orange", icon=viser.Icon.DEVICE_FLOPPY,
@@ -226,7 +232,7 @@ class Session:
                 self.stage_dd = g.add_dropdown("Stage details", STAGES, initial_value="registration")
                 self.stage_md = g.add_markdown("")
         self.stage_dd.on_update(lambda e: self._user(self._show_stage))
-        for h in (self.k_slider, self.p_slider, self.voxel_num, self.scan_voxel_num, self.radius_num, self.icp_dist_num,
+        for h in (self.k_slider, self.p_slider, self.voxel_num, self.reg_method_dd, self.scan_voxel_num, self.radius_num, self.icp_dist_num,
                   self.icp_iter_num, self.msac_num):
             h.on_update(lambda e: self._user(self._params_changed))
         self.reset_cfg_btn.on_click(lambda e: self.reset_config())
@@ -531,7 +537,8 @@ class Session:
             normals=replace(c.normals, k=int(self.k_slider.value)),
             features=replace(c.features, p=int(self.p_slider.value)),
             crop=replace(c.crop, voxel_size_mm=float(self.voxel_num.value)),
-            registration=replace(c.registration, scan_voxel_mm=float(self.scan_voxel_num.value),
+            registration=replace(c.registration, method=str(self.reg_method_dd.value),
+                                 scan_voxel_mm=float(self.scan_voxel_num.value),
                                  max_correspondence_mm=float(self.icp_dist_num.value),
                                  max_iterations=int(self.icp_iter_num.value)),
             centerline=replace(c.centerline, rod_radius_mm=None if abs(rr - tpl_r) < 1e-9 else rr),
@@ -554,6 +561,7 @@ class Session:
             self.k_slider.value = cfg.normals.k
             self.p_slider.value = cfg.features.p
             self.voxel_num.value = cfg.crop.voxel_size_mm
+            self.reg_method_dd.value = cfg.registration.method
             self.scan_voxel_num.value = cfg.registration.scan_voxel_mm
             self.radius_num.value = cfg.centerline.rod_radius_mm or self.ws.template.rod_radius_mm
             self.icp_dist_num.value = cfg.registration.max_correspondence_mm

@@ -85,6 +85,20 @@ def test_advanced_parameters(app, attr, value, check):
     assert s.result.features is not None
 
 
+def test_registration_method_dropdown_reruns_registration(app):
+    s = app.shared
+    assert s.reg_method_dd.value == "features" and s.result.registration.method == "features"
+    s.reg_method_dd.value = "icp"
+    wait(s)
+    r = s.result
+    assert r.config.registration.method == "icp" and r.registration.method == "icp"
+    assert "registration" not in r.reused and "preprocess" in r.reused
+    assert r.registration.ok or r.failed_stage == "registration"  # a clear failed stage, never a crash
+    s.reset_cfg_btn.value = True
+    wait(s)
+    assert s.reg_method_dd.value == "features" and s.result.registration.method == "features"
+
+
 def test_invalid_parameter_is_a_notification(app):
     s = app.shared
     before = s.cfg
