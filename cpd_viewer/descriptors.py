@@ -100,6 +100,8 @@ class ArchGap:
     radius_mm: float
     n_arch_points: int
     n_block_points: int
+    arch_xy_mm: tuple[float, float] = (float("nan"), float("nan"))
+    """Where the gap is smallest: the median x, y of that bin's centerline points (template frame)."""
 
 
 def measure_arch_gap(
@@ -135,12 +137,15 @@ def measure_arch_gap(
     b, z = b[order], arch[order, 2]
     starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
     ends = np.r_[starts[1:], len(b)]
-    medians = [float(np.median(z[s:e])) for s, e in zip(starts, ends) if e - s >= min_bin_points]
-    if not medians:
+    xy = arch[order, :2]
+    bins = [(float(np.median(z[s:e])), s, e) for s, e in zip(starts, ends) if e - s >= min_bin_points]
+    if not bins:
         return ArchGap(nan, nan, nan, radius_mm, int(len(arch)), int(len(block_points_t)))
-    z_axis = min(medians)
+    z_axis, s0, e0 = min(bins)
+    at = np.median(xy[s0:e0], axis=0)
     z_block = float(np.median(block_points_t[:, 2]))
-    return ArchGap(z_axis - radius_mm - z_block, z_axis, z_block, radius_mm, int(len(arch)), int(len(block_points_t)))
+    return ArchGap(z_axis - radius_mm - z_block, z_axis, z_block, radius_mm, int(len(arch)), int(len(block_points_t)),
+                   (float(at[0]), float(at[1])))
 
 
 def clip_profile(

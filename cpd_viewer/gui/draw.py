@@ -54,6 +54,8 @@ LAYERS: tuple[Layer, ...] = (
     Layer("centerline", "Centerline", (148, 40, 189), True, "centerline", "rod points shifted one radius inward"),
     Layer("plane", "Bolt-top plane", (31, 119, 180), True, "plane", "MSAC plane and its input points"),
     Layer("projections", "Projection lines", (188, 160, 20), True, "features", "centerline points to the plane (sample)"),
+    Layer("gap", "Arch gap (gap-plus)", (230, 85, 13), False, "descriptors",
+          "the middle arch's underside above the insulation block, bar radius measured (the gap-plus feature)"),
     Layer("picks", "Measurements", (0, 0, 0), True, "tools", "picked points and distances"),
 )
 LAYER_BY_KEY = {layer.key: layer for layer in LAYERS}
@@ -293,6 +295,40 @@ def _(res: FeaturesResult, ctx: DrawContext) -> None:
         draw(p.centerline, ctx)
 
 
+def draw_arch_gap(desc: Any, res: PipelineResult, block_top_box: dict | None, ctx: DrawContext) -> None:
+    """The gap-plus measurement: the block-top level over its box, a segment from the block top up
+    to the arch underside where the gap is smallest, the bar radius above it, and a label.
+
+    Args:
+        desc: ``cpd_viewer.descriptors.Descriptors`` of ``res``.
+        block_top_box: the template's ``midpoint_gap.block_top_box`` ({"min", "max"}, template frame).
+    """
+    from cpd_viewer.types import transform_points
+
+    g = desc.gap
+    key = "gap"
+    if res.registration is None or not np.isfinite(g.gap_mm):
+        _remove(ctx, key)
+        return
+    T = res.registration.T_scan_template
+    x, y = g.arch_xy_mm
+    z0, z1, z2 = g.block_top_z_mm, g.block_top_z_mm + g.gap_mm, g.arch_axis_z_mm
+    segs_t = [[(x, y, z0), (x, y, z1)], [(x, y, z1), (x, y, z2)]]
+    if block_top_box is not None:
+        lo, hi = np.asarray(block_top_box["min"], float), np.asarray(block_top_box["max"], float)
+        c = [(lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1])]
+        segs_t += [[(*c[i], z0), (*c[(i + 1) % 4], z0)] for i in range(4)]
+    segs_t = np.asarray(segs_t, float)
+    segs = transform_points(T, segs_t.reshape(-1, 3)).reshape(-1, 2, 3).astype(np.float32)
+    color = LAYER_BY_KEY[key].color
+    colors = np.tile(np.asarray(color, np.uint8), (len(segs), 2, 1))
+    colors[1] = (120, 120, 120)  # the bar radius: grey
+    ctx.scene.add_line_segments(f"{ctx.layer(key)}/lines", segs, colors, thickness=3.0, thickness_units="screen")
+    top = transform_points(T, np.array([[x, y, z2 + 12.0]]))[0]
+    ctx.scene.add_label(f"{ctx.layer(key)}/label", f"arch gap {g.gap_mm:.3f} mm (bar r {g.radius_mm:.3f} mm)",
+                        position=top, font_screen_scale=0.8)
+
+
 _STAGE_LAYERS = {
     "preprocess": ("preprocessed",),
     "registration": ("template",),
@@ -322,6 +358,11 @@ def _(res: PipelineResult, ctx: DrawContext) -> None:
         draw(r, ctx)
         ctx.drawn[stage] = id(r)
     ctx.color_drawn = ctx.color_mode
+
+
+def clear_layer(ctx: DrawContext, key: str) -> None:
+    """Remove one layer's content."""
+    _remove(ctx, key)
 
 
 def clear(ctx: DrawContext) -> None:

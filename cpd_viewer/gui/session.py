@@ -28,7 +28,7 @@ import viser.uplot as vup
 from cpd_viewer.config import PipelineConfig, config_hash
 from cpd_viewer.errors import CpdError
 from cpd_viewer.gui import panels
-from cpd_viewer.gui.draw import LAYERS, DrawContext, clear, draw, world_from_scan
+from cpd_viewer.gui.draw import LAYERS, DrawContext, clear, clear_layer, draw, draw_arch_gap, world_from_scan
 from cpd_viewer.gui.picking import distance_mm, nearest_to_ray, point_to_plane_mm, ray_to_frame
 from cpd_viewer.gui.worker import LatestWorker, Ticket
 from cpd_viewer.pipeline import STAGES
@@ -101,6 +101,9 @@ class Session:
         self.T_world_scan = world_from_scan(self.ws.template.nominal_T_scan_template)
         self.ctx = DrawContext(self.scene, budget=app.budget)
         self.layer_visible = {layer.key: layer.visible for layer in LAYERS}
+        self._gap_cache: tuple[Any, Any] | None = None
+        self.arch_gap_mm: float | None = None
+        """The arch gap of the shown result (mm) while the arch-gap layer is on."""
         self._build_scene()
         self._build_gui()
         self._build_commands()
@@ -624,9 +627,14 @@ class Session:
         self.result = res  # newer jobs reuse its stages even if we do not draw it
         if ticket.stale or self.closed:
             return
+        gap_desc = self._arch_gap(res) if self.layer_visible.get("gap") else None
         with self.app.server.atomic() if self.client is None else self.client.atomic():
             draw(res, self.ctx)
             self._draw_profile(res)
+            if gap_desc is not None:
+                draw_arch_gap(gap_desc, res, (self.ws.template.midpoint_gap or {}).get("block_top_box"), self.ctx)
+            else:
+                clear_layer(self.ctx, "gap")
         t_draw = time.perf_counter()
         self.last_update_ms = (t_draw - t_request) * 1e3
         self.last_timing = {"load_ms": (t_load - t0) * 1e3, "pipeline_ms": (t_run - t_load) * 1e3,
@@ -637,6 +645,7 @@ class Session:
         self.status_md.content = (
             f"{'✓' if res.ok else '✗'} updated in **{self.last_update_ms:.0f} ms** (pipeline {self.last_timing['pipeline_ms']:.0f}, "
             f"draw {self.last_timing['draw_ms']:.0f}; reused: {', '.join(res.reused) or 'none'})"
+            + (f" · arch gap **{self.arch_gap_mm:.3f} mm**" if gap_desc is not None and self.arch_gap_mm is not None else "")
         )
         self.legend_html.content = panels.legend_html(self.layer_visible, self.ctx.counts)
         if new_scan:
@@ -662,6 +671,25 @@ class Session:
         x = np.arange(len(f.features), dtype=np.float64)
         self.profile_plot.data = (x, f.features.astype(np.float64))
 
+    def _arch_gap(self, res: PipelineResult):
+        """The gap-plus descriptors of ``res`` (computed once per result; None when not measurable)."""
+        if not res.ok:
+            self.arch_gap_mm = None
+            return None
+        if self._gap_cache is not None and self._gap_cache[0] is res:
+            return self._gap_cache[1]
+        from cpd_viewer.descriptors import compute_descriptors
+
+        try:
+            desc = compute_descriptors(res, self.ws.template)
+        except (ValueError, np.linalg.LinAlgError) as err:
+            log.warning("arch gap: %s", err)
+            desc = None
+        self._gap_cache = (res, desc)
+        g = None if desc is None else desc.gap.gap_mm
+        self.arch_gap_mm = float(g) if g is not None and np.isfinite(g) else None
+        return desc
+
     def wait_idle(self, timeout: float = 30.0) -> bool:
         return self.worker.wait_idle(timeout)
 
@@ -674,6 +702,8 @@ class Session:
                 self.layer_cbs[key].value = on
         self.layer_visible[key] = on
         self.layer_nodes[key].visible = on
+        if key == "gap" and on:  # computed on demand: every stage is reused, only the measurement runs
+            self.request_update("gap")
         self.legend_html.content = panels.legend_html(self.layer_visible, self.ctx.counts)
 
     def reset_camera(self) -> None:

@@ -99,6 +99,26 @@ def test_registration_method_dropdown_reruns_registration(app):
     assert s.reg_method_dd.value == "features" and s.result.registration.method == "features"
 
 
+def test_arch_gap_layer_shows_the_gap_plus_measurement(app):
+    s, ws = app.shared, app.ws
+    assert not s.layer_visible["gap"] and s.arch_gap_mm is None  # off by default: costs a measurement
+    s.set_layer("gap", True)
+    wait(s)
+    names = set(app.server.scene._handle_from_node_name)
+    assert "/scan/gap/lines" in names and "/scan/gap/label" in names
+    # The drawn number is the model's gap-plus input of this scan (known answer: the cache).
+    cached = ws.features_of(s.scan_id)
+    assert cached is not None and s.arch_gap_mm == pytest.approx(float(cached[0]), abs=1e-6)
+    assert "arch gap" in s.status_md.content
+    s.p_slider.value = 300  # a re-run reuses the measurement's inputs; the layer stays
+    wait(s)
+    assert "/scan/gap/lines" in set(app.server.scene._handle_from_node_name)
+    s.set_layer("gap", False)
+    s.p_slider.value = 400
+    wait(s)
+    assert "/scan/gap/lines" not in set(app.server.scene._handle_from_node_name)
+
+
 def test_invalid_parameter_is_a_notification(app):
     s = app.shared
     before = s.cfg
