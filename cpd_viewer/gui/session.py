@@ -260,10 +260,16 @@ class Session:
             self.parity_slot = g.add_folder("Parity plot (cross-validated)", expand_by_default=True)
             with self.parity_slot:
                 self.parity_md = g.add_markdown("_Retrain, or pick a model version below and show its parity plot._")
+            self.gap_plot = None  # plotly, created on demand
+            self.gap_slot = g.add_folder("Arch gap vs label (calibration)", expand_by_default=False)
+            with self.gap_slot:
+                self.gap_md = g.add_markdown("_The gap-plus input of every labelled scan against its label, per fastener._")
+                self.gap_btn = g.add_button("Show arch gap vs label", icon=viser.Icon.CHART_DOTS, color="gray")
             self.model_dd = g.add_dropdown("Model version", ("(none)",), initial_value="(none)")
             self.use_model_btn = g.add_button("Use this model for suggestions", icon=viser.Icon.CHECK)
             self.parity_btn = g.add_button("Show its parity plot", icon=viser.Icon.CHART_DOTS, color="gray")
         self.features_dd.on_update(lambda e: self._user(self.set_feature_set, self.features_dd.value))
+        self.gap_btn.on_click(lambda e: self.show_gap_calibration())
         self.retrain_btn.on_click(lambda e: self.retrain())
         self.parity_btn.on_click(lambda e: self.show_parity(self.model_dd.value))
         self.use_model_btn.on_click(lambda e: self.use_model(self.model_dd.value))
@@ -870,6 +876,37 @@ class Session:
                 self.parity = self.gui.add_plotly(fig, aspect=1.0, config={"displayModeBar": False})
         else:
             self.parity.figure = fig
+
+    def show_gap_calibration(self) -> None:
+        """Scatter of the cached arch gap (gap-plus) of every labelled scan against its label, a line
+        per fastener: how well the measurement separates the states across fasteners."""
+        import plotly.graph_objects as go
+
+        y, gap, ids = self.ws.labelled_feature_values("gap-plus")
+        if not len(y):
+            self.gap_md.content = ("_No gap-plus values cached for labelled scans: switch the feature set to "
+                                   "gap-plus (features are computed at the next retrain)._")
+            return
+        fasteners = np.array([(self.ws.store.get_scan(int(i)).fastener_id or "?") for i in ids])
+        fig = go.Figure()
+        for f in sorted(set(fasteners)):
+            m = fasteners == f
+            order = np.argsort(y[m], kind="stable")
+            fig.add_trace(go.Scatter(x=y[m][order], y=gap[m][order], mode="markers+lines", name=f"fastener {f}",
+                                     line=dict(width=1), marker=dict(size=6),
+                                     text=[f"scan #{i}" for i in ids[m][order]]))
+        fig.update_layout(
+            title=dict(text=f"arch gap of {len(y)} labelled scans, {len(set(fasteners))} fasteners", font=dict(size=12)),
+            xaxis=dict(title="label (°)", range=[-30, 300], tickvals=list(ANGLES_DEG)),
+            yaxis=dict(title="arch gap (mm)"), margin=dict(l=50, r=10, t=40, b=40), height=320,
+            showlegend=len(set(fasteners)) <= 12,
+        )
+        self.gap_md.content = ""
+        if self.gap_plot is None:
+            with self.gap_slot:
+                self.gap_plot = self.gui.add_plotly(fig, aspect=1.0, config={"displayModeBar": False})
+        else:
+            self.gap_plot.figure = fig
 
     def refresh_models(self) -> None:
         recs = self.ws.store.list_models()

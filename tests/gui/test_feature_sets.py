@@ -83,3 +83,18 @@ def test_model_tab_feature_set_dropdown(app):
     assert f"v{rec.version}" in s.model_md.content and s.model_dd.options[0].split(" · ")[1] == "cpd"
     s.features_dd.value = "gap-plus"
     assert ws.model_feature_set(ws.active_model()) == "gap-plus"
+
+
+def test_arch_gap_calibration_plot(app):
+    s, ws = app.shared, app.ws
+    s.gap_btn.value = True
+    assert s.gap_plot is not None
+    traces = s.gap_plot.figure.data
+    assert len(traces) == 2  # one per labelled fastener
+    ys = np.concatenate([np.asarray(t.y, float) for t in traces])
+    y, gap, _ = ws.labelled_feature_values("gap-plus")
+    assert len(ys) == len(y) == 28 and np.allclose(np.sort(ys), np.sort(gap))
+    # Under 'cpd' nothing is cached for new labels yet, but the existing gap values still show.
+    s.features_dd.value = "cpd"
+    s.gap_btn.value = True
+    assert len(s.gap_plot.figure.data) == 2
