@@ -102,6 +102,7 @@ class Session:
         self.ctx = DrawContext(self.scene, budget=app.budget)
         self.layer_visible = {layer.key: layer.visible for layer in LAYERS}
         self._gap_cache: tuple[Any, Any] | None = None
+        self._gap_job: threading.Thread | None = None
         self.arch_gap_mm: float | None = None
         """The arch gap of the shown result (mm) while the arch-gap layer is on."""
         self._build_scene()
@@ -877,15 +878,35 @@ class Session:
         else:
             self.parity.figure = fig
 
-    def show_gap_calibration(self) -> None:
+    def show_gap_calibration(self, _from_worker: bool = False) -> None:
         """Scatter of the cached arch gap (gap-plus) of every labelled scan against its label, a line
         per fastener: how well the measurement separates the states across fasteners."""
         import plotly.graph_objects as go
 
-        y, gap, ids = self.ws.labelled_feature_values("gap-plus")
+        ws = self.ws
+        labelled = ws.store.scan_ids("labelled")
+        y, gap, ids = ws.labelled_feature_values("gap-plus")
+        missing = len(labelled) - len(y)
+        if missing > 0 and ws.model_features == "gap-plus" and not _from_worker:
+            if self._gap_job is not None and self._gap_job.is_alive():
+                return
+            self.gap_md.content = f"_Measuring the arch gap of {missing} labelled scans…_"
+
+            def job() -> None:
+                try:
+                    ws.compute_features(labelled, progress=lambda d, n: setattr(
+                        self.gap_md, "content", f"_Measuring the arch gap: {d} / {n} scans…_"))
+                except CpdError as err:
+                    self.notify("Arch gap", f"could not measure: {err}", color="red")
+                    return
+                self.show_gap_calibration(_from_worker=True)
+
+            self._gap_job = threading.Thread(target=job, name="cpd-gap-calibration", daemon=True)
+            self._gap_job.start()
+            return
         if not len(y):
-            self.gap_md.content = ("_No gap-plus values cached for labelled scans: switch the feature set to "
-                                   "gap-plus (features are computed at the next retrain)._")
+            self.gap_md.content = ("_No arch-gap values for labelled scans: label scans, or switch the feature set to "
+                                   "gap-plus to measure them._")
             return
         fasteners = np.array([(self.ws.store.get_scan(int(i)).fastener_id or "?") for i in ids])
         fig = go.Figure()

@@ -98,3 +98,16 @@ def test_arch_gap_calibration_plot(app):
     s.features_dd.value = "cpd"
     s.gap_btn.value = True
     assert len(s.gap_plot.figure.data) == 2
+
+
+def test_arch_gap_calibration_measures_missing_values_in_the_background(app):
+    s, ws = app.shared, app.ws
+    # Drop the cached gap-plus values of the labelled scans (as after a code update).
+    shas = [ws.store.get_scan(i).sha256 for i in ws.store.scan_ids("labelled")]
+    for sha in shas:
+        ws.cache.discard(sha, ws.feature_key)
+    assert not len(ws.labelled_feature_values("gap-plus")[0])
+    s.gap_btn.value = True
+    assert s._gap_job is not None
+    s._gap_job.join(timeout=300)
+    assert s.gap_plot is not None and sum(len(t.y) for t in s.gap_plot.figure.data) == len(shas)
