@@ -6,6 +6,7 @@ machine the same way.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import platform
 import sys
@@ -39,4 +40,28 @@ def machine_info(versions_of: tuple[str, ...] = ()) -> dict[str, Any]:
     return out
 
 
-__all__ = ["cpu_model", "machine_info"]
+def source_fingerprint(*modules: str) -> str:
+    """16 hex digits over the source text of Python packages/modules (e.g. ``cpd_viewer.synth``).
+
+    Keys of cached data include it, so a code change that could change scans or features never
+    serves stale results.
+
+    Raises:
+        ValueError: A module is not importable.
+    """
+    import importlib.util
+
+    h = hashlib.sha256()
+    for name in modules:
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise ValueError(f"no module {name!r}")
+        origin = Path(spec.origin)
+        files = sorted(origin.parent.glob("*.py")) if origin.name == "__init__.py" else [origin]
+        for f in files:
+            h.update(f"{name}/{f.name}\0".encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+__all__ = ["cpu_model", "machine_info", "source_fingerprint"]

@@ -99,20 +99,13 @@ def feature_key(cfg_hash: str, feature_set: str) -> str:
 @functools.lru_cache(maxsize=1)
 def features_fingerprint() -> str:
     """16 hex digits over the sources a feature-set vector depends on (read once per process)."""
-    import hashlib
-    import importlib.util
+    from cpd_viewer.provenance import source_fingerprint
 
-    h = hashlib.sha256()
-    for name in ("cpd_viewer.descriptors", "cpd_viewer.featuresets", "cpd_viewer.core", "cpd_viewer.pipeline",
-                 "cpd_viewer.config"):
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:  # pragma: no cover - a broken install
-            raise WorkspaceError(f"cannot fingerprint {name}: module not found")
-        origin = Path(spec.origin)
-        for f in sorted(origin.parent.glob("*.py")) if origin.name == "__init__.py" else [origin]:
-            h.update(f"{name}/{f.name}\0".encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    try:
+        return source_fingerprint("cpd_viewer.descriptors", "cpd_viewer.featuresets", "cpd_viewer.core",
+                                  "cpd_viewer.pipeline", "cpd_viewer.config")
+    except ValueError as err:  # pragma: no cover - a broken install
+        raise WorkspaceError(f"cannot fingerprint the feature code: {err}") from err
 
 
 class WorkspaceError(CpdError):

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from cpd_viewer.provenance import source_fingerprint
 from cpd_viewer.errors import CpdError
 
 ANGLES_DEG = (0, 45, 90, 135, 180, 225, 270)
@@ -89,27 +90,6 @@ def array_sha256(grid: npt.ArrayLike) -> str:
     h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
     h.update(a.tobytes())
     return h.hexdigest()
-
-
-def source_fingerprint(*modules: str) -> str:
-    """16 hex digits over the source text of Python packages/modules (e.g. ``cpd_viewer.synth``).
-
-    Keys of cached data include it, so a code change that could change scans or features never
-    serves stale results.
-    """
-    import importlib.util
-
-    h = hashlib.sha256()
-    for name in modules:
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:
-            raise ValueError(f"no module {name!r}")
-        origin = Path(spec.origin)
-        files = sorted(origin.parent.glob("*.py")) if origin.name == "__init__.py" else [origin]
-        for f in files:
-            h.update(f"{name}/{f.name}\0".encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
 
 
 class Dataset:
@@ -402,4 +382,4 @@ def open_dataset(path: str | None = None, *, synth: str | None = None, seed: int
 
 
 __all__ = ["Dataset", "DatasetError", "FileDataset", "ScanItem", "SynthDataset", "array_sha256", "open_dataset",
-           "parse_synth_spec", "source_fingerprint"]
+           "parse_synth_spec"]

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from cpd_viewer.cli import main
-from cpd_viewer.evaluation.datasets import source_fingerprint
+from cpd_viewer.provenance import source_fingerprint
 from cpd_viewer.evaluation.extract import code_fingerprint
 from cpd_viewer.store.features import FeatureCache
 
