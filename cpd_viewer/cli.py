@@ -21,6 +21,7 @@ COMMANDS: tuple[str, ...] = (
     "extract",
     "init",
     "import_scans",
+    "features",
     "serve",
     "demo",
     "evaluate",
