@@ -10,6 +10,9 @@ evaluation methods and the workspace's model to agree on what a feature vector m
                270 degrees ("the arch just touches the block").
 ``cpd-plus``   CPD quantiles (measured radius) + the clip's height profile + gap + bolt top +
                radius: the combination we explored (see the README's accuracy section).
+``profile``    the clip's centerline height profile alone (64 bins along its nominal centerline,
+               template frame, measured radius): CPD's heights without sorting away where
+               along the clip they are (region-wise centerline statistics).
 =============  =================================================================================
 """
 
@@ -67,10 +70,16 @@ def cpd_plus_vector(result, template) -> npt.NDArray[np.float64]:
     return np.r_[d.cpd_quantiles, fill_along(d.profile), d.gap.gap_mm, d.bolt_top_z_mm, radius]
 
 
+def profile_vector(result, template) -> npt.NDArray[np.float64]:
+    d = compute_descriptors(_checked(result), template, n_bins=N_BINS)
+    return fill_along(d.profile)
+
+
 FEATURE_SETS: dict[str, Callable[[object, object], npt.NDArray[np.float64]]] = {
     "cpd": cpd_vector,
     "gap-plus": gap_plus_vector,
     "cpd-plus": cpd_plus_vector,
+    "profile": profile_vector,
 }
 """Feature-set name -> ``fn(pipeline_result, template) -> (d,) finite float vector``."""
 

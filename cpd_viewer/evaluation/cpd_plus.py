@@ -4,7 +4,9 @@
 cross-sections) and the centerline re-extracted with it; the same scalar regression protocol
 as the paper's ``gap`` baseline, so only the measurement differs. ``cpd-plus``: CPD quantiles +
 the clip's height profile + gap + bolt top + radius, standardised ridge regression with the
-penalty picked by an inner fastener-grouped cross-validation (``RidgeCV``).
+penalty picked by an inner fastener-grouped cross-validation (``RidgeCV``). ``profile``: the
+clip's centerline height profile alone (CPD's heights, kept in place along the clip), the same
+ridge.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ def _feature(name: str):
 
 
 cpd_plus_features = _feature("cpd-plus")
+profile_features = _feature("profile")
 gap_plus_feature = _feature("gap-plus")
 
 
@@ -110,4 +113,11 @@ register_method(Method(
     name="gap-plus", feature=gap_plus_feature, regressor=scalar_regressor, needs="features", version="1",
     description="midpoint gap with the bar radius measured from the scan (circle fits) and the centerline "
                 "re-extracted with it; the smallest binned underside over the block; same scalar regression as gap",
+))
+
+
+register_method(Method(
+    name="profile", feature=profile_features, regressor=ridge_regressor, needs="features", version="1",
+    description="the clip's centerline height profile (64 bins along its nominal centerline, measured radius); "
+                "grouped-CV ridge",
 ))

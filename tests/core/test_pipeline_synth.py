@@ -73,3 +73,22 @@ def test_features_follow_the_bolt_angle(runs):
     """Tightening moves the rod towards the bolt-top plane's level: median feature falls."""
     med = [float(np.median(r.feature_vector)) for _, r in runs]
     assert med[0] > med[1] > med[2], med
+
+
+def test_feature_sets_on_synthetic_scans(runs, template):
+    """Every named feature set is finite, of its documented length, and moves with the angle:
+    gap-plus within 0.05 mm of the synthetic truth, the profile lower where the clip is pressed."""
+    from cpd_viewer.featuresets import FEATURE_SETS, FeatureSetError, feature_vector
+
+    vecs = {name: [feature_vector(name, r, template) for _, r in runs] for name in FEATURE_SETS}
+    assert all(len(v) == len(r.feature_vector) for v, (_, r) in zip(vecs["cpd"], runs))
+    assert [len(v) for v in vecs["gap-plus"]] == [1, 1, 1]
+    assert [len(v) for v in vecs["profile"]] == [64] * 3 and [len(v) for v in vecs["cpd-plus"]] == [131] * 3
+    for name, vs in vecs.items():
+        assert all(np.isfinite(v).all() for v in vs), name
+    for (s, _), v in zip(runs, vecs["gap-plus"]):
+        assert v[0] == pytest.approx(s.truth.arch_gap_mm, abs=0.05)
+    prof = [float(np.mean(v)) for v in vecs["profile"]]
+    assert prof[0] > prof[1] > prof[2], prof
+    with pytest.raises(FeatureSetError, match="unknown feature set"):
+        feature_vector("nope", runs[0][1], template)
