@@ -872,11 +872,16 @@ class Session:
             margin=dict(l=50, r=10, t=40, b=40), height=320, legend=dict(orientation="h", y=-0.25),
         )
         self.parity_md.content = ""
-        if self.parity is None:
-            with self.parity_slot:
-                self.parity = self.gui.add_plotly(fig, aspect=1.0, config={"displayModeBar": False})
-        else:
-            self.parity.figure = fig
+        self.parity = self._put_plot(self.parity, self.parity_slot, fig)
+
+    def _put_plot(self, handle, slot, fig):
+        """Show ``fig`` in ``handle`` (a plotly handle), creating it in ``slot`` the first time
+        (plotly.js is ~3 MB: sent only when a plot is first wanted)."""
+        if handle is None:
+            with slot:
+                return self.gui.add_plotly(fig, aspect=1.0, config={"displayModeBar": False})
+        handle.figure = fig
+        return handle
 
     def show_gap_calibration(self, _from_worker: bool = False) -> None:
         """Scatter of the cached arch gap (gap-plus) of every labelled scan against its label, a line
@@ -923,11 +928,7 @@ class Session:
             showlegend=len(set(fasteners)) <= 12,
         )
         self.gap_md.content = ""
-        if self.gap_plot is None:
-            with self.gap_slot:
-                self.gap_plot = self.gui.add_plotly(fig, aspect=1.0, config={"displayModeBar": False})
-        else:
-            self.gap_plot.figure = fig
+        self.gap_plot = self._put_plot(self.gap_plot, self.gap_slot, fig)
 
     def refresh_models(self) -> None:
         recs = self.ws.store.list_models()
