@@ -14,6 +14,7 @@ Everything here is pure numpy on arrays the pipeline already produced (no I/O, n
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -195,8 +196,15 @@ class Descriptors:
         return np.r_[self.profile, self.gap.gap_mm, self.bolt_top_z_mm, self.radius.radius_mm]
 
 
+_LAST: tuple[weakref.ref, weakref.ref, int, Descriptors] | None = None
+"""The last (result, template, n_bins) -> descriptors: the feature sets of one scan (gap-plus,
+cpd-plus, profile in an evaluation; the app's arch-gap layer and its cache entry) share one
+computation. Weak references: a dropped result is never kept alive or matched by a new one."""
+
+
 def compute_descriptors(result, template, *, n_bins: int = 64) -> Descriptors:
-    """Descriptors of a successful ``PipelineResult`` with its ``Template``.
+    """Descriptors of a successful ``PipelineResult`` with its ``Template`` (the same objects as
+    the previous call return the previous, identical answer without recomputing).
 
     The bar radius is measured (``estimate_rod_radius``) and the centerline re-extracted with it
     (the pipeline's centerline uses the template's nominal radius, as the paper does; a bar
@@ -204,6 +212,16 @@ def compute_descriptors(result, template, *, n_bins: int = 64) -> Descriptors:
     travel). Needs the template's nominal clip centerline (part ``rod_centerline``) for the
     profile and its ``midpoint_gap.block_top_box`` for the gap.
     """
+    global _LAST
+    last = _LAST
+    if last is not None and last[0]() is result and last[1]() is template and last[2] == n_bins:
+        return last[3]
+    desc = _compute_descriptors(result, template, n_bins)
+    _LAST = (weakref.ref(result), weakref.ref(template), n_bins, desc)
+    return desc
+
+
+def _compute_descriptors(result, template, n_bins: int) -> Descriptors:
     from dataclasses import replace
 
     from cpd_viewer.core.centerline import extract_centerline

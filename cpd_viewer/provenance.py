@@ -64,4 +64,16 @@ def source_fingerprint(*modules: str) -> str:
     return h.hexdigest()[:16]
 
 
-__all__ = ["cpu_model", "machine_info", "source_fingerprint"]
+FEATURE_CODE_MODULES = ("cpd_viewer.descriptors", "cpd_viewer.featuresets", "cpd_viewer.core", "cpd_viewer.pipeline",
+                        "cpd_viewer.config")
+"""The sources every cached feature vector depends on (the pipeline stages, their config, and the
+descriptors and feature sets computed from a result): in the keys of the workspace's and the
+evaluation's feature caches."""
+
+
+def feature_code_fingerprint() -> str:
+    """``source_fingerprint`` of ``FEATURE_CODE_MODULES`` (read from disk on every call)."""
+    return source_fingerprint(*FEATURE_CODE_MODULES)
+
+
+__all__ = ["FEATURE_CODE_MODULES", "cpu_model", "feature_code_fingerprint", "machine_info", "source_fingerprint"]

@@ -99,11 +99,10 @@ def feature_key(cfg_hash: str, feature_set: str) -> str:
 @functools.lru_cache(maxsize=1)
 def features_fingerprint() -> str:
     """16 hex digits over the sources a feature-set vector depends on (read once per process)."""
-    from cpd_viewer.provenance import source_fingerprint
+    from cpd_viewer.provenance import feature_code_fingerprint
 
     try:
-        return source_fingerprint("cpd_viewer.descriptors", "cpd_viewer.featuresets", "cpd_viewer.core",
-                                  "cpd_viewer.pipeline", "cpd_viewer.config")
+        return feature_code_fingerprint()
     except ValueError as err:  # pragma: no cover - a broken install
         raise WorkspaceError(f"cannot fingerprint the feature code: {err}") from err
 

@@ -54,7 +54,7 @@ import numpy as np
 from cpd_viewer.config import PipelineConfig, config_from_dict, config_to_dict
 from cpd_viewer.errors import CpdError, ScanLoadError
 from cpd_viewer.evaluation.datasets import Dataset, ScanItem
-from cpd_viewer.provenance import source_fingerprint
+from cpd_viewer.provenance import feature_code_fingerprint
 from cpd_viewer.evaluation.methods import FeatureError, Method, get_method, load_plugins, plugin_modules
 
 INDEX_CONFIG = "eval-index/1"
@@ -103,10 +103,8 @@ def template_fingerprint(template: Any) -> str:
 
 
 def code_fingerprint() -> str:
-    """Fingerprint of the sources a feature depends on (core stages, pipeline, config, and the
-    descriptors and feature sets our methods compute from a pipeline result)."""
-    return source_fingerprint("cpd_viewer.core", "cpd_viewer.pipeline", "cpd_viewer.config", "cpd_viewer.descriptors",
-                              "cpd_viewer.featuresets")
+    """Fingerprint of the sources a feature depends on (``provenance.FEATURE_CODE_MODULES``)."""
+    return feature_code_fingerprint()
 
 
 def spec_key(spec: FeatureSpec, code: str, template_fp: str) -> str:

@@ -101,7 +101,6 @@ class Session:
         self.T_world_scan = world_from_scan(self.ws.template.nominal_T_scan_template)
         self.ctx = DrawContext(self.scene, budget=app.budget)
         self.layer_visible = {layer.key: layer.visible for layer in LAYERS}
-        self._gap_cache: tuple[Any, Any] | None = None
         self._gap_job: threading.Thread | None = None
         self.arch_gap_mm: float | None = None
         """The arch gap of the shown result (mm) while the arch-gap layer is on."""
@@ -679,12 +678,11 @@ class Session:
         self.profile_plot.data = (x, f.features.astype(np.float64))
 
     def _arch_gap(self, res: PipelineResult):
-        """The gap-plus descriptors of ``res`` (computed once per result; None when not measurable)."""
+        """The gap-plus descriptors of ``res`` (``compute_descriptors`` reuses them for the same
+        result; None when not measurable)."""
         if not res.ok:
             self.arch_gap_mm = None
             return None
-        if self._gap_cache is not None and self._gap_cache[0] is res:
-            return self._gap_cache[1]
         from cpd_viewer.descriptors import compute_descriptors
 
         try:
@@ -692,7 +690,6 @@ class Session:
         except (ValueError, np.linalg.LinAlgError) as err:
             log.warning("arch gap: %s", err)
             desc = None
-        self._gap_cache = (res, desc)
         g = None if desc is None else desc.gap.gap_mm
         self.arch_gap_mm = float(g) if g is not None and np.isfinite(g) else None
         return desc
@@ -913,7 +910,8 @@ class Session:
             self.gap_md.content = ("_No arch-gap values for labelled scans: label scans, or switch the feature set to "
                                    "gap-plus to measure them._")
             return
-        fasteners = np.array([(self.ws.store.get_scan(int(i)).fastener_id or "?") for i in ids])
+        fastener_of = {r.scan.id: r.scan.fastener_id or "?" for r in ws.store.list_scans("labelled")}  # one query
+        fasteners = np.array([fastener_of.get(int(i), "?") for i in ids])
         fig = go.Figure()
         for f in sorted(set(fasteners)):
             m = fasteners == f

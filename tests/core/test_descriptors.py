@@ -65,3 +65,22 @@ def test_descriptors_on_synthetic_scans_track_truth():
         assert np.isfinite(d.profile).mean() > 0.8
     assert np.max(np.abs(np.array(gaps) - np.array(truth))) < 0.08, (gaps, truth)
     assert gaps[0] > gaps[1] > gaps[2]
+
+
+def test_descriptors_of_the_same_result_are_computed_once():
+    from dataclasses import replace
+
+    from cpd_viewer.pipeline import run_pipeline
+    from cpd_viewer.synth import ScannerConfig, make_fastener, scan_fastener
+    from cpd_viewer.template import load_template
+
+    tpl = load_template()
+    s = scan_fastener(make_fastener(np.random.default_rng(5), fastener_id=5), 90, "tighten",
+                      np.random.default_rng(5), ScannerConfig(scale=0.3))
+    res = run_pipeline(s.scan, tpl)
+    d = compute_descriptors(res, tpl)
+    assert compute_descriptors(res, tpl) is d  # the feature sets of one scan share it
+    assert compute_descriptors(res, tpl, n_bins=32) is not d and len(compute_descriptors(res, tpl, n_bins=32).profile) == 32
+    other = replace(res)  # an equal but different result object is computed afresh, with the same answer
+    d2 = compute_descriptors(other, tpl)
+    assert d2 is not d and d2.gap.gap_mm == d.gap.gap_mm
