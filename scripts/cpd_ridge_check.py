@@ -13,8 +13,6 @@ which takes the evaluation's time).
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +21,7 @@ from cpd_viewer.core.features import resample_sorted
 from cpd_viewer.evaluation.cpd_plus import RidgeCV
 from cpd_viewer.evaluation.datasets import SynthDataset
 from cpd_viewer.evaluation.extract import FeatureSpec, extract_features
+from cpd_viewer.evaluation.run import write_json
 from cpd_viewer.evaluation.splits import grouped_holdout_splits
 from cpd_viewer.store.features import FeatureCache
 
@@ -50,8 +49,7 @@ def main() -> int:
         out[str(p)] = {"rmse_states_mean": float(np.mean(rmse)), "rmse_states_std": float(np.std(rmse))}
         print(f"p={p:5d}  ridge RMSE {np.mean(rmse):.3f} +- {np.std(rmse):.3f} states", flush=True)
     if args.out:
-        Path(args.out).write_text(json.dumps({"command": "scripts/cpd_ridge_check.py", "n_scans": int(len(y)),
-                                              "ridge_on_cpd": out}, indent=1) + "\n")
+        write_json(args.out, {"command": "scripts/cpd_ridge_check.py", "n_scans": int(len(y)), "ridge_on_cpd": out})
     return 0
 
 
