@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import json
-import os
 import resource
-import subprocess
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -37,11 +33,9 @@ def versions(*names: str) -> dict[str, str]:
 
 
 def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+    from cpd_viewer.provenance import git_info
+
+    return str(git_info(Path(__file__).parent)["commit"])[:12]
 
 
 def peak_rss_mib() -> float:
@@ -59,11 +53,6 @@ def timeit(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
 
 
 def write_result(name: str, data: dict[str, Any]) -> Path:
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    out = RESULTS / f"{name}.json"
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=RESULTS)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=1)
-        fh.write("\n")
-    os.replace(tmp, out)
-    return out
+    from cpd_viewer.atomic import write_json
+
+    return write_json(RESULTS / f"{name}.json", data, indent=1)

@@ -18,14 +18,11 @@ fit times (median / min over repeats), epochs, held-out RMSE, predict latency, p
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import resource
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -86,15 +83,10 @@ def machine() -> dict[str, object]:
 
 def git_commit() -> tuple[str | None, bool | None]:
     """HEAD, and whether the model package or this bench differ from it."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True)
-        status = subprocess.run(
-            ["git", "status", "--porcelain", "--", "cpd_viewer/model", "bench/bench_train.py"],
-            cwd=REPO, capture_output=True, text=True, check=True,
-        )  # fmt: skip
-        return head.stdout.strip(), bool(status.stdout.strip())
-    except (OSError, subprocess.CalledProcessError):
-        return None, None
+    from cpd_viewer.provenance import git_info
+
+    info = git_info(REPO, paths=("cpd_viewer/model", "bench/bench_train.py"))
+    return (info["commit"] if info["dirty"] is not None else None), info["dirty"]
 
 
 def rmse(a: np.ndarray, b: np.ndarray) -> float:
@@ -305,12 +297,9 @@ def main() -> int:
         "targets": {"lm_fit_s": 30, "lbfgs_fit_s": 30, "adam_fit_s": 30, "predict_one_scan_ms": 1},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".train.", suffix=".tmp", dir=args.out.parent)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(out, fh, indent=2)
-        fh.write("\n")
-    os.replace(tmp, args.out)
+    from cpd_viewer.atomic import write_json
+
+    write_json(args.out, out, indent=2)
     print(f"wrote {args.out}")
     return 0
 

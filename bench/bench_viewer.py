@@ -17,8 +17,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import json
-import os
 import resource
 import sys
 import tempfile
@@ -153,13 +151,9 @@ def main() -> int:
         "results": results,
         "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
     }
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    out = Path(args.out)
-    fd, tmpf = tempfile.mkstemp(prefix=".viewer.", suffix=".tmp", dir=out.parent)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=1)
-        fh.write("\n")
-    os.replace(tmpf, out)
+    from cpd_viewer.atomic import write_json
+
+    out = write_json(Path(args.out), data, indent=1)
     print(f"wrote {out}")
     if client is not None:
         client.close()

@@ -1,6 +1,11 @@
 """Errors a user can meet. Each message is one line that names the file or stage and the problem."""
 
 
+def one_line(err: BaseException) -> str:
+    """An exception's message on one line (whitespace runs collapsed), or its type's name."""
+    return " ".join(str(err).split()) or type(err).__name__
+
+
 class CpdError(Exception):
     """Base class: the CLI prints ``error: <message>`` and exits 1; the GUI shows a notification."""
 

@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import zipfile
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -24,6 +22,7 @@ from typing import IO, Any
 import numpy as np
 import numpy.typing as npt
 
+from cpd_viewer.atomic import atomic_write
 from cpd_viewer.errors import ScanLoadError
 from cpd_viewer.scan import Scan
 
@@ -45,27 +44,7 @@ __all__ = [
 # ----------------------------------------------------------------------------------------------
 
 
-@contextmanager
-def _atomic_write(path: str | os.PathLike) -> Iterator[IO[bytes]]:
-    """Open a temporary file beside ``path`` for binary writing; ``os.replace`` it on success.
-
-    On any error the temporary file is removed and ``path`` is left as it was.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            yield f
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal permissions
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+_atomic_write = atomic_write  # binary; the package's one atomic writer
 
 
 def _as_xyz(points: npt.ArrayLike, name: str = "points") -> np.ndarray:

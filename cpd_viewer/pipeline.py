@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from cpd_viewer.jsonable import jsonable
 from cpd_viewer.config import PipelineConfig, RegistrationConfig, config_hash
 from cpd_viewer.core.centerline import CenterlineResult, extract_centerline
 from cpd_viewer.core.crop import CropBox, CropResult, crop
@@ -112,15 +113,7 @@ class PipelineResult:
 
 
 def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
+    return jsonable(x)
 
 
 def scan_fingerprint(points: Points) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,26 @@ def machine_info(versions_of: tuple[str, ...] = ()) -> dict[str, Any]:
     return out
 
 
+def git_info(path: str | os.PathLike[str] | None = None, *, paths: tuple[str, ...] = ()) -> dict[str, Any]:
+    """``{"commit": sha or 'unknown ...', "dirty": bool or None}`` of the checkout holding ``path``
+    (default: this package). ``paths`` limits the dirty check to those pathspecs.
+
+    A run from an exported snapshot (``git archive``, no ``.git``) names its commit with the
+    ``CPD_VIEWER_COMMIT`` environment variable; it is then reported as not dirty.
+    """
+    if os.environ.get("CPD_VIEWER_COMMIT"):
+        return {"commit": os.environ["CPD_VIEWER_COMMIT"], "dirty": False, "snapshot": True}
+    where = Path(path) if path is not None else Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=where,
+                                check=True, timeout=10).stdout.strip()
+        st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *paths],
+                            capture_output=True, text=True, cwd=where, check=True, timeout=30).stdout
+        return {"commit": commit, "dirty": bool(st.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": "unknown (not a git checkout)", "dirty": None}
+
+
 def source_fingerprint(*modules: str) -> str:
     """16 hex digits over the source text of Python packages/modules (e.g. ``cpd_viewer.synth``).
 
@@ -57,9 +78,10 @@ def source_fingerprint(*modules: str) -> str:
         if spec is None or spec.origin is None:
             raise ValueError(f"no module {name!r}")
         origin = Path(spec.origin)
-        files = sorted(origin.parent.glob("*.py")) if origin.name == "__init__.py" else [origin]
+        files = sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" else [origin]
         for f in files:
-            h.update(f"{name}/{f.name}\0".encode())
+            rel = f.relative_to(origin.parent).as_posix() if origin.name == "__init__.py" else f.name
+            h.update(f"{name}/{rel}\0".encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
@@ -76,4 +98,4 @@ def feature_code_fingerprint() -> str:
     return source_fingerprint(*FEATURE_CODE_MODULES)
 
 
-__all__ = ["FEATURE_CODE_MODULES", "cpu_model", "feature_code_fingerprint", "machine_info", "source_fingerprint"]
+__all__ = ["FEATURE_CODE_MODULES", "cpu_model", "feature_code_fingerprint", "git_info", "machine_info", "source_fingerprint"]

@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cpd_viewer.atomic import atomic_path, write_json
 from cpd_viewer.config import PipelineConfig, config_from_dict, config_hash, config_to_dict
 from cpd_viewer.errors import CpdError, ModelError, ScanLoadError
 from cpd_viewer.store import ANGLES_DEG, CacheEntry, FeatureCache, LabelStore, ScanFilter, sha256_file
@@ -190,17 +191,7 @@ class Settings:
 
 
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=2)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_json(path, data, indent=2)
 
 
 # -- reports ----------------------------------------------------------------------------------
@@ -595,14 +586,8 @@ class Workspace:
         if dest.exists() and sha256_file(dest) != sha:
             dest = self.scans_dir / f"{src.stem}-{sha[:8]}{src.suffix}"
         if not dest.exists():
-            fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=self.scans_dir)
-            os.close(fd)
-            try:
+            with atomic_path(dest) as tmp:
                 shutil.copyfile(src, tmp)
-                os.replace(tmp, dest)
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
         return str(dest.relative_to(self.root))
 
     def _register_file(

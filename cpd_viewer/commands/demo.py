@@ -17,12 +17,12 @@ limit earlier demos needed for ICP is gone).
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 import time
 from pathlib import Path
 
+from cpd_viewer.atomic import write_json
 from cpd_viewer.commands.serve import add_server_options
 
 DEMO_OVERRIDES: tuple[str, ...] = ()
@@ -139,7 +139,7 @@ def build_demo(
     info = {"fasteners": fasteners, "labelled_fasteners": sorted(labelled_ids), "repeats": repeats, "scale": scale,
             "seed": seed, "scans": c.total, "labelled": c.labelled, "feature_set": ws.model_features,
             "feature_failures": rep.failed, "cv": cv_info, "build_seconds": round(time.perf_counter() - t0, 1)}
-    (rootp / MARKER).write_text(json.dumps(info, indent=2) + "\n")
+    write_json(rootp / MARKER, info, indent=2)
     (rootp / BUILDING).unlink(missing_ok=True)
     ws.close()
     log(f"built in {info['build_seconds']:.0f} s: {c.total} scans, {c.labelled} labelled")

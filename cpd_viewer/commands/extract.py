@@ -8,10 +8,8 @@ Exit status: 0 features extracted; 1 bad input (one-line error); 3 a pipeline st
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 from cpd_viewer.commands import add_pipeline_options, pipeline_config_from_args
@@ -31,19 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def write_json_atomic(path: str | os.PathLike[str], data: dict) -> Path:
-    """Write JSON to a temporary file beside ``path`` and rename it into place."""
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=1)
-            fh.write("\n")
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    """Write JSON atomically (``cpd_viewer.atomic``)."""
+    from cpd_viewer.atomic import write_json
+
+    return write_json(path, data)
 
 
 def format_stage_table(result) -> str:

@@ -8,8 +8,6 @@ Files are written to temporary names and renamed into place.
 from __future__ import annotations
 
 import os
-import subprocess
-import tempfile
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -17,7 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from cpd_viewer.atomic import atomic_path, write_text
 from cpd_viewer.evaluation.evaluate import PAPER_TABLE3_STATES
+from cpd_viewer.provenance import git_info as git_info
 
 ANGLES = (0, 45, 90, 135, 180, 225, 270)
 COLORS = {"cpd": "#1f77b4", "icp": "#d62728", "gap": "#2ca02c", "centerline-icp": "#ff7f0e"}
@@ -33,55 +33,21 @@ def machine_info() -> dict[str, Any]:
     return _machine_info(("numpy", "scipy", "torch", "open3d", "matplotlib"))
 
 
-def git_info(path: str | os.PathLike[str] | None = None) -> dict[str, Any]:
-    """``{"commit": sha or 'unknown', "dirty": bool or None}`` of the checkout holding ``path``.
-
-    A run from an exported snapshot (``git archive``, no ``.git``) names its commit with the
-    ``CPD_VIEWER_COMMIT`` environment variable; it is then reported as not dirty.
-    """
-    if os.environ.get("CPD_VIEWER_COMMIT"):
-        return {"commit": os.environ["CPD_VIEWER_COMMIT"], "dirty": False, "snapshot": True}
-    where = Path(path) if path is not None else Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=where,
-                                check=True, timeout=10).stdout.strip()
-        st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                            text=True, cwd=where, check=True, timeout=30).stdout
-        return {"commit": commit, "dirty": bool(st.strip())}
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": "unknown (not a git checkout)", "dirty": None}
-
-
 # -- atomic writes --------------------------------------------------------------------------------
 
 
 def write_text_atomic(path: Path, text: str) -> Path:
-    """Write ``text`` to a temporary file beside ``path``, then rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Write ``text`` to ``path`` atomically (``cpd_viewer.atomic``)."""
+    return write_text(path, text)
 
 
 def _save_fig(fig: Any, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
         fig.tight_layout()
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
     finally:
         plt.close(fig)
     return path

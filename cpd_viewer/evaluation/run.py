@@ -13,10 +13,7 @@ The result dicts follow the schemas documented in ``evaluate.py`` (evaluation) a
 
 from __future__ import annotations
 
-import json
-import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
@@ -24,9 +21,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
-from cpd_viewer import __version__
+from cpd_viewer import __version__, atomic
+from cpd_viewer.jsonable import jsonable
 from cpd_viewer.config import PipelineConfig, config_hash, config_to_dict
 from cpd_viewer.evaluation.datasets import Dataset
 from cpd_viewer.evaluation.evaluate import FORMAT, PAPER_TABLE3_STATES, PAPER_TABLE4_STATES, MethodEntry, Protocol, \
@@ -38,34 +35,9 @@ from cpd_viewer.evaluation.report import git_info, machine_info
 SWEEP_FORMAT = "cpd_viewer.sweep/1"
 
 
-def _clean(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return None if not math.isfinite(float(x)) else float(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
-    return x
-
-
 def write_json(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
-    """Write ``data`` as JSON (NaN/inf as null) to a temporary file beside ``path``, then rename."""
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(_clean(data), fh, indent=1, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    """Write ``data`` as JSON (NaN/inf as null) atomically (``cpd_viewer.atomic``)."""
+    return atomic.write_json(path, data)
 
 
 def provenance(dataset: Dataset, cfg: PipelineConfig, command: str) -> dict[str, Any]:
@@ -193,7 +165,7 @@ def sweep_dataset(
             }
     ex = rep.to_dict()
     ex["regression_seconds"] = round(time.perf_counter() - t0, 3)
-    return _clean({
+    return jsonable({
         "format": SWEEP_FORMAT, **head, "grid": {"p": ps, "k": ks},
         "protocol": {**asdict(protocol), "repetitions": len(splits)},
         "regression": asdict(settings), "extraction": ex, "cells": cells,

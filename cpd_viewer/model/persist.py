@@ -22,13 +22,10 @@ weights file is refused by ``load_model`` rather than silently mixed.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
 import json
-import os
 import platform
-import tempfile
 from dataclasses import is_dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -39,7 +36,9 @@ import torch
 
 from cpd_viewer import __version__
 from cpd_viewer.config import config_hash, config_to_dict
-from cpd_viewer.errors import ModelError
+from cpd_viewer.atomic import write_bytes
+from cpd_viewer.errors import ModelError, one_line
+from cpd_viewer.jsonable import jsonable
 from cpd_viewer.model.regressor import AngleRegressor, EnsembleRegressor
 
 FORMAT = "cpd_viewer.model"
@@ -49,20 +48,6 @@ FORMAT_VERSION = 1
 def sidecar_path(path: str | Path) -> Path:
     """The JSON sidecar of a weights file: ``model.pt`` -> ``model.json``."""
     return Path(path).with_suffix(".json")
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _config_entry(config: Any) -> tuple[dict[str, Any] | None, str | None]:
@@ -81,15 +66,9 @@ def _jsonable(value: Any) -> Any:
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None  # JSON has no NaN / inf
     if isinstance(value, AngleRegressor):
         return value.get_params(deep=False)
-    return value
+    return jsonable(value)
 
 
 def save_model(
@@ -109,9 +88,8 @@ def save_model(
         cfg_p = cfg_dict.get("features", {}).get("p")
         if cfg_p is not None and int(cfg_p) != p:
             raise ValueError(f"{path}: config features.p = {cfg_p} but the model has {p} inputs")
-    extra = _jsonable(dict(metadata or {}))
     try:
-        json.dumps(extra, allow_nan=False)
+        extra = _jsonable(dict(metadata or {}))
     except (TypeError, ValueError) as err:
         raise ValueError(f"{path}: metadata is not JSON-serialisable ({err})") from None
     training_set_id = extra.pop("training_set_id", getattr(model, "training_set_id_", None))
@@ -167,14 +145,9 @@ def save_model(
     }
     text = json.dumps(_jsonable(meta), indent=2, sort_keys=False, allow_nan=False) + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path, blob)
-    _atomic_write(sidecar_path(path), text.encode())
+    write_bytes(path, blob)
+    write_bytes(sidecar_path(path), text.encode())
     return path
-
-
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return f"{type(err).__name__}: {text[:200]}" if text else type(err).__name__
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
@@ -185,11 +158,11 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     except FileNotFoundError:
         raise ModelError(f"{json_path}: model metadata file not found") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise ModelError(f"{json_path}: cannot read model metadata ({_one_line(err)})") from None
+        raise ModelError(f"{json_path}: cannot read model metadata ({one_line(err)})") from None
     try:
         meta = json.loads(text)
     except json.JSONDecodeError as err:
-        raise ModelError(f"{json_path}: corrupt model metadata ({_one_line(err)})") from None
+        raise ModelError(f"{json_path}: corrupt model metadata ({one_line(err)})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ModelError(f"{json_path}: not a cpd_viewer model metadata file")
     if meta.get("format_version") != FORMAT_VERSION:
@@ -242,13 +215,13 @@ def load_model(
     except FileNotFoundError:
         raise ModelError(f"{path}: model weights file not found") from None
     except OSError as err:
-        raise ModelError(f"{path}: cannot read model weights ({_one_line(err)})") from None
+        raise ModelError(f"{path}: cannot read model weights ({one_line(err)})") from None
     if hashlib.sha256(blob).hexdigest() != meta["weights_sha256"]:
         raise ModelError(f"{path}: weights do not match {sidecar_path(path).name} (truncated, corrupt or replaced file)")
     try:
         tensors = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - any unpickling failure is a corrupt file
-        raise ModelError(f"{path}: corrupt model weights ({_one_line(err)})") from None
+        raise ModelError(f"{path}: corrupt model weights ({one_line(err)})") from None
     if not isinstance(tensors, dict) or not all(isinstance(v, torch.Tensor) for v in tensors.values()):
         raise ModelError(f"{path}: model weights must be a dict of tensors")
 
@@ -277,7 +250,7 @@ def load_model(
             model._reset()
             model._set_members(members)
     except (TypeError, ValueError) as err:
-        raise ModelError(f"{path}: inconsistent model file ({_one_line(err)})") from None
+        raise ModelError(f"{path}: inconsistent model file ({one_line(err)})") from None
     model.metadata_ = meta
     model.training_set_id_ = meta.get("training_set_id")
     model.metrics_ = meta.get("metrics") or {}

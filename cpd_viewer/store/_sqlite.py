@@ -22,7 +22,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TypeVar
 
-from cpd_viewer.errors import StoreError
+from cpd_viewer.atomic import atomic_path
+from cpd_viewer.errors import StoreError, one_line
 
 T = TypeVar("T")
 
@@ -33,10 +34,6 @@ Migrations = Sequence[Sequence[str]]
 def utc_now() -> str:
     """Current UTC time, ISO 8601 with milliseconds and a ``Z`` suffix: ``2026-05-09T07:35:25.123Z``."""
     return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split()) or type(err).__name__
 
 
 class Database:
@@ -89,7 +86,7 @@ class Database:
                 self.path, isolation_level=None, check_same_thread=False, timeout=self.busy_timeout_ms / 1000
             )
         except sqlite3.Error as err:
-            raise StoreError(f"{self.path}: cannot open {kind} ({_one_line(err)})") from err
+            raise StoreError(f"{self.path}: cannot open {kind} ({one_line(err)})") from err
         try:
             self._open(application_id, migrations, synchronous)
         except StoreError:
@@ -97,7 +94,7 @@ class Database:
             raise
         except sqlite3.DatabaseError as err:
             self.conn.close()
-            raise StoreError(f"{self.path}: not a {kind} or corrupt ({_one_line(err)})") from err
+            raise StoreError(f"{self.path}: not a {kind} or corrupt ({one_line(err)})") from err
 
     # -- opening -----------------------------------------------------------------------------
     def _open(self, application_id: int, migrations: Migrations, synchronous: str) -> None:
@@ -156,7 +153,7 @@ class Database:
                     except sqlite3.Error as err:
                         raise StoreError(
                             f"{self.path}: migration v{v} -> v{v + 1} failed, database left at v{version} "
-                            f"({_one_line(err)})"
+                            f"({one_line(err)})"
                         ) from err
                 db.execute(f"PRAGMA user_version = {v + 1}")
 
@@ -231,7 +228,7 @@ class Database:
             )
 
     def _error(self, err: sqlite3.Error) -> StoreError:
-        text = _one_line(err)
+        text = one_line(err)
         if "locked" in text or "busy" in text:
             text += f" (another process held the write lock longer than {self.busy_timeout_ms / 1000:g} s)"
         return StoreError(f"{self.path}: {text}")
@@ -258,24 +255,18 @@ class Database:
         dest = Path(dest)
         if not dest.parent.is_dir():
             raise StoreError(f"{dest}: directory {dest.parent} does not exist")
-        tmp = dest.with_name(f".{dest.name}.{threading.get_ident()}.tmp")
-        tmp.unlink(missing_ok=True)
         try:
-            target = sqlite3.connect(tmp, isolation_level=None)
-            try:
-                with self._lock:
-                    self._check_process()
-                    self.conn.backup(target)
-                target.execute("PRAGMA journal_mode = DELETE")
-            finally:
-                target.close()
-            os.replace(tmp, dest)
+            with atomic_path(dest, mkdir=False) as tmp:
+                target = sqlite3.connect(tmp, isolation_level=None)
+                try:
+                    with self._lock:
+                        self._check_process()
+                        self.conn.backup(target)
+                    target.execute("PRAGMA journal_mode = DELETE")
+                finally:
+                    target.close()
         except sqlite3.Error as err:
-            tmp.unlink(missing_ok=True)
-            raise StoreError(f"{dest}: backup of {self.path} failed ({_one_line(err)})") from err
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+            raise StoreError(f"{dest}: backup of {self.path} failed ({one_line(err)})") from err
         return dest
 
     def close(self) -> None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from cpd_viewer.jsonable import dumps
 from cpd_viewer.errors import StoreError
 
 from ._sqlite import Database, utc_now
@@ -73,32 +73,9 @@ def sha256_file(path: str | Path) -> str:
         raise StoreError(f"{path}: cannot hash ({err.strerror or err})") from err
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
-
-
 def dumps_json(obj: Any) -> str:
-    """Compact JSON accepting numpy scalars/arrays; NaN and inf become null."""
-    text = json.dumps(obj, default=_json_default, sort_keys=True, allow_nan=True)
-    if "NaN" in text or "Infinity" in text:  # rare: re-encode with non-finite numbers as null
-        text = json.dumps(_finite(json.loads(text)), sort_keys=True)
-    return text
-
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    return obj
+    """JSON accepting numpy scalars/arrays and paths, keys sorted; NaN and inf become null."""
+    return dumps(obj, sort_keys=True)
 
 
 def _check_key(sha256: str, config_hash: str) -> None:

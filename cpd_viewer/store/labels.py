@@ -13,9 +13,7 @@ import csv
 import hashlib
 import json
 import math
-import os
 import sqlite3
-import tempfile
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -25,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from cpd_viewer.atomic import atomic_write
 from cpd_viewer.errors import StoreError
 
 from ._sqlite import Database, utc_now
@@ -959,9 +958,8 @@ class LabelStore:
             vectors.append(v)
         header = list(_CSV_COLUMNS) + [f"f{i}" for i in range(p or 0)]
         dest = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=dest.parent if str(dest.parent) else ".", prefix=f".{dest.name}.", suffix=".tmp")
         try:
-            with os.fdopen(fd, "w", newline="", encoding="utf-8") as fh:
+            with atomic_write(dest, "w", mkdir=False) as fh:
                 w = csv.writer(fh)
                 w.writerow(header)
                 for r, v in zip(rows, vectors):
@@ -980,15 +978,8 @@ class LabelStore:
                     if p:
                         cells += [f"{x:.9g}" for x in v.tolist()] if v is not None else [""] * p
                     w.writerow(cells)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, dest)
         except OSError as err:
-            Path(tmp).unlink(missing_ok=True)
             raise StoreError(f"{dest}: cannot write labels CSV ({err.strerror or err})") from err
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
         return len(rows)
 
     def import_labels_csv(

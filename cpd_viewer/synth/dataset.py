@@ -21,7 +21,6 @@ import multiprocessing as mp
 import os
 import re
 import sys
-import tempfile
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from cpd_viewer.atomic import write_text
 from cpd_viewer import __version__
 from cpd_viewer.errors import CpdError
 from cpd_viewer.synth.config import FastenerConfig, ScannerConfig
@@ -179,16 +179,7 @@ def _prepare_out(out: Path, force: bool) -> None:
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text(path, text)
 
 
 def generate(
