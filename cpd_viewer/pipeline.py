@@ -21,6 +21,7 @@ from cpd_viewer.jsonable import jsonable
 from cpd_viewer.config import PipelineConfig, RegistrationConfig, config_hash
 from cpd_viewer.core.centerline import CenterlineResult, extract_centerline
 from cpd_viewer.core.crop import CropBox, CropResult, crop
+from cpd_viewer.core.regions import Region
 from cpd_viewer.core.diagnostics import Diagnostics
 from cpd_viewer.core.features import FeaturesResult, cpd_features
 from cpd_viewer.core.normals import NormalsResult, estimate_normals
@@ -145,11 +146,9 @@ def registration_model(template: Template, cfg: RegistrationConfig) -> Registrat
     return model
 
 
-def _boxes(tpl: Template) -> tuple[CropBox, tuple[CropBox, ...], CropBox]:
+def _boxes(tpl: Template) -> tuple[CropBox, tuple[Region, ...], Region]:
     roi = CropBox("roi", tpl.roi.min, tpl.roi.max)
-    boxes = tuple(CropBox(b.name, b.min, b.max) for b in tpl.crop_boxes)
-    top = CropBox("bolt_top", tpl.bolt_top_box.min, tpl.bolt_top_box.max)
-    return roi, boxes, top
+    return roi, tuple(tpl.crop_boxes), tpl.bolt_top_box
 
 
 def run_pipeline(

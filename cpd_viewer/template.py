@@ -16,43 +16,14 @@ from typing import Any
 
 import numpy as np
 
+from cpd_viewer.core.regions import Box as Box
+from cpd_viewer.core.regions import Region, region_from_json
 from cpd_viewer.errors import TemplateError
 from cpd_viewer.types import Points, Transform, as_points, as_transform
 
 FORMAT = "cpd_viewer.template/1"
 DEFAULT_TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "assets" / "templates" / "wj8"
 """The WJ-8 template shipped with the repository."""
-
-
-@dataclass(frozen=True)
-class Box:
-    """An axis-aligned box in the template frame (mm)."""
-
-    name: str
-    min: np.ndarray
-    max: np.ndarray
-
-    def __post_init__(self) -> None:
-        lo, hi = np.asarray(self.min, float), np.asarray(self.max, float)
-        if lo.shape != (3,) or hi.shape != (3,) or not (lo < hi).all():
-            raise ValueError(f"box {self.name!r}: min {lo.tolist()} must be < max {hi.tolist()} in x, y and z")
-        object.__setattr__(self, "min", lo)
-        object.__setattr__(self, "max", hi)
-
-    def grown(self, margin_mm: float) -> "Box":
-        return Box(self.name, self.min - margin_mm, self.max + margin_mm)
-
-    def contains(self, p: Points) -> np.ndarray:
-        """(N,) bool: which template-frame points lie inside."""
-        return np.all((p >= self.min) & (p <= self.max), axis=1)
-
-    def corners(self) -> np.ndarray:
-        """(8, 3) corners."""
-        lo, hi = self.min, self.max
-        return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-
-    def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "min": self.min.tolist(), "max": self.max.tolist()}
 
 
 @dataclass(frozen=True)
@@ -67,8 +38,10 @@ class Template:
     parts: dict[str, Points]
     registration_parts: tuple[str, ...]
     roi: Box
-    crop_boxes: tuple[Box, ...]
-    bolt_top_box: Box
+    crop_boxes: tuple[Region, ...]
+    """Removal regions (``core.regions``: boxes, cylinders, oriented boxes, half-spaces, near-part)."""
+    bolt_top_box: Region
+    """Where the bolt-top plane is fitted (a box or a cylinder)."""
     midpoint_gap: dict[str, Any] = field(default_factory=dict)
     path: Path | None = None
     meta: dict[str, Any] = field(default_factory=dict)
@@ -100,17 +73,37 @@ class Template:
             **({"plane_part": self.plane_part} if self.plane_part else {}),
             "roi": {"min": self.roi.min.tolist(), "max": self.roi.max.tolist()},
             "crop_boxes": [b.to_json() for b in self.crop_boxes],
-            "bolt_top_box": {"min": self.bolt_top_box.min.tolist(), "max": self.bolt_top_box.max.tolist()},
+            "bolt_top_box": _region_json(self.bolt_top_box),
             "midpoint_gap": self.midpoint_gap,
             **({"meta": self.meta} if self.meta else {}),
         }
 
 
+def _region_json(r: Region) -> dict[str, Any]:
+    d = r.to_json()
+    if isinstance(r, Box) and r.name in ("bolt_top_box", "roi"):
+        d.pop("name", None)
+    return d
+
+
 def _box(d: Any, name: str, where: str) -> Box:
+    """An axis-aligned box entry (the ROI, legacy boxes); raises TemplateError."""
     try:
         return Box(d.get("name", name), np.asarray(d["min"], float), np.asarray(d["max"], float))
     except (KeyError, TypeError, AttributeError) as err:
         raise TemplateError(f"{where}: box {name!r} needs 'min' and 'max' lists of 3 numbers") from err
+    except ValueError as err:
+        raise TemplateError(f"{where}: {err}") from err
+
+
+def _region(d: Any, name: str, where: str, parts: dict[str, Points]) -> Region:
+    """Any region entry (``core.regions``; no ``type`` = a box), near-part regions bound to the
+    template's parts; raises TemplateError naming the file and the region."""
+    try:
+        r = region_from_json(d, name)
+        if hasattr(r, "bound"):
+            r = r.bound(parts)  # type: ignore[attr-defined]
+        return r
     except ValueError as err:
         raise TemplateError(f"{where}: {err}") from err
 
@@ -155,8 +148,9 @@ def load_template(path: str | os.PathLike[str] | None = None) -> Template:
             parts=parts,
             registration_parts=reg,
             roi=_box(spec["roi"], "roi", str(jpath)),
-            crop_boxes=tuple(_box(b, b.get("name", f"box{i}"), str(jpath)) for i, b in enumerate(spec["crop_boxes"])),
-            bolt_top_box=_box(spec["bolt_top_box"], "bolt_top_box", str(jpath)),
+            crop_boxes=tuple(_region(b, b.get("name", f"box{i}") if isinstance(b, dict) else f"box{i}", str(jpath),
+                                     parts) for i, b in enumerate(spec["crop_boxes"])),
+            bolt_top_box=_region(spec["bolt_top_box"], "bolt_top_box", str(jpath), parts),
             midpoint_gap=dict(spec.get("midpoint_gap", {})),
             path=jpath.parent,
             meta=dict(spec.get("meta", {})),

@@ -1,9 +1,14 @@
-"""Stage 3, AABB crops: remove bolt, base plate, insulation block (and rail foot), keep the rod.
+"""Stage 3, crops: remove bolt, base plate, insulation block (and rail foot), keep the rod.
 
-Boxes are axis-aligned in the template frame; after registration they sit on the scan as
-oriented boxes. Points inside the ROI and outside every removal box are the elastic rod. The
-rod points are then voxel-downsampled (centroid per voxel) so the normals see an even sampling.
-The same pass collects the points of the bolt's upper surface for the plane stage.
+The removal regions live in the template frame (``core.regions``: the paper's axis-aligned
+boxes, and cylinders, oriented boxes, half-spaces and "near a part" regions that fit the parts);
+after registration they sit on the scan. Points inside the ROI and outside every removal region
+are the elastic rod. The rod points are then voxel-downsampled (centroid per voxel) so the
+normals see an even sampling. The same pass collects the points of the bolt's upper surface for
+the plane stage.
+
+Boxes go through one numba pass over the scan (``kernels.crop_pass``); the other regions are
+tested afterwards on what the boxes left (template-frame coordinates of those points only).
 """
 
 from __future__ import annotations
@@ -17,16 +22,11 @@ from cpd_viewer.config import CropConfig
 from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
 from cpd_viewer.core.geometry import to_frame
+from cpd_viewer.core.regions import Box, Region
 from cpd_viewer.types import Points, Transform
 
-
-@dataclass(frozen=True)
-class CropBox:
-    """A named template-frame AABB."""
-
-    name: str
-    min: npt.NDArray[np.float64]
-    max: npt.NDArray[np.float64]
+CropBox = Box
+"""A named template-frame AABB (the region type the crop stage has always had)."""
 
 
 @dataclass(frozen=True)
@@ -38,14 +38,16 @@ class CropResult:
     bolt_top_points: Points
     """(B, 3) points inside the bolt-top box, scan frame (for the plane stage)."""
     removed: dict[str, int]
-    """Points each box removed (a point inside several boxes counts for the first)."""
+    """Points each region removed, by region name (a point inside several counts for the first
+    tested: boxes largest first, then the other regions largest first)."""
     n_roi: int
     """Points inside the registered ROI box."""
     n_isolated: int
     """Rod voxels dropped as isolated (fewer than 2 points in a 1.5 mm voxel)."""
-    boxes: tuple[CropBox, ...]
-    """The removal boxes used (template frame, margin applied)."""
-    roi: CropBox
+    boxes: tuple[Region, ...]
+    """The removal regions used (template frame, margin applied); each has ``min``/``max`` (its
+    bounding box) and ``edges()`` (its wireframe)."""
+    roi: Box
     T_scan_template: Transform
     diagnostics: Diagnostics
     rod_index: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
@@ -69,29 +71,37 @@ def _box_grid(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.nda
 
 
 def classify_reference(
-    points: Points, T_scan_template: Transform, roi: CropBox, boxes: tuple[CropBox, ...] | list[CropBox],
-    bolt_top: CropBox,
+    points: Points, T_scan_template: Transform, roi: Box, boxes: tuple[Region, ...] | list[Region],
+    bolt_top: Region,
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], dict[str, int], int]:
-    """numpy reference of ``kernels.crop_pass``: (rod indices, bolt-top indices, removed per box
-    name, points in the ROI); boxes are tested largest first."""
+    """numpy reference of the crop's classification: (rod indices, bolt-top indices, removed per
+    region name, points in the ROI); boxes are tested largest first, then the other regions."""
     p_t = to_frame(T_scan_template, points)
-    idx = np.flatnonzero(np.all((p_t >= roi.min) & (p_t <= roi.max), axis=1))
+    idx = np.flatnonzero(roi.contains(p_t))
     n_roi = len(idx)
     removed = {b.name: 0 for b in boxes}
-    for b in sorted(boxes, key=lambda b: -float(np.prod(b.max - b.min))):
-        inside = np.all((p_t[idx] >= b.min) & (p_t[idx] <= b.max), axis=1)
+    for b in _test_order(boxes):
+        inside = b.contains(p_t[idx])
         removed[b.name] += int(inside.sum())
         idx = idx[~inside]
-    top = np.flatnonzero(np.all((p_t >= bolt_top.min) & (p_t <= bolt_top.max), axis=1))
+    top = np.flatnonzero(bolt_top.contains(p_t))
     return idx, top, removed, n_roi
+
+
+def _test_order(regions: tuple[Region, ...] | list[Region]) -> list[Region]:
+    """Boxes first (the kernel's), each group largest first."""
+    boxes = [r for r in regions if isinstance(r, Box)]
+    other = [r for r in regions if not isinstance(r, Box)]
+    key = lambda r: -r.volume_mm3()  # noqa: E731
+    return sorted(boxes, key=key) + sorted(other, key=key)
 
 
 def crop(
     points: Points,
     T_scan_template: Transform,
-    roi: CropBox,
-    boxes: tuple[CropBox, ...] | list[CropBox],
-    bolt_top: CropBox,
+    roi: Box,
+    boxes: tuple[Region, ...] | list[Region],
+    bolt_top: Region,
     cfg: CropConfig,
     *,
     index: npt.NDArray[np.int64] | None = None,
@@ -102,28 +112,41 @@ def crop(
         points: (N, 3) preprocessed scan points (scan frame, mm); with ``index``, the points
             ``points[index]`` are used (the preprocess stage's ``source`` and ``index``: no copy).
         T_scan_template: the registered pose.
-        roi: keep-box (template frame); boxes: removal boxes (template frame); bolt_top: the box
-            whose points the bolt-top plane is fitted to.
+        roi: keep-box (template frame); boxes: removal regions (template frame); bolt_top: the
+            region whose points the bolt-top plane is fitted to.
     """
     diag = DiagnosticsBuilder("crop")
     m = cfg.box_margin_mm
-    used = tuple(CropBox(b.name, b.min - m, b.max + m) for b in boxes)
+    used = tuple(b.grown(m) if m else b for b in boxes)
     # Largest boxes first: most removed points then leave after one test.
-    order = sorted(range(len(used)), key=lambda i: -float(np.prod(used[i].max - used[i].min)))
-    box_lo = np.array([used[i].min for i in order], dtype=np.float64).reshape(-1, 3)
-    box_hi = np.array([used[i].max for i in order], dtype=np.float64).reshape(-1, 3)
+    box_list = [b for b in used if isinstance(b, Box)]
+    others = [b for b in _test_order(used) if not isinstance(b, Box)]
+    order = sorted(range(len(box_list)), key=lambda i: -box_list[i].volume_mm3())
+    box_lo = np.array([box_list[i].min for i in order], dtype=np.float64).reshape(-1, 3)
+    box_hi = np.array([box_list[i].max for i in order], dtype=np.float64).reshape(-1, 3)
     T = np.asarray(T_scan_template, dtype=np.float64)
     pts = np.ascontiguousarray(points, dtype=np.float64)
     sel = np.arange(len(pts), dtype=np.int64) if index is None else np.ascontiguousarray(index, dtype=np.int64)
     roi_lo, roi_hi = np.asarray(roi.min, float), np.asarray(roi.max, float)
     grid = _box_grid(box_lo, box_hi, roi_lo, roi_hi)
+    top_lo, top_hi = np.asarray(bolt_top.min, float), np.asarray(bolt_top.max, float)
     rod_idx, top_idx, removed_sorted, n_roi = kernels.crop_pass(
         pts, sel, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), roi_lo, roi_hi, box_lo, box_hi,
-        np.asarray(bolt_top.min, float), np.asarray(bolt_top.max, float), grid[0], grid[1], _GRID_CELL_MM,
-        *grid[2:])
+        top_lo, top_hi, grid[0], grid[1], _GRID_CELL_MM, *grid[2:])
     removed: dict[str, int] = {b.name: 0 for b in used}
     for j, i in enumerate(order):
-        removed[used[i].name] += int(removed_sorted[j])
+        removed[box_list[i].name] += int(removed_sorted[j])
+    if others and len(rod_idx):
+        p_t = to_frame(T, pts[rod_idx])
+        keep = np.ones(len(rod_idx), bool)
+        for r in others:
+            rest = np.flatnonzero(keep)
+            inside = r.contains(p_t[rest])
+            removed[r.name] += int(inside.sum())
+            keep[rest[inside]] = False
+        rod_idx = rod_idx[keep]
+    if not isinstance(bolt_top, Box) and len(top_idx):
+        top_idx = top_idx[bolt_top.contains(to_frame(T, pts[top_idx]))]
     n_roi = int(n_roi)
     bolt_top_points = kernels.take_rows(pts, top_idx)
 

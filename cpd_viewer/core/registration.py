@@ -1,19 +1,26 @@
 """Stage 2, registration: place the fastener template on the scan.
 
 Method 'features' (default), for a template with an axis part (the bolt: a flat round top on
-the template's z axis) and a plane part (the base plate: its top is the template's z = 0):
+the template's z axis) and a plane part (the base plate: its top is the template's z = 0).
+Every coarse step works in the frame of what was measured before it, so a tilted fastener is
+handled as well as a level one:
 
-1. axis: the bolt head's flat top is the highest plateau near the nominal bolt that is a full
-   disk of the template top's radius; its centre (the centroid of the plateau points within
-   that radius + 3 mm: the top is fully visible) is on the bolt axis;
-2. plane: a robust least-squares plane through the base-plate top around the bolt gives the
-   height and tilt (the template's z axis is the plate normal);
-3. yaw: with axis and plane fixed only the yaw about the bolt axis is left. It is read from the
+1. plate plane: sequential MSAC over a wide height band in a ring around the nominal axis gives
+   near-level plane candidates (the plate, and with the fastener tilted towards the rail, the
+   rail foot's 1:4 top can be as level and as large), most supported first;
+2. axis, in the plate frame of a candidate: the bolt head's flat top is the highest plateau near
+   the expected axis that is a full disk of the template top's radius and level in that frame
+   (a candidate in which it is not level is not the plate: the next one is tried); its centre
+   comes from its rim (a trimmed circle through the outermost point of each angular sector: the
+   centroid is biased where one side of the rim loses pixels to flying pixels);
+3. iterate: the plate is refitted around that axis, the frame corrected, the top found again in
+   it, until the axis stops moving (~2 iterations);
+4. yaw: with axis and plane fixed only the yaw about the bolt axis is left. It is read from the
    base plate's outline: plate-top points on a downward step (or the edge of the data) with no
    taller part nearby are matched to the long edges of the plate template's convex hull, first
    on a yaw grid (``coarse_yaw_step_deg``, +-``coarse_yaw_range_deg`` + 3), then by straight-line
    fits to each edge's outermost points (a few iterations);
-4. check: the registration parts' points are compared with the scan: fitness (inlier fraction
+5. check: the registration parts' points are compared with the scan: fitness (inlier fraction
    within ``max_correspondence_mm``) and inlier RMSE; a low fitness, a high RMSE or an absurd
    pose is a failed stage, never a garbage pose.
 
@@ -28,8 +35,10 @@ short ICP, then point-to-point ICP at 2x and 1x ``max_correspondence_mm``.
 
 The scan points come from the preprocess stage's lattice sample (every s-th row and column of
 an organized scan at full resolution, ~300 k points), so straight edges keep their
-full-resolution position. Measured on synthetic full-resolution scans (4 fasteners x 7 angles,
-and +-20 mm / +-15 degrees off nominal): yaw < 0.07 degrees, x-y < 0.08 mm, height < 0.01 mm.
+full-resolution position. Known answers (``tests/core/test_registration_tilt.py``, synthetic
+scans at 640 x 512 px): at +-5 degrees of tilt about each axis, +-20 mm and +-15 degrees of yaw,
+on the round WJ-8 head and on hex heads with a 30 degree chamfer (flange or washer), the bolt
+axis is within 0.1 mm (0.02-0.06 mm typical) and the yaw within 0.1 degree on every scan.
 
 ``T_scan_template`` maps template-frame points into the scan: ``p_scan = T_scan_template @ p``.
 """
@@ -320,21 +329,26 @@ def _frame(T: Transform) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
 
 
-def _find_axis(src: Points, T_nom: Transform, model: RegistrationModel,
-               search_mm: float) -> tuple[np.ndarray, float, int, float] | str:
-    """Centre (x, y, nominal frame) and height of the axis part's flat top in the scan, its point
-    count and the RMS radius of those points relative to a full disk's; or why it was not found.
+def _find_axis(src: Points, T_frame: Transform, model: RegistrationModel, search_mm: float,
+               centre: tuple[float, float] = (0.0, 0.0), window_mm: float = 0.75,
+               max_tilt_deg: float | None = None) -> tuple[np.ndarray, float, int, float] | str:
+    """Centre (x, y) and height of the axis part's flat top in the frame ``T_frame`` (scan <-
+    frame), its point count and the RMS radius of those points relative to a full disk's; or
+    why it was not found.
 
-    Plateaus are the peaks of the height histogram near the nominal axis (the bolt head's top,
-    the washer, ...); the highest one that is a full disk of the top's radius wins."""
+    Plateaus are the peaks of the height histogram within ``search_mm`` + the top's radius of
+    ``centre`` (the bolt head's top, the washer, ...); the highest one that is a full disk of the
+    top's radius wins. In the plate frame (z along the plate normal) the top is level, so a
+    narrow ``window_mm`` takes the flat top and nothing of a chamfer or the head's rim, and a
+    top tilted more than ``max_tilt_deg`` in it says the frame is not the plate's."""
     assert model.axis_top_z is not None
     R = model.axis_top_radius_mm
     zt = model.axis_top_z
-    Rn, tn = _frame(T_nom)
-    cand = kernels.cylinder_select(src, Rn, tn, 0.0, 0.0, 0.0, R + search_mm, zt - model.axis_travel_mm - 8.0,
-                                   zt + 8.0, 1)
+    Rn, tn = _frame(T_frame)
+    cand = kernels.cylinder_select(src, Rn, tn, float(centre[0]), float(centre[1]), 0.0, R + search_mm,
+                                   zt - model.axis_travel_mm - 8.0, zt + 8.0, 1)
     if len(cand) < 30:
-        return f"no points at the bolt top's height within {search_mm + R:.0f} mm of the nominal bolt axis"
+        return f"no points at the bolt top's height within {search_mm + R:.0f} mm of the expected bolt axis"
     lo = float(cand[:, 2].min())
     hist = np.bincount(((cand[:, 2] - lo) / 0.5).astype(np.int64))
     smooth = hist + np.r_[hist[1:], 0] + np.r_[0, hist[:-1]]
@@ -343,7 +357,7 @@ def _find_axis(src: Points, T_nom: Transform, model: RegistrationModel,
              and smooth[b] >= pad[b] and smooth[b] > pad[b + 2]]
     reason = "no flat plateau at the bolt top's height"
     for b in sorted(peaks, reverse=True)[:4]:
-        found = _disk_at(cand, lo + 0.5 * (b + 0.5), R)
+        found = _disk_at(cand, lo + 0.5 * (b + 0.5), R, window_mm, max_tilt_deg)
         if isinstance(found, str):
             reason = found
             continue
@@ -353,13 +367,14 @@ def _find_axis(src: Points, T_nom: Transform, model: RegistrationModel,
     return reason
 
 
-def _disk_at(cand: Points, z_level: float, R: float) -> tuple[np.ndarray, float, int, float] | str:
+def _disk_at(cand: Points, z_level: float, R: float, window_mm: float = 0.75,
+             max_tilt_deg: float | None = None) -> tuple[np.ndarray, float, int, float] | str:
     """The disk of radius R at height ~z_level in ``cand``: centre, height, points, radial fill."""
     top = cand[np.abs(cand[:, 2] - z_level) < 1.0]
     if len(top) < 30:
         return "no flat plateau at the bolt top's height"
     z_level = float(np.median(top[:, 2]))
-    top = cand[np.abs(cand[:, 2] - z_level) < 0.75]
+    top = cand[np.abs(cand[:, 2] - z_level) < window_mm]
     if len(top) < 30:
         return "no flat plateau at the bolt top's height"
     # Centroid of the plateau points within R + 3 of the centre (the whole top, nothing else at
@@ -385,7 +400,51 @@ def _disk_at(cand: Points, z_level: float, R: float) -> tuple[np.ndarray, float,
     ring = int(((d2 > (R + 3.0) ** 2) & (d2 < (R + 7.0) ** 2)).sum())
     if ring > 0.2 * len(sel) * ((R + 7.0) ** 2 - (R + 3.0) ** 2) / R**2:
         return "the plateau at the bolt top's height extends beyond the bolt head (not the bolt?)"
-    return c, float(np.median(sel[:, 2])), len(sel), fill
+    if max_tilt_deg is not None:
+        # The head's top is parallel to the plate: in a true plate frame it is level. (A slab of
+        # a tilted plane is still that plane: the fit sees the tilt even through a narrow window.)
+        A = np.c_[sel[:, 0] - c[0], sel[:, 1] - c[1], np.ones(len(sel))]
+        ab = np.linalg.lstsq(A, sel[:, 2], rcond=None)[0][:2]
+        tilt = float(np.degrees(np.arctan(np.hypot(*ab))))
+        if tilt > max_tilt_deg:
+            return f"the bolt top is tilted {tilt:.1f} degrees from the plane taken for the base plate"
+    return _rim_centre(sel, c, R), float(np.median(sel[:, 2])), len(sel), fill
+
+
+def _rim_centre(sel: Points, c: np.ndarray, R: float, n_bins: int = 90) -> np.ndarray:
+    """The top's centre from its rim: the outermost plateau point in each of ``n_bins`` angular
+    sectors about ``c``, a trimmed least-squares circle through them.
+
+    The centroid of the plateau is biased where the rim loses pixels on one side only (flying
+    pixels next to the lit washer, none next to the head's shadow: 0.05 mm on the WJ-8 head);
+    the outermost point of a sector survives a few lost rim pixels. Falls back to ``c`` when too
+    few sectors are filled or the circle disagrees with ``c`` by more than 1 mm."""
+    d = sel[:, :2] - c
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    r = np.hypot(d[:, 0], d[:, 1])
+    b = np.minimum(((ang + np.pi) / (2 * np.pi) * n_bins).astype(np.int64), n_bins - 1)
+    order = np.lexsort((-r, b))
+    first = np.r_[True, b[order][1:] != b[order][:-1]]
+    rim = sel[order[first], :2]
+    if len(rim) < 0.7 * n_bins:
+        return c
+    keep = np.ones(len(rim), bool)
+    cc = c.copy()
+    for _ in range(4):
+        q = rim[keep]
+        A = np.c_[2 * q, np.ones(len(q))]  # x^2 + y^2 = 2 a x + 2 b y + k
+        sol = np.linalg.lstsq(A, (q**2).sum(axis=1), rcond=None)[0]
+        cc = sol[:2]
+        rad = np.sqrt(max(sol[2] + cc @ cc, 0.0))
+        res = np.hypot(*(rim - cc).T) - rad
+        sigma = 1.4826 * float(np.median(np.abs(res[keep]))) + 1e-3
+        new = np.abs(res) < 3.0 * sigma
+        if (new == keep).all() or new.sum() < 0.5 * n_bins:
+            break
+        keep = new
+    if not np.isfinite(cc).all() or float(np.linalg.norm(cc - c)) > 1.0 or abs(rad - R) > 0.25 * R:
+        return c
+    return cc
 
 
 def _fit_plate(src: Points, T_nom: Transform, c: np.ndarray, z_top: float,
@@ -501,28 +560,151 @@ def _edge_angles(p: Points, segs: np.ndarray, yaw_deg: float, strip: float = 3.0
     return angles, weights
 
 
+def _plate_planes(src: Points, T_nom: Transform, model: RegistrationModel, cfg: RegistrationConfig,
+                  max_planes: int = 3) -> list[tuple[np.ndarray, float, int]] | str:
+    """Candidates for the base plate's top plane, found before anything else: (unit normal,
+    offset ``d`` of ``n . p = d``, inliers) in the nominal frame, most supported first.
+
+    Points of a wide height band around the nominal plate (the pose may be
+    ``coarse_translation_range_mm`` off and tilted up to ``max_tilt_deg``), in a ring around the
+    nominal axis that leaves out the bolt and washer. Sequential MSAC: the best near-level plane
+    (hypotheses within ``max_tilt_deg`` of level), refitted by trimmed least squares, its inliers
+    removed, the next one... The plate is not always the best supported: with the fastener tilted,
+    the rail foot's 1:4 top can be as level and as large; the caller tries them in order and keeps
+    the first on which the bolt head's top is a level full disk."""
+    assert model.axis_top_z is not None
+    r_lo = model.axis_top_radius_mm + 10.0
+    r_hi = max(model.plane_radius_mm[1], r_lo + 20.0)
+    band = 5.0 + r_hi * float(np.tan(np.radians(cfg.max_tilt_deg))) + 0.25 * cfg.coarse_translation_range_mm
+    Rn, tn = _frame(T_nom)
+    p = kernels.cylinder_select(src, Rn, tn, 0.0, 0.0, r_lo, r_hi, -band, band, 1)
+    if len(p) < 100:
+        return "too few points at the base plate's height around the expected bolt"
+    if len(p) > 8000:
+        p = p[:: len(p) // 8000 + 1]
+    rng = np.random.default_rng(0)
+    cos_max = float(np.cos(np.radians(cfg.max_tilt_deg + 2.0)))
+    thr = 0.6
+    out: list[tuple[np.ndarray, float, int]] = []
+    for _ in range(max_planes):
+        if len(p) < 100:
+            break
+        best = (np.inf, np.array([0.0, 0.0, 1.0]), 0.0)
+        for i, j, k in rng.integers(0, len(p), size=(300, 3)):
+            nrm = np.cross(p[j] - p[i], p[k] - p[i])
+            ln = float(np.linalg.norm(nrm))
+            if ln < 1e-6:
+                continue
+            nrm = nrm / ln
+            if nrm[2] < 0:
+                nrm = -nrm
+            if nrm[2] < cos_max:
+                continue
+            d = float(nrm @ p[i])
+            res = p @ nrm - d
+            cost = float(np.minimum(res * res, thr * thr).sum())
+            if cost < best[0]:
+                best = (cost, nrm, d)
+        if not np.isfinite(best[0]):
+            break
+        nrm, d = best[1], best[2]
+        keep = np.abs(p @ nrm - d) < thr
+        for _ in range(4):
+            inl = p[keep]
+            if len(inl) < 50:
+                break
+            c = inl.mean(axis=0)
+            _, _, vt = np.linalg.svd(inl - c, full_matrices=False)
+            nrm = vt[2] if vt[2, 2] > 0 else -vt[2]
+            d = float(nrm @ c)
+            res = inl @ nrm - d
+            sigma = 1.4826 * float(np.median(np.abs(res))) + 1e-3
+            new = np.abs(p @ nrm - d) < max(3.0 * sigma, 0.05)
+            if (new == keep).all():
+                break
+            keep = new
+        if keep.sum() < 50:
+            break
+        out.append((nrm, d, int(keep.sum())))
+        p = p[np.abs(p @ nrm - d) >= 2.0]  # this plane's points (and a margin) are done
+    if not out:
+        return "no level plane at the base plate's height"
+    return out
+
+
+def _plate_frame(n: np.ndarray, d: float, at_xy: tuple[float, float] = (0.0, 0.0)) -> Transform:
+    """T_frame_plate: z along the plate normal ``n`` (``n . p = d`` in the frame), origin where
+    the line through (x, y) = ``at_xy`` along ``n`` meets the plane."""
+    p0 = np.array([at_xy[0], at_xy[1], 0.0])
+    origin = p0 + (d - float(n @ p0)) * n
+    T = np.eye(4)
+    T[:3, :3] = _rot_z_to(n)
+    T[:3, 3] = origin
+    return T
+
+
+def _axis_in_plate_frame(src: Points, T_nom: Transform, T_np: Transform, model: RegistrationModel,
+                         cfg: RegistrationConfig) -> tuple[Transform, int, float, int, float, int, float] | str:
+    """From a plate-plane frame ``T_np`` (nominal frame <- plate frame): find the bolt head's
+    top in it (level there), refit the plate around that axis, and repeat in the corrected
+    frame until the axis stops moving. Returns (T_np with its origin on the axis, top points,
+    fill, plate points, plate RMS, iterations, last move) or the reason it failed."""
+    search = cfg.coarse_translation_range_mm + 8.0
+    n_top, fill, rms_plate, n_plate = 0, 0.0, 0.0, 0
+    moved = np.inf
+    it = 0
+    for it in range(4):
+        found = _find_axis(src, T_nom @ T_np, model, search, (0.0, 0.0), window_mm=0.4 if it else 0.75,
+                           max_tilt_deg=1.5)
+        if isinstance(found, str):
+            return f"bolt axis: {found}"
+        c, z_top, n_top, fill = found
+        plate = _fit_plate(src, T_nom @ T_np, c, z_top, model)
+        if isinstance(plate, str):
+            return f"plate plane: {plate}"
+        (a, b, dd), n_plate, rms_plate = plate
+        n_loc = np.array([-a, -b, 1.0]) / np.sqrt(a * a + b * b + 1.0)  # plate normal, plate frame
+        # Where the axis (through the top's centre along the corrected normal) meets the plate.
+        p0 = np.array([c[0], c[1], z_top])
+        s_ = (a * p0[0] + b * p0[1] + dd - p0[2]) / (n_loc[2] - a * n_loc[0] - b * n_loc[1])
+        origin = p0 + s_ * n_loc
+        T_corr = np.eye(4)
+        T_corr[:3, :3] = _rot_z_to(n_loc)
+        T_corr[:3, 3] = origin
+        T_np = T_np @ T_corr
+        moved = float(np.linalg.norm(origin)) + float(np.degrees(np.arccos(np.clip(n_loc[2], -1.0, 1.0)))) * 0.1
+        search = 3.0  # the axis is at the origin now: look only near it
+        if moved < 0.002:
+            break
+    return T_np, n_top, fill, n_plate, rms_plate, it + 1, moved
+
+
 def _register_features(src: Points, T_nom: Transform, model: RegistrationModel, cfg: RegistrationConfig,
                        diag: DiagnosticsBuilder) -> tuple[Transform, Transform, int, bool] | None:
-    """T_nominal_template (fine and coarse), iterations, converged; None after ``diag.fail``."""
-    found = _find_axis(src, T_nom, model, cfg.coarse_translation_range_mm + 8.0)
-    if isinstance(found, str):
-        diag.fail(f"bolt axis: {found}")
+    """T_nominal_template (fine and coarse), iterations, converged; None after ``diag.fail``.
+
+    Every step works in the frame of what was measured before it: the plate plane first (in the
+    nominal frame), the bolt head's top in the plate frame (where it is level), the plate refitted
+    around that axis, the top found again in the corrected frame, until the axis stops moving;
+    then the yaw from the plate's outline in the final plate frame."""
+    planes = _plate_planes(src, T_nom, model, cfg)
+    if isinstance(planes, str):
+        diag.fail(f"plate plane: {planes}")
         return None
-    c, z_top, n_top, fill = found
-    diag.metric(axis_xy_mm=[round(float(c[0]), 3), round(float(c[1]), 3)], axis_top_points=n_top,
-                axis_top_fill=round(fill, 3))
-    plate = _fit_plate(src, T_nom, c, z_top, model)
-    if isinstance(plate, str):
-        diag.fail(f"plate plane: {plate}")
+    found_axis: tuple | str = "no plane tried"
+    for k, (n0, d0, n_plane) in enumerate(planes):
+        found_axis = _axis_in_plate_frame(src, T_nom, _plate_frame(n0, d0), model, cfg)
+        if not isinstance(found_axis, str):
+            break
+    if isinstance(found_axis, str):
+        diag.fail(found_axis)
         return None
-    (a, b, d), n_plate, rms_plate = plate
-    n = np.array([-a, -b, 1.0]) / np.sqrt(a * a + b * b + 1.0)
-    diag.metric(plate_points=n_plate, plate_rms_mm=rms_plate)
-    # Origin: where the bolt axis (through the top's centre, along the plate normal) meets the plate.
-    p0 = np.array([c[0], c[1], z_top])
-    s = (a * p0[0] + b * p0[1] + d - p0[2]) / (n[2] - a * n[0] - b * n[1])
-    origin = p0 + s * n
-    Rc = _rot_z_to(n)
+    T_np, n_top, fill, n_plate, rms_plate, iters, moved = found_axis
+    diag.metric(plate_plane_points=n_plane, plate_plane_candidate=k, axis_xy_mm=[round(float(v), 3) for v in T_np[:2, 3]],
+                axis_top_points=n_top, axis_top_fill=round(fill, 3), plate_points=n_plate, plate_rms_mm=rms_plate,
+                axis_iterations=iters, axis_last_move_mm=round(moved, 4))
+    Rc = T_np[:3, :3]
+    origin = T_np[:3, 3]
     T_np = np.eye(4)  # nominal frame <- plate frame at yaw 0
     T_np[:3, :3] = Rc
     T_np[:3, 3] = origin

@@ -6,6 +6,7 @@ Lengths are millimetres, angles degrees. Ranges are ``(low, high)`` tuples sampl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -22,6 +23,37 @@ def _nonneg(name: str, v: float) -> None:
 @dataclass(frozen=True)
 class FastenerConfig:
     """One WJ-8 fastener: nominal geometry, how it deforms, how fasteners differ from each other."""
+
+    head_shape: str = "round"
+    """Bolt head: 'round' (the WJ-8's screw-spike head: a cylinder with a flat top) or 'hex'
+    (a hexagon head with a conical top chamfer, ``head_chamfer_deg``)."""
+
+    head_radius_mm: float = 18.0
+    """Round head: its radius. Hex head: half its width across flats (mm)."""
+
+    head_height_mm: float = 14.0
+    """Nominal head height above the washer or flange (mm)."""
+
+    head_chamfer_deg: float = 30.0
+    """Hex head: chamfer angle of its top edge from the top face (ISO 4014 style, 30); 0 = none.
+    The flat top is then a disk of 0.95 x the half width across flats."""
+
+    washer: str = "separate"
+    """'separate': a flat washer between the head and the clip; 'flange': a flange integrated
+    with the head (one rigid part, the head's own bearing face; no separate washer)."""
+
+    washer_outer_radius_mm: float = 26.0
+    """Outer radius of the washer or of the flange (mm)."""
+
+    washer_inner_radius_mm: float = 12.5
+    """Inner radius of the washer (its hole; the flange's shank clearance) (mm)."""
+
+    washer_thickness_mm: float = 4.0
+    """Thickness of the washer or flange (mm)."""
+
+    clip_layout: str = "w1"
+    """Plan-view layout of the spring clip: 'w1' (the WJ-8's W1 clip) or 'w2' (another omega clip:
+    legs wider apart, a larger middle arch, shorter arms); ``geometry.CLIP_LAYOUTS``."""
 
     rod_radius_mm: float = 6.5
     """Nominal radius of the W1 clip's bar (mm); suppliers give the bar as 13-14 mm."""
@@ -71,6 +103,11 @@ class FastenerConfig:
     bolt_head_height_tol_mm: float = 0.2
     """Screw-spike head height (14 mm nominal) varies by U(-tol, tol) (mm)."""
 
+    preload_range_mm: tuple[float, float] = (0.0, 0.0)
+    """Clip deflection already present at 0 degrees (mm, per fastener): the bolt's snug position
+    presses the clip by this before the first 45 degrees. The free gap is built so the arch still
+    closes at ``max_angle_deg``."""
+
     hysteresis_range_mm: tuple[float, float] = (0.03, 0.1)
     """Friction hysteresis per fastener (mm): at the same angle the spring arms sit this much
     lower when loosening than when tightening (largest mid-range, zero at 0 and max angle)."""
@@ -86,7 +123,23 @@ class FastenerConfig:
     """Arc-length spacing of the dense centerline (the truth polyline and the tube's rings), mm."""
 
     def __post_init__(self) -> None:
-        for name in ("rod_radius_mm", "thread_pitch_mm", "max_angle_deg", "centerline_step_mm"):
+        if self.head_shape not in ("round", "hex"):
+            raise ValueError(f"head_shape must be 'round' or 'hex', got {self.head_shape!r}")
+        if self.washer not in ("separate", "flange"):
+            raise ValueError(f"washer must be 'separate' or 'flange', got {self.washer!r}")
+        from cpd_viewer.synth.geometry import CLIP_LAYOUTS
+
+        if self.clip_layout not in CLIP_LAYOUTS:
+            raise ValueError(f"clip_layout must be one of {', '.join(CLIP_LAYOUTS)}, got {self.clip_layout!r}")
+        if not 0 <= self.head_chamfer_deg < 60:
+            raise ValueError(f"head_chamfer_deg must be in [0, 60), got {self.head_chamfer_deg}")
+        if not 0 < self.washer_inner_radius_mm < self.head_radius_mm < self.washer_outer_radius_mm + 3.0:
+            raise ValueError("need 0 < washer_inner_radius_mm < head_radius_mm < washer_outer_radius_mm + 3")
+        corner = self.head_radius_mm / math.cos(math.pi / 6) if self.head_shape == "hex" else self.head_radius_mm
+        if corner > 35.0 or self.washer_outer_radius_mm > 35.0:
+            raise ValueError("the head and washer must fit between the clip's arms (radius <= 35 mm)")
+        for name in ("rod_radius_mm", "thread_pitch_mm", "max_angle_deg", "centerline_step_mm",
+                     "head_height_mm", "washer_thickness_mm"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in (
@@ -109,6 +162,9 @@ class FastenerConfig:
             raise ValueError(f"arch_lambda_range must lie within [0.5, 2], got {self.arch_lambda_range}")
         _range("arch_gap_at_max_range_mm", self.arch_gap_at_max_range_mm)
         _range("hysteresis_range_mm", self.hysteresis_range_mm)
+        _range("preload_range_mm", self.preload_range_mm)
+        if self.preload_range_mm[1] > 1.0:
+            raise ValueError(f"preload_range_mm must lie within [0, 1] mm, got {self.preload_range_mm}")
         if self.placement_tol_mm > 3 or self.placement_tol_deg > 3:
             raise ValueError("placement tolerances above 3 mm / 3 degrees break the fastener's assembly")
         if self.shape_variation_mm > 2:
@@ -140,6 +196,11 @@ class ScannerConfig:
 
     focal_px: float = 2500.0
     """Pinhole focal length at scale 1 (pixels): 1280 x 1024 px cover 307 x 246 mm at 600 mm."""
+
+    standoff_mm: float = 600.0
+    """Nominal distance from the camera to the base plate top along the optical axis (mm): the
+    vehicle's mounting. The pipeline's template must use the same nominal pose
+    (``scanner.nominal_T_scan_template(standoff_mm)``)."""
 
     projector_baseline_mm: float = 120.0
     """Projector offset from the camera along scan +x (mm). Points the projector cannot light
@@ -181,6 +242,8 @@ class ScannerConfig:
             raise ValueError(f"scale must be in [0.05, 4], got {self.scale}")
         if self.width_px < 8 or self.height_px < 8:
             raise ValueError(f"image must be at least 8 x 8 pixels, got {self.width_px} x {self.height_px}")
+        if not 200.0 <= self.standoff_mm <= 2000.0:
+            raise ValueError(f"standoff_mm must be in [200, 2000], got {self.standoff_mm}")
         if not self.focal_px > 0:
             raise ValueError(f"focal_px must be > 0, got {self.focal_px}")
         _range("noise_sigma_range_mm", self.noise_sigma_range_mm)

@@ -79,6 +79,8 @@ class FastenerVariation:
     """Arch gap left at the full angle (mm)."""
     hysteresis_mm: float
     """Arm height difference loosening vs tightening, mid-range (mm)."""
+    preload_mm: float = 0.0
+    """Clip deflection already present at 0 degrees (mm)."""
 
     @classmethod
     def draw(cls, rng: np.random.Generator, cfg: FastenerConfig) -> "FastenerVariation":
@@ -103,10 +105,11 @@ class FastenerVariation:
             washer_dx_mm=u(cfg.washer_offset_tol_mm),
             washer_dy_mm=u(cfg.washer_offset_tol_mm),
             rod_radius_mm=cfg.rod_radius_mm + u(cfg.rod_radius_tol_mm),
-            bolt_head_height_mm=g.BOLT_HEAD_HEIGHT + u(cfg.bolt_head_height_tol_mm),
+            bolt_head_height_mm=cfg.head_height_mm + u(cfg.bolt_head_height_tol_mm),
             arch_lambda=float(rng.uniform(*cfg.arch_lambda_range)),
             arch_gap_at_max_mm=float(rng.uniform(*cfg.arch_gap_at_max_range_mm)),
             hysteresis_mm=float(rng.uniform(*cfg.hysteresis_range_mm)),
+            preload_mm=float(rng.uniform(*cfg.preload_range_mm)),  # drawn last: older seeds keep the rest
         )
 
     @classmethod
@@ -128,10 +131,11 @@ class FastenerVariation:
             washer_dx_mm=0.0,
             washer_dy_mm=0.0,
             rod_radius_mm=cfg.rod_radius_mm,
-            bolt_head_height_mm=g.BOLT_HEAD_HEIGHT,
+            bolt_head_height_mm=cfg.head_height_mm,
             arch_lambda=mid(cfg.arch_lambda_range),
             arch_gap_at_max_mm=mid(cfg.arch_gap_at_max_range_mm),
             hysteresis_mm=mid(cfg.hysteresis_range_mm),
+            preload_mm=mid(cfg.preload_range_mm),
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -209,13 +213,14 @@ class Fastener:
         self._slide_dir = self.T_template_rail[:3, :3] @ up_slope
         self.T_template_block = self._place_block()
         self.block_top_z = g.BLOCK_MAX[2] + v.block_height_mm
-        self.washer_center = np.array([v.washer_dx_mm, v.washer_dy_mm])
+        # A flange is part of the bolt: centred on its axis. A separate washer sits in its clearance.
+        self.washer_center = (np.zeros(2) if cfg.washer == "flange" else np.array([v.washer_dx_mm, v.washer_dy_mm]))
         # --- the free clip ----------------------------------------------------------------------
         t_max = cfg.max_travel_mm
-        self.free_gap_mm = v.arch_lambda * t_max + v.arch_gap_at_max_mm
+        self.free_gap_mm = v.arch_lambda * (t_max + v.preload_mm) + v.arch_gap_at_max_mm
         """Arch gap at theta = 0 (mm)."""
         arch_z = self.block_top_z + self.free_gap_mm + r
-        ctrl, z_knots, z_slopes, self._ctrl_idx = g.clip_control_points(arch_z)
+        ctrl, z_knots, z_slopes, self._ctrl_idx = g.clip_control_points(arch_z, cfg.clip_layout)
         cl = g.clip_centerline(ctrl, z_knots, cfg.centerline_step_mm, self._offset(ctrl), z_slopes)
         T_template_clip = make_transform(_rz(v.clip_yaw_deg), [v.clip_dx_mm, v.clip_dy_mm, 0.0])
         pts = transform_points(T_template_clip, cl.points)
@@ -229,7 +234,7 @@ class Fastener:
         tops = self._leg_tops(pts)
         self.washer_bottom_z0 = float(tops.max())
         """Washer bottom height at theta = 0 (on the highest inner-leg top under it)."""
-        self.bolt_top_z0 = self.washer_bottom_z0 + g.WASHER_THICKNESS + v.bolt_head_height_mm
+        self.bolt_top_z0 = self.washer_bottom_z0 + cfg.washer_thickness_mm + v.bolt_head_height_mm
         self.static_meshes = self._static_meshes()
 
     # --- assembly ---------------------------------------------------------------------------------
@@ -301,7 +306,7 @@ class Fastener:
         m = len(pts)
         apex = self._apex_guess
         rxy = np.linalg.norm(pts[:, :2] - self.washer_center, axis=1)
-        under = rxy <= g.WASHER_R_OUT + 1.0
+        under = rxy <= self.cfg.washer_outer_radius_mm + 1.0
         left = np.flatnonzero(under[:apex])
         right = np.flatnonzero(under[apex:]) + apex
         if len(left) == 0 or len(right) == 0:
@@ -407,7 +412,7 @@ class Fastener:
         t = g.polyline_tangents(pts)
         top = pts[:, 2] + self.variation.rod_radius_mm * np.sqrt(np.clip(1.0 - t[:, 2] ** 2, 0.0, 1.0))
         rxy = np.linalg.norm(pts[:, :2] - self.washer_center, axis=1)
-        sel = (rxy >= g.WASHER_R_IN) & (rxy <= g.WASHER_R_OUT)
+        sel = (rxy >= self.cfg.washer_inner_radius_mm) & (rxy <= self.cfg.washer_outer_radius_mm)
         return top[sel]
 
     def _static_meshes(self) -> dict[str, list[trimesh.Trimesh]]:
@@ -430,6 +435,21 @@ class Fastener:
             "insulation_block": [block],
         }
 
+    def _bolt_meshes(self, washer_bottom: float, bolt_top: float) -> dict[str, list[trimesh.Trimesh]]:
+        """The head (round or hex) and the washer (separate) or flange (part of the bolt)."""
+        cfg = self.cfg
+        z_head = washer_bottom + cfg.washer_thickness_mm
+        if cfg.head_shape == "hex":
+            head = g.hex_head_mesh(cfg.head_radius_mm, z_head, bolt_top, cfg.head_chamfer_deg)
+        else:
+            head = g.cylinder_mesh(cfg.head_radius_mm, z_head, bolt_top)
+        if cfg.washer == "flange":
+            flange = g.cylinder_mesh(cfg.washer_outer_radius_mm, washer_bottom, z_head + 0.01)
+            return {"bolt": [head, flange]}
+        washer = g.annulus_mesh(cfg.washer_inner_radius_mm, cfg.washer_outer_radius_mm, washer_bottom, z_head)
+        washer.apply_translation([self.washer_center[0], self.washer_center[1], 0.0])
+        return {"washer": [washer], "bolt": [head]}
+
     # --- the state at an angle --------------------------------------------------------------------
 
     def travel(self, angle_deg: float) -> float:
@@ -449,7 +469,7 @@ class Fastener:
         v, cfg = self.variation, self.cfg
         r = v.rod_radius_mm
         t = self.travel(true_angle_deg)
-        tc = max(t, 0.0)
+        tc = max(t + v.preload_mm, 0.0)  # the clip's deflection under the washer
         frac = min(max(true_angle_deg / cfg.max_angle_deg, 0.0), 1.0)
         h = 0.5 * v.hysteresis_mm * math.sin(math.pi * frac) * (1.0 if direction == "loosen" else -1.0)
         lam = v.arch_lambda
@@ -471,15 +491,13 @@ class Fastener:
                 break
             lam = lam + gap / tc  # the arch rests on the block
         gap = max(self.arch_gap(pts), 0.0)
-        washer_bottom = self.washer_bottom_z0 - t
-        bolt_top = self.bolt_top_z0 - t
+        washer_bottom = self.washer_bottom_z0 - t - v.preload_mm
+        bolt_top = self.bolt_top_z0 - t - v.preload_mm
         out_meshes: dict[str, list[trimesh.Trimesh]] = {}
         if meshes:
             side, caps = g.tube_meshes(pts, r, cfg.tube_segments)
-            washer = g.annulus_mesh(g.WASHER_R_IN, g.WASHER_R_OUT, washer_bottom, washer_bottom + g.WASHER_THICKNESS)
-            washer.apply_translation([self.washer_center[0], self.washer_center[1], 0.0])
-            head = g.cylinder_mesh(g.BOLT_HEAD_R, washer_bottom + g.WASHER_THICKNESS, bolt_top)
-            out_meshes = {**self.static_meshes, "washer": [washer], "bolt": [head], "rod": [side], "rod_end": [caps]}
+            out_meshes = {**self.static_meshes, **self._bolt_meshes(washer_bottom, bolt_top), "rod": [side],
+                          "rod_end": [caps]}
         return FastenerState(
             true_angle_deg=float(true_angle_deg),
             direction=direction,

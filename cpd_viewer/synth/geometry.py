@@ -145,6 +145,48 @@ def cylinder_mesh(r: float, z0: float, z1: float, n: int = 180) -> trimesh.Trime
     return _mesh(v, np.array(faces))
 
 
+def hex_head_mesh(
+    half_flats_mm: float, z0: float, z1: float, chamfer_deg: float = 30.0, top_diameter_ratio: float = 0.95
+) -> trimesh.Trimesh:
+    """A hexagon head about the z axis from ``z0`` to ``z1`` with a conical top chamfer (mm).
+
+    The flat top is the disk of radius ``top_diameter_ratio * half_flats_mm`` (ISO 4014 style:
+    the bearing-face/top diameter is about 0.95 of the width across flats); outside it a cone
+    falls at ``chamfer_deg`` from the top face and cuts the corners (and, a little, the flats).
+    Two flats are perpendicular to x. The solid is convex (a hexagonal prism cut by a cone), so
+    it is the convex hull of a dense sample of its edges.
+
+    Args:
+        half_flats_mm: Half the width across flats (the flats' distance from the axis).
+        z0, z1: Bottom and top heights.
+        chamfer_deg: Chamfer angle from the top face (0: a plain hexagonal prism).
+        top_diameter_ratio: Radius of the flat top / ``half_flats_mm`` (with a chamfer).
+    """
+    a = half_flats_mm
+    corners = np.array([[a / math.cos(math.pi / 6) * math.cos(k * math.pi / 3 + math.pi / 6),
+                         a / math.cos(math.pi / 6) * math.sin(k * math.pi / 3 + math.pi / 6)] for k in range(6)])
+    pts = [np.column_stack([corners, np.full(6, z0)])]
+    if chamfer_deg <= 0:
+        pts.append(np.column_stack([corners, np.full(6, z1)]))
+    else:
+        r_top = top_diameter_ratio * a
+        tan_c = math.tan(math.radians(chamfer_deg))
+        phi = np.linspace(0.0, 2 * np.pi, 720, endpoint=False)
+        # the top disk's rim
+        pts.append(np.column_stack([r_top * np.cos(phi), r_top * np.sin(phi), np.full(len(phi), z1)]))
+        # where the cone meets the six side faces: radius of the hexagon boundary at each angle
+        sector = (phi + math.pi / 6) % (math.pi / 3) - math.pi / 6  # angle from the nearest flat's normal
+        r_hex = a / np.cos(sector)
+        z_cut = z1 - np.maximum(r_hex - r_top, 0.0) * tan_c
+        if np.any(z_cut <= z0):
+            raise ValueError("hex_head_mesh: the chamfer cuts through the whole head; lower chamfer_deg")
+        pts.append(np.column_stack([r_hex * np.cos(phi), r_hex * np.sin(phi), z_cut]))
+        # the vertical edges up to where the chamfer starts
+        pts.append(np.column_stack([corners, np.full(6, z1 - (a / math.cos(math.pi / 6) - r_top) * tan_c)]))
+    hull = trimesh.convex.convex_hull(np.vstack(pts))
+    return _mesh(hull.vertices, hull.faces)
+
+
 def plane_patch_mesh(z: float, half_extent_mm: float) -> trimesh.Trimesh:
     """A horizontal square at height ``z`` facing +z (the slab surface seen by the camera)."""
     e = half_extent_mm
@@ -194,8 +236,58 @@ def transformed(mesh: trimesh.Trimesh, T: Transform) -> trimesh.Trimesh:
 # --- clip centerline -----------------------------------------------------------------------------
 
 
-def clip_control_points(arch_z: float) -> tuple[Points, np.ndarray, np.ndarray, dict[str, int]]:
-    """Control points of the free W1 clip's centerline (clip frame = nominal template frame).
+@dataclass(frozen=True)
+class ClipLayout:
+    """Plan-view layout of an omega (W-shaped) spring clip, free state, clip frame = nominal
+    template frame (mm). The clip is symmetric about x = 0; only its right half is given."""
+
+    name: str
+    apex_y: float
+    """The middle arch's apex (0, apex_y); the arch is a half circle of ``arch_radius``."""
+    arch_radius: float
+    leg_x: float
+    """The inner legs run straight along y at x = +-leg_x under the washer ..."""
+    leg_y: tuple[float, float]
+    """... from y = leg_y[0] (front) to leg_y[1] (rear; level there)."""
+    rear_centre: tuple[float, float]
+    """Centre of the rear arc (a half circle from the leg to the arm) and its radius."""
+    rear_radius: float
+    arm_y: tuple[float, float, float]
+    """y of the spring arm's samples between the rear arc and the toe (3 values)."""
+    arm_dx: tuple[float, float, float]
+    """x offsets of those samples from the rear arc's outer x (the arm converges on the toe)."""
+    low: tuple[float, float]
+    """(x, y) of the arm's lowest point over the rail foot."""
+    toe: tuple[float, float]
+    """(x, y) of the toe's contact with the rail foot."""
+    tip: tuple[float, float]
+    """(x, y) of the toe's tip (curling up off the foot)."""
+    toe_z: float = 26.0
+    leg_z: float = 31.0
+    rear_z: float = 35.5
+
+
+CLIP_LAYOUTS: dict[str, ClipLayout] = {
+    "w1": ClipLayout(
+        name="w1", apex_y=36.0, arch_radius=14.0, leg_x=14.0, leg_y=(22.0, -22.0), rear_centre=(41.0, -50.0),
+        rear_radius=27.0, arm_y=(-30.0, -5.0, 20.0), arm_dx=(0.0, -0.4, -1.4), low=(64.6, 45.0), toe=(62.8, 56.5),
+        tip=(62.0, 61.5),
+    ),
+    "w2": ClipLayout(
+        name="w2", apex_y=37.0, arch_radius=16.5, leg_x=16.5, leg_y=(20.5, -24.0), rear_centre=(40.0, -54.0),
+        rear_radius=23.5, arm_y=(-34.0, -8.0, 18.0), arm_dx=(-0.5, -1.5, -3.0), low=(58.5, 44.0), toe=(57.0, 55.0),
+        tip=(56.5, 60.5), toe_z=26.0, leg_z=31.0, rear_z=37.5,
+    ),
+}
+"""Clip layouts: 'w1' the WJ-8's W1 clip (docs/design.md); 'w2' another omega clip (legs wider
+apart, a rounder and larger middle arch, a tighter rear arc, shorter spring arms with the toes
+nearer the bolt: a different lever ratio along the arms)."""
+
+
+def clip_control_points(
+    arch_z: float, layout: ClipLayout | str = "w1"
+) -> tuple[Points, np.ndarray, np.ndarray, dict[str, int]]:
+    """Control points of the free clip's centerline (clip frame = nominal template frame).
 
     Order: toe L -> spring arm L -> rear arc L -> inner leg L -> middle arch -> inner leg R ->
     rear arc R -> spring arm R -> toe R. Toes near (+-62, 58), arms along x ~ +-68, rear arcs
@@ -216,36 +308,42 @@ def clip_control_points(arch_z: float) -> tuple[Points, np.ndarray, np.ndarray, 
         curve's order, over the plan-view arc length), and named indices ('toe_L', 'leg_L' (rear
         arc L ends, inner leg L begins), 'apex', 'leg_R', 'toe_R').
     """
-    zt, zl, zr = CLIP_TOE_Z, CLIP_LEG_Z, CLIP_REAR_Z
+    lay = CLIP_LAYOUTS[layout] if isinstance(layout, str) else layout
+    zt, zl, zr = lay.toe_z, lay.leg_z, lay.rear_z
     za = arch_z
+    ra, ya = lay.arch_radius, lay.apex_y
+    yc = ya - ra  # the arch's centre
     c30, s60 = math.cos(math.radians(30)), math.sin(math.radians(60))
+    lx, (ly0, ly1) = lay.leg_x, lay.leg_y
+    (cx, cy), rr = lay.rear_centre, lay.rear_radius
     # (x, y, z, is_height_knot, slope dz/ds towards the right toe), from the apex to the right toe
     right = [
-        (0.0, 36.0, za, True, 0.0),  # arch apex
-        (7.0, 22.0 + 14.0 * s60, za, False, 0.0),
-        (14.0 * c30, 29.0, za, False, 0.0),
-        (14.0, 22.0, zl, True, 0.0),  # inner leg, level under the washer from its front rim ...
-        (14.0, 0.0, zl, False, 0.0),
-        (14.0, -22.0, zl, True, 0.0),  # ... to its rear rim
-        (14.1, -37.0, zl, False, 0.0),
-        (14.0, -50.0, zl, False, 0.0),  # the rear arc begins
+        (0.0, ya, za, True, 0.0),  # arch apex
+        (0.5 * ra, yc + ra * s60, za, False, 0.0),
+        (ra * c30, yc + 0.5 * ra, za, False, 0.0),
+        (lx, ly0, zl, True, 0.0),  # inner leg, level under the washer from its front rim ...
+        (lx, 0.5 * (ly0 + ly1), zl, False, 0.0),
+        (lx, ly1, zl, True, 0.0),  # ... to its rear rim
+        (lx + 0.1, 0.5 * (ly1 + cy) - 1.0, zl, False, 0.0),
+        (cx - rr, cy, zl, False, 0.0),  # the rear arc begins
     ]
-    for deg in (45.0, 90.0, 135.0):  # rear arc, centre (41, -50), radius 27, from the leg to the arm
+    for deg in (45.0, 90.0, 135.0):  # rear arc, from the leg to the arm
         a = math.radians(180.0 - deg)
-        right.append((41.0 + 27.0 * math.cos(a), -50.0 - 27.0 * math.sin(a), zr, deg == 90.0, 0.0))
+        right.append((cx + rr * math.cos(a), cy - rr * math.sin(a), zr, deg == 90.0, 0.0))
     toe_slope = RAIL_FOOT_SLOPE * 0.99  # along the toe (mostly +y): parallel to the foot's 1:4 top
+    arm_x = cx + rr
+    low_dy = lay.toe[1] - lay.low[1]
     right += [
-        (68.0, -50.0, zr, True, 0.0),  # the arm begins: the highest part of the clip
-        (68.0, -30.0, zr, False, 0.0),  # spring arm, falling towards the toe
-        (67.6, -5.0, zr, False, 0.0),
-        (66.6, 20.0, zr, False, 0.0),
+        (arm_x, cy, zr, True, 0.0),  # the arm begins: the highest part of the clip
+        *[(arm_x + dx, y, zr, False, 0.0) for dx, y in zip(lay.arm_dx, lay.arm_y)],  # falling to the toe
         # the arm's lowest point, over the foot; from here the toe climbs the 1:4 slope, its own
         # slope growing from 0 to the foot's (so it first touches the foot at the next knot)
-        (64.6, 45.0, zt - 0.5 * 11.5 * toe_slope, True, 0.0),
-        (62.8, 56.5, zt, True, toe_slope),  # toe: lies along the foot where it touches it
-        (62.0, 61.5, zt + 5.05 * toe_slope + 0.6, True, toe_slope + 0.25),  # tip, curling up off it
+        (lay.low[0], lay.low[1], zt - 0.5 * low_dy * toe_slope, True, 0.0),
+        (lay.toe[0], lay.toe[1], zt, True, toe_slope),  # toe: lies along the foot where it touches it
+        (lay.tip[0], lay.tip[1], zt + (lay.tip[1] - lay.toe[1]) * 1.01 * toe_slope + 0.6, True,
+         toe_slope + 0.25),  # tip, curling up off it
     ]
-    i_leg = 7  # (14, -50): where the rear arc ends and the inner leg begins
+    i_leg = 7  # where the rear arc ends and the inner leg begins
     r = np.array(right)
     left = r[::-1] * np.array([-1.0, 1.0, 1.0, 1.0, -1.0])  # mirrored, and walked the other way
     full = np.vstack([left, r[1:]])

@@ -31,6 +31,13 @@ NOMINAL_T_SCAN_TEMPLATE: Transform = np.array(
 )
 """The camera 600 mm above the base plate top, looking down, image x along the rail."""
 
+
+def nominal_T_scan_template(standoff_mm: float = 600.0) -> Transform:
+    """The nominal pose for a camera ``standoff_mm`` above the base plate top, looking down."""
+    T = NOMINAL_T_SCAN_TEMPLATE.copy()
+    T[2, 3] = float(standoff_mm)
+    return T
+
 ANGLES_DEG: tuple[int, ...] = (0, 45, 90, 135, 180, 225, 270)
 """The paper's seven states: state q = angle / 45 + 1."""
 
@@ -175,7 +182,7 @@ def scan_fastener(
         true_angle_deg = float(angle_deg + (rng.uniform(-e, e) if e > 0 else 0.0))
     if T_scan_template is None:
         T_jit, jitter = pose_jitter(rng, cfg)
-        T = NOMINAL_T_SCAN_TEMPLATE @ T_jit
+        T = nominal_T_scan_template(cfg.standoff_mm) @ T_jit
     else:
         T = np.asarray(T_scan_template, float)
         jitter = {}

@@ -17,7 +17,7 @@ import numpy as np
 
 from cpd_viewer.synth.config import FastenerConfig, ScannerConfig
 from cpd_viewer.synth.geometry import PART_ID
-from cpd_viewer.synth.scanner import NOMINAL_T_SCAN_TEMPLATE, make_fastener, scan_fastener
+from cpd_viewer.synth.scanner import make_fastener, nominal_T_scan_template, scan_fastener
 from cpd_viewer.types import Points, invert_transform, transform_points
 
 TEMPLATE_PARTS: dict[str, tuple[str, ...]] = {
@@ -60,6 +60,7 @@ def render_template_parts(
     region_min: tuple[float, float, float] | None = None,
     region_max: tuple[float, float, float] | None = None,
     projector_baseline_mm: float | None = None,
+    standoff_mm: float = 600.0,
 ) -> dict[str, Points]:
     """Camera-visible points of the bolt (+washer), base plate and insulation block.
 
@@ -71,6 +72,7 @@ def render_template_parts(
             ROI, so the plate part stays around the fastener).
         projector_baseline_mm: The projector offset (default: the scanner's, 120 mm); 0 renders
             without shadows.
+        standoff_mm: Camera height above the plate top at the nominal pose (mm).
 
     Returns:
         Part name -> (N, 3) points, template frame, mm.
@@ -86,8 +88,10 @@ def render_template_parts(
         dropout_full_deg=MAX_INCIDENCE_DEG + 1e-6,
     )
     rng = np.random.default_rng(0)
-    s = scan_fastener(fa, 0, "tighten", rng, cam, true_angle_deg=0.0, T_scan_template=NOMINAL_T_SCAN_TEMPLATE)
-    p_t = transform_points(invert_transform(NOMINAL_T_SCAN_TEMPLATE), s.scan.points)
+    T_nom = nominal_T_scan_template(standoff_mm)
+    cam = replace(cam, standoff_mm=standoff_mm)
+    s = scan_fastener(fa, 0, "tighten", rng, cam, true_angle_deg=0.0, T_scan_template=T_nom)
+    p_t = transform_points(invert_transform(T_nom), s.scan.points)
     lab = s.truth.point_labels(s.scan)
     keep = np.ones(len(p_t), bool)
     if region_min is not None:
