@@ -15,12 +15,13 @@ Everything here is pure numpy on arrays the pipeline already produced (no I/O, n
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
 from cpd_viewer.core.geometry import to_frame
 from cpd_viewer.types import Points
 
@@ -95,7 +96,7 @@ class ArchGap:
     gap_mm: float
     """Arch underside minus block top (nan when either is not measurable)."""
     arch_axis_z_mm: float
-    """Median height of the arch's centerline points near the symmetry plane."""
+    """Height of the arch's centerline where the gap is smallest (robust: see ``measure_arch_gap``)."""
     block_top_z_mm: float
     """Median height of the block-top points."""
     radius_mm: float
@@ -103,6 +104,18 @@ class ArchGap:
     n_block_points: int
     arch_xy_mm: tuple[float, float] = (float("nan"), float("nan"))
     """Where the gap is smallest: the median x, y of that bin's centerline points (template frame)."""
+    n_bins: int = 0
+    """Bins along x over the block with enough centerline points."""
+    n_outlier_bins: int = 0
+    """Bins whose median is off the arch's smooth course (leaked or stray points): left out."""
+    block_spread_mm: float = float("nan")
+    """Robust spread (1.4826 MAD) of the block-top points' heights (mm)."""
+
+
+OUTLIER_BIN_MM = 0.5
+"""A bin whose median is this far below what its neighbours predict (their mean, or a straight
+line through the two on one side at the ends) is an outlier (mm). The arch's course changes by
+at most ~0.1 mm in second difference over 2 mm bins."""
 
 
 def measure_arch_gap(
@@ -118,8 +131,13 @@ def measure_arch_gap(
     """Smallest gap between the clip's underside and the insulation block top (midpoint gap).
 
     The underside of the arch is hidden from the camera, so it is the centerline minus the bar
-    radius. Centerline points over the block's footprint are binned along x; the gap is the
-    smallest bin median of (z - radius) minus the block top (median of the block-top points).
+    radius. Centerline points over the block's footprint are binned along x (median per bin).
+    No bare minimum: one bin of stray points (block-top points that leaked past a crop region
+    become centerline points a bar radius *below* the block top) would take it. The arch's
+    course over the bins is smooth, so a bin more than ``OUTLIER_BIN_MM`` below what its
+    neighbours predict (3x that at the ends of the run, where the course is extrapolated), or
+    without two neighbouring bins, is left out (and counted); the gap is the smallest remaining
+    bin median minus the block top (median of the block-top points).
 
     Args:
         centerline_t: (C, 3) centerline points in the template frame.
@@ -139,14 +157,34 @@ def measure_arch_gap(
     starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
     ends = np.r_[starts[1:], len(b)]
     xy = arch[order, :2]
-    bins = [(float(np.median(z[s:e])), s, e) for s, e in zip(starts, ends) if e - s >= min_bin_points]
+    bins = [(int(b[s]), float(np.median(z[s:e])), s, e) for s, e in zip(starts, ends) if e - s >= min_bin_points]
+    zb = np.median(block_points_t[:, 2])
+    spread = 1.4826 * float(np.median(np.abs(block_points_t[:, 2] - zb)))
     if not bins:
-        return ArchGap(nan, nan, nan, radius_mm, int(len(arch)), int(len(block_points_t)))
-    z_axis, s0, e0 = min(bins)
+        return ArchGap(nan, nan, nan, radius_mm, int(len(arch)), int(len(block_points_t)), block_spread_mm=spread)
+    med = {k: m for k, m, _, _ in bins}
+    good = []
+    for k, m, s0, e0 in bins:
+        tol = OUTLIER_BIN_MM
+        if k - 1 in med and k + 1 in med:
+            pred = 0.5 * (med[k - 1] + med[k + 1])
+        elif k + 1 in med and k + 2 in med:
+            pred, tol = 2.0 * med[k + 1] - med[k + 2], 3.0 * OUTLIER_BIN_MM  # an end: extrapolated, laxer
+        elif k - 1 in med and k - 2 in med:
+            pred, tol = 2.0 * med[k - 1] - med[k - 2], 3.0 * OUTLIER_BIN_MM
+        else:
+            continue  # an isolated bin: nothing of the arch beside it
+        if m >= pred - tol:  # only a bin far *below* its course can take the minimum
+            good.append((m, s0, e0))
+    if not good:
+        return ArchGap(nan, nan, nan, radius_mm, int(len(arch)), int(len(block_points_t)), n_bins=len(bins),
+                       n_outlier_bins=len(bins), block_spread_mm=spread)
+    z_axis, s0, e0 = min(good)
     at = np.median(xy[s0:e0], axis=0)
-    z_block = float(np.median(block_points_t[:, 2]))
+    z_block = float(zb)
     return ArchGap(z_axis - radius_mm - z_block, z_axis, z_block, radius_mm, int(len(arch)), int(len(block_points_t)),
-                   (float(at[0]), float(at[1])))
+                   (float(at[0]), float(at[1])), n_bins=len(bins), n_outlier_bins=len(bins) - len(good),
+                   block_spread_mm=spread)
 
 
 def clip_profile(
@@ -190,10 +228,105 @@ class Descriptors:
     """Height of the fitted bolt-top plane above the base plate at the bolt axis."""
     cpd_quantiles: npt.NDArray[np.float64]
     """(64,) the CPD profile of the re-extracted (measured-radius) centerline, as quantiles."""
+    diagnostics: Diagnostics = field(default_factory=lambda: Diagnostics("descriptors"))
+    """Plausibility of these values against the template (``check_descriptors``): a 'fail' value
+    is never used as a model input; 'warn' values are used and flagged."""
+    n_leaked_excluded: int = 0
+    """Centerline points left out because their rod point lies on a template part (checks stage)."""
+
+    @property
+    def profile_coverage(self) -> float:
+        """Fraction of the profile's bins with data."""
+        return float(np.isfinite(self.profile).mean()) if len(self.profile) else 0.0
 
     def vector(self) -> npt.NDArray[np.float64]:
         """Flat vector: profile bins, then gap, bolt-top height, radius (NaN where unmeasured)."""
         return np.r_[self.profile, self.gap.gap_mm, self.bolt_top_z_mm, self.radius.radius_mm]
+
+
+GAP_BELOW_FAIL_MM = 0.3
+"""An arch underside this far below the block top is impossible (the clip rests on the block):
+block points leaked into the rod set, or the bar radius is wrong (mm)."""
+
+GAP_ABOVE_WARN_MM = 1.0
+GAP_ABOVE_FAIL_MM = 5.0
+"""A gap this far above the template clip's free gap (at 0 degrees) is beyond the calibrated
+range (warn: a bolt backed out past 0 degrees) / impossible for a seated clip (fail) (mm)."""
+
+RADIUS_WARN_MM = 0.3
+RADIUS_FAIL_MM = 0.6
+"""Measured bar radius this far from the template's (mm)."""
+
+PROFILE_COVERAGE_FAIL = 0.5
+"""Fewer profile bins with data than this fraction: the profile is not a clip's."""
+
+
+@dataclass(frozen=True)
+class DescriptorLimits:
+    """What the template allows of the descriptors."""
+
+    rod_radius_mm: float
+    free_gap_mm: float | None
+    """The template clip's arch gap at 0 degrees (its nominal centerline over the block), or None."""
+
+
+_DLIMITS: dict[int, tuple[object, DescriptorLimits]] = {}
+
+
+def descriptor_limits(template) -> DescriptorLimits:
+    """The limits of ``template`` (cached per template object)."""
+    hit = _DLIMITS.get(id(template))
+    if hit is not None and hit[0] is template:
+        return hit[1]
+    free = None
+    nominal = template.parts.get("rod_centerline")
+    box = (template.midpoint_gap or {}).get("block_top_box")
+    if nominal is not None and len(nominal) and box is not None:
+        lo, hi = np.asarray(box["min"], float), np.asarray(box["max"], float)
+        over = np.all((nominal[:, :2] >= lo[:2] - 2.0) & (nominal[:, :2] <= hi[:2] + 2.0), axis=1)
+        if over.any():
+            free = float(nominal[over, 2].min() - template.rod_radius_mm - 0.5 * (lo[2] + hi[2]))
+    lim = DescriptorLimits(float(template.rod_radius_mm), free)
+    if len(_DLIMITS) > 8:
+        _DLIMITS.clear()
+    _DLIMITS[id(template)] = (template, lim)
+    return lim
+
+
+def check_descriptors(gap: ArchGap, radius: RodRadiusEstimate, profile: npt.NDArray[np.float64],
+                      n_leaked_excluded: int, limits: DescriptorLimits) -> Diagnostics:
+    """Plausibility of one scan's descriptors against the template (pass / warn / fail, reasons)."""
+    diag = DiagnosticsBuilder("descriptors")
+    cov = float(np.isfinite(profile).mean()) if len(profile) else 0.0
+    diag.metric(gap_mm=gap.gap_mm, free_gap_mm=limits.free_gap_mm, radius_mm=radius.radius_mm,
+                outlier_bins=gap.n_outlier_bins, profile_coverage=cov, leaked_excluded=n_leaked_excluded)
+    if np.isfinite(gap.gap_mm):
+        if gap.gap_mm < -GAP_BELOW_FAIL_MM:
+            diag.fail(f"the arch's underside is {-gap.gap_mm:.2f} mm below the insulation block's top: impossible "
+                      "(block points in the rod set, or a wrong bar radius)")
+        elif limits.free_gap_mm is not None and gap.gap_mm > limits.free_gap_mm + GAP_ABOVE_FAIL_MM:
+            diag.fail(f"the arch is {gap.gap_mm:.2f} mm above the block, {gap.gap_mm - limits.free_gap_mm:.1f} mm "
+                      "more than this clip at 0 degrees: clip missing, lifted or not seated")
+        elif limits.free_gap_mm is not None and gap.gap_mm > limits.free_gap_mm + GAP_ABOVE_WARN_MM:
+            diag.warn(f"arch gap {gap.gap_mm:.2f} mm is beyond the template clip's free gap "
+                      f"({limits.free_gap_mm:.2f} mm): looser than 0 degrees, outside the calibrated range")
+    if gap.n_outlier_bins:
+        diag.warn(f"{gap.n_outlier_bins} bin{'s' if gap.n_outlier_bins > 1 else ''} of the arch over the block "
+                  "left out: off the arch's course (stray points)")
+    if n_leaked_excluded:
+        diag.warn(f"{n_leaked_excluded} centerline points left out: their rod points lie on template parts")
+    if np.isfinite(radius.radius_mm):
+        dr = radius.radius_mm - limits.rod_radius_mm
+        if abs(dr) > RADIUS_FAIL_MM:
+            diag.fail(f"measured bar radius {radius.radius_mm:.2f} mm is {dr:+.2f} mm off the template's "
+                      f"{limits.rod_radius_mm:.2f} mm: not this clip, or the rod set is not a bar")
+        elif abs(dr) > RADIUS_WARN_MM:
+            diag.warn(f"measured bar radius {radius.radius_mm:.2f} mm is {dr:+.2f} mm off the template's")
+    else:
+        diag.warn("the bar radius is not measurable; the template's is used")
+    if cov < PROFILE_COVERAGE_FAIL:
+        diag.fail(f"only {cov:.0%} of the clip's profile bins have centerline points")
+    return diag.build()
 
 
 _LAST: tuple[weakref.ref, weakref.ref, int, Descriptors] | None = None
@@ -235,8 +368,15 @@ def _compute_descriptors(result, template, n_bins: int) -> Descriptors:
     r = rad.radius_mm if np.isfinite(rad.radius_mm) else template.rod_radius_mm
     cfg_c = replace(result.config.centerline, rod_radius_mm=r)
     cl = extract_centerline(result.crop.rod_points, nres.normals, r, cfg_c, neighbors=nres.neighbors[:, : nres.k])
-    cl_t = to_frame(T, cl.points)
-    distances = np.abs(result.plane.signed_distance(cl.points))
+    pts = cl.points
+    n_leak = 0
+    leak = getattr(result.checks, "leak_index", None)
+    if leak is not None and len(leak):
+        keep = ~np.isin(cl.source_index, leak)
+        n_leak = int((~keep).sum())
+        pts = pts[keep]
+    cl_t = to_frame(T, pts)
+    distances = -result.plane.signed_distance(pts)  # signed: depth below the bolt top
     # Block top from the preprocessed cloud (the crop removed the block from the rod points).
     mg = template.midpoint_gap or {}
     box = mg.get("block_top_box")
@@ -255,9 +395,9 @@ def _compute_descriptors(result, template, n_bins: int) -> Descriptors:
         prof, cnt = clip_profile(cl_t, nominal, n_bins=n_bins)
     else:
         prof, cnt = np.full(n_bins, np.nan), np.zeros(n_bins, np.int64)
-    # Bolt-top plane height at the bolt axis, in the template frame.
-    up = T[:3, 2]
-    denom = float(result.plane.normal @ up)
-    top = -(result.plane.normal @ T[:3, 3] + result.plane.offset) / denom if abs(denom) > 1e-6 else float("nan")
+    from cpd_viewer.pipeline import bolt_top_height
+
+    top = bolt_top_height(T, result.plane)  # at the bolt axis, template frame
+    diag = check_descriptors(gap, rad, prof, n_leak, descriptor_limits(template))
     return Descriptors(prof, cnt, rad, gap, float(top), resample_sorted(distances, 64) if len(distances) > 1 else
-                       np.full(64, np.nan))
+                       np.full(64, np.nan), diag, n_leak)

@@ -49,12 +49,21 @@ def _checked(result):
     return result
 
 
+def _descriptors(result, template):
+    """The scan's descriptors; ``FeatureSetError`` with the reason when a plausibility check of
+    them failed (a failed value is never a model input)."""
+    d = compute_descriptors(_checked(result), template, n_bins=N_BINS)
+    if d.diagnostics.status == "fail":
+        raise FeatureSetError("implausible: " + "; ".join(m for m in d.diagnostics.messages))
+    return d
+
+
 def cpd_vector(result, template) -> npt.NDArray[np.float64]:
     return np.asarray(_checked(result).feature_vector, dtype=np.float64)
 
 
 def gap_plus_vector(result, template) -> npt.NDArray[np.float64]:
-    d = compute_descriptors(_checked(result), template, n_bins=N_BINS)
+    d = _descriptors(result, template)
     if not np.isfinite(d.gap.gap_mm):
         raise FeatureSetError(
             f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
@@ -62,7 +71,7 @@ def gap_plus_vector(result, template) -> npt.NDArray[np.float64]:
 
 
 def cpd_plus_vector(result, template) -> npt.NDArray[np.float64]:
-    d = compute_descriptors(_checked(result), template, n_bins=N_BINS)
+    d = _descriptors(result, template)
     if not np.isfinite(d.gap.gap_mm):
         raise FeatureSetError(
             f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
@@ -71,7 +80,7 @@ def cpd_plus_vector(result, template) -> npt.NDArray[np.float64]:
 
 
 def profile_vector(result, template) -> npt.NDArray[np.float64]:
-    d = compute_descriptors(_checked(result), template, n_bins=N_BINS)
+    d = _descriptors(result, template)
     return fill_along(d.profile)
 
 
@@ -82,6 +91,25 @@ FEATURE_SETS: dict[str, Callable[[object, object], npt.NDArray[np.float64]]] = {
     "profile": profile_vector,
 }
 """Feature-set name -> ``fn(pipeline_result, template) -> (d,) finite float vector``."""
+
+
+USES_DESCRIPTORS: frozenset[str] = frozenset({"gap-plus", "cpd-plus", "profile"})
+"""Feature sets computed from ``cpd_viewer.descriptors`` (their plausibility checks apply)."""
+
+
+def feature_flags(name: str, result, template) -> tuple[str, ...]:
+    """The warnings a feature set's value carries for one scan: the pipeline's checks stage and,
+    for descriptor-based sets, the descriptors' checks. Shown with every prediction made from it.
+    Empty for a clean scan; a failed check raises in ``feature_vector`` instead."""
+    flags: list[str] = []
+    checks = getattr(result, "checks", None)
+    if checks is not None and checks.diagnostics.status == "warn":
+        flags += [f"checks: {m}" for m in checks.diagnostics.messages]
+    if name in USES_DESCRIPTORS and result.ok:
+        d = compute_descriptors(result, template, n_bins=N_BINS)
+        if d.diagnostics.status == "warn":
+            flags += [f"descriptors: {m}" for m in d.diagnostics.messages]
+    return tuple(flags)
 
 
 def feature_vector(name: str, result, template) -> npt.NDArray[np.float64]:

@@ -1,8 +1,10 @@
 """``run_pipeline(scan, template, cfg) -> PipelineResult``: the CPD method as inspectable stages.
 
-preprocess -> registration -> crop -> normals -> centerline -> plane -> features. Each stage is a
-pure function in ``cpd_viewer.core`` returning a frozen result with diagnostics; a stage that
-fails stops the run with ``failed_stage`` and its message, never a garbage feature vector.
+preprocess -> registration -> crop -> normals -> centerline -> plane -> features -> checks. Each
+stage is a pure function in ``cpd_viewer.core`` returning a frozen result with diagnostics; a
+stage that fails stops the run with ``failed_stage`` and its message, never a garbage feature
+vector. The last stage checks that what was measured is physically possible for the template's
+fastener (``core.checks``: leaked part points, coverage of the clip, the bolt top's height).
 
 ``previous=`` re-runs only what a config change affects (what the k and p sliders do): stages
 whose config and inputs are unchanged are reused, and a k change reuses the neighbour lists.
@@ -20,6 +22,7 @@ import numpy.typing as npt
 from cpd_viewer.jsonable import jsonable
 from cpd_viewer.config import PipelineConfig, RegistrationConfig, config_hash
 from cpd_viewer.core.centerline import CenterlineResult, extract_centerline
+from cpd_viewer.core.checks import ChecksResult, Limits, check_plausibility
 from cpd_viewer.core.crop import CropBox, CropResult, crop
 from cpd_viewer.core.regions import Region
 from cpd_viewer.core.diagnostics import Diagnostics
@@ -30,10 +33,10 @@ from cpd_viewer.core.preprocess import PreprocessResult, preprocess
 from cpd_viewer.core.registration import RegistrationModel, RegistrationResult, prepare_model, register
 from cpd_viewer.scan import Scan
 from cpd_viewer.template import Template
-from cpd_viewer.types import Points, as_points
+from cpd_viewer.types import Points, Transform, as_points
 
-STAGES = ("preprocess", "registration", "crop", "normals", "centerline", "plane", "features")
-"""Stage names in run order (also the ``PipelineConfig`` section of each, except 'crop')."""
+STAGES = ("preprocess", "registration", "crop", "normals", "centerline", "plane", "features", "checks")
+"""Stage names in run order (also the ``PipelineConfig`` section of each, except 'crop' and 'checks')."""
 
 # Which config sections each stage's output depends on (its own and everything upstream).
 _DEPENDS = {
@@ -44,6 +47,7 @@ _DEPENDS = {
     "centerline": ("preprocess", "registration", "crop", "normals", "centerline"),
     "plane": ("preprocess", "registration", "crop", "plane"),
     "features": ("preprocess", "registration", "crop", "normals", "centerline", "plane", "features"),
+    "checks": ("preprocess", "registration", "crop", "normals", "centerline", "plane", "features"),
 }
 
 
@@ -61,6 +65,7 @@ class PipelineResult:
     centerline: CenterlineResult | None = None
     plane: PlaneResult | None = None
     features: FeaturesResult | None = None
+    checks: ChecksResult | None = None
     failed_stage: str | None = None
     error: str | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
@@ -69,7 +74,7 @@ class PipelineResult:
 
     @property
     def ok(self) -> bool:
-        return self.failed_stage is None and self.features is not None
+        return self.failed_stage is None and self.features is not None and self.checks is not None
 
     @property
     def feature_vector(self) -> npt.NDArray[np.float64]:
@@ -146,6 +151,52 @@ def registration_model(template: Template, cfg: RegistrationConfig) -> Registrat
     return model
 
 
+_LIMITS: dict[int, tuple[Template, Limits]] = {}
+
+
+def plausibility_limits(template: Template) -> Limits:
+    """What ``template``'s fastener allows (``core.checks``), derived from its parts, regions
+    and constants (cached per template object)."""
+    hit = _LIMITS.get(id(template))
+    if hit is not None and hit[0] is template:
+        return hit[1]
+    parts = template.parts
+    travel = template.thread_pitch_mm * template.max_angle_deg / 360.0 + 0.5  # + preload / setting error
+    fixed = {n: np.asarray(parts[n], float) for n in ("insulation_block", "base_plate", "bolt") if n in parts}
+    axis = template.axis_part or ("bolt" if "bolt" in parts else None)
+    top = float(np.max(parts[axis][:, 2])) if axis is not None and axis in parts and len(parts[axis]) else None
+    nominal = parts.get("rod_centerline")
+    expected_cov, above = 1.0, 0.0
+    if nominal is not None and len(nominal) > 1:
+        nominal = np.asarray(nominal, float)
+        # The part of the nominal clip a scan can show: inside the ROI, outside every removal
+        # region (under the washer, behind the bolt: hidden or cropped).
+        hidden = np.zeros(len(nominal), bool)
+        for r in template.crop_boxes:
+            hidden |= r.contains(nominal)
+        inside = template.roi.contains(nominal)
+        expected_cov = float(max((inside & ~hidden).mean(), 0.05))
+        if top is not None:
+            above = float((nominal[:, 2] > top).mean())
+    else:
+        nominal = None
+    lim = Limits(part_points=fixed, travel_mm=travel, bolt_top_z_mm=top, nominal_centerline=nominal,
+                 expected_coverage=expected_cov, expected_above_top=above)
+    if len(_LIMITS) > 8:
+        _LIMITS.clear()
+    _LIMITS[id(template)] = (template, lim)
+    return lim
+
+
+def bolt_top_height(T_scan_template: Transform, plane: PlaneResult) -> float:
+    """Height of the fitted bolt-top plane above the base plate at the bolt axis (template z, mm)."""
+    up = T_scan_template[:3, 2]
+    denom = float(plane.normal @ up)
+    if abs(denom) < 1e-6:
+        return float("nan")
+    return float(-(plane.normal @ T_scan_template[:3, 3] + plane.offset) / denom)
+
+
 def _boxes(tpl: Template) -> tuple[CropBox, tuple[Region, ...], Region]:
     roi = CropBox("roi", tpl.roi.min, tpl.roi.max)
     return roi, tuple(tpl.crop_boxes), tpl.bolt_top_box
@@ -220,8 +271,16 @@ def run_pipeline(
             elif stage == "plane":
                 T = out["registration"].T_scan_template  # type: ignore[union-attr]
                 res = fit_plane_msac(out["crop"].bolt_top_points, cfg.plane, up=T[:3, 2])  # type: ignore[union-attr]
-            else:
+            elif stage == "features":
                 res = cpd_features(out["centerline"].points, out["plane"], cfg.features)  # type: ignore[union-attr,arg-type]
+            else:
+                T = out["registration"].T_scan_template  # type: ignore[union-attr]
+                feats: FeaturesResult = out["features"]  # type: ignore[assignment]
+                res = check_plausibility(
+                    out["crop"].rod_points, out["centerline"].points, T,  # type: ignore[union-attr]
+                    bolt_top_height(T, out["plane"]),  # type: ignore[arg-type]
+                    float((feats.distances < 0).mean()) if len(feats.distances) else 0.0,
+                    out["crop"].removed, plausibility_limits(template))  # type: ignore[union-attr]
             timings[stage] = (time.perf_counter() - t0) * 1e3
             out[stage] = res
         d: Diagnostics = out[stage].diagnostics  # type: ignore[union-attr]

@@ -1,5 +1,11 @@
 """Stage 7, CPD features: centerline-to-bolt-top distances, sorted ascending, resampled to p.
 
+The distance keeps its sign: the depth of each centerline point below the bolt-top plane along
+the plane's normal, which points up the bolt axis (positive below the top, negative above it).
+The paper's eq. 8 is signed too; an absolute value would fold the points of a clip that rises
+above the bolt top (18 % of the centerline on some fastener types) onto those below it. On a
+clip entirely below the top (the WJ-8) the two are identical.
+
 Sorting makes the vector independent of point order (the paper's "disorder and displacement
 invariance"); resampling the sorted profile at p evenly spaced quantiles (linear interpolation)
 makes its length independent of how many centerline points a scan produced, deterministically.
@@ -21,9 +27,10 @@ from cpd_viewer.types import Points
 @dataclass(frozen=True)
 class FeaturesResult:
     features: npt.NDArray[np.float64]
-    """(p,) sorted projection distances (mm), resampled."""
+    """(p,) sorted signed projection distances (mm, positive below the bolt top), resampled."""
     distances: npt.NDArray[np.float64]
-    """(C,) distance of each centerline point to the plane (mm), in centerline order."""
+    """(C,) signed depth of each centerline point below the bolt-top plane (mm; negative above
+    it), in centerline order."""
     n_centerline: int
     p: int
     diagnostics: Diagnostics
@@ -39,18 +46,18 @@ def resample_sorted(values: npt.NDArray[np.float64], p: int) -> npt.NDArray[np.f
 
 
 def cpd_features(centerline: Points, plane: PlaneResult, cfg: FeaturesConfig) -> FeaturesResult:
-    """The paper's feature vector: |distance| of centerline points to the bolt-top plane (eq. 8)."""
+    """The paper's feature vector: the signed distance of centerline points to the bolt-top plane
+    (eq. 8), as depth below the top (positive below), sorted and resampled to ``cfg.p``."""
     diag = DiagnosticsBuilder("features")
     if len(centerline) < 2:
         diag.fail(f"only {len(centerline)} centerline points")
         return FeaturesResult(np.zeros(0), np.zeros(0), len(centerline), cfg.p, diag.build())
-    dist = np.abs(plane.signed_distance(centerline))
+    dist = -plane.signed_distance(centerline)  # the normal points up the bolt axis: depth below the top
     feats = resample_sorted(dist, cfg.p)
     diag.metric(n_centerline=len(centerline), p=cfg.p, min_mm=float(feats[0]), median_mm=float(np.median(feats)),
                 max_mm=float(feats[-1]))
     if len(centerline) < cfg.p // 4:
         diag.warn(f"{len(centerline)} centerline points resampled up to p={cfg.p}")
-    above = float((plane.signed_distance(centerline) > 0).mean())
-    if above > 0.01:
-        diag.warn(f"{above:.1%} of centerline points lie above the bolt-top plane")
+    above = float((dist < 0).mean())
+    diag.metric(above_top_fraction=above)
     return FeaturesResult(feats, dist, len(centerline), cfg.p, diag.build())

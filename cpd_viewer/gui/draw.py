@@ -20,6 +20,7 @@ import viser
 import viser.transforms as vtf
 
 from cpd_viewer.core.centerline import CenterlineResult
+from cpd_viewer.core.checks import ChecksResult
 from cpd_viewer.core.crop import CropResult
 from cpd_viewer.core.features import FeaturesResult
 from cpd_viewer.core.normals import NormalsResult
@@ -47,13 +48,16 @@ LAYERS: tuple[Layer, ...] = (
     Layer("raw", "Raw scan", (175, 175, 175), True, "scan", "every point of the file"),
     Layer("preprocessed", "Preprocessed (ROI)", (80, 80, 80), False, "preprocess", "ROI cut, flying pixels removed; ROI box"),
     Layer("template", "Registered template", (255, 127, 14), True, "registration", "bolt template at T_scan_template"),
-    Layer("boxes", "Crop boxes", (214, 39, 40), True, "crop", "AABBs (template frame) that remove bolt, plate, block"),
+    Layer("boxes", "Crop regions", (214, 39, 40), True, "crop",
+          "regions (template frame: boxes, cylinders, half-spaces) that remove bolt, plate, block, rail foot"),
     Layer("rod", "Rod points", (44, 160, 44), True, "crop", "what the crops leave: the elastic rod"),
     Layer("normals", "Normals (oriented)", (23, 190, 207), False, "normals", "kNN PCA normals after orientation"),
     Layer("raw_normals", "Normals (raw PCA)", (227, 119, 194), False, "normals", "PCA normals before orientation"),
     Layer("centerline", "Centerline", (148, 40, 189), True, "centerline", "rod points shifted one radius inward"),
     Layer("plane", "Bolt-top plane", (31, 119, 180), True, "plane", "MSAC plane and its input points"),
     Layer("projections", "Projection lines", (188, 160, 20), True, "features", "centerline points to the plane (sample)"),
+    Layer("leaks", "Leaked part points", (255, 0, 0), True, "checks",
+          "rod points that lie on template parts (the plausibility checks found them: the crops let them through)"),
     Layer("gap", "Arch gap (gap-plus)", (230, 85, 13), False, "descriptors",
           "the middle arch's underside above the insulation block, bar radius measured (the gap-plus feature)"),
     Layer("picks", "Measurements", (0, 0, 0), True, "tools", "picked points and distances"),
@@ -165,6 +169,13 @@ def box_edges(boxes: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     return np.concatenate(segs).astype(np.float32) if segs else np.zeros((0, 2, 3), np.float32)
 
 
+def region_edges(regions: Any) -> np.ndarray:
+    """(S, 2, 3) float32 wireframe segments of crop regions (boxes, cylinders, half-spaces, ...),
+    template frame: each region's own ``edges()``."""
+    segs = [np.asarray(r.edges(), np.float64) for r in regions]
+    return np.concatenate(segs).astype(np.float32) if segs else np.zeros((0, 2, 3), np.float32)
+
+
 def _box(ctx: DrawContext, name: str, lo: np.ndarray, hi: np.ndarray, color: tuple[int, int, int]) -> None:
     """Wireframe AABBs as line segments: one draw call, far cheaper than wireframe meshes."""
     ctx.scene.add_line_segments(name, box_edges([(lo, hi)]), color, thickness=1.5, thickness_units="screen")
@@ -213,8 +224,8 @@ def _(res: CropResult, ctx: DrawContext) -> None:
     base = f"{ctx.layer('boxes')}/pose"
     ctx.scene.add_frame(base, show_axes=False, wxyz=wxyz, position=pos)
     color = LAYER_BY_KEY["boxes"].color
-    ctx.scene.add_line_segments(f"{base}/removal", box_edges([(b.min, b.max) for b in res.boxes]), color,
-                                thickness=0.8, thickness_units="screen")
+    ctx.scene.add_line_segments(f"{base}/removal", region_edges(res.boxes), color, thickness=0.8,
+                                thickness_units="screen")
     _box(ctx, f"{base}/roi", res.roi.min, res.roi.max, (150, 150, 150))
     ctx.counts["boxes"] = (len(res.boxes), len(res.boxes))
     _draw_rod(res, ctx)
@@ -295,6 +306,18 @@ def _(res: FeaturesResult, ctx: DrawContext) -> None:
         draw(p.centerline, ctx)
 
 
+@draw.register
+def _(res: ChecksResult, ctx: DrawContext) -> None:
+    p = ctx.pipeline
+    if p is None or p.crop is None or len(res.leak_index) == 0:
+        _remove(ctx, "leaks")
+        ctx.counts["leaks"] = (0, 0)
+        return
+    pts = p.crop.rod_points[res.leak_index]
+    _cloud(ctx, "leaks", pts, size=ctx.point_size_mm * 2.5)
+    ctx.counts["leaks"] = (len(pts), len(pts))
+
+
 def draw_arch_gap(desc: Any, res: PipelineResult, block_top_box: dict | None, ctx: DrawContext) -> None:
     """The gap-plus measurement: the block-top level over its box, a segment from the block top up
     to the arch underside where the gap is smallest, the bar radius above it, and a label.
@@ -337,6 +360,7 @@ _STAGE_LAYERS = {
     "centerline": ("centerline",),
     "plane": ("plane",),
     "features": ("projections",),
+    "checks": ("leaks",),
 }
 
 

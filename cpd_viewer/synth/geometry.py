@@ -276,7 +276,7 @@ CLIP_LAYOUTS: dict[str, ClipLayout] = {
     "w2": ClipLayout(
         name="w2", apex_y=37.0, arch_radius=16.5, leg_x=16.5, leg_y=(20.5, -24.0), rear_centre=(40.0, -54.0),
         rear_radius=23.5, arm_y=(-34.0, -8.0, 18.0), arm_dx=(-0.5, -1.5, -3.0), low=(58.5, 44.0), toe=(57.0, 55.0),
-        tip=(56.5, 60.5), toe_z=26.0, leg_z=31.0, rear_z=37.5,
+        tip=(56.5, 60.5), toe_z=26.0, leg_z=32.0, rear_z=38.5,
     ),
 }
 """Clip layouts: 'w1' the WJ-8's W1 clip (docs/design.md); 'w2' another omega clip (legs wider

@@ -50,13 +50,28 @@ def state_of(angle_deg: float) -> int:
     return q + 1
 
 
+MAX_ASSEMBLY_ATTEMPTS = 20
+"""Draws ``make_fastener`` makes before it gives up on a config whose fasteners do not assemble."""
+
+
 def make_fastener(
     rng: np.random.Generator | None, cfg: FastenerConfig | None = None, *, fastener_id: int = 0
 ) -> Fastener:
-    """A fastener with its manufacturing variation drawn from ``rng`` (None: the nominal one)."""
+    """A fastener with its manufacturing variation drawn from ``rng`` (None: the nominal one).
+
+    A drawn variation that cannot be assembled (an inner leg nearer the block than the arch) is
+    drawn again from the same ``rng``: deterministic, and a config whose fasteners always
+    assemble draws exactly what it always did."""
     cfg = cfg or FastenerConfig()
-    var = FastenerVariation.nominal(cfg) if rng is None else FastenerVariation.draw(rng, cfg)
-    return Fastener(cfg, var, fastener_id)
+    if rng is None:
+        return Fastener(cfg, FastenerVariation.nominal(cfg), fastener_id)
+    for attempt in range(MAX_ASSEMBLY_ATTEMPTS):
+        try:  # wide tolerances can draw a clip that cannot be assembled: draw again, from the same rng
+            return Fastener(cfg, FastenerVariation.draw(rng, cfg), fastener_id)
+        except ValueError:
+            if attempt == MAX_ASSEMBLY_ATTEMPTS - 1:
+                raise
+    raise AssertionError("unreachable")
 
 
 def pose_jitter(rng: np.random.Generator, cfg: ScannerConfig) -> tuple[Transform, dict[str, float]]:
