@@ -4,43 +4,59 @@ Every length is in millimetres, every angle in degrees (``_deg``). The fastener-
 geometry (crop boxes, ROI, rod radius, thread pitch) lives in the template (``assets/templates``),
 not here: a config is about *how* to process, a template about *what* is scanned.
 
-``config_hash(cfg)`` keys labels, feature caches and models; any field change changes it.
+One source for every option and range (the machinery is in :mod:`cpd_viewer.config_spec`,
+re-exported here):
+
+- each field has a docstring (the string literal after it), which :func:`field_spec` reads for
+  the CLI's and the GUI's help;
+- a numeric field with a valid range carries it as metadata,
+  ``k: int = field(default=16, metadata={"range": Range(ge=3, le=64)})``: ``__post_init__``
+  checks it (:func:`check_fields`), :func:`field_spec` hands it to the CLI and the GUI and
+  :func:`override` checks it per assignment; a ``Literal`` field's choices come from its type;
+- :func:`override` applies ``SECTION.FIELD=VALUE`` text or a nested dict of JSON values to this
+  config or any other nested config dataclass (the synthetic scanner's), converting each value by
+  the field's declared type: every command, config file and workspace.json goes through it.
+
+``config_hash(cfg)`` keys labels, feature caches and models; any field change changes it (field
+metadata is not part of ``asdict``: ranges never change a hash).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field, fields, replace
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
-
-def _positive(name: str, value: float) -> None:
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
+from cpd_viewer.config_spec import FieldSpec as FieldSpec
+from cpd_viewer.config_spec import Range as Range
+from cpd_viewer.config_spec import check_fields as check_fields
+from cpd_viewer.config_spec import coerce as coerce
+from cpd_viewer.config_spec import config_fields as config_fields
+from cpd_viewer.config_spec import field_spec as field_spec
+from cpd_viewer.config_spec import override as override
+from cpd_viewer.config_spec import type_name as type_name
+from cpd_viewer.errors import one_line
 
 
 @dataclass(frozen=True)
 class PreprocessConfig:
     """Region of interest and outlier removal on the raw scan."""
 
-    roi_margin_mm: float = 25.0
+    roi_margin_mm: float = field(default=25.0, metadata={"range": Range(ge=0)})
     """Margin added on every side of the template's ROI box (placed at the nominal pose), mm.
     Must cover the fastener pose uncertainty (+-20 mm)."""
 
-    flying_pixel_threshold_mm: float = 1.5
+    flying_pixel_threshold_mm: float = field(default=1.5, metadata={"range": Range(gt=0)})
     """Organized scans: a neighbour pixel counts as 'connected' when its depth differs by less
     than this (mm)."""
 
-    flying_pixel_min_neighbors: int = 3
+    flying_pixel_min_neighbors: int = field(default=3, metadata={"range": Range(ge=0, le=8)})
     """Organized scans: pixels with fewer connected 8-neighbours than this are removed."""
 
     def __post_init__(self) -> None:
-        if self.roi_margin_mm < 0:
-            raise ValueError(f"roi_margin_mm must be >= 0, got {self.roi_margin_mm}")
-        _positive("flying_pixel_threshold_mm", self.flying_pixel_threshold_mm)
-        if not 0 <= self.flying_pixel_min_neighbors <= 8:
-            raise ValueError(f"flying_pixel_min_neighbors must be in 0..8, got {self.flying_pixel_min_neighbors}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -55,64 +71,49 @@ class RegistrationConfig:
     axis and plane parts. 'icp': a yaw grid of seeds, then point-to-point ICP of the
     registration parts (any template)."""
 
-    coarse_yaw_range_deg: float = 15.0
+    coarse_yaw_range_deg: float = field(default=15.0, metadata={"range": Range(ge=0)})
     """Coarse search covers nominal yaw +- this (degrees); 3 more are added for the pose jitter."""
 
-    coarse_yaw_step_deg: float = 1.0
+    coarse_yaw_step_deg: float = field(default=1.0, metadata={"range": Range(gt=0)})
     """'features': step of the yaw grid the plate outline is scored on (degrees)."""
 
-    icp_seed_step_deg: float = 5.0
+    icp_seed_step_deg: float = field(default=5.0, metadata={"range": Range(gt=0)})
     """'icp': yaw step between the ICP seeds (degrees)."""
 
-    coarse_translation_range_mm: float = 20.0
+    coarse_translation_range_mm: float = field(default=20.0, metadata={"range": Range(ge=0)})
     """Coarse search covers the nominal position +- this in x and y (mm)."""
 
-    scan_points: int = 300_000
+    scan_points: int = field(default=300_000, metadata={"range": Range(ge=1000)})
     """Scan points registration looks at: a deterministic stride of the preprocessed scan."""
 
-    scan_voxel_mm: float = 1.5
+    scan_voxel_mm: float = field(default=1.5, metadata={"range": Range(gt=0)})
     """'icp': voxel size the scan is thinned to (mm)."""
 
-    outline_cell_mm: float = 1.0
+    outline_cell_mm: float = field(default=1.0, metadata={"range": Range(gt=0)})
     """'features': cell of the grid the plate outline is traced on (mm); raised to 2.2x the
     scan's point spacing when the scan is sparser."""
 
-    template_points: int = 3000
+    template_points: int = field(default=3000, metadata={"range": Range(ge=10)})
     """Template points used by ICP and by the fitness/RMSE check (deterministic subsample)."""
 
-    max_correspondence_mm: float = 2.0
+    max_correspondence_mm: float = field(default=2.0, metadata={"range": Range(gt=0)})
     """Fitness and RMSE count template points within this of a scan point (mm). 'icp': the final
     ICP stage's correspondence distance (coarser stages use 4x and 2x)."""
 
-    max_iterations: int = 40
+    max_iterations: int = field(default=40, metadata={"range": Range(ge=1)})
     """'icp': iterations per ICP stage. 'features': yaw refinements (stops earlier on convergence)."""
 
-    min_fitness: float = 0.5
+    min_fitness: float = field(default=0.5, metadata={"range": Range(gt=0, le=1)})
     """Below this inlier fraction of template points, registration fails."""
 
-    max_rmse_mm: float = 1.0
+    max_rmse_mm: float = field(default=1.0, metadata={"range": Range(gt=0)})
     """Above this inlier RMSE (mm), registration fails."""
 
-    max_tilt_deg: float = 10.0
+    max_tilt_deg: float = field(default=10.0, metadata={"range": Range(gt=0)})
     """A result tilted more than this from the nominal pose is absurd: registration fails."""
 
     def __post_init__(self) -> None:
-        if self.method not in ("features", "icp"):
-            raise ValueError(f"method must be 'features' or 'icp', got {self.method!r}")
-        for name in ("coarse_yaw_step_deg", "icp_seed_step_deg", "scan_voxel_mm", "max_correspondence_mm",
-                     "outline_cell_mm", "max_tilt_deg"):
-            _positive(name, getattr(self, name))
-        if self.coarse_yaw_range_deg < 0 or self.coarse_translation_range_mm < 0:
-            raise ValueError("coarse search ranges must be >= 0")
-        if self.template_points < 10:
-            raise ValueError(f"template_points must be >= 10, got {self.template_points}")
-        if self.scan_points < 1000:
-            raise ValueError(f"scan_points must be >= 1000, got {self.scan_points}")
-        if self.max_iterations < 1:
-            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
-        if not 0 < self.min_fitness <= 1:
-            raise ValueError(f"min_fitness must be in (0, 1], got {self.min_fitness}")
-        _positive("max_rmse_mm", self.max_rmse_mm)
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -122,27 +123,24 @@ class CropConfig:
     box_margin_mm: float = 0.0
     """Grow (>0) or shrink (<0) every removal box by this on each side (mm)."""
 
-    voxel_size_mm: float = 0.6
+    voxel_size_mm: float = field(default=0.6, metadata={"range": Range(ge=0)})
     """Rod points are voxel-downsampled to this (centroid per voxel), mm. 0 keeps every point.
     0.6 mm (~2.5 camera pixels at 600 mm) leaves ~28 k points on the WJ-8 clip; 0.5 mm leaves
     ~38 k, puts the centerline 0.006 mm closer to the true axis (median) and costs ~35 % more in
     normals and centerline (bench/results/pipeline.json)."""
 
-    min_rod_points: int = 500
+    min_rod_points: int = field(default=500, metadata={"range": Range(ge=10)})
     """Fewer rod points than this after cropping is a failed stage."""
 
     def __post_init__(self) -> None:
-        if self.voxel_size_mm < 0:
-            raise ValueError(f"voxel_size_mm must be >= 0, got {self.voxel_size_mm}")
-        if self.min_rod_points < 10:
-            raise ValueError(f"min_rod_points must be >= 10, got {self.min_rod_points}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class NormalsConfig:
     """kNN PCA normals of the rod points."""
 
-    k: int = 16
+    k: int = field(default=16, metadata={"range": Range(ge=3, le=64)})
     """Neighbours per point (the paper's k; the point itself counts as one of them)."""
 
     orientation: Literal["camera", "propagate"] = "camera"
@@ -154,74 +152,60 @@ class NormalsConfig:
     """Camera centre in the scan frame (mm); scans are in the camera frame, so the origin."""
 
     def __post_init__(self) -> None:
-        if not 3 <= self.k <= 64:
-            raise ValueError(f"k must be in 3..64, got {self.k}")
-        if self.orientation not in ("camera", "propagate"):
-            raise ValueError(f"orientation must be 'camera' or 'propagate', got {self.orientation!r}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class CenterlineConfig:
     """Shift each rod point one rod radius inward along its normal; drop isolated results."""
 
-    rod_radius_mm: float | None = None
+    rod_radius_mm: float | None = field(default=None, metadata={"range": Range(gt=0)})
     """Rod radius (mm); None takes the template's (6.5 mm for the WJ-8 W1 clip)."""
 
-    refine_iterations: int = 2
+    refine_iterations: int = field(default=2, metadata={"range": Range(ge=0, le=10)})
     """Refinements (beyond the paper): each point's normal is replaced by the direction from the
     mean of its k neighbours' centerline points to it, and shifted again. Removes the bias of
     one-sided neighbourhoods at the rod's visible edges (0 = the paper's plain shift)."""
 
-    outlier_voxel_mm: float = 1.0
+    outlier_voxel_mm: float = field(default=1.0, metadata={"range": Range(gt=0)})
     """Centerline points are binned in voxels of this size (mm) ..."""
 
-    min_voxel_count: int = 3
+    min_voxel_count: int = field(default=3, metadata={"range": Range(ge=1)})
     """... and points in a voxel (with its 26 neighbours) holding fewer than this are dropped."""
 
     def __post_init__(self) -> None:
-        if self.rod_radius_mm is not None:
-            _positive("rod_radius_mm", self.rod_radius_mm)
-        _positive("outlier_voxel_mm", self.outlier_voxel_mm)
-        if not 0 <= self.refine_iterations <= 10:
-            raise ValueError(f"refine_iterations must be in 0..10, got {self.refine_iterations}")
-        if self.min_voxel_count < 1:
-            raise ValueError(f"min_voxel_count must be >= 1, got {self.min_voxel_count}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class PlaneConfig:
     """MSAC plane fit of the bolt's upper surface."""
 
-    threshold_mm: float = 0.15
+    threshold_mm: float = field(default=0.15, metadata={"range": Range(gt=0)})
     """Inlier distance threshold (mm); MSAC scores inliers by their squared residual."""
 
-    iterations: int = 300
+    iterations: int = field(default=300, metadata={"range": Range(ge=1)})
     """Random 3-point hypotheses."""
 
     seed: int = 0
     """Seed of the hypothesis sampler: the fit is deterministic."""
 
-    min_inliers: int = 30
+    min_inliers: int = field(default=30, metadata={"range": Range(ge=3)})
     """Fewer inliers than this is a failed stage."""
 
     def __post_init__(self) -> None:
-        _positive("threshold_mm", self.threshold_mm)
-        if self.iterations < 1:
-            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
-        if self.min_inliers < 3:
-            raise ValueError(f"min_inliers must be >= 3, got {self.min_inliers}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class FeaturesConfig:
     """Distances of centerline points to the bolt-top plane, sorted, resampled to p values."""
 
-    p: int = 4000
+    p: int = field(default=4000, metadata={"range": Range(ge=2, le=100_000)})
     """Length of the feature vector (the paper's p)."""
 
     def __post_init__(self) -> None:
-        if not 2 <= self.p <= 100_000:
-            raise ValueError(f"p must be in 2..100000, got {self.p}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -229,12 +213,25 @@ class PipelineConfig:
     """Every stage's config. ``config_hash(cfg)`` names it in caches, labels and models."""
 
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    """Region of interest and outlier removal."""
+
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    """Template placement on the scan."""
+
     crop: CropConfig = field(default_factory=CropConfig)
+    """Crop boxes that leave the rod."""
+
     normals: NormalsConfig = field(default_factory=NormalsConfig)
+    """kNN PCA normals of the rod points."""
+
     centerline: CenterlineConfig = field(default_factory=CenterlineConfig)
+    """Centerline points from the rod surface."""
+
     plane: PlaneConfig = field(default_factory=PlaneConfig)
+    """Bolt-top plane fit."""
+
     features: FeaturesConfig = field(default_factory=FeaturesConfig)
+    """The CPD feature vector."""
 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:
@@ -248,59 +245,36 @@ def config_hash(cfg: Any) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def _coerce(tp: Any, value: Any) -> Any:
-    """Convert a JSON/CLI value to a field's declared type (best effort, strict on numbers)."""
-    tps = str(tp)
-    if isinstance(value, str):
-        if tps in ("int", "<class 'int'>"):
-            return int(value)
-        if tps in ("float", "<class 'float'>"):
-            return float(value)
-        if "float | None" in tps:
-            return None if value.lower() in ("none", "null", "") else float(value)
-        if "tuple" in tps:
-            return tuple(float(v) for v in value.strip("()[] ").split(","))
-    if isinstance(value, list):
-        return tuple(value)
-    if tps in ("float", "<class 'float'>") and isinstance(value, int):
-        return float(value)
-    return value
-
-
-def config_from_dict(data: dict[str, Any], base: PipelineConfig | None = None) -> PipelineConfig:
-    """Build a ``PipelineConfig`` from a (possibly partial) nested dict; unknown keys raise."""
-    cfg = base or PipelineConfig()
-    updates: dict[str, Any] = {}
-    stage_fields = {f.name: f for f in fields(cfg)}
-    for stage, values in data.items():
-        if stage not in stage_fields:
-            raise ValueError(f"unknown config section {stage!r}; known: {', '.join(stage_fields)}")
-        sub = getattr(cfg, stage)
-        sub_fields = {f.name: f for f in fields(sub)}
-        kw = {}
-        for key, value in dict(values).items():
-            if key not in sub_fields:
-                raise ValueError(f"unknown config field {stage}.{key}; known: {', '.join(sub_fields)}")
-            kw[key] = _coerce(sub_fields[key].type, value)
-        updates[stage] = replace(sub, **kw)
-    return replace(cfg, **updates)
-
-
 def config_with(cfg: PipelineConfig, assignments: list[str] | tuple[str, ...]) -> PipelineConfig:
-    """Apply ``["normals.k=20", "features.p=7000"]``-style overrides to ``cfg``."""
-    data: dict[str, dict[str, Any]] = {}
-    for item in assignments:
-        if "=" not in item or "." not in item.split("=", 1)[0]:
-            raise ValueError(f"override {item!r} must look like section.field=value")
-        key, value = item.split("=", 1)
-        stage, name = key.strip().split(".", 1)
-        data.setdefault(stage, {})[name] = value.strip()
-    return config_from_dict(data, cfg)
+    """Apply ``["normals.k=20", "features.p=7000"]``-style overrides to ``cfg`` (:func:`override`)."""
+    return override(cfg, assignments)
+
+
+def config_from_dict(data: Mapping[str, Any], base: PipelineConfig | None = None, *,
+                     where: str = "config") -> PipelineConfig:
+    """A ``PipelineConfig`` from a (possibly partial) nested dict over ``base`` (:func:`override`).
+
+    Raises:
+        ValueError: An unknown section or field, or a bad value (one line, prefixed by ``where``).
+    """
+    return override(base or PipelineConfig(), data, option=where)
 
 
 def load_config_file(path: str) -> PipelineConfig:
-    """Read a pipeline config JSON (as written beside every output)."""
-    with open(path, encoding="utf-8") as fh:
-        data = json.load(fh)
-    return config_from_dict(data.get("pipeline", data))
+    """Read a pipeline config JSON: a bare config, or any JSON with a ``"pipeline"`` key (as written
+    beside every output and in workspace.json).
 
+    Raises:
+        ValueError: ``<path>: <problem>`` on one line (unreadable, not JSON, unknown field, bad value).
+    """
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read ({err.strerror or one_line(err)})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not valid JSON ({one_line(err)})") from None
+    data = data.get("pipeline", data) if isinstance(data, dict) else data
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object of config sections")
+    return config_from_dict(data, where=str(path))

@@ -22,7 +22,6 @@ import sys
 import time
 from pathlib import Path
 
-from cpd_viewer.atomic import write_json
 from cpd_viewer.commands.serve import add_server_options
 
 DEMO_OVERRIDES: tuple[str, ...] = ()
@@ -77,6 +76,7 @@ def build_demo(
     progress: bool = True,
 ) -> Path:
     """Build the demo workspace in ``root`` (which must be empty, absent, or an unfinished demo)."""
+    from cpd_viewer.atomic import write_json
     from cpd_viewer.errors import CpdError
     from cpd_viewer.synth import ScannerConfig
     from cpd_viewer.synth.dataset import generate
@@ -91,9 +91,9 @@ def build_demo(
     (rootp / BUILDING).write_text("a demo build started here; it is restarted when found\n")
     t0 = time.perf_counter()
     if cfg is None:
-        from cpd_viewer.config import PipelineConfig, config_with
+        from cpd_viewer.config import PipelineConfig, override
 
-        cfg = config_with(PipelineConfig(), list(DEMO_OVERRIDES))
+        cfg = override(PipelineConfig(), DEMO_OVERRIDES)
     ws = Workspace.init(rootp, template=template, cfg=cfg, training=training, features=features)
     ws.template  # noqa: B018 - fail early on a missing template
     n = fasteners * 14 * repeats

@@ -23,9 +23,16 @@ import shlex
 import sys
 from pathlib import Path
 
-from cpd_viewer.commands import add_pipeline_options, pipeline_config_from_args
+from cpd_viewer.commands.options import (
+    add_pipeline_options,
+    add_set_option,
+    pipeline_config_from_args,
+    synth_section,
+)
 
 DEFAULT_METHODS = "cpd,icp,gap,centerline-icp,gap-plus,cpd-plus"
+SYNTH_SET = synth_section("--synth-set")
+"""``--synth-set``: the synthetic scanner's and fastener's fields (``--synth`` datasets)."""
 
 
 def add_dataset_options(p: argparse.ArgumentParser) -> None:
@@ -35,8 +42,7 @@ def add_dataset_options(p: argparse.ArgumentParser) -> None:
                    "generated on the fly (e.g. 50x5 = the paper's 3,500 scans)")
     p.add_argument("--seed", type=int, default=0, help="synthetic dataset seed (default 0)")
     p.add_argument("--scale", type=float, default=1.0, help="synthetic camera resolution factor (1 = 1280x1024; default 1)")
-    p.add_argument("--synth-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override a synthetic scanner/fastener field, e.g. scanner.projector_baseline_mm=0 (repeatable)")
+    add_set_option(p, SYNTH_SET, "scanner.projector_baseline_mm=0")
     p.add_argument("--template", help="template directory (default: the shipped WJ-8)")
     p.add_argument("--cache", metavar="DIR", help="feature cache directory (default DATASET/.cache; "
                    "~/.cache/cpd_viewer/eval for --synth)")
@@ -73,7 +79,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="no computation: print the table and (with --report) redraw the report from a saved --json")
     p.add_argument("--prefetch-k", default="", metavar="K,K",
                    help="also cache CPD profiles for these k in the same pass (for a later `sweep`)")
-    add_pipeline_options(p)
+    add_pipeline_options(p, extra_sections=(SYNTH_SET,))
     p.set_defaults(func=run)
 
 

@@ -12,35 +12,43 @@ from __future__ import annotations
 import argparse
 import sys
 
-from cpd_viewer.commands import pipeline_config_from_args
-from cpd_viewer.commands.evaluate import add_dataset_options, add_protocol_options, command_line, open_from_args, \
-    settings_from_args
+from cpd_viewer.commands.evaluate import (
+    SYNTH_SET,
+    add_dataset_options,
+    add_protocol_options,
+    command_line,
+    open_from_args,
+    settings_from_args,
+)
+from cpd_viewer.commands.options import add_pipeline_options, pipeline_config_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="CPD RMSE over a (p, k) grid (the paper's Table 3), table + heat map",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataset_options(p)
-    p.add_argument("--p", default="2000,4000,7000", help="feature lengths (default 2000,4000,7000)")
-    p.add_argument("--k", default="6,16,32", help="normals neighbours (default 6,16,32)")
+    p.add_argument("--p", default="2000,4000,7000", help="feature lengths, features.p (default 2000,4000,7000)")
+    p.add_argument("--k", default="6,16,32", help="normals neighbours, normals.k (default 6,16,32)")
     add_protocol_options(p, split=False)
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write the grid as JSON")
     p.add_argument("--report", metavar="DIR", help="write sweep.md and sweep_heatmap.png to DIR")
     p.add_argument("--from-json", metavar="JSON", help="no computation: print and redraw from a saved --json")
-    p.add_argument("--config", help="pipeline config JSON (as written beside outputs)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override any config field, e.g. --set plane.threshold_mm=0.2 (repeatable)")
+    add_pipeline_options(p, shortcuts=False, extra_sections=(SYNTH_SET,))
     p.set_defaults(func=run)
 
 
-def _ints(text: str, what: str) -> list[int]:
+def _grid(text: str, flag: str, path: str) -> list[int]:
+    """The comma-separated values of ``flag``, each converted and range-checked as the field ``path``."""
+    from cpd_viewer.config import PipelineConfig, field_spec
+
+    spec = field_spec(PipelineConfig, path)
+    values = [x for x in text.split(",") if x.strip()]
+    if not values:
+        raise ValueError(f"{flag} is empty")
     try:
-        out = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{what} must be comma-separated integers, got {text!r}") from None
-    if not out:
-        raise ValueError(f"{what} is empty")
-    return out
+        return [spec.coerce(x) for x in values]
+    except ValueError as err:
+        raise ValueError(f"{flag} {text}: {err}") from None
 
 
 def format_grid(result: dict) -> str:
@@ -82,10 +90,9 @@ def run(args: argparse.Namespace) -> int:
 
             print(f"wrote     {write_sweep_report(result, args.report)} (+ heat map)")
         return 0
-    args.k_list = _ints(args.k, "--k")
-    args.p_list = _ints(args.p, "--p")
-    ns = argparse.Namespace(**{**vars(args), "k": None, "p": None})
-    cfg = pipeline_config_from_args(ns)
+    args.k_list = _grid(args.k, "--k", "normals.k")
+    args.p_list = _grid(args.p, "--p", "features.p")
+    cfg = pipeline_config_from_args(args)
     ds, cache, template = open_from_args(args)
     proto, settings = settings_from_args(args)
     desc = ds.describe()

@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from cpd_viewer.commands.options import add_config_help, add_set_option, synth_section
+
+SYNTH_SET = synth_section("--set")
+"""``--set``: the synthetic scanner's and fastener's fields."""
+
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -30,44 +35,18 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="also write <scan>_truth.npz (per-pixel part labels, outlier mask, normals, centerline)")
     p.add_argument("--force", action="store_true", help="replace the synthetic files of a previous run in DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SECTION.FIELD=VALUE",
-        help="override a config field, e.g. --set scanner.projector_baseline_mm=0 or "
-        "--set fastener.rod_radius_mm=7 (JSON values; repeatable)",
-    )
+    add_set_option(p, SYNTH_SET, "scanner.projector_baseline_mm=0 or --set fastener.rod_radius_mm=7")
+    add_config_help(p, (SYNTH_SET,))
     p.set_defaults(func=run)
     return p
 
 
 def configs_from_sets(sets: list[str], scale: float):
     """(ScannerConfig, FastenerConfig) with ``scanner.x=v`` / ``fastener.x=v`` overrides applied."""
-    import json
-    from dataclasses import fields, replace
-
+    from cpd_viewer.config import override
     from cpd_viewer.synth import FastenerConfig, ScannerConfig
 
-    cfgs = {"scanner": ScannerConfig(scale=scale), "fastener": FastenerConfig()}
-    for item in sets:
-        key, sep, value = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot or section not in cfgs:
-            raise ValueError(f"--set {item!r}: expected scanner.FIELD=VALUE or fastener.FIELD=VALUE")
-        names = {f.name for f in fields(cfgs[section])}
-        if name not in names:
-            raise ValueError(f"--set {item!r}: {section} has no field {name!r} (fields: {', '.join(sorted(names))})")
-        try:
-            v = json.loads(value)
-        except json.JSONDecodeError:
-            v = value
-        if isinstance(v, list):
-            v = tuple(v)
-        try:
-            cfgs[section] = replace(cfgs[section], **{name: v})
-        except TypeError as err:  # e.g. a string where a number belongs
-            raise ValueError(f"--set {item!r}: {err}") from err
+    cfgs = override({"scanner": ScannerConfig(scale=scale), "fastener": FastenerConfig()}, sets, option="--set")
     return cfgs["scanner"], cfgs["fastener"]
 
 

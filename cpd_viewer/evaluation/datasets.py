@@ -266,29 +266,15 @@ def parse_synth_spec(text: str) -> tuple[int, int]:
 def synth_configs(sets: list[str], scale: float) -> tuple[Any, Any]:
     """(ScannerConfig, FastenerConfig) at ``scale`` with ``scanner.x=v`` / ``fastener.x=v`` overrides.
 
-    Values are JSON (lists become tuples), as ``cpd-viewer synth --set``.
+    Values are converted by each field's type (``cpd_viewer.config.override``), as ``cpd-viewer synth --set``.
 
     Raises:
-        ValueError: A malformed override or an unknown field.
+        ValueError: A malformed override, an unknown field or a bad value (one line naming ``--synth-set``).
     """
-    from dataclasses import fields, replace
-
+    from cpd_viewer.config import override
     from cpd_viewer.synth import FastenerConfig, ScannerConfig
 
-    cfgs: dict[str, Any] = {"scanner": ScannerConfig(scale=scale), "fastener": FastenerConfig()}
-    for item in sets:
-        key, sep, value = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot or section not in cfgs:
-            raise ValueError(f"--synth-set {item!r}: expected scanner.FIELD=VALUE or fastener.FIELD=VALUE")
-        names = {f.name for f in fields(cfgs[section])}
-        if name not in names:
-            raise ValueError(f"--synth-set {item!r}: {section} has no field {name!r}")
-        try:
-            v = json.loads(value)
-        except json.JSONDecodeError:
-            v = value
-        cfgs[section] = replace(cfgs[section], **{name: tuple(v) if isinstance(v, list) else v})
+    cfgs = override({"scanner": ScannerConfig(scale=scale), "fastener": FastenerConfig()}, sets, option="--synth-set")
     return cfgs["scanner"], cfgs["fastener"]
 
 
