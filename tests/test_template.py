@@ -1,5 +1,6 @@
 """The shipped WJ-8 template: it loads, its parts are what the camera sees, and its boxes leave the
-rod (and only the rod) on synthetic scans at every angle; the ``template`` command builds one."""
+rod (and only the rod) on synthetic scans at every angle (the ``template`` command that builds
+one: tests/commands/test_template.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,6 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from cpd_viewer.errors import TemplateError
 from cpd_viewer.synth import ANGLES_DEG, PART_ID, ScannerConfig, make_fastener, scan_fastener
 from cpd_viewer.synth.camera import _closest_on_segments
 from cpd_viewer.synth.scanner import fastener_rng
@@ -148,57 +148,6 @@ def test_registration_parts_match_what_the_camera_sees(template, synthetic_scans
         q = p_t[np.isin(lab, [PART_ID[n] for n in labels]) & ~t.point_outliers(s.scan)]
         d, _ = cKDTree(q).query(template.parts[part])
         assert np.median(d) < 2.0, part  # at 0.94 mm pixels; the fastener differs from nominal by ~1 mm
-
-
-def _run_template(argv: list[str]) -> int:
-    from cpd_viewer.cli import main
-
-    return main(["template", *argv])
-
-
-def test_template_command_from_synth(tmp_path, capsys):
-    out = tmp_path / "tpl"
-    args = ["--out", str(out), "--mesh-from-synth", "--boxes", str(BOXES), "--name", "X", "--scale", "0.5"]
-    assert _run_template(args) == 0
-    tpl = load_template(out)
-    assert tpl.name == "X" and len(tpl.crop_boxes) == len(json.loads(BOXES.read_text())["crop_boxes"])
-    assert all(len(tpl.parts[n]) > 1000 for n in tpl.registration_parts)
-    assert "wrote template" in capsys.readouterr().out
-
-
-def test_template_command_from_a_reference_scan(tmp_path, template):
-    from cpd_viewer.io import write_ply
-
-    fa = make_fastener(None)
-    s = scan_fastener(fa, 0, "tighten", np.random.default_rng(0), ScannerConfig.ideal(0.5))
-    ref = tmp_path / "ref.ply"
-    write_ply(ref, s.scan.points, dtype=np.float64)
-    out = tmp_path / "tpl"
-    T = s.truth.T_scan_template.ravel().tolist()
-    assert _run_template(["--out", str(out), "--scan", str(ref), "--boxes", str(BOXES), "--T-scan-template",
-                          *map(str, T)]) == 0
-    tpl = load_template(out)
-    # crop boxes named like the parts pick them out of the scan
-    assert tpl.parts["bolt"][:, 2].min() > 32 and tpl.parts["base_plate"][:, 2].max() < 2.5
-    d, _ = cKDTree(template.parts["bolt"]).query(tpl.parts["bolt"])
-    assert np.median(d) < 0.5
-
-
-def test_template_command_errors(tmp_path, capsys):
-    bad = tmp_path / "bad.json"
-    bad.write_text('{"roi": {"min": [0, 0, 0], "max": [1, 1, 1]}}')
-    assert _run_template(["--out", str(tmp_path / "t"), "--mesh-from-synth", "--boxes", str(bad)]) == 1
-    assert "missing 'crop_boxes'" in capsys.readouterr().err
-    bad.write_text("{not json")
-    assert _run_template(["--out", str(tmp_path / "t"), "--mesh-from-synth", "--boxes", str(bad)]) == 1
-    assert "not valid JSON" in capsys.readouterr().err
-    spec = json.loads(BOXES.read_text())
-    spec["roi"] = {"min": [1, 0, 0], "max": [0, 1, 1]}
-    bad.write_text(json.dumps(spec))
-    assert _run_template(["--out", str(tmp_path / "t"), "--mesh-from-synth", "--boxes", str(bad)]) == 1
-    assert "min" in capsys.readouterr().err
-    with pytest.raises(TemplateError):
-        load_template(tmp_path / "t")
 
 
 def test_template_registers_without_bias_on_the_nominal_scan(template):
