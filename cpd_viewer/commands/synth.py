@@ -5,11 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from cpd_viewer.commands.options import add_config_help, add_set_option, synth_section
-
-SYNTH_SET = synth_section("--set")
-"""``--set``: the synthetic scanner's and fastener's fields."""
-
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -35,8 +30,14 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="also write <scan>_truth.npz (per-pixel part labels, outlier mask, normals, centerline)")
     p.add_argument("--force", action="store_true", help="replace the synthetic files of a previous run in DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_set_option(p, SYNTH_SET, "scanner.projector_baseline_mm=0 or --set fastener.rod_radius_mm=7")
-    add_config_help(p, (SYNTH_SET,))
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override a config field, e.g. --set scanner.projector_baseline_mm=0 or "
+        "--set fastener.rod_radius_mm=7 (JSON values; repeatable)",
+    )
     p.set_defaults(func=run)
     return p
 

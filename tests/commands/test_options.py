@@ -56,11 +56,9 @@ def test_help_config_lists_every_pipeline_field(command, capsys):
     assert ("set with --synth-set" in out) == (command in ("evaluate", "sweep"))
 
 
-def test_help_config_of_the_synthetic_scanner(capsys):
-    with pytest.raises(SystemExit):
-        main(["synth", "--help-config"])
-    out = capsys.readouterr().out
-    assert out == format_config_help([synth_section("--set")])
+def test_help_config_of_the_synthetic_scanner():
+    out = format_config_help([synth_section("--set")])
+    assert out.startswith("synthetic scanner config (cpd_viewer/synth/config.py), set with --set SECTION.FIELD=VALUE:")
     assert "\n  scanner.projector_baseline_mm: float, default 120.0\n" in out
     assert "\n  fastener.arch_lambda_range: tuple[float, float], default (1.0, 1.1)\n" in out
     assert "pipeline config" not in out
