@@ -316,7 +316,8 @@ def check_fields(cfg: Any) -> None:
     Raises:
         ValueError: One line naming the field, what it must be and the value.
     """
-    for name, rng, choices, optional in _rules(type(cfg)):
+    cls: Any = type(cfg)
+    for name, rng, choices, optional in _rules(cls):
         value = getattr(cfg, name)
         if value is None and optional:
             continue
@@ -529,9 +530,10 @@ def _apply(node: Any, items: list[_Item], depth: int) -> Any:
                 raise ValueError(f"{leaf[0].label}: {key} is a section; set {key}.FIELD=VALUE")
             out[key] = _apply(node[key], group, depth + 1)
         return out
-    if not is_dataclass(node):
-        raise ValueError(f"{items[0].label}: {here} is a value, not a section")
-    cls, flds, changes = type(node), _fields(type(node)), {}
+    if not is_dataclass(node) or isinstance(node, type):
+        raise ValueError(f"{items[0].label}: {here or type(node).__name__} is a value, not a section")
+    cls: Any = type(node)
+    flds, changes = _fields(cls), {}
     for key, group in groups.items():
         name = ".".join((*items[0].path[:depth], key))
         if key not in flds:
@@ -541,7 +543,8 @@ def _apply(node: Any, items: list[_Item], depth: int) -> Any:
         if is_dataclass(current):
             leaf = [it for it in group if len(it.path) == depth + 1]
             if leaf:
-                raise ValueError(f"{leaf[0].label}: {name} is a section; its fields are {_known(_fields(type(current)))}")
+                sub_cls: Any = type(current)
+                raise ValueError(f"{leaf[0].label}: {name} is a section; its fields are {_known(_fields(sub_cls))}")
             changes[key] = _apply(current, group, depth + 1)
             continue
         rng: Range | None = flds[key].metadata.get("range")

@@ -18,7 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "features",
         help="compute the missing features of a workspace's scans (both cores)",
-        description=__doc__.split("\n\n", 1)[1],
+        description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
     )
     p.add_argument("workspace", metavar="WORKSPACE", help="workspace directory")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default 2)")

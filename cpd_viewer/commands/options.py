@@ -86,8 +86,8 @@ class _FieldOption(argparse.Action):
         return _escape(f"{self.path} ({spec.describe()}): {spec.doc}")
 
     @help.setter
-    def help(self, value: str | None) -> None:  # argparse assigns it in __init__; ours is derived
-        pass
+    def help(self, value: str | None) -> None:  # pyright: ignore[reportIncompatibleVariableOverride]
+        pass  # argparse assigns it in __init__; ours is derived
 
     def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
                  option_string: str | None = None) -> None:
