@@ -26,6 +26,7 @@ from pathlib import Path
 from cpd_viewer.commands.options import (
     add_pipeline_options,
     add_set_option,
+    field_values,
     pipeline_config_from_args,
     synth_section,
 )
@@ -117,13 +118,6 @@ def command_line() -> str:
     return "cpd-viewer " + " ".join(shlex.quote(a) for a in sys.argv[1:])
 
 
-def _ints(text: str, what: str) -> list[int]:
-    try:
-        return [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{what} must be comma-separated integers, got {text!r}") from None
-
-
 def format_table(result: dict) -> str:
     """The printed summary: per method, per state, per direction."""
     ms = result["methods"]
@@ -189,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
     if args.from_json:
         return _from_json(args)
     cfg = pipeline_config_from_args(args)
+    prefetch_k = field_values(args.prefetch_k, "--prefetch-k", "normals.k", allow_empty=True)
     ds, cache, template = open_from_args(args)
     proto, settings = settings_from_args(args)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -202,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     result = evaluate_dataset(ds, methods, cache=cache, cfg=cfg, protocol=proto, settings=settings,
                               template=template, workers=args.workers, progress=not args.no_progress,
-                              command=command_line(), prefetch_k=_ints(args.prefetch_k, "--prefetch-k"))
+                              command=command_line(), prefetch_k=prefetch_k)
     ex = result["extraction"]
     print(f"features  {ex['cached']} cached, {ex['computed']} computed, {ex['failed_now']} failures recorded, "
           f"{ex['scans_loaded']} scans loaded in {ex['seconds']:.1f} s; regression {ex['regression_seconds']:.1f} s")

@@ -154,6 +154,23 @@ def add_pipeline_options(parser: argparse.ArgumentParser, *, shortcuts: bool = T
     add_config_help(parser, (PIPELINE, *extra_sections))
 
 
+def field_values(text: str, flag: str, path: str, *, allow_empty: bool = False) -> list[Any]:
+    """The comma-separated values of ``flag`` (a grid such as ``--k 6,16,32``), each converted and
+    checked as the pipeline field ``path`` (its type and range).
+
+    Raises:
+        ValueError: ``<flag> <text>: <problem>`` on one line; also an empty list unless ``allow_empty``.
+    """
+    spec = field_spec(PipelineConfig, path)
+    values = [x for x in text.split(",") if x.strip()]
+    if not values and not allow_empty:
+        raise ValueError(f"{flag} is empty")
+    try:
+        return [spec.coerce(x) for x in values]
+    except ValueError as err:
+        raise ValueError(f"{flag} {text}: {err}") from None
+
+
 def pipeline_config_from_args(args: argparse.Namespace) -> PipelineConfig:
     """The effective ``PipelineConfig``: ``--config``, then ``--set``, then ``--k`` and ``--p``.
 

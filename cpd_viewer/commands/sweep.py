@@ -20,7 +20,11 @@ from cpd_viewer.commands.evaluate import (
     open_from_args,
     settings_from_args,
 )
-from cpd_viewer.commands.options import add_pipeline_options, pipeline_config_from_args
+from cpd_viewer.commands.options import (
+    add_pipeline_options,
+    field_values,
+    pipeline_config_from_args,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,20 +39,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-json", metavar="JSON", help="no computation: print and redraw from a saved --json")
     add_pipeline_options(p, shortcuts=False, extra_sections=(SYNTH_SET,))
     p.set_defaults(func=run)
-
-
-def _grid(text: str, flag: str, path: str) -> list[int]:
-    """The comma-separated values of ``flag``, each converted and range-checked as the field ``path``."""
-    from cpd_viewer.config import PipelineConfig, field_spec
-
-    spec = field_spec(PipelineConfig, path)
-    values = [x for x in text.split(",") if x.strip()]
-    if not values:
-        raise ValueError(f"{flag} is empty")
-    try:
-        return [spec.coerce(x) for x in values]
-    except ValueError as err:
-        raise ValueError(f"{flag} {text}: {err}") from None
 
 
 def format_grid(result: dict) -> str:
@@ -90,8 +80,8 @@ def run(args: argparse.Namespace) -> int:
 
             print(f"wrote     {write_sweep_report(result, args.report)} (+ heat map)")
         return 0
-    args.k_list = _grid(args.k, "--k", "normals.k")
-    args.p_list = _grid(args.p, "--p", "features.p")
+    args.k_list = field_values(args.k, "--k", "normals.k")
+    args.p_list = field_values(args.p, "--p", "features.p")
     cfg = pipeline_config_from_args(args)
     ds, cache, template = open_from_args(args)
     proto, settings = settings_from_args(args)
