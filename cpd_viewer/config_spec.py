@@ -106,7 +106,6 @@ class Range:
             raise ValueError(f"{name} must be {'in ' if two_sided else ''}{self}, got {value}")
 
 
-
 # --- field types, docstrings and ranges -------------------------------------------------------
 
 _NONE_WORDS = ("none", "null", "")
