@@ -23,9 +23,17 @@ import shlex
 import sys
 from pathlib import Path
 
-from cpd_viewer.commands import add_pipeline_options, pipeline_config_from_args
+from cpd_viewer.commands.options import (
+    add_pipeline_options,
+    add_set_option,
+    field_values,
+    pipeline_config_from_args,
+    synth_section,
+)
 
 DEFAULT_METHODS = "cpd,icp,gap,centerline-icp,gap-plus,cpd-plus"
+SYNTH_SET = synth_section("--synth-set")
+"""``--synth-set``: the synthetic scanner's and fastener's fields (``--synth`` datasets)."""
 
 
 def add_dataset_options(p: argparse.ArgumentParser) -> None:
@@ -35,8 +43,7 @@ def add_dataset_options(p: argparse.ArgumentParser) -> None:
                    "generated on the fly (e.g. 50x5 = the paper's 3,500 scans)")
     p.add_argument("--seed", type=int, default=0, help="synthetic dataset seed (default 0)")
     p.add_argument("--scale", type=float, default=1.0, help="synthetic camera resolution factor (1 = 1280x1024; default 1)")
-    p.add_argument("--synth-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override a synthetic scanner/fastener field, e.g. scanner.projector_baseline_mm=0 (repeatable)")
+    add_set_option(p, SYNTH_SET, "scanner.projector_baseline_mm=0")
     p.add_argument("--template", help="template directory (default: the shipped WJ-8)")
     p.add_argument("--cache", metavar="DIR", help="feature cache directory (default DATASET/.cache; "
                    "~/.cache/cpd_viewer/eval for --synth)")
@@ -73,7 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="no computation: print the table and (with --report) redraw the report from a saved --json")
     p.add_argument("--prefetch-k", default="", metavar="K,K",
                    help="also cache CPD profiles for these k in the same pass (for a later `sweep`)")
-    add_pipeline_options(p)
+    add_pipeline_options(p, extra_sections=(SYNTH_SET,))
     p.set_defaults(func=run)
 
 
@@ -109,13 +116,6 @@ def settings_from_args(args: argparse.Namespace):
 def command_line() -> str:
     """The command as typed (for reports)."""
     return "cpd-viewer " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-
-
-def _ints(text: str, what: str) -> list[int]:
-    try:
-        return [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{what} must be comma-separated integers, got {text!r}") from None
 
 
 def format_table(result: dict) -> str:
@@ -183,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
     if args.from_json:
         return _from_json(args)
     cfg = pipeline_config_from_args(args)
+    prefetch_k = field_values(args.prefetch_k, "--prefetch-k", "normals.k", allow_empty=True)
     ds, cache, template = open_from_args(args)
     proto, settings = settings_from_args(args)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -196,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     result = evaluate_dataset(ds, methods, cache=cache, cfg=cfg, protocol=proto, settings=settings,
                               template=template, workers=args.workers, progress=not args.no_progress,
-                              command=command_line(), prefetch_k=_ints(args.prefetch_k, "--prefetch-k"))
+                              command=command_line(), prefetch_k=prefetch_k)
     ex = result["extraction"]
     print(f"features  {ex['cached']} cached, {ex['computed']} computed, {ex['failed_now']} failures recorded, "
           f"{ex['scans_loaded']} scans loaded in {ex['seconds']:.1f} s; regression {ex['regression_seconds']:.1f} s")

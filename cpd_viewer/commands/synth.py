@@ -44,30 +44,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def configs_from_sets(sets: list[str], scale: float):
     """(ScannerConfig, FastenerConfig) with ``scanner.x=v`` / ``fastener.x=v`` overrides applied."""
-    import json
-    from dataclasses import fields, replace
-
+    from cpd_viewer.config import override
     from cpd_viewer.synth import FastenerConfig, ScannerConfig
 
-    cfgs = {"scanner": ScannerConfig(scale=scale), "fastener": FastenerConfig()}
-    for item in sets:
-        key, sep, value = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot or section not in cfgs:
-            raise ValueError(f"--set {item!r}: expected scanner.FIELD=VALUE or fastener.FIELD=VALUE")
-        names = {f.name for f in fields(cfgs[section])}
-        if name not in names:
-            raise ValueError(f"--set {item!r}: {section} has no field {name!r} (fields: {', '.join(sorted(names))})")
-        try:
-            v = json.loads(value)
-        except json.JSONDecodeError:
-            v = value
-        if isinstance(v, list):
-            v = tuple(v)
-        try:
-            cfgs[section] = replace(cfgs[section], **{name: v})
-        except TypeError as err:  # e.g. a string where a number belongs
-            raise ValueError(f"--set {item!r}: {err}") from err
+    cfgs = override({"scanner": ScannerConfig(scale=scale), "fastener": FastenerConfig()}, sets, option="--set")
     return cfgs["scanner"], cfgs["fastener"]
 
 
