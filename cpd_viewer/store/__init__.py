@@ -5,6 +5,8 @@
 - ``FeatureCache``: ``WORKSPACE/features/features.sqlite``: float32 feature vectors (or failure
   records) per (scan sha256, pipeline config hash), safe for parallel extraction processes.
 - ``sha256_file``: the content hash that identifies a scan in both.
+- ``read_csv_rows`` / ``row_label`` / ``parse_direction`` / ``parse_angle``: the one CSV label
+  reader (labels CSV imports and scan manifests accept the same spellings).
 """
 
 from .features import CacheEntry as CacheEntry
@@ -13,10 +15,12 @@ from .features import FeatureCache as FeatureCache
 from .features import FeatureMatrix as FeatureMatrix
 from .features import sha256_file as sha256_file
 from .labels import DB_FILE as DB_FILE
-from .labels import ImportReport as ImportReport
 from .labels import LabelStore as LabelStore
-from .labels import SyncReport as SyncReport
-from .labels import TrainingArrays as TrainingArrays
+from .labels_csv import ImportReport as ImportReport
+from .labels_csv import parse_angle as parse_angle
+from .labels_csv import parse_direction as parse_direction
+from .labels_csv import read_csv_rows as read_csv_rows
+from .labels_csv import row_label as row_label
 from .records import Counts as Counts
 from .records import FlagEvent as FlagEvent
 from .records import LabelEvent as LabelEvent
@@ -32,3 +36,5 @@ from .schema import DIRECTIONS as DIRECTIONS
 from .schema import FLAGS as FLAGS
 from .schema import MIGRATIONS as MIGRATIONS
 from .schema import SCHEMA_VERSION as SCHEMA_VERSION
+from .stage_status import SyncReport as SyncReport
+from .training import TrainingArrays as TrainingArrays

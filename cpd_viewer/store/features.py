@@ -322,18 +322,27 @@ class FeatureCache:
         with self._db.read() as db:
             return [self._row(r) for r in db.execute(sql + " ORDER BY created_at, id", args)]
 
-    def index(self, config_hash: str) -> list[tuple[str, bool, int, str | None, str | None, str]]:
-        """Metadata of every entry under a config, without the vectors.
+    def index(
+        self, config_hash: str, *, sha256s: Iterable[str] | None = None
+    ) -> list[tuple[str, bool, int, str | None, str | None, str]]:
+        """Metadata of every entry under a config (or of the given scans), without the vectors.
 
         Returns:
-            Rows ``(sha256, ok, n, failed_stage, message, created_at)``.
+            Rows ``(sha256, ok, n, failed_stage, message, created_at)``, in insertion order.
         """
+        sql = "SELECT id, sha256, ok, n, failed_stage, message, created_at FROM entries WHERE config_hash = ?"
         with self._db.read() as db:
-            rows = db.execute(
-                "SELECT sha256, ok, n, failed_stage, message, created_at FROM entries WHERE config_hash = ? ORDER BY id",
-                (config_hash,),
-            ).fetchall()
-        return [(s, bool(ok), n, st, m, c) for s, ok, n, st, m, c in rows]
+            if sha256s is None:
+                rows = db.execute(sql + " ORDER BY id", (config_hash,)).fetchall()
+            else:
+                keys = list(dict.fromkeys(sha256s))
+                rows = []
+                for i in range(0, len(keys), _CHUNK):
+                    chunk = keys[i : i + _CHUNK]
+                    marks = ",".join("?" * len(chunk))
+                    rows += db.execute(sql + f" AND sha256 IN ({marks})", (config_hash, *chunk)).fetchall()
+                rows.sort()
+        return [(s, bool(ok), n, st, m, c) for _, s, ok, n, st, m, c in rows]
 
     def load_matrix(self, sha256s: Iterable[str], config_hash: str) -> FeatureMatrix:
         """Stack the features of several scans; failed and missing scans are excluded and listed.
@@ -387,6 +396,11 @@ class FeatureCache:
     def integrity_check(self) -> str:
         """``"ok"`` when the cache file is sound."""
         return self._db.integrity_check()
+
+    def backup(self, path: str | Path) -> Path:
+        """A consistent single-file copy of the cache via ``Connection.backup`` (temporary name,
+        then rename), safe while extraction workers write."""
+        return self._db.backup(path)
 
     def close(self) -> None:
         """Close the connection."""

@@ -125,3 +125,39 @@ def test_backup_is_a_consistent_single_file(small, tmp_path: Path) -> None:
         assert copy.get_active_model() == small.store.get_active_model()
     with pytest.raises(StoreError, match="does not exist"):
         small.store.backup(tmp_path / "no" / "b.sqlite")
+
+
+def test_import_accepts_the_one_readers_spellings(store: LabelStore, tmp_path: Path) -> None:
+    # The same reader as the workspace's manifest import: direction spellings and "90.0" angles.
+    f = tmp_path / "labels.csv"
+    f.write_text(
+        "sha256,path,angle_deg,direction,annotator\n"
+        f"{'a' * 64},a.pcd,90.0,Tightening,ann\n"
+        f"{'b' * 64},b.pcd,270,-,ann\n"
+        f"{'c' * 64},c.pcd,,,ann\n"
+    )
+    report = store.import_labels_csv(f)
+    assert (report.scans_added, report.labels_added) == (3, 2)
+    labels = [store.current_label(store.scan_by_sha256(c * 64).id) for c in "abc"]
+    assert [(lab.angle_deg, lab.direction) for lab in labels[:2]] == [(90, "tighten"), (270, "loosen")]
+    assert labels[2] is None
+    bad = tmp_path / "bad.csv"
+    bad.write_text(f"sha256,path,angle_deg,direction\n{'d' * 64},d.pcd,90,sideways\n")
+    with pytest.raises(StoreError, match=r"bad.csv:2: direction must be tighten or loosen, got 'sideways'"):
+        store.import_labels_csv(bad, annotator="ann")
+    bad.write_text(f"sha256,path,angle_deg,direction\n{'d' * 64},d.pcd,90,\n")
+    with pytest.raises(StoreError, match=r"bad.csv:2: direction must be"):  # required without a default
+        store.import_labels_csv(bad, annotator="ann")
+
+
+def test_the_csv_cell_parsers() -> None:
+    from cpd_viewer.store import parse_angle, parse_direction, row_label
+
+    assert [parse_direction(s) for s in ("tighten", " T ", "+", "UP", "loosening", "l", "-", "down")] == [
+        "tighten"] * 4 + ["loosen"] * 4  # fmt: skip
+    assert parse_angle("45") == parse_angle(" 45.0 ") == 45
+    for bad in ("44.9", "nan", "abc", "315", ""):
+        with pytest.raises(ValueError, match="angle_deg must be one of"):
+            parse_angle(bad)
+    assert row_label({"angle_deg": "", "direction": "t"}) is None
+    assert row_label({"angle_deg": "0"}, default_direction="tighten") == (0, "tighten")

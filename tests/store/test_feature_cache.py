@@ -146,3 +146,25 @@ def test_store_imports_no_gui_torch_or_viser() -> None:
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_sync_of_some_scans_mirrors_only_those(small, tmp_path: Path) -> None:
+    store = small.store
+    shas = [store.get_scan(i).sha256 for i in small.s]
+    with FeatureCache(tmp_path / "features") as cache:
+        cache.put(shas[4], CFG, np.ones(3))
+        cache.put_failure(shas[6], CFG, "normals", "too few neighbours")
+        cache.put(shas[7], CFG, np.ones(3))
+        report = store.sync_from_cache(cache, CFG, sha256s=[shas[4], shas[6], sha("unknown")])
+        assert (report.indexed, report.failed, report.not_in_workspace) == (1, 1, 0)
+        assert set(store.features_indexed(CFG)) == {shas[4]}  # s7 is in the cache but was not asked for
+        assert store.get_stage_status(small.s[6], CFG).failed_stage == "normals"
+        assert store.get_stage_status(small.s[7], CFG) is None
+        assert store.get_stage_status(small.s[3], CFG).failed_stage == "crop"  # no cache entry: kept
+        # A re-run that fixed s6: the same call replaces its row, the index follows the cache.
+        cache.put(shas[6], CFG, np.ones(3))
+        store.sync_from_cache(cache, CFG, sha256s=[shas[6]])
+        assert store.get_stage_status(small.s[6], CFG).ok
+        assert set(store.features_indexed(CFG)) == {shas[4], shas[6]}
+        store.sync_from_cache(cache, CFG)  # everything
+        assert set(store.features_indexed(CFG)) == {shas[4], shas[6], shas[7]}
