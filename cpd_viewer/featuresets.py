@@ -19,14 +19,44 @@ evaluation methods and the workspace's model to agree on what a feature vector m
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.descriptors import compute_descriptors
-
 N_QUANTILES = 64
 N_BINS = 64
+
+
+def compute_descriptors(result: Any, template: Any, **kwargs: Any) -> Any:
+    """``cpd_viewer.descriptors.compute_descriptors``, imported on first use: the names and
+    descriptions below stay cheap to import (the workspace reads them)."""
+    from cpd_viewer.descriptors import compute_descriptors as compute
+
+    return compute(result, template, **kwargs)
+
+
+@dataclass(frozen=True)
+class FeatureSetInfo:
+    """What a feature set is, beside the function that computes it."""
+
+    name: str
+    description: str
+    """One line for people (the app's Model tab, ``cpd-viewer init --features``)."""
+    hidden_units: int
+    """Hidden units of the workspace's net on this set when ``TrainingSettings.n_hidden`` is None."""
+    workspace: bool = True
+    """Offered as a workspace model's feature set (``WORKSPACE_FEATURE_SETS``)."""
+
+
+FEATURE_SET_INFOS: dict[str, FeatureSetInfo] = {}
+"""Feature-set name -> its ``FeatureSetInfo`` (each set is described right after its function)."""
+
+
+def _describe(info: FeatureSetInfo) -> FeatureSetInfo:
+    FEATURE_SET_INFOS[info.name] = info
+    return info
 
 
 class FeatureSetError(ValueError):
@@ -49,8 +79,20 @@ def _checked(result):
     return result
 
 
+# Hidden units measured by fastener-grouped CV on the demo workspace (5 fasteners x 14 states,
+# scale 0.5, 3 seeds; ``cpd-viewer demo``): gap-plus n = 1/2/3/5 gave 0.124/0.127/0.123/0.123
+# states over all 5 fasteners, 0.164/0.153/0.152/0.159 over the 3 labelled ones, so the 1-D input
+# gets a 3-unit net; cpd-plus (131 inputs, ~40 labels) n = 3/10 gave 1.29/1.25 states (worst seed
+# 1.45/1.54): the smaller net, within the seed spread and a third of the weights. 'cpd' keeps the
+# paper's n = 10.
+
+
 def cpd_vector(result, template) -> npt.NDArray[np.float64]:
     return np.asarray(_checked(result).feature_vector, dtype=np.float64)
+
+
+_describe(FeatureSetInfo("cpd", "the paper's sorted centerline-to-bolt-top distances (p values), the reference",
+                         hidden_units=10))
 
 
 def gap_plus_vector(result, template) -> npt.NDArray[np.float64]:
@@ -59,6 +101,11 @@ def gap_plus_vector(result, template) -> npt.NDArray[np.float64]:
         raise FeatureSetError(
             f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
     return np.array([d.gap.gap_mm])
+
+
+_describe(FeatureSetInfo(
+    "gap-plus", "the middle arch's gap to the insulation block (mm), bar radius measured from the scan",
+    hidden_units=3))
 
 
 def cpd_plus_vector(result, template) -> npt.NDArray[np.float64]:
@@ -70,9 +117,17 @@ def cpd_plus_vector(result, template) -> npt.NDArray[np.float64]:
     return np.r_[d.cpd_quantiles, fill_along(d.profile), d.gap.gap_mm, d.bolt_top_z_mm, radius]
 
 
+_describe(FeatureSetInfo("cpd-plus", "CPD quantiles + clip height profile + arch gap + bolt top + bar radius",
+                         hidden_units=3))
+
+
 def profile_vector(result, template) -> npt.NDArray[np.float64]:
     d = compute_descriptors(_checked(result), template, n_bins=N_BINS)
     return fill_along(d.profile)
+
+
+_describe(FeatureSetInfo("profile", "the clip's centerline height profile (64 bins along its nominal centerline)",
+                         hidden_units=10, workspace=False))
 
 
 FEATURE_SETS: dict[str, Callable[[object, object], npt.NDArray[np.float64]]] = {
@@ -82,6 +137,23 @@ FEATURE_SETS: dict[str, Callable[[object, object], npt.NDArray[np.float64]]] = {
     "profile": profile_vector,
 }
 """Feature-set name -> ``fn(pipeline_result, template) -> (d,) finite float vector``."""
+
+WORKSPACE_FEATURE_SETS: tuple[str, ...] = ("gap-plus", "cpd", "cpd-plus")
+"""The feature sets a workspace model can use, in the order the app lists them (the default first)."""
+
+
+def describe(name: str) -> str:
+    """The feature set's one-line description; ``FeatureSetError`` for an unknown name."""
+    try:
+        return FEATURE_SET_INFOS[name].description
+    except KeyError:
+        raise FeatureSetError(f"unknown feature set {name!r}; known: {', '.join(FEATURE_SETS)}") from None
+
+
+def hidden_units(name: str) -> int:
+    """Default hidden units of the workspace's net on this feature set (10, the paper's, when unknown)."""
+    info = FEATURE_SET_INFOS.get(name)
+    return 10 if info is None else info.hidden_units
 
 
 def feature_vector(name: str, result, template) -> npt.NDArray[np.float64]:

@@ -35,11 +35,12 @@ import numpy as np
 import torch
 
 from cpd_viewer import __version__
-from cpd_viewer.config import config_hash, config_to_dict
 from cpd_viewer.atomic import write_bytes
+from cpd_viewer.config import config_hash, config_to_dict
 from cpd_viewer.errors import ModelError, one_line
 from cpd_viewer.jsonable import jsonable
-from cpd_viewer.model.regressor import AngleRegressor, EnsembleRegressor
+from cpd_viewer.model.ensemble import EnsembleRegressor
+from cpd_viewer.model.regressor import AngleRegressor
 
 FORMAT = "cpd_viewer.model"
 FORMAT_VERSION = 1
@@ -81,7 +82,7 @@ def save_model(
     """Implementation of ``AngleRegressor.save`` / ``EnsembleRegressor.save`` (see there)."""
     if path.suffix != ".pt":
         raise ValueError(f"{path}: a model file must end in .pt (the JSON sidecar goes beside it)")
-    tensors = model._state_tensors()  # raises NotFittedError first
+    tensors = model.state_dict()  # raises NotFittedError first
     cfg_dict, cfg_hash = _config_entry(config)
     p = int(model.n_features_in_)
     if cfg_dict is not None:
@@ -230,25 +231,26 @@ def load_model(
     try:
         if kind == "AngleRegressor":
             model: AngleRegressor | EnsembleRegressor = AngleRegressor(**hyper)
-            model._reset()
-            model._load_state(tensors, n, p, "")
+            if int(model.n_hidden) != n:
+                raise ValueError(f"n_hidden {model.n_hidden} but n = {n}")
+            model.load_state_dict(tensors, n_features=p)
         else:
             est_params = hyper.pop("estimator")
             member_params = dict(meta.get("member_hyperparameters") or {})
             seeds = list(meta.get("member_seeds") or [])
             if len(seeds) != int(meta.get("n_members", -1)):
                 raise ValueError("member_seeds does not match n_members")
-            members = []
-            for i, seed in enumerate(seeds):
-                member = AngleRegressor(**{**member_params, "seed": int(seed)})
-                member._reset()
-                member._load_state({k[len(f"members.{i}.") :]: v for k, v in tensors.items() if k.startswith(f"members.{i}.")}, n, p, f"members.{i}.")
-                members.append(member)
-            if not members:
+            if not seeds:
                 raise ValueError("an ensemble without members")
+            states = EnsembleRegressor.member_states(tensors, len(seeds))
+            members = []
+            for i, (seed, state) in enumerate(zip(seeds, states)):
+                member = AngleRegressor(**{**member_params, "seed": int(seed)})
+                if int(member.n_hidden) != n:
+                    raise ValueError(f"member {i}: n_hidden {member.n_hidden} but n = {n}")
+                members.append(member.load_state_dict(state, n_features=p, where=f"members.{i}."))
             model = EnsembleRegressor(None if est_params is None else AngleRegressor(**est_params), **hyper)
-            model._reset()
-            model._set_members(members)
+            model.set_members(members)
     except (TypeError, ValueError) as err:
         raise ModelError(f"{path}: inconsistent model file ({one_line(err)})") from None
     model.metadata_ = meta

@@ -1,21 +1,15 @@
-"""``AngleRegressor`` (the paper's net) and ``EnsembleRegressor`` (its uncertainty), sklearn-style.
+"""``AngleRegressor``: the paper's net (p inputs, n sigmoid units, one linear output), sklearn-style.
 
-Units: features as the pipeline gives them (sorted projection distances, mm); targets and
-predictions are bolt angles in degrees (0 = fully loose ... 270 = state 7). ``predict_state`` maps
-them to the paper's continuous states ``1 + angle / 45`` and ``predict_travel_mm`` to bolt travel
-``pitch_mm * angle / 360``.
+Its fitted state is public: ``state_dict()`` gives the tensors (weights and scalers) and
+``load_state_dict(state)`` sets them, so model files (``persist``) and ensembles never reach
+into private methods. Units: ``estimator``'s module docstring.
 """
 
 from __future__ import annotations
 
-import hashlib
-import inspect
 import math
 import time
-import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
-from dataclasses import replace
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -23,184 +17,25 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from cpd_viewer.errors import NotFittedError
 from cpd_viewer.model import trainers
-from cpd_viewer.model.net import MLP, FloatArray, FoldedNet, Params, Scaler, init_params
-from cpd_viewer.model.trainers import Callback, FitData, TrainInfo
+from cpd_viewer.model.estimator import (
+    DEFAULT_MAX_ITER,
+    DEFAULT_PATIENCE,
+    DEG_PER_STATE,
+    TRAINERS,
+    _as_features,
+    _Estimator,
+    _split,
+    _torch_threads,
+    _training_set_id,
+    angle_to_state,
+    angle_to_travel_mm,
+)
+from cpd_viewer.model.net import MLP, FoldedNet, Params, Scaler, init_params
+from cpd_viewer.model.trainers import Callback, FitData
 
-DEG_PER_STATE = 45.0
-"""Bolt rotation between two consecutive tightness states (degrees)."""
-
-TRAINERS = ("lm", "lbfgs", "adam")
-DEFAULT_MAX_ITER = {"lm": 100, "lbfgs": 1000, "adam": 300}
-"""Epoch limit per trainer when ``max_iter`` is None. An LM epoch on 3,150 x 4000 costs ~0.25 s
-(one or two N x N Cholesky factorisations), so 100 epochs keep a fit within ~30 s; MATLAB's
-default is 1000, reached only when validation keeps improving."""
-DEFAULT_PATIENCE = {"lm": 6, "lbfgs": 20, "adam": 20}
-"""Early-stopping patience per trainer when ``patience`` is None (LM: MATLAB's ``max_fail = 6``)."""
-def angle_to_state(angle_deg: npt.ArrayLike) -> FloatArray:
-    """Continuous tightness state ``1 + angle / 45`` (0 deg -> 1, 270 deg -> 7); not clipped."""
-    return 1.0 + np.asarray(angle_deg, dtype=np.float64) / DEG_PER_STATE
-
-
-def angle_to_travel_mm(angle_deg: npt.ArrayLike, pitch_mm: float) -> FloatArray:
-    """Bolt travel ``pitch_mm * angle / 360`` (mm) for a thread pitch in mm."""
-    try:
-        pitch = float(pitch_mm)
-    except (TypeError, ValueError):
-        pitch = math.nan
-    if not (math.isfinite(pitch) and pitch > 0):
-        raise ValueError(f"pitch_mm must be a finite number > 0 mm, got {pitch_mm!r}")
-    return pitch * np.asarray(angle_deg, dtype=np.float64) / 360.0
-
-
-def _as_features(X: npt.ArrayLike, name: str = "X", n_features: int | None = None) -> tuple[FloatArray, bool]:
-    """(N, p) float64 finite array and whether the input was one (p,) sample."""
-    arr = np.asarray(X, dtype=np.float64)
-    single = arr.ndim == 1
-    if single:
-        arr = arr[None, :]
-    if arr.ndim != 2:
-        raise ValueError(f"{name} must have shape (N, p) or (p,), got {arr.shape}")
-    if n_features is not None and arr.shape[1] != n_features:
-        raise ValueError(f"{name} has {arr.shape[1]} features but the model was trained on {n_features}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains NaN or inf")
-    return arr, single
-
-
-def _split(
-    n: int, groups: FloatArray | None, fraction: float, rng: np.random.Generator
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Train / validation indices. By whole groups when given, so validation groups are unseen."""
-    all_idx = np.arange(n)
-    if fraction <= 0:
-        return all_idx, all_idx[:0]
-    target = max(1, int(round(fraction * n)))
-    if groups is not None:
-        uniq, inverse = np.unique(groups, return_inverse=True)
-        if len(uniq) >= 2:
-            counts = np.bincount(inverse)
-            chosen: list[int] = []
-            total = 0
-            for g in rng.permutation(len(uniq)):
-                if total >= target or len(chosen) == len(uniq) - 1:
-                    break
-                chosen.append(int(g))
-                total += int(counts[g])
-            val_mask = np.isin(inverse, chosen)
-            return all_idx[~val_mask], all_idx[val_mask]
-        warnings.warn(
-            "groups has a single value: the validation part is split by sample, so it is not unseen",
-            UserWarning,
-            stacklevel=4,
-        )
-    if n < 2:
-        return all_idx, all_idx[:0]
-    target = min(target, n - 1)
-    perm = rng.permutation(n)
-    return np.sort(perm[target:]), np.sort(perm[:target])
-
-
-@contextmanager
-def _torch_threads(n: int | None) -> Iterator[None]:
-    """Run with ``n`` torch intra-op threads (None: unchanged), restoring the previous count."""
-    if n is None:
-        yield
-        return
-    previous = torch.get_num_threads()
-    torch.set_num_threads(int(n))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
-
-
-def _training_set_id(X: FloatArray, y: FloatArray, groups: Any, w: FloatArray | None) -> str:
-    h = hashlib.sha256()
-    h.update(repr(X.shape).encode())
-    h.update(np.ascontiguousarray(X).tobytes())
-    h.update(np.ascontiguousarray(y).tobytes())
-    if groups is not None:
-        h.update(repr(np.asarray(groups).tolist()).encode())
-    if w is not None:
-        h.update(np.ascontiguousarray(w).tobytes())
-    return h.hexdigest()[:16]
-
-
-class _Estimator:
-    """``get_params`` / ``set_params`` from the ``__init__`` signature, and the derived outputs."""
-
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """Hyperparameters as passed to ``__init__``."""
-        names = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
-        out = {name: getattr(self, name) for name in names}
-        if deep:
-            for name, value in list(out.items()):
-                if isinstance(value, _Estimator):
-                    out.update({f"{name}__{k}": v for k, v in value.get_params().items()})
-        return out
-
-    def set_params(self, **params: Any) -> _Estimator:
-        """Set hyperparameters (``estimator__x`` reaches a nested estimator); returns self."""
-        valid = self.get_params(deep=False)
-        for key, value in params.items():
-            head, _, rest = key.partition("__")
-            if head not in valid:
-                raise ValueError(f"invalid parameter {head!r} for {type(self).__name__}; valid: {', '.join(valid)}")
-            if rest:
-                getattr(self, head).set_params(**{rest: value})
-            else:
-                setattr(self, head, value)
-        return self
-
-    def __repr__(self) -> str:
-        sig = inspect.signature(type(self).__init__).parameters
-        args = [
-            f"{k}={v!r}" for k, v in self.get_params(deep=False).items() if sig[k].default is inspect.Parameter.empty or v != sig[k].default
-        ]
-        return f"{type(self).__name__}({', '.join(args)})"
-
-    def _reset(self) -> None:
-        for key in [k for k in vars(self) if k.endswith("_") and not k.startswith("__")]:
-            delattr(self, key)
-        self._folded: FoldedNet | None = None
-
-    def _check_fitted(self) -> FoldedNet:
-        folded = getattr(self, "_folded", None)
-        if folded is None:
-            raise NotFittedError(f"this {type(self).__name__} is not fitted: call fit() or load() first")
-        return folded
-
-    def predict(self, X: npt.ArrayLike) -> Any:  # pragma: no cover - overridden
-        raise NotImplementedError
-
-    def predict_state(self, X: npt.ArrayLike) -> Any:
-        """Continuous tightness state ``1 + angle / 45`` (not clipped to 1..7); shape as ``predict``."""
-        out = angle_to_state(self.predict(X))
-        return float(out) if out.ndim == 0 else out
-
-    def predict_travel_mm(self, X: npt.ArrayLike, pitch_mm: float) -> Any:
-        """Bolt travel ``pitch_mm * angle / 360`` (mm); shape as ``predict``."""
-        out = angle_to_travel_mm(self.predict(X), pitch_mm)
-        return float(out) if out.ndim == 0 else out
-
-    def save(self, path: str | Path, *, config: Any = None, metadata: dict[str, Any] | None = None) -> Path:
-        """Write ``path`` (weights, ``.pt``) and ``path.with_suffix('.json')`` (metadata), atomically.
-
-        Args:
-            path: weights file, must end in ``.pt``; the JSON sidecar goes beside it.
-            config: the ``PipelineConfig`` (or its dict) the features came from; its hash is stored
-                and checked by ``load(..., expected_config_hash=...)``.
-            metadata: extra JSON-able fields; ``training_set_id`` and ``metrics`` keys override or
-                extend the fitted ones, the rest is stored under ``"metadata"``.
-
-        Returns:
-            The weights path.
-        """
-        from cpd_viewer.model.persist import save_model
-
-        return save_model(self, Path(path), config=config, metadata=metadata)
+STATE_KEYS = ("W1", "b1", "W2", "b2", "x_mean", "x_std", "y_mean", "y_std")
+"""The tensors of ``AngleRegressor.state_dict()``."""
 
 
 class AngleRegressor(_Estimator):
@@ -476,8 +311,17 @@ class AngleRegressor(_Estimator):
             raise ValueError(f"backend must be 'numpy' or 'torch', got {backend!r}")
         return float(out[0]) if single else out
 
-    # -- persistence -------------------------------------------------------------------------
-    def _state_tensors(self) -> dict[str, torch.Tensor]:
+    # -- fitted state (model files, ensembles) -----------------------------------------------
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The fitted state as float64 tensors (copies): ``STATE_KEYS``.
+
+        ``W1`` (n_hidden, p), ``b1`` (n_hidden,), ``W2`` (n_hidden,), ``b2`` () of the net on
+        standardised data; ``x_mean`` / ``x_std`` (p,) and ``y_mean`` / ``y_std`` () its scalers
+        (features in their units, mm; the target in degrees).
+
+        Raises:
+            NotFittedError: Before ``fit`` / ``load`` / ``load_state_dict``.
+        """
         self._check_fitted()
         w = self.weights_
         return {
@@ -491,25 +335,48 @@ class AngleRegressor(_Estimator):
             "y_std": torch.tensor(self.y_std_, dtype=torch.float64),
         }
 
-    def _load_state(self, t: dict[str, torch.Tensor], n_hidden: int, n_features: int, where: str) -> None:
-        """Set fitted state from ``_state_tensors`` output; ``ValueError`` on inconsistent shapes."""
+    def load_state_dict(
+        self, state: Mapping[str, torch.Tensor], *, n_features: int | None = None, where: str = ""
+    ) -> AngleRegressor:
+        """Make this estimator fitted with ``state`` (as ``state_dict`` returns it); returns self.
+
+        Earlier fitted attributes are cleared first; the hyperparameters stay, and ``n_hidden``
+        must match the tensors.
+
+        Args:
+            state: Tensors named ``STATE_KEYS``; extra keys are refused.
+            n_features: The expected number of inputs p (None: taken from ``W1``).
+            where: Prefix of the tensor names in messages (e.g. ``"members.2."``).
+
+        Raises:
+            ValueError: A tensor missing, extra, of the wrong shape, not finite, or a scale <= 0.
+        """
+        unknown = sorted(set(state) - set(STATE_KEYS))
+        if unknown:
+            raise ValueError(f"unexpected tensor(s) {', '.join(where + k for k in unknown)}")
+        if "W1" not in state:
+            raise ValueError(f"missing tensor {where}W1")
+        n_hidden = int(self.n_hidden)
+        p = int(state["W1"].shape[-1]) if n_features is None else int(n_features)
         shapes = {
-            "W1": (n_hidden, n_features), "b1": (n_hidden,), "W2": (n_hidden,), "b2": (),
-            "x_mean": (n_features,), "x_std": (n_features,), "y_mean": (), "y_std": (),
+            "W1": (n_hidden, p), "b1": (n_hidden,), "W2": (n_hidden,), "b2": (),
+            "x_mean": (p,), "x_std": (p,), "y_mean": (), "y_std": (),
         }  # fmt: skip
         for key, shape in shapes.items():
-            if key not in t:
+            if key not in state:
                 raise ValueError(f"missing tensor {where}{key}")
-            if tuple(t[key].shape) != shape:
-                raise ValueError(f"tensor {where}{key} has shape {tuple(t[key].shape)}, expected {shape}")
-            if not bool(torch.isfinite(t[key]).all()):
+            if tuple(state[key].shape) != shape:
+                raise ValueError(f"tensor {where}{key} has shape {tuple(state[key].shape)}, expected {shape}")
+            if not bool(torch.isfinite(state[key]).all()):
                 raise ValueError(f"tensor {where}{key} contains NaN or inf")
-        f64 = {k: t[k].to(torch.float64) for k in shapes}
+        f64 = {k: state[k].to(torch.float64) for k in shapes}
         if not bool((f64["x_std"] > 0).all()) or float(f64["y_std"]) <= 0:
             raise ValueError(f"{where}x_std / y_std must be > 0")
-        params = Params(f64["W1"], f64["b1"], f64["W2"], f64["b2"])
+        self._reset()
+        params = Params(f64["W1"].clone(), f64["b1"].clone(), f64["W2"].clone(), f64["b2"].clone())
         scaler = Scaler(f64["x_mean"].numpy().copy(), f64["x_std"].numpy().copy())
         self._set_fitted(params, scaler, float(f64["y_mean"]), float(f64["y_std"]))
+        return self
 
     @classmethod
     def load(cls, path: str | Path, expected_config_hash: str | None = None) -> AngleRegressor:
@@ -519,165 +386,13 @@ class AngleRegressor(_Estimator):
         return load_model(Path(path), expected_config_hash, expected_kind=cls)  # type: ignore[return-value]
 
 
-class EnsembleRegressor(_Estimator):
-    """``n_members`` ``AngleRegressor``s with different seeds; their spread is the uncertainty.
+__all__ = ["DEG_PER_STATE", "STATE_KEYS", "AngleRegressor", "angle_to_state", "angle_to_travel_mm"]
 
-    Member ``i`` is a clone of ``estimator`` with its own seed (so its own weight init and its own
-    validation fasteners). With ``bootstrap=True`` each member also trains on a bootstrap resample
-    (of whole groups when ``fit`` gets ``groups``), passed as integer sample weights so duplicates
-    never straddle the train / validation split. Seeds alone are the default: deep-ensemble results
-    (Lakshminarayanan et al. 2017) found bagging no better for uncertainty and worse for accuracy.
 
-    Args:
-        estimator: the member template (hyperparameters only); None = ``AngleRegressor()``.
-        n_members: ensemble size (>= 2 for a non-zero std).
-        bootstrap: resample the training set per member.
-        seed: seeds the member seeds and the bootstrap draws.
-    """
+def __getattr__(name: str) -> Any:
+    """``EnsembleRegressor`` moved to ``cpd_viewer.model.ensemble``; the old import path still works."""
+    if name == "EnsembleRegressor":
+        from cpd_viewer.model.ensemble import EnsembleRegressor
 
-    def __init__(
-        self, estimator: AngleRegressor | None = None, n_members: int = 5, *, bootstrap: bool = False, seed: int = 0
-    ) -> None:
-        self.estimator = estimator
-        self.n_members = n_members
-        self.bootstrap = bootstrap
-        self.seed = seed
-
-    def _member_seeds(self) -> list[int]:
-        return [int(np.random.SeedSequence([int(self.seed), i]).generate_state(1)[0] >> 1) for i in range(self.n_members)]
-
-    def fit(
-        self,
-        X: npt.ArrayLike,
-        y: npt.ArrayLike,
-        *,
-        groups: npt.ArrayLike | None = None,
-        sample_weight: npt.ArrayLike | None = None,
-        callback: Callback | None = None,
-    ) -> EnsembleRegressor:
-        """Train every member from scratch (arguments as ``AngleRegressor.fit``).
-
-        The callback's ``TrainInfo`` carries ``member`` / ``n_members``; ``progress`` spans all members.
-
-        Returns:
-            self, with ``members_`` (list of fitted ``AngleRegressor``), ``n_features_in_``,
-            ``metrics_`` (per-member metrics and their mean) and ``training_set_id_``.
-        """
-        self._reset()
-        if not (isinstance(self.n_members, (int, np.integer)) and self.n_members >= 1):
-            raise ValueError(f"n_members must be an int >= 1, got {self.n_members!r}")
-        base = self.estimator if self.estimator is not None else AngleRegressor()
-        if not isinstance(base, AngleRegressor):
-            raise ValueError(f"estimator must be an AngleRegressor, got {type(base).__name__}")
-        Xa, _ = _as_features(X, "X")
-        ya = np.asarray(y, dtype=np.float64)
-        if ya.shape != (len(Xa),):
-            raise ValueError(f"y must have shape ({len(Xa)},), got {ya.shape}")
-        ga = None if groups is None else np.asarray(groups)
-        if ga is not None and ga.shape != (len(Xa),):
-            raise ValueError(f"groups must have shape ({len(Xa)},), got {ga.shape}")
-        w0 = np.ones(len(Xa)) if sample_weight is None else np.asarray(sample_weight, dtype=np.float64)
-        if w0.shape != (len(Xa),):
-            raise ValueError(f"sample_weight must have shape ({len(Xa)},), got {w0.shape}")
-        boot_rng = np.random.default_rng(np.random.SeedSequence([int(self.seed), 10**6]))
-        members: list[AngleRegressor] = []
-        for i, member_seed in enumerate(self._member_seeds()):
-            params = base.get_params(deep=False)
-            params["seed"] = member_seed
-            member = AngleRegressor(**params)
-            Xi, yi, gi = Xa, ya, ga
-            wi = None if sample_weight is None else w0
-            if self.bootstrap:
-                if ga is not None:
-                    uniq, inverse = np.unique(ga, return_inverse=True)
-                    counts = np.bincount(boot_rng.integers(0, len(uniq), len(uniq)), minlength=len(uniq))[inverse]
-                else:
-                    counts = np.bincount(boot_rng.integers(0, len(Xa), len(Xa)), minlength=len(Xa))
-                keep = np.flatnonzero(counts * w0 > 0)
-                Xi, yi = Xa[keep], ya[keep]
-                gi = None if ga is None else ga[keep]
-                wi = (counts * w0)[keep].astype(np.float64)
-
-            member_cb = None
-            if callback is not None:
-
-                def member_cb(info: TrainInfo, _i: int = i) -> bool | None:
-                    return callback(replace(info, member=_i, n_members=int(self.n_members)))  # type: ignore[misc]
-
-            member.fit(Xi, yi, groups=gi, sample_weight=wi, callback=member_cb)
-            members.append(member)
-        self._set_members(members)
-        self.training_set_id_ = _training_set_id(Xa, ya, ga, None if sample_weight is None else w0)
-        per = [m.metrics_ for m in members]
-        self.metrics_ = {
-            "members": per,
-            "train_rmse_deg": float(np.mean([m["train_rmse_deg"] for m in per])),
-            "val_rmse_deg": None
-            if any(m["val_rmse_deg"] is None for m in per)
-            else float(np.mean([m["val_rmse_deg"] for m in per])),
-            "fit_time_s": float(sum(m["fit_time_s"] for m in per)),
-        }
-        return self
-
-    def _set_members(self, members: list[AngleRegressor]) -> None:
-        self.members_ = members
-        self.n_features_in_ = members[0].n_features_in_
-        self._folded = FoldedNet.build(
-            [(m.weights_, Scaler(m.mean_, m.std_), m.y_mean_, m.y_std_) for m in members]
-        )
-
-    def predict_members(self, X: npt.ArrayLike) -> FloatArray:
-        """(N, n_members) angles (degrees), one column per member; a (p,) input gives (n_members,)."""
-        folded = self._check_fitted()
-        Xa, single = _as_features(X, "X", self.n_features_in_)
-        out = folded.members_predict(Xa)
-        return out[0] if single else out
-
-    def predict(self, X: npt.ArrayLike) -> Any:
-        """Ensemble mean angle (degrees): (N,), or a float for a (p,) input."""
-        out = np.asarray(self.predict_members(X)).mean(axis=-1)
-        return float(out) if out.ndim == 0 else out
-
-    def predict_with_uncertainty(
-        self, X: npt.ArrayLike, *, unit: Literal["deg", "state", "mm"] = "deg", pitch_mm: float | None = None
-    ) -> tuple[Any, Any]:
-        """Ensemble mean and spread (std over members, ddof=1) in degrees, states or bolt travel mm.
-
-        Args:
-            X: (N, p) features or one (p,) scan.
-            unit: 'deg', 'state' (``1 + angle / 45``; std / 45) or 'mm' (needs ``pitch_mm``).
-            pitch_mm: thread pitch (mm) for ``unit='mm'``.
-
-        Returns:
-            ``(mean, std)``, each (N,) (floats for a (p,) input). The app labels next the scans
-            with the largest std.
-        """
-        members = np.asarray(self.predict_members(X))
-        mean = members.mean(axis=-1)
-        std = members.std(axis=-1, ddof=1 if members.shape[-1] > 1 else 0)
-        if unit == "state":
-            mean, std = angle_to_state(mean), std / DEG_PER_STATE
-        elif unit == "mm":
-            if pitch_mm is None:
-                raise ValueError("unit='mm' needs pitch_mm")
-            mean, std = angle_to_travel_mm(mean, pitch_mm), angle_to_travel_mm(std, pitch_mm)
-        elif unit != "deg":
-            raise ValueError(f"unit must be 'deg', 'state' or 'mm', got {unit!r}")
-        if mean.ndim == 0:
-            return float(mean), float(std)
-        return mean, std
-
-    def _state_tensors(self) -> dict[str, torch.Tensor]:
-        self._check_fitted()
-        out: dict[str, torch.Tensor] = {}
-        for i, m in enumerate(self.members_):
-            out.update({f"members.{i}.{k}": v for k, v in m._state_tensors().items()})
-        return out
-
-    @classmethod
-    def load(cls, path: str | Path, expected_config_hash: str | None = None) -> EnsembleRegressor:
-        """Read an ensemble written by ``save``. See ``cpd_viewer.model.load_model``."""
-        from cpd_viewer.model.persist import load_model
-
-        return load_model(Path(path), expected_config_hash, expected_kind=cls)  # type: ignore[return-value]
-
+        return EnsembleRegressor
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
