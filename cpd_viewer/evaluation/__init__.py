@@ -9,12 +9,14 @@ fastener-grouped splits, metrics in states / degrees / mm, reports, the (p, k) s
 
 Modules: ``datasets`` (synth directory, manifest, virtual synthetic), ``methods`` (the method
 registry: the paper's cpd, icp, gap, centerline-icp; how to add one), ``cpd_plus`` (ours:
-gap-plus, cpd-plus; registered on import of the package), ``regressors`` (scalar-baseline
-regressors), ``extract`` (per-fastener extraction on both cores through the feature cache),
+gap-plus, cpd-plus; registered on import of the package), ``regressors`` (every regressor and
+the factories methods name; nets through ``cpd_viewer.model.build_net`` and the shared
+``TrainingSettings``), ``extract`` (per-fastener extraction on both cores through the feature cache),
 ``evaluate`` (the protocol and the JSON schema), ``run`` (one-call API), ``report`` (Markdown
 and PNG figures), ``splits`` and ``metrics``.
 """
 
+from cpd_viewer.evaluation import cpd_plus as _cpd_plus  # noqa: F401 - registers gap-plus and cpd-plus
 from cpd_viewer.evaluation.datasets import Dataset as Dataset
 from cpd_viewer.evaluation.datasets import DatasetError as DatasetError
 from cpd_viewer.evaluation.datasets import FileDataset as FileDataset
@@ -29,7 +31,6 @@ from cpd_viewer.evaluation.extract import FeatureSpec as FeatureSpec
 from cpd_viewer.evaluation.extract import FeatureTable as FeatureTable
 from cpd_viewer.evaluation.extract import extract_features as extract_features
 from cpd_viewer.evaluation.methods import FeatureError as FeatureError
-from cpd_viewer.evaluation import cpd_plus as _cpd_plus  # noqa: F401 - registers gap-plus and cpd-plus
 from cpd_viewer.evaluation.methods import Method as Method
 from cpd_viewer.evaluation.methods import MethodError as MethodError
 from cpd_viewer.evaluation.methods import RegressionSettings as RegressionSettings
@@ -42,6 +43,9 @@ from cpd_viewer.evaluation.metrics import compute_metrics as compute_metrics
 from cpd_viewer.evaluation.run import evaluate_dataset as evaluate_dataset
 from cpd_viewer.evaluation.run import sweep_dataset as sweep_dataset
 from cpd_viewer.evaluation.run import write_json as write_json
-from cpd_viewer.evaluation.splits import grouped_holdout_splits as grouped_holdout_splits
+from cpd_viewer.evaluation.splits import (
+    grouped_holdout_splits as grouped_holdout_splits,
+)
 from cpd_viewer.evaluation.splits import grouped_kfold as grouped_kfold
 from cpd_viewer.evaluation.splits import leave_one_group_out as leave_one_group_out
+from cpd_viewer.model.settings import TrainingSettings as TrainingSettings

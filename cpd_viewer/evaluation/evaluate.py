@@ -20,7 +20,8 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
       "pipeline": PipelineConfig as a dict, "config_hash": str,
       "protocol": {"split": "holdout"|"lofo"|"kfold", "n_test_fasteners", "repetitions", "seed",
                    "k_folds", "splits": [{"rep": int, "test_fasteners": [str]}]},
-      "regression": RegressionSettings as a dict,
+      "regression": TrainingSettings.regression_json() (trainer, hidden, members, scalar_candidates,
+                    inner_folds, max_iter),
       "extraction": ExtractionReport.to_dict() (counts, timings, failures per method),
       "methods": {name: {
           "description": str, "spec": {"method", "k", "p"}, "n_features": int,
@@ -59,9 +60,10 @@ import numpy as np
 
 from cpd_viewer.config import PipelineConfig
 from cpd_viewer.evaluation.extract import FeatureSpec, FeatureTable
-from cpd_viewer.evaluation.methods import RegressionSettings, get_method
+from cpd_viewer.evaluation.methods import get_method
 from cpd_viewer.evaluation.metrics import ANGLES_DEG, compute_metrics
 from cpd_viewer.evaluation.splits import iter_splits
+from cpd_viewer.model.settings import TrainingSettings
 
 FORMAT = "cpd_viewer.evaluation/1"
 
@@ -157,7 +159,7 @@ def evaluate_method(
     table: FeatureTable,
     entry: MethodEntry,
     splits: list[tuple[np.ndarray, np.ndarray]],
-    settings: RegressionSettings,
+    settings: TrainingSettings,
     *,
     seed: int = 0,
     on_fit: Callable[[str, int, int], None] | None = None,
@@ -266,7 +268,7 @@ def evaluate_table(
     table: FeatureTable,
     entries: Sequence[MethodEntry],
     protocol: Protocol,
-    settings: RegressionSettings,
+    settings: TrainingSettings,
     *,
     on_fit: Callable[[str, int, int], None] | None = None,
 ) -> dict[str, Any]:
@@ -282,7 +284,7 @@ def evaluate_table(
         "protocol": {**asdict(protocol), "repetitions": len(splits),
                      "splits": [{"rep": r, "test_fasteners": sorted(set(fast[te].tolist()))}
                                 for r, (_, te) in enumerate(splits)]},
-        "regression": asdict(settings),
+        "regression": settings.regression_json(),
         "methods": {},
     }
     for e in entries:

@@ -9,10 +9,11 @@ the cache has.
   reference scan (``Dataset.reference``); the worker processes that scan first, builds each
   method's reference object once, then the fastener's other scans. A worker keeps one fastener
   at a time (virtual scans: its synthetic geometry).
-* **Processes**: a ``spawn`` pool (no fork after Open3D/TBB threads exist) of ``workers``
-  processes (default 2, both cores), each single-threaded (``OMP_NUM_THREADS=1`` ..., the
-  ray caster's ``RAYCAST_THREADS=1``). Workers write their entries to the cache themselves, one
-  transaction per scan, so an interrupted run keeps everything finished.
+* **Processes**: ``cpd_viewer.extraction.run_jobs``, the service the workspace uses too: a
+  ``spawn`` pool of ``workers`` processes (default 2, both cores), each single-threaded
+  (``OMP_NUM_THREADS=1`` ..., the ray caster's ``RAYCAST_THREADS=1``). Workers write their
+  entries to the cache themselves, one transaction per scan, so an interrupted run keeps
+  everything finished. The job itself is ``fastener_job.run_fastener``.
 * **Keys**: ``FeatureCache`` entries ``(sha256, config_hash)``. ``sha256`` is the scan's content
   hash (the file, or the generated array: ``datasets.array_sha256``); for reference-based
   methods it is ``sha256(scan sha256 | reference sha256)``, so a different reference never
@@ -37,35 +38,32 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing as mp
-import os
-import queue as _queue
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cpd_viewer.config import PipelineConfig, config_from_dict, config_to_dict
-from cpd_viewer.errors import CpdError, ScanLoadError
+from cpd_viewer.config import PipelineConfig, config_to_dict
 from cpd_viewer.evaluation.datasets import Dataset, ScanItem
+from cpd_viewer.evaluation.fastener_job import (
+    INDEX_CONFIG,
+    FastenerOutcome,
+    FastenerTask,
+    extraction_config,
+    init_worker,
+    pair_sha,
+    run_fastener,
+)
+from cpd_viewer.evaluation.methods import Method, get_method, plugin_modules
+from cpd_viewer.extraction import THREAD_ENV as THREAD_ENV
+from cpd_viewer.extraction import ExtractionError as ExtractionError
+from cpd_viewer.extraction import run_jobs
 from cpd_viewer.provenance import feature_code_fingerprint
-from cpd_viewer.evaluation.methods import FeatureError, Method, get_method, load_plugins, plugin_modules
-
-INDEX_CONFIG = "eval-index/1"
-"""``config_hash`` of the scan index entries in the cache."""
-
-THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
-              "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
-
-
-class ExtractionError(CpdError):
-    """The extraction cannot start (e.g. a plugin or the template fails to load in the worker)."""
 
 
 @dataclass(frozen=True)
@@ -81,11 +79,6 @@ class FeatureSpec:
         return self.method if self.cfg.normals.k == 16 else f"{self.method}[k={self.cfg.normals.k}]"
 
 
-def _extraction_config(cfg: PipelineConfig) -> dict[str, Any]:
-    """The config dict that determines cached vectors: everything but ``features`` (p)."""
-    d = config_to_dict(cfg)
-    d.pop("features", None)
-    return d
 
 
 def template_fingerprint(template: Any) -> str:
@@ -110,14 +103,12 @@ def code_fingerprint() -> str:
 def spec_key(spec: FeatureSpec, code: str, template_fp: str) -> str:
     """The cache ``config_hash`` of a spec (see the module docstring)."""
     m = get_method(spec.method)
-    blob = json.dumps({"method": m.name, "version": m.version, "pipeline": _extraction_config(spec.cfg),
+    blob = json.dumps({"method": m.name, "version": m.version, "pipeline": extraction_config(spec.cfg),
                        "code": code, "template": template_fp}, sort_keys=True)
     return f"eval/{m.name}/v{m.version}/{hashlib.sha256(blob.encode()).hexdigest()[:16]}"
 
 
-def pair_sha(scan_sha: str, ref_sha: str) -> str:
-    """Entry key of a reference-based feature: sha256 over both scans' hashes."""
-    return hashlib.sha256(f"{scan_sha}|ref|{ref_sha}".encode()).hexdigest()
+
 
 
 # -- results --------------------------------------------------------------------------------------
@@ -215,215 +206,7 @@ class FeatureTable:
         return s
 
 
-# -- worker ---------------------------------------------------------------------------------------
-
-_W: dict[str, Any] = {}
-
-
-def _init_worker(dataset: Dataset, template_dir: str | None, cache_root: str, plugins: list[str],
-                 progress_queue: Any, raycast_threads: int) -> None:
-    _W.clear()
-    try:  # an initializer that raises makes a Pool respawn workers forever: fail the tasks instead
-        from cpd_viewer.store.features import FeatureCache
-        from cpd_viewer.synth import camera
-        from cpd_viewer.template import load_template
-
-        camera.RAYCAST_THREADS = raycast_threads
-        load_plugins(plugins)
-        _W.update(dataset=dataset, template=load_template(template_dir), cache=FeatureCache(cache_root),
-                  queue=progress_queue)
-    except Exception as err:  # noqa: BLE001 - re-raised by every task of this worker
-        _W["init_error"] = f"worker start-up failed: {type(err).__name__}: {err}"
-
-
-@dataclass
-class _Task:
-    fastener: str
-    todo: list[int]
-    ref: int | None
-    specs: list[tuple[str, dict[str, Any], str]]
-    """(method, pipeline config dict, cache config key)."""
-
-
-@dataclass
-class _Outcome:
-    fastener: str
-    loaded: int = 0
-    cached: int = 0
-    computed: int = 0
-    failed: int = 0
-    errors: list[str] = field(default_factory=list)
-    timings: dict[str, list[float]] = field(default_factory=dict)
-
-
-def _put_entry(entries: list, sha: str, key: str, vec: Any = None, *, stage: str | None = None, message: str = "",
-               diagnostics: dict | None = None) -> None:
-    from cpd_viewer.store.features import CacheEntry
-
-    if stage is None:
-        entries.append(CacheEntry(sha, key, np.asarray(vec, np.float64), dict(diagnostics or {})))
-    else:
-        entries.append(CacheEntry(sha, key, None, dict(diagnostics or {}), stage, (message or stage)[:500]))
-
-
-def _run_fastener(task: _Task) -> _Outcome:
-    from cpd_viewer.pipeline import run_pipeline
-
-    if "init_error" in _W:
-        raise RuntimeError(_W["init_error"])
-    ds: Dataset = _W["dataset"]
-    tpl = _W["template"]
-    cache = _W["cache"]
-    q = _W.get("queue")
-    out = _Outcome(task.fastener)
-    specs = [(get_method(m), config_from_dict(c), key) for m, c, key in task.specs]
-    cfg_ids = {}
-    for _, cfg, _ in specs:  # distinct pipeline runs (p does not matter: features are resampled later)
-        cfg_ids.setdefault(json.dumps(_extraction_config(cfg), sort_keys=True), cfg)
-
-    def tick(name: str, t0: float) -> float:
-        t1 = time.perf_counter()
-        out.timings.setdefault(name, []).append(t1 - t0)
-        return t1
-
-    def run_all(scan: Any, wanted: set[str]) -> dict[str, Any]:
-        res: dict[str, Any] = {}
-        first = None
-        for cid, cfg in cfg_ids.items():
-            if cid in wanted:
-                r = run_pipeline(scan, tpl, cfg, previous=first)
-                first = first or r
-                res[cid] = r
-        return res
-
-    def cid_of(cfg: PipelineConfig) -> str:
-        return json.dumps(_extraction_config(cfg), sort_keys=True)
-
-    # The fastener's reference scan, first.
-    ref_sha: str | None = None
-    ref_scan = None
-    ref_truth: dict[str, float] = {}
-    ref_objs: dict[tuple[str, str], Any] = {}
-    ref_errs: dict[tuple[str, str], str] = {}
-    ref_specs = [s for s in specs if s[0].needs_reference]
-    if ref_specs and task.ref is not None:
-        item = ds.items[task.ref]
-        t0 = time.perf_counter()
-        try:
-            ref_scan, ref_sha, ref_truth = ds.load(item)
-        except ScanLoadError as err:
-            for m, cfg, _ in ref_specs:
-                ref_errs[(m.name, cid_of(cfg))] = f"reference scan {item.scan_id}: load: {err}"
-        else:
-            t0 = tick("load", t0)
-            results = run_all(ref_scan, {cid_of(cfg) for _, cfg, _ in ref_specs})
-            t0 = tick("pipeline", t0)
-            for m, cfg, _ in ref_specs:
-                r = results[cid_of(cfg)]
-                k = (m.name, cid_of(cfg))
-                if m.fails_with(r.failed_stage):
-                    ref_errs[k] = f"reference scan {item.scan_id}: {r.failed_stage} failed: {r.error}"
-                    continue
-                try:
-                    ref_objs[k] = m.reference(r, tpl)  # type: ignore[misc]
-                except FeatureError as err:
-                    ref_errs[k] = f"reference scan {item.scan_id}: {m.name}: {err}"
-
-    for i in task.todo:
-        item = ds.items[i]
-        t0 = time.perf_counter()
-        try:
-            if i == task.ref and ref_scan is not None:
-                scan, sha, truth = ref_scan, ref_sha, ref_truth
-            else:
-                scan, sha, truth = ds.load(item)
-        except ScanLoadError as err:
-            from cpd_viewer.store.features import sha256_file
-
-            if item.path is None:
-                raise
-            sha = sha256_file(item.path)
-            entries: list = []
-            for m, cfg, key in specs:
-                if m.needs_reference and ref_sha is None:
-                    continue
-                _put_entry(entries, pair_sha(sha, ref_sha) if m.needs_reference else sha, key, stage="load",
-                           message=str(err))
-            _put_entry(entries, ds.index_key(item), INDEX_CONFIG, [1.0],  # type: ignore[arg-type]
-                       diagnostics={"sha256": sha, "truth": {}})
-            cache.put_many(entries)
-            out.failed += len(entries) - 1
-            if q is not None:
-                q.put(1)
-            continue
-        out.loaded += 1
-        t0 = tick("load", t0)
-        assert sha is not None
-        # what is missing for this scan
-        todo_specs = []
-        for m, cfg, key in specs:
-            if m.needs_reference:
-                if ref_sha is None:
-                    continue  # no reference: reported by the parent, nothing to cache
-                esha = pair_sha(sha, ref_sha)
-            else:
-                esha = sha
-            if (esha, key) not in cache:
-                todo_specs.append((m, cfg, key, esha))
-            else:
-                out.cached += 1
-        entries = []
-        if todo_specs:
-            results = run_all(scan, {cid_of(cfg) for _, cfg, _, _ in todo_specs})
-            t0 = tick("pipeline", t0)
-            for m, cfg, key, esha in todo_specs:
-                r = results[cid_of(cfg)]
-                diag = {"failed_stage": r.failed_stage} if r.failed_stage else {}
-                if m.fails_with(r.failed_stage):
-                    _put_entry(entries, esha, key, stage=str(r.failed_stage), message=str(r.error), diagnostics=diag)
-                    out.failed += 1
-                    continue
-                if m.needs_reference and (m.name, cid_of(cfg)) in ref_errs:
-                    _put_entry(entries, esha, key, stage="reference", message=ref_errs[(m.name, cid_of(cfg))])
-                    out.failed += 1
-                    continue
-                try:
-                    vec = np.asarray(m.feature(r, ref_objs.get((m.name, cid_of(cfg))), tpl), dtype=np.float64)
-                    if vec.ndim != 1 or vec.size == 0 or not np.isfinite(vec).all():
-                        raise FeatureError(f"feature is not a finite non-empty vector (shape {vec.shape})")
-                except FeatureError as err:
-                    _put_entry(entries, esha, key, stage=m.name, message=str(err))
-                    out.failed += 1
-                except Exception as err:  # noqa: BLE001 - reported, not cached, retried next run
-                    out.errors.append(f"{item.scan_id}: {m.name}: {type(err).__name__}: {err}")
-                else:
-                    _put_entry(entries, esha, key, vec)
-                    out.computed += 1
-                t0 = tick(m.name, t0)
-        _put_entry(entries, ds.index_key(item), INDEX_CONFIG, [1.0],  # type: ignore[arg-type]
-                   diagnostics={"sha256": sha, "truth": truth})
-        cache.put_many(entries)
-        if q is not None:
-            q.put(1)
-    return out
-
-
 # -- driver ---------------------------------------------------------------------------------------
-
-
-@contextmanager
-def _single_threaded_children() -> Iterator[None]:
-    """Spawned children inherit these: one BLAS/OpenMP/numba thread each."""
-    old = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update({k: "1" for k in THREAD_ENV})
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def _lookup_index(dataset: Dataset, cache: Any) -> tuple[list[str | None], list[dict[str, float]]]:
@@ -436,6 +219,8 @@ def _lookup_index(dataset: Dataset, cache: Any) -> tuple[list[str | None], list[
         shas.append(None if e is None else e.diagnostics.get("sha256"))
         truths.append({**dict(it.truth), **({} if e is None else dict(e.diagnostics.get("truth") or {}))})
     return shas, truths
+
+
 
 
 def extract_features(
@@ -503,7 +288,7 @@ def extract_features(
         known = [e for e in eshas[s] if e is not None]
         missing = set(cache.missing(known, keys[s])) if known else set()
         present[s] = set(known) - missing
-    tasks: list[_Task] = []
+    tasks: list[FastenerTask] = []
     spec_payload = [(s.method, config_to_dict(s.cfg), keys[s]) for s in specs]
     for f, its in by_f.items():
         todo = []
@@ -523,58 +308,24 @@ def extract_features(
         rep.cached += sum(1 for s in specs for it in its if eshas[s][index_of[id(it)]] in present[s])
         if todo:
             ref = refs[f]
-            tasks.append(_Task(f, todo, None if ref is None else index_of[id(ref)], spec_payload))
+            tasks.append(FastenerTask(f, todo, None if ref is None else index_of[id(ref)], spec_payload))
 
     n_todo = sum(len(t.todo) for t in tasks)
-    outcomes: list[_Outcome] = []
+    outcomes: list[FastenerOutcome] = []
     if tasks:
         from tqdm import tqdm
 
         bar = tqdm(total=n_todo, desc="features", unit="scan", file=sys.stderr, disable=not progress,
                    dynamic_ncols=True)
-        n_proc = max(1, min(int(workers), len(tasks)))
-        rep.workers = n_proc
-        plugins = plugin_modules()
         try:
-            if n_proc == 1:
-                _init_worker(dataset, template_dir, str(cache.root), plugins, None, 0)
-                if "init_error" in _W:
-                    raise ExtractionError(_W.pop("init_error"))
-                try:
-                    for t in tasks:
-                        o = _run_fastener(t)
-                        outcomes.append(o)
-                        bar.update(len(t.todo))
-                finally:
-                    _W.clear()
-            else:
-                ctx = mp.get_context("spawn")
-                q = ctx.Queue()
-                with _single_threaded_children(), ctx.Pool(
-                    n_proc, initializer=_init_worker,
-                    initargs=(dataset, template_dir, str(cache.root), plugins, q, 1),
-                ) as pool:
-                    pending = [pool.apply_async(_run_fastener, (t,)) for t in tasks]
-                    while pending:
-                        try:
-                            bar.update(q.get(timeout=0.2))
-                        except _queue.Empty:
-                            pass
-                        still = []
-                        for a in pending:
-                            if a.ready():
-                                try:
-                                    outcomes.append(a.get())
-                                except Exception as err:  # noqa: BLE001 - one fastener's crash is reported
-                                    rep.errors.append(f"worker: {type(err).__name__}: {err}")
-                            else:
-                                still.append(a)
-                        pending = still
-                    while True:
-                        try:
-                            bar.update(q.get_nowait())
-                        except _queue.Empty:
-                            break
+            stats = run_jobs(
+                run_fastener, tasks, workers=workers, init=init_worker,
+                initargs=(dataset, template_dir, str(cache.root), plugin_modules()),
+                on_result=lambda task, o: outcomes.append(o),
+                on_error=lambda task, err: rep.errors.append(f"worker: {type(err).__name__}: {err}"),
+                on_progress=bar.update,
+            )  # fmt: skip
+            rep.workers = stats.workers
         finally:
             bar.close()
     timings: dict[str, list[float]] = {}
@@ -622,5 +373,5 @@ def extract_features(
     return table, rep
 
 
-__all__ = ["ExtractionError", "ExtractionReport", "FailureSummary", "FeatureSpec", "FeatureTable", "INDEX_CONFIG", "code_fingerprint",
-           "extract_features", "pair_sha", "spec_key", "template_fingerprint"]
+__all__ = ["ExtractionError", "ExtractionReport", "FailureSummary", "FeatureSpec", "FeatureTable", "INDEX_CONFIG",
+           "code_fingerprint", "extract_features", "pair_sha", "spec_key", "template_fingerprint"]

@@ -20,7 +20,8 @@ Built in:
 
 Adding a method (e.g. ``cpd-regional``) needs no change here. In your own module::
 
-    from cpd_viewer.evaluation.methods import Method, register_method, net_regressor
+    from cpd_viewer.evaluation.methods import Method, register_method
+    from cpd_viewer.evaluation.regressors import net_regressor
 
     def regional_features(result, reference, template):
         ...  # (d,) float vector from result.centerline, result.plane, ...; raise FeatureError
@@ -48,6 +49,9 @@ import numpy as np
 import numpy.typing as npt
 
 from cpd_viewer.errors import CpdError
+from cpd_viewer.evaluation.regressors import net_regressor as net_regressor
+from cpd_viewer.evaluation.regressors import scalar_regressor as scalar_regressor
+from cpd_viewer.model.settings import PAPER_HIDDEN, SCALAR_CANDIDATES, TrainingSettings
 
 STAGE_ORDER = ("preprocess", "registration", "crop", "normals", "centerline", "plane", "features")
 
@@ -68,54 +72,26 @@ class Regressor(Protocol):
     def predict(self, X: npt.ArrayLike) -> Any: ...
 
 
-@dataclass(frozen=True)
-class RegressionSettings:
-    """How every method's features are mapped to an angle (the same for all methods)."""
+def RegressionSettings(  # noqa: N802 - the former class name, kept for callers
+    trainer: str = "lm",
+    hidden: int = PAPER_HIDDEN,
+    members: int = 1,
+    scalar_candidates: tuple[str, ...] = SCALAR_CANDIDATES,
+    inner_folds: int = 3,
+    **more: Any,
+) -> TrainingSettings:
+    """The evaluation's ``TrainingSettings`` under its former name and field names.
 
-    trainer: str = "lm"
-    """``AngleRegressor`` trainer: 'lm' (the paper's), 'lbfgs' or 'adam'."""
-    hidden: int = 10
-    """Hidden sigmoid units of the net (the paper's n)."""
-    members: int = 1
-    """Nets per fit (> 1: an ``EnsembleRegressor`` of that many seeds)."""
-    scalar_candidates: tuple[str, ...] = ("net", "linear", "isotonic")
-    """Regressors tried for low-dimensional (scalar) features; the one with the lowest RMSE on
-    an inner fastener-grouped cross-validation *of the training set* is used."""
-    inner_folds: int = 3
-    """Folds of that inner cross-validation (whole training fasteners)."""
-
-    def __post_init__(self) -> None:
-        if self.trainer not in ("lm", "lbfgs", "adam"):
-            raise ValueError(f"trainer must be lm, lbfgs or adam, got {self.trainer!r}")
-        if self.hidden < 1 or self.members < 1:
-            raise ValueError(f"hidden and members must be >= 1, got {self.hidden}, {self.members}")
-        unknown = set(self.scalar_candidates) - {"net", "linear", "isotonic"}
-        if unknown or not self.scalar_candidates:
-            raise ValueError(f"scalar candidates must be among net, linear, isotonic, got {self.scalar_candidates}")
-        if self.inner_folds < 2:
-            raise ValueError(f"inner_folds must be >= 2, got {self.inner_folds}")
+    ``RegressionSettings(trainer=, hidden=, members=, ...)`` is
+    ``TrainingSettings.evaluation(trainer=, n_hidden=, n_members=, ...)``: the paper's single
+    10-unit net per fit unless told otherwise. Every method shares one instance.
+    """
+    return TrainingSettings.evaluation(trainer=trainer, n_hidden=hidden, n_members=members,
+                                       scalar_candidates=tuple(scalar_candidates), inner_folds=inner_folds, **more)
 
 
-RegressorFactory = Callable[[RegressionSettings, int], Regressor]
-"""``factory(settings, seed) -> unfitted regressor``."""
-
-
-def net_regressor(settings: RegressionSettings, seed: int) -> Regressor:
-    """The paper's net (``AngleRegressor``: n sigmoid units, linear output), or an ensemble."""
-    from cpd_viewer.model import AngleRegressor, EnsembleRegressor
-
-    net = AngleRegressor(n_hidden=settings.hidden, trainer=settings.trainer, seed=seed)  # type: ignore[arg-type]
-    if settings.members > 1:
-        return EnsembleRegressor(net, n_members=settings.members, seed=seed)
-    return net
-
-
-def scalar_regressor(settings: RegressionSettings, seed: int) -> Regressor:
-    """For one or two scalar features: the net, a linear fit or a monotone (isotonic) fit,
-    whichever does best on an inner grouped CV of the training fasteners."""
-    from cpd_viewer.evaluation.regressors import SelectedRegressor
-
-    return SelectedRegressor(settings, seed=seed)
+RegressorFactory = Callable[[TrainingSettings, int], Regressor]
+"""``factory(settings, seed) -> unfitted regressor`` (``regressors``: net, scalar, ridge)."""
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,10 @@
-"""Regressors for low-dimensional baseline features (ICP RMSE, gap mm ...), sklearn-style.
+"""The evaluation's regressors and the one place that makes them (``net_regressor``,
+``scalar_regressor``, ``ridge_regressor``: ``factory(settings, seed) -> unfitted regressor``).
+
+Nets come from ``cpd_viewer.model.build_net`` with the shared ``TrainingSettings``; this module
+imports nothing of ``methods`` (methods import their factories from here).
+
+Regressors for low-dimensional baseline features (ICP RMSE, gap mm ...), sklearn-style.
 
 The paper maps every method to a state with the same kind of model. A 10-unit sigmoid net on a
 1-D input can fit a monotone curve, but it can also over- or under-fit one; so scalar baselines
@@ -16,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cpd_viewer.evaluation.splits import grouped_kfold
+from cpd_viewer.model.settings import TrainingSettings, build_net
 
 
 def _xy(X: npt.ArrayLike, y: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -94,13 +101,11 @@ class IsotonicRegressor:
         return np.interp(self.sign_ * Xa[:, 0], self.x_, self.y_)
 
 
-def _candidate(name: str, settings: Any, seed: int) -> Any:
+def _candidate(name: str, settings: TrainingSettings, seed: int) -> Any:
     if name == "linear":
         return LinearRegressor()
     if name == "isotonic":
         return IsotonicRegressor()
-    from cpd_viewer.evaluation.methods import net_regressor
-
     return net_regressor(settings, seed)
 
 
@@ -108,14 +113,14 @@ class SelectedRegressor:
     """The best of ``settings.scalar_candidates`` by inner grouped CV on the training set.
 
     Args:
-        settings: ``RegressionSettings`` (candidates, inner folds, the net's trainer / size).
+        settings: ``TrainingSettings`` (candidates, inner folds, the net's trainer / size).
         seed: Seeds the inner folds and the net.
 
     Fitted attributes: ``chosen_`` (candidate name), ``cv_rmse_deg_`` (candidate -> inner-CV
     RMSE, degrees), ``model_`` (the chosen candidate refitted on all training samples).
     """
 
-    def __init__(self, settings: Any, *, seed: int = 0) -> None:
+    def __init__(self, settings: TrainingSettings, *, seed: int = 0) -> None:
         self.settings = settings
         self.seed = seed
 
@@ -151,4 +156,84 @@ class SelectedRegressor:
         return {"chosen": self.chosen_, "inner_cv_rmse_deg": dict(self.cv_rmse_deg_)}
 
 
-__all__ = ["IsotonicRegressor", "LinearRegressor", "SelectedRegressor", "pava"]
+class RidgeCV:
+    """Standardised ridge regression, penalty chosen by grouped inner CV; NaN imputed by column
+    means of the training set. scikit-learn style (``fit`` returns self, attributes end in _)."""
+
+    def __init__(self, alphas: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0), inner_folds: int = 4,
+                 seed: int = 0) -> None:
+        self.alphas = alphas
+        self.inner_folds = inner_folds
+        self.seed = seed
+
+    @staticmethod
+    def _solve(A: np.ndarray, y: np.ndarray, alpha: float) -> np.ndarray:
+        n, d = A.shape
+        if d <= n:
+            return np.linalg.solve(A.T @ A + alpha * n * np.eye(d), A.T @ y)
+        return A.T @ np.linalg.solve(A @ A.T + alpha * n * np.eye(n), y)
+
+    def _prep(self, X: np.ndarray, fit: bool) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        if fit:
+            mean = np.nanmean(np.where(np.isfinite(X), X, np.nan), axis=0)
+            self.fill_ = np.where(np.isfinite(mean), mean, 0.0)
+        Xf = np.where(np.isfinite(X), X, self.fill_)
+        if fit:
+            self.mean_ = Xf.mean(axis=0)
+            sd = Xf.std(axis=0)
+            self.scale_ = np.where(sd > 1e-12, sd, 1.0)
+        return (Xf - self.mean_) / self.scale_
+
+    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> RidgeCV:
+        y = np.asarray(y, dtype=np.float64)
+        X = np.asarray(X, dtype=np.float64)
+        if len(X) != len(y):
+            raise ValueError(f"X has {len(X)} rows and y {len(y)}")
+        g = np.asarray(groups) if groups is not None else np.arange(len(y))
+        best = (np.inf, self.alphas[0])
+        if len(np.unique(g)) >= 3 and len(self.alphas) > 1:
+            folds = grouped_kfold(g, self.inner_folds, seed=self.seed)
+            for a in self.alphas:
+                err = []
+                for tr, te in folds:
+                    sub = RidgeCV((a,), seed=self.seed)
+                    sub._fit_alpha(X[tr], y[tr], a)
+                    err.append(np.mean((sub.predict(X[te]) - y[te]) ** 2))
+                e = float(np.mean(err))
+                if e < best[0]:
+                    best = (e, a)
+        self.alpha_ = best[1]
+        self._fit_alpha(X, y, self.alpha_)
+        return self
+
+    def _fit_alpha(self, X: np.ndarray, y: np.ndarray, alpha: float) -> None:
+        A = self._prep(X, fit=True)
+        self.y_mean_ = float(y.mean())
+        self.coef_ = self._solve(A, y - self.y_mean_, alpha)
+
+    def predict(self, X: npt.ArrayLike) -> np.ndarray:
+        return self._prep(np.asarray(X, dtype=np.float64), fit=False) @ self.coef_ + self.y_mean_
+
+
+# -- the factories methods name (``Method.regressor``) ---------------------------------------------
+
+
+def net_regressor(settings: TrainingSettings, seed: int) -> Any:
+    """The paper's net (``AngleRegressor``: n sigmoid units, linear output), or an ensemble."""
+    return build_net(settings, seed=seed)
+
+
+def scalar_regressor(settings: TrainingSettings, seed: int) -> SelectedRegressor:
+    """For one or two scalar features: the net, a linear fit or a monotone (isotonic) fit,
+    whichever does best on an inner grouped CV of the training fasteners."""
+    return SelectedRegressor(settings, seed=seed)
+
+
+def ridge_regressor(settings: TrainingSettings, seed: int) -> RidgeCV:
+    """Standardised ridge, penalty by an inner grouped CV (``inner_folds + 1`` folds)."""
+    return RidgeCV(inner_folds=max(2, settings.inner_folds + 1), seed=seed)
+
+
+__all__ = ["IsotonicRegressor", "LinearRegressor", "RidgeCV", "SelectedRegressor", "net_regressor", "pava",
+           "ridge_regressor", "scalar_regressor"]

@@ -1,6 +1,6 @@
 """One-call API behind ``cpd-viewer evaluate`` and ``cpd-viewer sweep``.
 
-    from cpd_viewer.evaluation import SynthDataset, evaluate_dataset, Protocol, RegressionSettings
+    from cpd_viewer.evaluation import SynthDataset, evaluate_dataset, Protocol, TrainingSettings
     from cpd_viewer.store.features import FeatureCache
 
     ds = SynthDataset(50, 5, seed=0, scale=1.0)
@@ -21,16 +21,23 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-
 from cpd_viewer import __version__, atomic
-from cpd_viewer.jsonable import jsonable
 from cpd_viewer.config import PipelineConfig, config_hash, config_to_dict
 from cpd_viewer.evaluation.datasets import Dataset
-from cpd_viewer.evaluation.evaluate import FORMAT, PAPER_TABLE3_STATES, PAPER_TABLE4_STATES, MethodEntry, Protocol, \
-    evaluate_method, evaluate_table
+from cpd_viewer.evaluation.evaluate import (
+    FORMAT,
+    PAPER_TABLE3_STATES,
+    PAPER_TABLE4_STATES,
+    MethodEntry,
+    Protocol,
+    evaluate_method,
+    evaluate_table,
+)
 from cpd_viewer.evaluation.extract import FeatureSpec, extract_features
-from cpd_viewer.evaluation.methods import RegressionSettings, get_method
+from cpd_viewer.evaluation.methods import get_method
 from cpd_viewer.evaluation.report import git_info, machine_info
+from cpd_viewer.jsonable import jsonable
+from cpd_viewer.model.settings import TrainingSettings
 
 SWEEP_FORMAT = "cpd_viewer.sweep/1"
 
@@ -66,7 +73,7 @@ def evaluate_dataset(
     cache: Any,
     cfg: PipelineConfig | None = None,
     protocol: Protocol | None = None,
-    settings: RegressionSettings | None = None,
+    settings: TrainingSettings | None = None,
     template: Any = None,
     workers: int = 2,
     progress: bool = True,
@@ -83,7 +90,8 @@ def evaluate_dataset(
         cfg: Pipeline config (default ``PipelineConfig()``); ``features.p`` and ``normals.k``
             are the CPD method's p and k.
         protocol: Splits (default: the paper's 45/5 holdout x 10, seed 0).
-        settings: Regression settings shared by every method.
+        settings: Training settings shared by every method (default
+            ``TrainingSettings.evaluation()``: the paper's single 10-unit net).
         workers: Extraction processes.
         prefetch_k: Extra k values whose CPD profiles are cached in the same extraction pass
             (so a later ``sweep`` over them computes nothing).
@@ -94,7 +102,7 @@ def evaluate_dataset(
     """
     cfg = cfg or PipelineConfig()
     protocol = protocol or Protocol()
-    settings = settings or RegressionSettings()
+    settings = settings or TrainingSettings.evaluation()
     for m in methods:
         get_method(m)
     specs = [FeatureSpec(m, cfg) for m in methods]
@@ -119,7 +127,7 @@ def sweep_dataset(
     ks: Sequence[int] = (6, 16, 32),
     cfg: PipelineConfig | None = None,
     protocol: Protocol | None = None,
-    settings: RegressionSettings | None = None,
+    settings: TrainingSettings | None = None,
     template: Any = None,
     workers: int = 2,
     progress: bool = True,
@@ -140,7 +148,7 @@ def sweep_dataset(
     """
     cfg = cfg or PipelineConfig()
     protocol = protocol or Protocol()
-    settings = settings or RegressionSettings()
+    settings = settings or TrainingSettings.evaluation()
     ps = [int(p) for p in ps]
     ks = [int(k) for k in ks]
     for p in ps:
@@ -168,7 +176,7 @@ def sweep_dataset(
     return jsonable({
         "format": SWEEP_FORMAT, **head, "grid": {"p": ps, "k": ks},
         "protocol": {**asdict(protocol), "repetitions": len(splits)},
-        "regression": asdict(settings), "extraction": ex, "cells": cells,
+        "regression": settings.regression_json(), "extraction": ex, "cells": cells,
         "failures": {str(k): table.failure_summary(s).to_dict() for k, s in specs.items()},
         "paper_table3_rmse_states": {f"{p},{k}": v for (p, k), v in PAPER_TABLE3_STATES.items()},
     })
