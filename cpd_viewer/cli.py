@@ -26,6 +26,7 @@ COMMANDS: tuple[str, ...] = (
     "demo",
     "evaluate",
     "sweep",
+    "backup",
 )
 """Subcommand modules under ``cpd_viewer.commands``, in the order ``--help`` lists them."""
 

@@ -16,7 +16,7 @@ from cpd_viewer.io import write_ply
 from cpd_viewer.workspace import SYNTHETIC_ANNOTATOR, Workspace, WorkspaceError
 from gui.fastener import build_workspace, make_scan, make_template
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -245,3 +245,34 @@ def test_template_change_is_detected(tmp_path, tpl_dir):
     ws.close()
     (tpl_dir / "extra.json").write_text("{}")
     assert Workspace.open(tmp_path / "w").template_changed
+
+
+def test_stage_status_has_one_writer_the_cache_sync(tmp_path, tpl_dir, monkeypatch):
+    from cpd_viewer.store import LabelStore
+
+    ws = Workspace.init(tmp_path / "w", template=tpl_dir, cfg=small_cfg(), features="cpd")
+    src = tmp_path / "in"
+    src.mkdir()
+    write_ply(src / "f01_a.ply", make_scan(0, seed=1, step=2.0))
+    rng = np.random.default_rng(0)
+    write_ply(src / "f02_noise.ply", rng.uniform(-50, 50, (3000, 3)) + [0, 0, 600])  # no fastener in it
+    good, bad = ws.import_paths([src]).added
+
+    def double_write(*args, **kwargs):
+        raise AssertionError("stage status written outside sync_from_cache")
+
+    monkeypatch.setattr(LabelStore, "put_stage_statuses", double_write)
+    rep = ws.compute_features(workers=1)
+    assert (rep.computed, rep.failed) == (1, 1)
+    assert ws.store.get_stage_status(good, ws.config_hash).ok
+    failed = ws.store.get_stage_status(bad, ws.config_hash)
+    assert not failed.ok and failed.failed_stage == ws.feature_failure(bad)[0]
+    assert ws.store.counts(config_hash=ws.config_hash).stage_failed == 1
+    assert set(ws.store.features_indexed(ws.config_hash)) == {ws.store.get_scan(good).sha256}
+    # The app's live run: the same single writer, for that scan only.
+    from cpd_viewer.pipeline import run_pipeline
+
+    ws.cache.discard(ws.store.get_scan(good).sha256, ws.config_hash)
+    ws.record_result(good, run_pipeline(ws.load_scan(good), ws.template, ws.cfg))
+    assert ws.has_features(good) and ws.store.get_stage_status(good, ws.config_hash).ok
+    ws.close()

@@ -1,0 +1,595 @@
+"""``Workspace``: one directory's store, feature cache, scans, models and settings, for the CLI
+and the app. Its methods are thin: the work is in the package's modules (``importing``,
+``extraction``, ``models``, ``training``, ``queue``, ``export``, ``backup``), which take the
+pieces they need rather than the whole workspace.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cpd_viewer.config import PipelineConfig, config_hash
+from cpd_viewer.errors import ModelError
+from cpd_viewer.store import FeatureCache, LabelStore, TrainingArrays
+
+from . import export as _export
+from . import extraction as _extraction
+from . import importing as _importing
+from . import models as _models
+from . import queue as _queue
+from . import training as _training
+from .extraction import FeatureOutcome, FeaturesReport
+from .importing import ImportResult
+from .models import Suggestion
+from .settings import (
+    DEFAULT_FEATURES,
+    SETTINGS_FILE,
+    SUBDIRS,
+    SYNTHETIC_ANNOTATOR,
+    Settings,
+    TrainingSettings,
+    WorkspaceError,
+    check_feature_set,
+    feature_key,
+    read_settings,
+    template_fingerprint,
+    write_settings,
+)
+from .training import Progress, RetrainResult
+
+if TYPE_CHECKING:
+    from cpd_viewer.model import EnsembleRegressor
+    from cpd_viewer.pipeline import PipelineResult
+    from cpd_viewer.scan import Scan
+    from cpd_viewer.store import ModelRecord
+    from cpd_viewer.template import Template
+
+SCAN_CACHE_SIZE = 4
+"""Scans ``load_scan`` keeps in memory (the app's previous / next)."""
+
+
+class Workspace:
+    """A workspace directory: store, feature cache, scans, models and settings.
+
+    ::
+
+        WORKSPACE/
+          workspace.json        format, template path, pipeline config, model feature set, training settings
+          cpd_viewer.sqlite     LabelStore: scans, append-only labels and flags, models, predictions
+          scans/                imported scan files (copied in; the database stores relative paths)
+          models/               trained ensembles (``*.pt`` + ``*.json`` sidecars)
+          features/             FeatureCache: the CPD vector keyed by (scan sha256, pipeline config
+                                hash), the model's feature set by (scan sha256, ``feature_key``)
+
+    Thread-safe for the app's use: the store and cache lock themselves; the model cache and
+    settings are guarded here. Create with :meth:`init`, open with :meth:`open`.
+    """
+
+    def __init__(self, root: str | os.PathLike[str], settings: Settings) -> None:
+        self.root = Path(root).resolve()
+        self.settings = settings
+        self.store = LabelStore.in_workspace(self.root)
+        self.cache = FeatureCache(self.features_dir)
+        self._lock = threading.RLock()
+        self._template: Template | None = None
+        self._models: dict[int, EnsembleRegressor] = {}
+        self._scan_cache: dict[int, Scan] = {}
+        self._scan_order: list[int] = []
+        self.store.put_config(self.cfg)
+
+    # -- creation --------------------------------------------------------------------------
+    @classmethod
+    def init(
+        cls,
+        root: str | os.PathLike[str],
+        *,
+        template: str | os.PathLike[str] | None = None,
+        cfg: PipelineConfig | None = None,
+        training: TrainingSettings | None = None,
+        features: str = DEFAULT_FEATURES,
+    ) -> Workspace:
+        """Create a workspace (or open the existing one at ``root``, unchanged).
+
+        Args:
+            root: The directory (created with its parents).
+            template: Template directory (None: the shipped WJ-8); stored absolute.
+            cfg: Pipeline config (default ``PipelineConfig()``).
+            training: How Retrain trains (default ``TrainingSettings()``).
+            features: The model's feature set (``FEATURE_SET_INFO``).
+
+        Raises:
+            WorkspaceError: Unknown feature set, or ``root`` is a file.
+        """
+        rootp = Path(root)
+        if (rootp / SETTINGS_FILE).exists():
+            return cls.open(rootp)
+        check_feature_set(features)
+        if rootp.exists() and not rootp.is_dir():
+            raise WorkspaceError(f"{rootp}: exists and is not a directory")
+        rootp.mkdir(parents=True, exist_ok=True)
+        for sub in SUBDIRS:
+            (rootp / sub).mkdir(exist_ok=True)
+        tpl = None if template is None else str(Path(template).resolve())
+        settings = Settings(template=tpl, pipeline=cfg or PipelineConfig(), training=training or TrainingSettings(),
+                            name=rootp.resolve().name, template_fingerprint=template_fingerprint(tpl),
+                            model_features=features)
+        write_settings(rootp, settings)
+        return cls(rootp, settings)
+
+    @classmethod
+    def open(cls, root: str | os.PathLike[str]) -> Workspace:
+        """Open an existing workspace (missing ``scans/``, ``models/``, ``features/`` are made).
+
+        Raises:
+            WorkspaceError: Not a workspace, or a bad ``workspace.json`` (one line naming it).
+            StoreError: The labels database is not one, or is newer than this cpd_viewer.
+        """
+        settings = read_settings(root)
+        rootp = Path(root)
+        for sub in SUBDIRS:
+            (rootp / sub).mkdir(exist_ok=True)
+        return cls(rootp, settings)
+
+    @staticmethod
+    def exists(root: str | os.PathLike[str]) -> bool:
+        """True when ``root`` holds a ``workspace.json``."""
+        return (Path(root) / SETTINGS_FILE).is_file()
+
+    def close(self) -> None:
+        """Close the database and the cache."""
+        self.store.close()
+        self.cache.close()
+
+    # -- paths and settings ----------------------------------------------------------------
+    @property
+    def scans_dir(self) -> Path:
+        """``root/scans``: imported scan files."""
+        return self.root / "scans"
+
+    @property
+    def models_dir(self) -> Path:
+        """``root/models``: model files."""
+        return self.root / "models"
+
+    @property
+    def features_dir(self) -> Path:
+        """``root/features``: the feature cache."""
+        return self.root / "features"
+
+    @property
+    def cfg(self) -> PipelineConfig:
+        """The workspace's pipeline config: features, training and suggestions use it."""
+        return self.settings.pipeline
+
+    @property
+    def config_hash(self) -> str:
+        """``config_hash(self.cfg)``."""
+        return config_hash(self.cfg)
+
+    def _save_settings(self, settings: Settings) -> None:
+        with self._lock:
+            self.settings = settings
+            write_settings(self.root, settings)
+
+    def set_config(self, cfg: PipelineConfig) -> None:
+        """Make ``cfg`` the workspace config (features are recomputed under it on demand); the
+        newest model of that config becomes active (or none)."""
+        with self._lock:
+            self._save_settings(replace(self.settings, pipeline=cfg))
+            self._models.clear()
+        self.store.put_config(cfg)
+        self._activate_compatible()
+
+    def _activate_compatible(self) -> ModelRecord | None:
+        return _models.activate_compatible(self.store, feature_set=self.model_features, config_hash=self.config_hash)
+
+    @property
+    def model_features(self) -> str:
+        """The feature set the model is trained on and predicts from."""
+        return self.settings.model_features
+
+    @property
+    def feature_key(self) -> str:
+        """Cache and stage-status key of the model's feature set under the workspace config."""
+        return feature_key(self.config_hash, self.model_features)
+
+    def set_model_features(self, name: str) -> ModelRecord | None:
+        """Make ``name`` the model's feature set (written to workspace.json).
+
+        Its vectors are computed on demand (``compute_features``; ``retrain`` does it for the
+        labelled scans). The newest registered model of that feature set and config becomes the
+        active one (None when there is none yet: no suggestions until a retrain).
+
+        Returns:
+            The model now active, or None.
+
+        Raises:
+            WorkspaceError: Unknown feature set.
+        """
+        check_feature_set(name)
+        self._save_settings(replace(self.settings, model_features=name))
+        return self._activate_compatible()
+
+    # -- model compatibility -----------------------------------------------------------------
+    @staticmethod
+    def model_feature_set(rec: ModelRecord) -> str:
+        """The feature set a registered model was trained on ('cpd' for models older than the setting)."""
+        return _models.model_feature_set(rec)
+
+    def incompatibility(self, rec: ModelRecord) -> str | None:
+        """Why a registered model cannot serve this workspace now (None when it can)."""
+        return _models.incompatibility(rec, feature_set=self.model_features, config_hash=self.config_hash)
+
+    def compatible_models(self) -> list[ModelRecord]:
+        """Registered models of the workspace's feature set and config, oldest first."""
+        return _models.compatible_models(self.store, feature_set=self.model_features, config_hash=self.config_hash)
+
+    def active_model(self) -> ModelRecord | None:
+        """The active model when it fits the workspace's feature set and config, else None."""
+        return _models.active_model(self.store, feature_set=self.model_features, config_hash=self.config_hash)
+
+    def check_models(self) -> dict[int, str]:
+        """Registered models whose files are not whole: version -> why (empty when all are)."""
+        out = {}
+        for rec in self.store.list_models():
+            why = _models.check_model_files(self.root, rec)
+            if why is not None:
+                out[rec.version] = why
+        return out
+
+    # -- template --------------------------------------------------------------------------
+    @property
+    def template_dir(self) -> str | None:
+        """The template directory (absolute), None for the shipped one."""
+        t = self.settings.template
+        if t is None:
+            return None
+        p = Path(t)
+        return str(p if p.is_absolute() else self.root / p)
+
+    @property
+    def template_changed(self) -> bool:
+        """True when the template's files differ from those the workspace was made with."""
+        fp = self.settings.template_fingerprint
+        return fp is not None and fp != template_fingerprint(self.template_dir)
+
+    @property
+    def template(self) -> Template:
+        """The template, loaded on first use."""
+        with self._lock:
+            if self._template is None:
+                from cpd_viewer.template import load_template
+
+                self._template = load_template(self.template_dir)
+            return self._template
+
+    def _fastener_type(self) -> str:
+        return self.template.name
+
+    # -- scans -----------------------------------------------------------------------------
+    def scan_path(self, scan_id: int) -> Path:
+        """The file of a scan (absolute).
+
+        Raises:
+            WorkspaceError: No such scan.
+        """
+        s = self.store.get_scan(scan_id)
+        if s is None:
+            raise WorkspaceError(f"{self.root}: no scan with id {scan_id}")
+        return self.store.resolve(s.path)
+
+    def load_scan(self, scan_id: int) -> Scan:
+        """Read a scan's file (a few recent ones are kept in memory).
+
+        Raises:
+            WorkspaceError: No such scan. ScanLoadError: The file cannot be read.
+        """
+        from cpd_viewer.io import load_scan
+
+        with self._lock:
+            if scan_id in self._scan_cache:
+                return self._scan_cache[scan_id]
+        rec = self.store.get_scan(scan_id)
+        if rec is None:
+            raise WorkspaceError(f"{self.root}: no scan with id {scan_id}")
+        scan = load_scan(self.store.resolve(rec.path), units=rec.units or "auto")
+        with self._lock:
+            self._scan_cache[scan_id] = scan
+            self._scan_order.append(scan_id)
+            while len(self._scan_order) > SCAN_CACHE_SIZE:
+                self._scan_cache.pop(self._scan_order.pop(0), None)
+        return scan
+
+    def import_paths(
+        self,
+        paths: Iterable[str | os.PathLike[str]],
+        *,
+        copy: bool = True,
+        units: str = "auto",
+        source: str | None = None,
+    ) -> ImportResult:
+        """Import scan files and folders (recursively, every file ``load_scan`` reads).
+
+        A file that cannot be read is reported in ``errors`` and skipped; the rest go in.
+        """
+        return _importing.import_paths(self.store, paths, copy=copy, units=units, source=source,
+                                       fastener_type=self._fastener_type)
+
+    def import_upload(self, filename: str, content: bytes, *, max_bytes: int | None = None) -> ImportResult:
+        """Import one file uploaded through the browser (its name made safe, then copied into scans/).
+
+        Raises:
+            WorkspaceError: A name that is not a scan file's, or more than ``max_bytes`` (one line).
+        """
+        return _importing.import_upload(self.store, filename, content, max_bytes=max_bytes,
+                                        fastener_type=self._fastener_type)
+
+    def import_manifest(
+        self,
+        manifest: str | os.PathLike[str],
+        *,
+        copy: bool = True,
+        label: bool | Callable[[dict[str, str]], bool] = True,
+        annotator: str = SYNTHETIC_ANNOTATOR,
+    ) -> ImportResult:
+        """Import the scans a manifest CSV lists, with their labels (``importing.import_manifest``)."""
+        return _importing.import_manifest(self.store, manifest, copy=copy, label=label, annotator=annotator,
+                                          fastener_type=self._fastener_type)
+
+    # -- features --------------------------------------------------------------------------
+    def features_of(self, scan_id: int) -> np.ndarray | None:
+        """The scan's cached vector of the model's feature set (None: not computed, or failed)."""
+        return self._cached(scan_id, self.feature_key)
+
+    def cpd_features_of(self, scan_id: int) -> np.ndarray | None:
+        """The scan's cached CPD vector under the workspace config (the stage plots, the cold start)."""
+        return self._cached(scan_id, self.config_hash)
+
+    def _cached(self, scan_id: int, key: str) -> np.ndarray | None:
+        s = self.store.get_scan(scan_id)
+        if s is None:
+            return None
+        e = self.cache.get(s.sha256, key)
+        return None if e is None or not e.ok else e.features
+
+    def feature_failure(self, scan_id: int) -> tuple[str, str] | None:
+        """(stage, message) when the model's feature set is recorded as failed for this scan."""
+        s = self.store.get_scan(scan_id)
+        e = None if s is None else self.cache.get(s.sha256, self.feature_key)
+        return None if e is None or e.ok else (e.failed_stage or "unknown", e.message or "")
+
+    def has_features(self, scan_id: int) -> bool:
+        """True when both cache entries of the scan (CPD, feature set) exist, as vector or failure."""
+        s = self.store.get_scan(scan_id)
+        return s is not None and all((s.sha256, k) in self.cache for k in {self.config_hash, self.feature_key})
+
+    def record_result(self, scan_id: int, result: PipelineResult, outcome: FeatureOutcome | None = None) -> None:
+        """Store a pipeline result computed elsewhere (the app's live run) under the workspace config.
+
+        Args:
+            scan_id: The scan.
+            result: Its pipeline result; ignored unless computed under the workspace config.
+            outcome: The model feature set's vector of ``result`` when the caller has it
+                (``feature_set_outcome``); computed here when None.
+        """
+        if result.config_hash != self.config_hash:
+            return
+        _extraction.record_result(self.store, self.cache, self.template, scan_id, result,
+                                  feature_set=self.model_features, outcome=outcome)
+
+    def compute_features(
+        self,
+        scan_ids: Sequence[int] | None = None,
+        *,
+        workers: int | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        cancel: threading.Event | None = None,
+    ) -> FeaturesReport:
+        """Features (via the cache) for the given scans (default: all), missing ones computed.
+
+        Each run of the pipeline caches the CPD vector under the config hash and the model's
+        feature set under ``feature_key`` (``extraction``); a failure is cached as one and shows
+        in the store's stage status ("a stage failed" filter; excluded from training).
+
+        Args:
+            scan_ids: Which scans (default: all).
+            workers: processes (default: both cores, ``min(2, os.cpu_count())``); 1 runs in-process.
+            progress: called with (done, total).
+            cancel: When set, scans not started yet are left for later.
+        """
+        return _extraction.compute_features(
+            self.store, self.cache, cfg=self.cfg, feature_set=self.model_features, template_dir=self.template_dir,
+            scan_ids=scan_ids, workers=workers, progress=progress, cancel=cancel,
+        )  # fmt: skip
+
+    # -- models ----------------------------------------------------------------------------
+    def training_arrays(self) -> TrainingArrays:
+        """``LabelStore.training_arrays`` of the model's feature set under the workspace config."""
+        return self.store.training_arrays(self.feature_key, self.cache)
+
+    def labelled_feature_values(self, feature_set: str = "gap-plus") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Labels and cached one-number feature values of every labelled scan that has them.
+
+        For the app's "gap vs label" plot: ``gap-plus`` is one number (the arch gap, mm).
+
+        Returns:
+            (angles_deg (n,), values (n,), scan_ids (n,)); empty when the set is not cached.
+        """
+        ta = self.store.training_arrays(feature_key(self.config_hash, feature_set), self.cache)
+        if not len(ta.y) or ta.X.shape[1] != 1:
+            return np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
+        return ta.y.copy(), ta.X[:, 0].astype(np.float64), ta.scan_ids.copy()
+
+    def load_model(self, version: int | None = None) -> EnsembleRegressor | None:
+        """A registered model (the active one when None); None when there is none.
+
+        Raises:
+            ModelError: The model was trained on another feature set or pipeline config (the
+                message says which and what to do), or its files are missing or corrupt.
+        """
+        rec = self.store.get_active_model() if version is None else self.store.get_model(version)
+        if rec is None or rec.path is None:
+            return None
+        why = self.incompatibility(rec)
+        if why is not None:
+            raise ModelError(why)
+        with self._lock:
+            if rec.version in self._models:
+                return self._models[rec.version]
+        model = _models.read_model(self.root, rec, feature_set=self.model_features, config_hash=self.config_hash)
+        if model is not None:
+            with self._lock:
+                self._models[rec.version] = model
+        return model
+
+    def suggestion(self, scan_id: int, features: np.ndarray | None = None) -> Suggestion | None:
+        """The active model's estimate: stored prediction, else computed from ``features`` (the
+        model feature set's vector; the cached one when None). None without a usable model."""
+        rec = self.active_model()
+        if rec is None:
+            return None
+        pred = self.store.get_prediction(scan_id, rec.version)
+        if pred is not None:
+            return Suggestion(pred.angle_deg, pred.std_deg, rec.version)
+        if features is None:
+            features = self.features_of(scan_id)
+        if features is None:
+            return None
+        try:
+            model = self.load_model(rec.version)
+        except ModelError as err:
+            import logging
+
+            logging.getLogger(__name__).warning("%s", err)
+            return None
+        if model is None or model.n_features_in_ != len(features):
+            return None
+        mean, std = model.predict_with_uncertainty(np.asarray(features, np.float64))
+        self.store.put_predictions(rec.version, [(scan_id, float(mean), float(std))])
+        return Suggestion(float(mean), float(std), rec.version)
+
+    def predict_all(self, version: int | None = None) -> int:
+        """Store predictions of a model for every scan with cached features; returns how many."""
+        rec = self.store.get_active_model() if version is None else self.store.get_model(version)
+        if rec is None:
+            return 0
+        model = self.load_model(rec.version)
+        if model is None:
+            return 0
+        return _models.predict_all(self.store, self.cache, model, rec.version, self.feature_key)
+
+    def retrain(
+        self,
+        *,
+        progress: Callable[[Progress], None] | None = None,
+        cancel: threading.Event | None = None,
+        settings: TrainingSettings | None = None,
+    ) -> RetrainResult:
+        """Train the ensemble on every current label, with fastener-grouped cross-validation.
+
+        Steps: features for labelled scans (cache, both cores) -> grouped k-fold CV (out-of-fold
+        predictions: RMSE in degrees, states and mm, the parity plot) -> the final ensemble on all
+        labels -> saved to models/ (files first), registered as a new version, made active ->
+        predictions for every scan with features (the uncertainty queue).
+
+        Args:
+            progress: Called with ``Progress`` events (fractions rise to 1.0).
+            cancel: Set it to stop (between folds, after an epoch).
+            settings: Instead of the workspace's ``TrainingSettings``.
+
+        Raises:
+            WorkspaceError: too few labels (a message a person can act on).
+            TrainingCancelled: ``cancel`` was set.
+        """
+        from cpd_viewer.model import TrainingCancelled
+
+        st = settings or self.settings.training
+        t0 = time.perf_counter()
+
+        def report(phase: str, frac: float, msg: str, info: Any = None) -> None:
+            if progress is not None:
+                progress(Progress(phase, float(min(max(frac, 0.0), 1.0)), msg, info))
+
+        # 1. Features of the labelled scans (5 % of the bar).
+        fs, cfg, h, fk = self.model_features, self.cfg, self.config_hash, self.feature_key
+        labelled = [r.scan_id for r in self.store.training_set(fk)]
+        if len(labelled) < 2:
+            raise WorkspaceError(f"need at least 2 labelled scans to train, have {len(labelled)}")
+        report("features", 0.0, f"features for {len(labelled)} labelled scans")
+        self.compute_features(labelled, progress=lambda d, n: report("features", 0.05 * d / max(n, 1),
+                                                                     f"features {d}/{n}"), cancel=cancel)
+        if cancel is not None and cancel.is_set():
+            raise TrainingCancelled("retrain cancelled")
+        if fs != self.model_features:
+            raise WorkspaceError(f"the feature set changed to {self.model_features!r} during the retrain; retrain again")
+        ta = self.store.training_arrays(fk, self.cache)
+        X, y, groups = ta.X.astype(np.float64), ta.y, ta.groups
+        n = len(y)
+        if n < 2:
+            why = ""
+            if ta.excluded:
+                first = next(iter(ta.excluded.values()))
+                why = f"; {len(ta.excluded)} labelled scans have no {fs} features, e.g. {first}"
+            raise WorkspaceError(f"need at least 2 labelled scans with {fs} features, have {n}{why}")
+        states = sorted({int(a) for a in y})
+        if len(states) < 2:
+            raise WorkspaceError(f"all {n} labels are {states[0]} deg: label at least two different states first")
+
+        # 2.-3. Grouped CV, then the final ensemble.
+        fit = _training.fit_with_cv(X, y, groups, settings=st, feature_set=fs,
+                                    pitch_mm=float(self.template.thread_pitch_mm), report=report, cancel=cancel)
+        metrics = {
+            "cv": fit.cv, "cv_folds": fit.folds, "cv_scans": int(np.isfinite(fit.y_cv).sum()), "train": fit.train,
+            "n_labels": n, "n_fasteners": int(len(np.unique(groups))), "states": states,
+            "excluded": len(ta.excluded), "trainer": st.trainer, "n_members": st.n_members,
+            "n_hidden": fit.n_hidden, "feature_set": fs, "feature_key": fk, "p": int(X.shape[1]),
+            "k": int(cfg.normals.k),
+            "cv_predictions": {  # for the parity plot of this version
+                "scan_id": [int(i) for i in ta.scan_ids],
+                "group": [str(g) for g in groups],
+                "y_true": [float(v) for v in y],
+                "y_cv": [None if not np.isfinite(v) else round(float(v), 4) for v in fit.y_cv],
+            },
+        }  # fmt: skip
+        report("final", 0.96, "saving the model")
+        version, path = _models.save_and_register(
+            self.store, self.root, fit.model, cfg=cfg, config_hash=h, feature_set=fs, feature_key=fk,
+            trainer=st.trainer, metrics=metrics, training_set_id=ta.training_set_id,
+            workspace_name=self.settings.name, activate=fs == self.model_features,
+        )  # fmt: skip
+        with self._lock:
+            self._models[version] = fit.model
+        # 4. Predictions for every scan with features (the uncertainty queue).
+        report("predict", 0.98, "predicting every scan")
+        self.predict_all(version)
+        report("done", 1.0, f"model v{version} ready")
+        return RetrainResult(version, metrics, y.copy(), fit.y_cv, groups.copy(), ta.scan_ids.copy(), n, path,
+                             dict(ta.excluded), time.perf_counter() - t0)
+
+    # -- the "next most useful scan" queue -------------------------------------------------
+    def next_useful(self, *, exclude: Iterable[int] = (), min_per_state: int = 2) -> int | None:
+        """The unlabelled scan whose label would help the model most (``queue.next_useful``)."""
+        return _queue.next_useful(self.store, self.cache, config_hash=self.config_hash, model=self.active_model(),
+                                  exclude=exclude, min_per_state=min_per_state)
+
+    # -- export and backup -----------------------------------------------------------------
+    def export_labels_csv(self, path: str | os.PathLike[str], *, include_unlabelled: bool = False) -> int:
+        """Current labels with the CPD vector (workspace config) as CSV; returns the rows written."""
+        return _export.export_labels_csv(self.store, self.cache, self.config_hash, path,
+                                         include_unlabelled=include_unlabelled)
+
+    def export_labels_csv_bytes(self, *, include_unlabelled: bool = False) -> bytes:
+        """``export_labels_csv`` as bytes (the app's download)."""
+        return _export.export_labels_csv_bytes(self.store, self.cache, self.config_hash,
+                                               include_unlabelled=include_unlabelled)
+
+
+__all__ = ["Workspace"]
