@@ -112,19 +112,36 @@ def _call(fn: Callable[[Any], Any], job: Any) -> Any:
 # -- parent side ------------------------------------------------------------------------------
 
 
+_ENV_LOCK = threading.Lock()
+_ENV_USERS = 0
+_ENV_SAVED: dict[str, str | None] = {}
+
+
 @contextmanager
 def single_threaded_children() -> Iterator[None]:
-    """Spawned children inherit these: one BLAS/OpenMP/numba thread each."""
-    old = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update({k: "1" for k in THREAD_ENV})
+    """Spawned children inherit these: one BLAS/OpenMP/numba thread each.
+
+    Re-entrant across threads (the app may run two pools at once): the first user sets the
+    variables, the last one restores what was there before.
+    """
+    global _ENV_USERS
+    with _ENV_LOCK:
+        if _ENV_USERS == 0:
+            _ENV_SAVED.clear()
+            _ENV_SAVED.update({k: os.environ.get(k) for k in THREAD_ENV})
+            os.environ.update({k: "1" for k in THREAD_ENV})
+        _ENV_USERS += 1
     try:
         yield
     finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        with _ENV_LOCK:
+            _ENV_USERS -= 1
+            if _ENV_USERS == 0:
+                for k, v in _ENV_SAVED.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
 
 
 @dataclass

@@ -55,3 +55,16 @@ def test_cancel_leaves_the_jobs_not_started() -> None:
     stats, results, _, _ = _run(2, list(range(40)), cancel=cancel)
     assert stats.done + stats.cancelled + stats.failed == 40 and stats.cancelled > 0
     assert run_jobs(jobs.square, [], workers=2).workers == 0
+
+
+def test_overlapping_pools_restore_the_environment() -> None:
+    from cpd_viewer.extraction import THREAD_ENV, single_threaded_children
+
+    before = {k: os.environ.get(k) for k in THREAD_ENV}
+    a, b = single_threaded_children(), single_threaded_children()  # two threads' pools, interleaved
+    a.__enter__()
+    b.__enter__()
+    a.__exit__(None, None, None)
+    assert os.environ["OMP_NUM_THREADS"] == "1"  # b still spawns workers
+    b.__exit__(None, None, None)
+    assert {k: os.environ.get(k) for k in THREAD_ENV} == before  # nothing leaked

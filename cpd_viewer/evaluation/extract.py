@@ -124,6 +124,7 @@ class FailureSummary:
     """The first few ``scan_id: stage: message`` lines."""
 
     def to_dict(self) -> dict[str, Any]:
+        """The JSON form (``extraction.failures[spec]``)."""
         return {"count": self.count, "by_stage": dict(self.by_stage), "examples": list(self.examples)}
 
 
@@ -152,6 +153,7 @@ class ExtractionReport:
     """Spec label -> failures (cached ones included)."""
 
     def to_dict(self) -> dict[str, Any]:
+        """The JSON form (the evaluation's ``extraction`` block)."""
         return {"n_scans": self.n_scans, "n_entries": self.n_entries, "cached": self.cached, "computed": self.computed,
                 "failed_now": self.failed_now, "scans_loaded": self.scans_loaded, "errors": list(self.errors[:20]),
                 "n_errors": len(self.errors), "seconds": round(self.seconds, 3), "workers": self.workers,
@@ -174,6 +176,7 @@ class FeatureTable:
 
     @property
     def items(self) -> list[ScanItem]:
+        """The dataset's scans, in table order."""
         return self.dataset.items
 
     def inputs(self, spec: FeatureSpec, cfg: PipelineConfig | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -97,7 +97,7 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
     cache = state["cache"]
     out = FastenerOutcome(task.fastener)
     specs = [(get_method(m), config_from_dict(c), key) for m, c, key in task.specs]
-    cfg_ids = {}
+    cfg_ids: dict[str, PipelineConfig] = {}
     for _, cfg, _ in specs:  # distinct pipeline runs (p does not matter: features are resampled later)
         cfg_ids.setdefault(json.dumps(extraction_config(cfg), sort_keys=True), cfg)
 

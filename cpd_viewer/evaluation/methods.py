@@ -67,9 +67,13 @@ class FeatureError(CpdError):
 class Regressor(Protocol):
     """What a regressor factory returns: the scikit-learn estimator API on (N, d) features."""
 
-    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> Any: ...
+    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> Any:
+        """Fit on (N, d) features and (N,) angles (degrees), fastener ``groups`` for inner splits."""
+        ...
 
-    def predict(self, X: npt.ArrayLike) -> Any: ...
+    def predict(self, X: npt.ArrayLike) -> Any:
+        """(N,) angles (degrees)."""
+        ...
 
 
 def RegressionSettings(  # noqa: N802 - the former class name, kept for callers
@@ -133,6 +137,7 @@ class Method:
 
     @property
     def needs_reference(self) -> bool:
+        """True for methods that compare a scan with its fastener's fully-loose reference scan."""
         return self.reference is not None
 
     def fails_with(self, failed_stage: str | None) -> bool:

@@ -186,6 +186,7 @@ class RidgeCV:
         return (Xf - self.mean_) / self.scale_
 
     def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> RidgeCV:
+        """Pick the penalty by grouped inner CV (3+ groups), refit on everything. Returns self."""
         y = np.asarray(y, dtype=np.float64)
         X = np.asarray(X, dtype=np.float64)
         if len(X) != len(y):
@@ -213,6 +214,7 @@ class RidgeCV:
         self.coef_ = self._solve(A, y - self.y_mean_, alpha)
 
     def predict(self, X: npt.ArrayLike) -> np.ndarray:
+        """(N,) degrees."""
         return self._prep(np.asarray(X, dtype=np.float64), fit=False) @ self.coef_ + self.y_mean_
 
 

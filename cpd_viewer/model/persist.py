@@ -230,10 +230,10 @@ def load_model(
     p, n = int(meta["p"]), int(meta["n"])
     try:
         if kind == "AngleRegressor":
-            model: AngleRegressor | EnsembleRegressor = AngleRegressor(**hyper)
-            if int(model.n_hidden) != n:
-                raise ValueError(f"n_hidden {model.n_hidden} but n = {n}")
-            model.load_state_dict(tensors, n_features=p)
+            single = AngleRegressor(**hyper)
+            if int(single.n_hidden) != n:
+                raise ValueError(f"n_hidden {single.n_hidden} but n = {n}")
+            model: AngleRegressor | EnsembleRegressor = single.load_state_dict(tensors, n_features=p)
         else:
             est_params = hyper.pop("estimator")
             member_params = dict(meta.get("member_hyperparameters") or {})
@@ -249,8 +249,8 @@ def load_model(
                 if int(member.n_hidden) != n:
                     raise ValueError(f"member {i}: n_hidden {member.n_hidden} but n = {n}")
                 members.append(member.load_state_dict(state, n_features=p, where=f"members.{i}."))
-            model = EnsembleRegressor(None if est_params is None else AngleRegressor(**est_params), **hyper)
-            model.set_members(members)
+            ensemble = EnsembleRegressor(None if est_params is None else AngleRegressor(**est_params), **hyper)
+            model = ensemble.set_members(members)
     except (TypeError, ValueError) as err:
         raise ModelError(f"{path}: inconsistent model file ({one_line(err)})") from None
     model.metadata_ = meta

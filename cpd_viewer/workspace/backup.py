@@ -92,9 +92,10 @@ def _sha256(path: Path) -> tuple[str, int]:
     return h.hexdigest(), n
 
 
-def _mode(path: Path) -> str:
-    name = path.name.lower()
-    return "w:gz" if name.endswith((".tar.gz", ".tgz")) else "w"
+def _open_tar(fh: IO[bytes], path: Path) -> tarfile.TarFile:
+    if path.name.lower().endswith((".tar.gz", ".tgz")):
+        return tarfile.open(fileobj=fh, mode="w:gz")
+    return tarfile.open(fileobj=fh, mode="w")
 
 
 def backup_workspace(
@@ -180,7 +181,7 @@ def backup_workspace(
         }  # fmt: skip
         blob = json.dumps(manifest, indent=1).encode() + b"\n"
         try:
-            with atomic_write(dest, "wb", mkdir=False) as fh, tarfile.open(fileobj=fh, mode=_mode(dest)) as tar:
+            with atomic_write(dest, "wb", mkdir=False) as fh, _open_tar(fh, dest) as tar:
                 _add(tar, MANIFEST, len(blob), _BytesReader(blob))
                 for arc, path in members:
                     with open(path, "rb") as src:
@@ -195,6 +196,7 @@ class _BytesReader:
         self._data, self._pos = data, 0
 
     def read(self, n: int = -1) -> bytes:
+        """Up to ``n`` bytes (all that is left when negative)."""
         end = len(self._data) if n < 0 else self._pos + n
         out = self._data[self._pos:end]
         self._pos += len(out)

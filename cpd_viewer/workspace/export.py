@@ -19,7 +19,7 @@ def export_labels_csv(
 
     Columns: ``LabelStore.export_labels_csv``.
     """
-    return store.export_labels_csv(path, cache.lookup(config_hash), include_unlabelled=include_unlabelled)
+    return store.export_labels_csv(Path(path), cache.lookup(config_hash), include_unlabelled=include_unlabelled)
 
 
 def export_labels_csv_bytes(

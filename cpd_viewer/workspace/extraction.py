@@ -201,8 +201,7 @@ def compute_features(
     h = config_hash(cfg)
     fk = feature_key(h, feature_set)
     ids = list(scan_ids) if scan_ids is not None else store.scan_ids("all")
-    recs = {i: store.get_scan(i) for i in ids}
-    recs = {i: r for i, r in recs.items() if r is not None}
+    recs = {i: r for i, r in ((i, store.get_scan(i)) for i in ids) if r is not None}
     shas = [r.sha256 for r in recs.values()]
     missing = set(cache.missing(shas, h)) | set(cache.missing(shas, fk))
     jobs = [ScanJob(i, r.sha256, str(store.resolve(r.path)), r.units or "auto")
