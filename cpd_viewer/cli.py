@@ -16,6 +16,7 @@ from types import ModuleType
 
 from cpd_viewer import __version__
 from cpd_viewer.commands import (
+    backup,
     demo,
     evaluate,
     extract,
@@ -42,6 +43,7 @@ SUBCOMMANDS: tuple[ModuleType, ...] = (
     demo,
     evaluate,
     sweep,
+    backup,
 )
 """The subcommand modules, in the order ``--help`` lists them (a new one: import it above, add it here)."""
 
