@@ -9,7 +9,10 @@ fastener-grouped splits, metrics in states / degrees / mm, reports, the (p, k) s
 
 Modules: ``datasets`` (synth directory, manifest, virtual synthetic), ``methods`` (the method
 registry: the paper's cpd, icp, gap, centerline-icp; how to add one), ``cpd_plus`` (ours:
-gap-plus, cpd-plus; registered on import of the package), ``regressors`` (every regressor and
+gap-plus, cpd-plus; registered on import of the package), ``relative`` (top, the reference-relative
+rel-top / rel-gap / rel-profile / rel-plus, and the cpd-ridge comparator), ``floors`` (truth-*: each
+feature measured perfectly from the synthetic truth), ``worlds`` (evaluation across synthetic
+worlds, train on one / test on another, learning curves), ``regressors`` (every regressor and
 the factories methods name; nets through ``cpd_viewer.model.build_net`` and the shared
 ``TrainingSettings``), ``extract`` (per-fastener extraction on both cores through the feature cache),
 ``evaluate`` (the protocol and the JSON schema), ``run`` (one-call API), ``report`` (Markdown
@@ -17,6 +20,8 @@ and PNG figures), ``splits`` and ``metrics``.
 """
 
 from cpd_viewer.evaluation import cpd_plus as _cpd_plus  # noqa: F401 - registers gap-plus and cpd-plus
+from cpd_viewer.evaluation import floors as _floors  # noqa: F401 - registers the truth-* floor methods
+from cpd_viewer.evaluation import relative as _relative  # noqa: F401 - registers top, rel-*, cpd-ridge
 from cpd_viewer.evaluation.datasets import Dataset as Dataset
 from cpd_viewer.evaluation.datasets import DatasetError as DatasetError
 from cpd_viewer.evaluation.datasets import FileDataset as FileDataset

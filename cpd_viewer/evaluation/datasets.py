@@ -133,8 +133,9 @@ class Dataset:
         """64-hex key under which the cache index remembers this scan's sha256 (None: no index)."""
         return None
 
-    def load(self, item: ScanItem) -> tuple[Any, str, dict[str, float]]:
-        """In a worker: (Scan, sha256, truth learnt while loading). Raises ``ScanLoadError``."""
+    def load(self, item: ScanItem) -> tuple[Any, str, dict[str, Any]]:
+        """In a worker: (Scan, sha256, truth learnt while loading: numbers, and for synthetic
+        scans the whole ``SynthTruth`` under ``SYNTH_TRUTH_KEY``). Raises ``ScanLoadError``."""
         raise NotImplementedError
 
 
@@ -263,8 +264,9 @@ def parse_synth_spec(text: str) -> tuple[int, int]:
     return n, r
 
 
-def synth_configs(sets: list[str], scale: float) -> tuple[Any, Any]:
-    """(ScannerConfig, FastenerConfig) at ``scale`` with ``scanner.x=v`` / ``fastener.x=v`` overrides.
+def synth_configs(sets: list[str], scale: float, world: str = "default") -> tuple[Any, Any]:
+    """(ScannerConfig, FastenerConfig) of ``world`` (``synth.worlds``) at ``scale`` with
+    ``scanner.x=v`` / ``fastener.x=v`` overrides.
 
     Values are converted by each field's type (``cpd_viewer.config.override``), as ``cpd-viewer synth --set``.
 
@@ -272,13 +274,18 @@ def synth_configs(sets: list[str], scale: float) -> tuple[Any, Any]:
         ValueError: A malformed override, an unknown field or a bad value (one line naming ``--synth-set``).
     """
     from cpd_viewer.config import override
-    from cpd_viewer.synth import FastenerConfig, ScannerConfig
+    from cpd_viewer.synth.worlds import world as get_world
 
-    cfgs = override({"scanner": ScannerConfig(scale=scale), "fastener": FastenerConfig()}, sets, option="--synth-set")
+    w = get_world(world, scale=scale)
+    cfgs = override({"scanner": w.scanner, "fastener": w.fastener}, sets, option="--synth-set")
     return cfgs["scanner"], cfgs["fastener"]
 
 
 _FASTENER_CACHE: dict[tuple[str, int], Any] = {}
+
+SYNTH_TRUTH_KEY = "_synth_truth"
+"""Key of the whole ``SynthTruth`` in the truth dict ``SynthDataset.load`` returns (for the floor
+methods; removed before the truth is cached)."""
 
 
 class SynthDataset(Dataset):
@@ -290,22 +297,25 @@ class SynthDataset(Dataset):
         seed: Everything derives from it (the ``cpd-viewer synth`` generator, same scans).
         scale: Camera resolution factor (1 = 1280 x 1024).
         sets: ``scanner.FIELD=VALUE`` / ``fastener.FIELD=VALUE`` overrides (as ``synth --set``).
+        world: The synthetic world (``cpd_viewer.synth.worlds``: a fastener family, its
+            tolerances and a camera), before the overrides.
     """
 
     kind = "synth-virtual"
 
     def __init__(self, n_fasteners: int, repeats: int = 5, *, seed: int = 0, scale: float = 1.0,
-                 sets: list[str] | tuple[str, ...] = ()) -> None:
+                 sets: list[str] | tuple[str, ...] = (), world: str = "default") -> None:
         from cpd_viewer.synth.scanner import protocol, true_angle
 
         if n_fasteners < 1 or repeats < 1:
             raise DatasetError(f"--synth needs >= 1 fastener and >= 1 repeat, got {n_fasteners}x{repeats}")
         try:
-            self.scanner_cfg, self.fastener_cfg = synth_configs(list(sets), scale)
+            self.scanner_cfg, self.fastener_cfg = synth_configs(list(sets), scale, world)
         except (TypeError, ValueError) as err:
             raise DatasetError(str(err)) from err
         self.n_fasteners, self.repeats, self.seed, self.scale = n_fasteners, repeats, int(seed), float(scale)
         self.sets = tuple(sets)
+        self.world = world
         self.pitch_mm = float(self.fastener_cfg.thread_pitch_mm)
         self.spec = {
             "format": "cpd_viewer.synth-virtual/1",
@@ -328,6 +338,7 @@ class SynthDataset(Dataset):
 
     def describe(self) -> dict[str, Any]:
         return {**super().describe(), "synth": f"{self.n_fasteners}x{self.repeats}", "seed": self.seed,
+                "world": self.world,
                 "scale": self.scale, "image_px": list(self.scanner_cfg.image_shape), "sets": list(self.sets),
                 "spec_hash": self.spec_hash}
 
@@ -348,7 +359,8 @@ class SynthDataset(Dataset):
         t = s.truth
         truth = {"true_angle_deg": t.true_angle_deg, "arch_gap_mm": t.arch_gap_mm, "bolt_travel_mm": t.bolt_travel_mm,
                  "rod_radius_mm": t.rod_radius_mm, "noise_sigma_mm": t.noise_sigma_mm,
-                 "n_points": float(s.scan.n_points)}
+                 "bolt_top_z_mm": t.bolt_top_z_template, "n_points": float(s.scan.n_points),
+                 SYNTH_TRUTH_KEY: t}
         return s.scan, array_sha256(s.grid), truth
 
 
@@ -367,5 +379,5 @@ def open_dataset(path: str | None = None, *, synth: str | None = None, seed: int
     return FileDataset(path)  # type: ignore[arg-type]
 
 
-__all__ = ["Dataset", "DatasetError", "FileDataset", "ScanItem", "SynthDataset", "array_sha256", "open_dataset",
-           "parse_synth_spec"]
+__all__ = ["Dataset", "DatasetError", "FileDataset", "SYNTH_TRUTH_KEY", "ScanItem", "SynthDataset", "array_sha256",
+           "open_dataset", "parse_synth_spec"]

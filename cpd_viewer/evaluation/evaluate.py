@@ -26,6 +26,9 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
       "methods": {name: {
           "description": str, "spec": {"method", "k", "p"}, "n_features": int,
           "n_scans_valid": int, "n_scans_failed": int,
+          "big_errors": {"threshold_states": 2, "n": predictions more than 2 states off, "unflagged":
+                         those whose scan carried no plausibility flag, "n_flagged_predictions",
+                         "unflagged_examples": [str]},
           "failures": {"count", "by_stage": {stage: n}, "examples": [str]},
           "summary": {metric: {"mean", "std", "min", "max"}} for rmse_states, rmse_deg, rmse_mm,
                      mae_deg, within_half_state; "best_repetition": int, "worst_repetition": int,
@@ -66,6 +69,9 @@ from cpd_viewer.evaluation.splits import iter_splits
 from cpd_viewer.model.settings import TrainingSettings
 
 FORMAT = "cpd_viewer.evaluation/1"
+
+BIG_ERROR_STATES = 2.0
+"""A prediction this many states off its label is a large error (``big_errors``)."""
 
 PAPER_TABLE4_STATES = {"cpd": 0.2196, "icp": 1.4355, "gap": 0.8673, "centerline-icp": 0.9271}
 """Table 4 of the paper (printed with 'mm' there, but CPD's 0.2196 matches Table 3's state RMSE
@@ -245,8 +251,19 @@ def evaluate_method(
         per_direction[d] = {"n": int(sel.sum()), "rmse_states_pooled": _rmse(err[sel]) / 45,
                             "rmse_deg_pooled": _rmse(err[sel]), "rmse_states_mean": st["mean"],
                             "rmse_states_std": st["std"], "bias_deg_pooled": float(err[sel].mean())}
+    # Large errors and whether the scan carried a flag: a confident wrong number is the failure
+    # that matters in the field (a flagged one is looked at).
+    flagged_items = table.flags.get(entry.spec, {})
+    big = [row for row in rows if abs(row[6] - row[3]) > BIG_ERROR_STATES * 45.0]
+    item_of = {it.scan_id: i for i, it in enumerate(items)}
+    unflagged = [row for row in big if item_of[row[1]] not in flagged_items]
+    big_errors = {"threshold_states": BIG_ERROR_STATES, "n": len(big), "unflagged": len(unflagged),
+                  "n_flagged_predictions": sum(1 for row in rows if item_of[row[1]] in flagged_items),
+                  "unflagged_examples": [f"{row[1]}: label {row[3]:.0f}, predicted {row[6]:.1f} deg"
+                                         for row in unflagged[:5]]}
     return _nan_to_none({
         "description": m.description,
+        "big_errors": big_errors,
         "spec": {"method": entry.spec.method, "k": entry.cfg.normals.k, "p": entry.cfg.features.p},
         "n_features": int(X.shape[1]) if X.size else 0,
         "n_scans_valid": int(valid.sum()),

@@ -173,6 +173,8 @@ class FeatureTable:
     vectors: dict[FeatureSpec, list[np.ndarray | None]]
     failures: dict[FeatureSpec, dict[int, tuple[str, str]]]
     """spec -> item index -> (stage, message)."""
+    flags: dict[FeatureSpec, dict[int, list[str]]] = field(default_factory=dict)
+    """spec -> item index -> the plausibility warnings its value carries (clean scans absent)."""
 
     @property
     def items(self) -> list[ScanItem]:
@@ -347,16 +349,20 @@ def extract_features(
     eshas = entry_shas(shas)
     vectors: dict[FeatureSpec, list[np.ndarray | None]] = {}
     failures: dict[FeatureSpec, dict[int, tuple[str, str]]] = {}
+    flags: dict[FeatureSpec, dict[int, list[str]]] = {}
     for s in specs:
         m = methods[s.method]
         got = cache.get_many([e for e in eshas[s] if e is not None], keys[s])
         col: list[np.ndarray | None] = []
         fails: dict[int, tuple[str, str]] = {}
+        flagged: dict[int, list[str]] = {}
         for i, it in enumerate(items):
             e = eshas[s][i]
             entry = got.get(e) if e is not None else None
             if entry is not None and entry.ok:
                 col.append(np.asarray(entry.features, np.float64))
+                if entry.diagnostics.get("flags"):
+                    flagged[i] = list(entry.diagnostics["flags"])
                 continue
             col.append(None)
             if entry is not None:
@@ -369,7 +375,8 @@ def extract_features(
                 fails[i] = ("error", "not computed (see the run's errors)")
         vectors[s] = col
         failures[s] = fails
-    table = FeatureTable(dataset, specs, shas, truths, vectors, failures)
+        flags[s] = flagged
+    table = FeatureTable(dataset, specs, shas, truths, vectors, failures, flags)
     for s in specs:
         rep.failures[s.label] = table.failure_summary(s)
     rep.seconds = time.perf_counter() - t_start

@@ -18,7 +18,7 @@ import numpy as np
 
 from cpd_viewer.config import PipelineConfig, config_from_dict, config_to_dict
 from cpd_viewer.errors import ScanLoadError
-from cpd_viewer.evaluation.datasets import Dataset
+from cpd_viewer.evaluation.datasets import SYNTH_TRUTH_KEY, Dataset
 from cpd_viewer.evaluation.methods import FeatureError, get_method, load_plugins
 from cpd_viewer.extraction import (
     failure_entry,
@@ -87,6 +87,13 @@ def _put_entry(entries: list, sha: str, key: str, vec: Any = None, *, stage: str
         entries.append(failure_entry(sha, key, stage, message, diagnostics))
 
 
+def scan_flags(method: Any, result: Any, template: Any) -> list[str]:
+    """The warnings a method's value for this scan carries (``featuresets.feature_flags``)."""
+    from cpd_viewer.featuresets import feature_flags
+
+    return list(feature_flags("gap-plus" if method.uses_descriptors else "cpd", result, template))
+
+
 def run_fastener(task: FastenerTask) -> FastenerOutcome:
     """Cache what is missing for one fastener (in a worker); see the module docstring."""
     from cpd_viewer.pipeline import run_pipeline
@@ -122,7 +129,8 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
     # The fastener's reference scan, first.
     ref_sha: str | None = None
     ref_scan = None
-    ref_truth: dict[str, float] = {}
+    ref_truth: dict[str, Any] = {}
+    ref_synth: Any = None
     ref_objs: dict[tuple[str, str], Any] = {}
     ref_errs: dict[tuple[str, str], str] = {}
     ref_specs = [s for s in specs if s[0].needs_reference]
@@ -136,11 +144,21 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
                 ref_errs[(m.name, cid_of(cfg))] = f"reference scan {item.scan_id}: load: {err}"
         else:
             t0 = tick("load", t0)
-            results = run_all(ref_scan, {cid_of(cfg) for _, cfg, _ in ref_specs})
+            ref_synth = ref_truth.pop(SYNTH_TRUTH_KEY, None)
+            results = run_all(ref_scan, {cid_of(cfg) for m, cfg, _ in ref_specs if not m.truth})
             t0 = tick("pipeline", t0)
             for m, cfg, _ in ref_specs:
-                r = results[cid_of(cfg)]
                 k = (m.name, cid_of(cfg))
+                if m.truth:
+                    if ref_synth is None:
+                        ref_errs[k] = f"reference scan {item.scan_id}: no synthetic truth"
+                        continue
+                    try:
+                        ref_objs[k] = m.reference(ref_synth, tpl)  # type: ignore[misc]
+                    except FeatureError as err:
+                        ref_errs[k] = f"reference scan {item.scan_id}: {m.name}: {err}"
+                    continue
+                r = results[cid_of(cfg)]
                 if m.fails_with(r.failed_stage):
                     ref_errs[k] = f"reference scan {item.scan_id}: {r.failed_stage} failed: {r.error}"
                     continue
@@ -154,7 +172,7 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
         t0 = time.perf_counter()
         try:
             if i == task.ref and ref_scan is not None:
-                scan, sha, truth = ref_scan, ref_sha, ref_truth
+                scan, sha, truth = ref_scan, ref_sha, {**ref_truth, SYNTH_TRUTH_KEY: ref_synth}
             else:
                 scan, sha, truth = ds.load(item)
         except ScanLoadError as err:
@@ -178,6 +196,8 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
         out.loaded += 1
         t0 = tick("load", t0)
         assert sha is not None
+        truth = dict(truth)
+        synth = truth.pop(SYNTH_TRUTH_KEY, None)
         # what is missing for this scan
         todo_specs = []
         for m, cfg, key in specs:
@@ -193,9 +213,31 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
                 out.cached += 1
         entries = []
         if todo_specs:
-            results = run_all(scan, {cid_of(cfg) for _, cfg, _, _ in todo_specs})
+            results = run_all(scan, {cid_of(cfg) for m, cfg, _, _ in todo_specs if not m.truth})
             t0 = tick("pipeline", t0)
             for m, cfg, key, esha in todo_specs:
+                if m.needs_reference and i == task.ref:
+                    # the reference itself is no test of a comparison with it: excluded from scoring
+                    _put_entry(entries, esha, key, stage="reference", message="the fastener's reference scan itself")
+                    out.failed += 1
+                    continue
+                if m.truth:
+                    if m.needs_reference and (m.name, cid_of(cfg)) in ref_errs:
+                        _put_entry(entries, esha, key, stage="reference", message=ref_errs[(m.name, cid_of(cfg))])
+                        out.failed += 1
+                    elif synth is None:
+                        _put_entry(entries, esha, key, stage="truth", message="no synthetic truth for this scan")
+                        out.failed += 1
+                    else:
+                        try:
+                            vec = np.asarray(m.feature(synth, ref_objs.get((m.name, cid_of(cfg))), tpl), np.float64)
+                            _put_entry(entries, esha, key, vec)
+                            out.computed += 1
+                        except FeatureError as err:
+                            _put_entry(entries, esha, key, stage=m.name, message=str(err))
+                            out.failed += 1
+                    t0 = tick(m.name, t0)
+                    continue
                 r = results[cid_of(cfg)]
                 diag = {"failed_stage": r.failed_stage} if r.failed_stage else {}
                 if m.fails_with(r.failed_stage):
@@ -216,7 +258,8 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
                 except Exception as err:  # noqa: BLE001 - reported, not cached, retried next run
                     out.errors.append(f"{item.scan_id}: {m.name}: {type(err).__name__}: {err}")
                 else:
-                    _put_entry(entries, esha, key, vec)
+                    flags = scan_flags(m, r, tpl)
+                    _put_entry(entries, esha, key, vec, diagnostics={"flags": flags} if flags else None)
                     out.computed += 1
                 t0 = tick(m.name, t0)
         _put_entry(entries, ds.index_key(item), INDEX_CONFIG, [1.0],  # type: ignore[arg-type]

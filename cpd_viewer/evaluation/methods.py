@@ -118,6 +118,12 @@ class Method:
         version: Part of the cache key; bump it when ``feature``'s output changes.
         description: One line for reports.
         paper_rmse_states: The paper's Table 4 figure, when the method is one of its rows.
+        truth: A *floor* method: ``feature`` and ``reference`` take the synthetic truth
+            (``synth.SynthTruth``) instead of a pipeline result, so the method is a perfect
+            measurement of some quantity, put through the same regression. Only synthetic
+            datasets have it (others record a failure, stage 'truth').
+        uses_descriptors: The feature comes from ``cpd_viewer.descriptors``: their plausibility
+            warnings flag its values (``featuresets.feature_flags``).
     """
 
     name: str
@@ -129,6 +135,8 @@ class Method:
     version: str = "1"
     description: str = ""
     paper_rmse_states: float | None = None
+    truth: bool = False
+    uses_descriptors: bool = False
 
     def __post_init__(self) -> None:
         if self.needs not in STAGE_ORDER:
@@ -142,6 +150,8 @@ class Method:
 
     def fails_with(self, failed_stage: str | None) -> bool:
         """Whether a pipeline failing at ``failed_stage`` leaves this method without input."""
+        if self.truth:
+            return False
         return failed_stage is not None and (failed_stage not in STAGE_ORDER
                                              or STAGE_ORDER.index(failed_stage) <= STAGE_ORDER.index(self.needs))
 

@@ -76,11 +76,8 @@ class World:
     name: str
     fastener: FastenerConfig = field(default_factory=FastenerConfig)
     scanner: ScannerConfig = field(default_factory=ScannerConfig)
-
-    @property
-    def family(self) -> str:
-        """The family part of the name (``wj8``, ``hex-flange``, ...)."""
-        return self.name.split("/")[0]
+    family: str = "wj8"
+    """The fastener family (``FAMILIES``: ``wj8``, ``hex-flange``, ...)."""
 
     def with_scale(self, scale: float) -> World:
         """The same world at another camera resolution (``ScannerConfig.scale``)."""
@@ -122,7 +119,7 @@ def world(name: str, *, scale: float = 1.0) -> World:
         canonical = "default"
     elif canonical == "wj8/wide":
         canonical = "wide"
-    return World(canonical, fcfg, scfg)
+    return World(canonical, fcfg, scfg, fam)
 
 
 def describe(w: World) -> dict[str, Any]:

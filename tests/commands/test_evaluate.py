@@ -10,7 +10,7 @@ from cpd_viewer.cli import main
 
 @pytest.mark.parametrize("extra, message", [
     (["--synth-set", "fastener.nope=1"], ("--synth-set fastener.nope=1: fastener has no field 'nope'; known: "
-                                          "rod_radius_mm, rod_radius_tol_mm")),
+                                          "head_shape, head_radius_mm")),
     (["--synth-set", "scanner.scale=0"], "--synth-set scanner.scale=0: scale must be in [0.05, 4], got 0.0"),
     (["--k", "100"], "--k normals.k=100: normals.k must be in 3..64, got 100"),
     (["--set", "features.p=x"], "--set features.p=x: expected an integer, got 'x'"),

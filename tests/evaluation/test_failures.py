@@ -61,10 +61,11 @@ def test_failed_scans_are_excluded_and_reported(file_dataset, tmp_path, odd_meth
                            protocol=Protocol(split="lofo"), settings=RegressionSettings(), workers=1, progress=False)
     cpd, icp, odd = (res["methods"][k] for k in ("cpd", "icp", "test-odd"))
     assert cpd["failures"]["by_stage"] == {"load": 1, "crop": 1}
-    assert icp["failures"]["by_stage"] == {"load": 1}  # ICP needs only the registration
+    # ICP needs only the registration; each fastener's reference scan is not scored against itself
+    assert icp["failures"]["by_stage"] == {"load": 1, "reference": 2}
     assert any("f000_s002_tighten_090_r0.ply: load:" in e for e in cpd["failures"]["examples"])
     assert any("f001_s003_tighten_135_r0.ply: crop:" in e for e in cpd["failures"]["examples"])
-    assert cpd["n_scans_valid"] == 14 and cpd["n_scans_failed"] == 2 and icp["n_scans_valid"] == 15
+    assert cpd["n_scans_valid"] == 14 and cpd["n_scans_failed"] == 2 and icp["n_scans_valid"] == 13
     predicted = {row[1] for row in cpd["predictions"]["rows"]}
     assert "f000_s002_tighten_090_r0.ply" not in predicted and "f001_s003_tighten_135_r0.ply" not in predicted
     assert len(cpd["predictions"]["rows"]) == 14  # lofo: every valid scan predicted once
