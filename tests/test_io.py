@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from cpd_viewer import io as cio
+from cpd_viewer.atomic import atomic_write
 from cpd_viewer.cli import COMMANDS
 from cpd_viewer.errors import ScanLoadError
 from cpd_viewer.scan import Scan
@@ -261,7 +262,7 @@ def test_writer_is_atomic_on_error(tmp_path):
         pass
 
     with pytest.raises(Boom):
-        with cio._atomic_write(target) as f:
+        with atomic_write(target) as f:
             f.write(b"partial")
             raise Boom
     assert target.read_bytes() == b"old"
