@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cpd_viewer.errors import one_line
 from cpd_viewer.io._common import FormatError, Raw, channels_to_uint8, check_bytes
 
 __all__ = ["read_las"]
@@ -35,7 +36,9 @@ def read_las(path: Path) -> Raw:
             rec = int(hdr.point_format.size)
             compressed = bool(hdr.are_points_compressed)
             if compressed and not backends:
-                raise FormatError("LAZ (compressed) points but no LAZ backend is installed (pip install 'laspy[lazrs]')")
+                raise FormatError(
+                    "LAZ (compressed) points but no LAZ backend is installed (pip install 'laspy[lazrs]')"
+                )
             avail = size - int(hdr.offset_to_point_data)
             if not compressed:
                 check_bytes(avail, n * rec, f"{n:,} points")
@@ -45,8 +48,7 @@ def read_las(path: Path) -> Raw:
     except FormatError:
         raise
     except Exception as err:  # laspy raises many types (LaspyException, ValueError, struct.error, ...)
-        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise FormatError(f"cannot read LAS/LAZ: {msg}") from None
+        raise FormatError(f"cannot read LAS/LAZ: {one_line(err)}") from None
     if len(las.points) != n:
         raise FormatError(f"truncated: the header promises {n:,} points but {len(las.points):,} were read")
     pts = np.column_stack([np.asarray(las.x, np.float64), np.asarray(las.y, np.float64), np.asarray(las.z, np.float64)])

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cpd_viewer.errors import ScanLoadError
+from cpd_viewer.errors import ScanLoadError, one_line
 from cpd_viewer.io._common import FormatError, Raw
 from cpd_viewer.io.las import read_las
 from cpd_viewer.io.npy import read_npy, read_npz
@@ -77,14 +77,15 @@ def load_scan(path: str | os.PathLike, units: str = "auto") -> Scan:
     try:
         raw = reader(p)
     except FormatError as err:
-        raise ScanLoadError(f"{p}: {err}") from None
+        raise ScanLoadError(f"{p}: {one_line(err)}") from None
     except MemoryError:
         raise ScanLoadError(f"{p}: not enough memory to read it") from None
     except OSError as err:
         raise ScanLoadError(f"{p}: {err.strerror or err}") from None
     except Exception as err:  # a malformed file must never surface as a traceback
-        msg = str(err).splitlines()[0] if str(err) else ""
-        raise ScanLoadError(f"{p}: cannot read it ({type(err).__name__}: {msg})") from err
+        kind, msg = type(err).__name__, one_line(err)
+        detail = f"{kind}: {msg}" if msg != kind else kind
+        raise ScanLoadError(f"{p}: cannot read it ({detail})") from err
     return _finish(p, raw, units)
 
 

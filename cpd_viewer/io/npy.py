@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cpd_viewer.atomic import atomic_write
+from cpd_viewer.errors import one_line
 from cpd_viewer.io._common import FormatError, Raw, channels_to_uint8, check_bytes
 
 __all__ = ["read_npy", "read_npz", "write_npy", "write_npz"]
@@ -33,7 +34,7 @@ def _npy_header(f: IO[bytes]) -> tuple[tuple[int, ...], bool, np.dtype]:
             return fmt.read_array_header_2_0(f)
         return fmt._read_array_header(f, version)  # type: ignore[attr-defined]
     except Exception as err:  # numpy raises ValueError / SyntaxError on garbage headers
-        raise FormatError(f"not a valid .npy array ({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
+        raise FormatError(f"not a valid .npy array ({one_line(err)})") from None
 
 
 def _read_npy_stream(f: IO[bytes], available: int, what: str) -> np.ndarray:

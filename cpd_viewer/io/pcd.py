@@ -129,7 +129,9 @@ def _parse_pcd_header(f: IO[bytes]) -> _PcdHeader:
     if data != "ascii" and ("SIZE" not in hdr or "TYPE" not in hdr):
         raise FormatError("garbled PCD header: binary data needs SIZE and TYPE lines")
     if not (len(sizes) == len(types) == len(counts) == nf):
-        raise FormatError(f"garbled PCD header: {nf} FIELDS but {len(sizes)} SIZE, {len(types)} TYPE, {len(counts)} COUNT")
+        raise FormatError(
+            f"garbled PCD header: {nf} FIELDS but {len(sizes)} SIZE, {len(types)} TYPE, {len(counts)} COUNT"
+        )
     if width is None:
         if npts is None:
             raise FormatError("garbled PCD header: no WIDTH and no POINTS")
@@ -191,7 +193,9 @@ def _decode_ascii(f: IO[bytes], h: _PcdHeader) -> Callable[[str], np.ndarray]:
     text = f.read().decode("latin-1")
     rows, nos = data_lines(text, h.n_lines + 1, comments=False)
     if len(rows) < npts:
-        raise FormatError(f"truncated: the header promises {npts:,} points but the file has only {lines_word(len(rows))}")
+        raise FormatError(
+            f"truncated: the header promises {npts:,} points but the file has only {lines_word(len(rows))}"
+        )
     if len(rows) > npts:
         h.meta["ignored_trailing_lines"] = len(rows) - npts
     table = parse_table(rows[:npts], nos[:npts], sum(counts))

@@ -184,7 +184,8 @@ def _read_ply_ascii(
     skip = sum(e.count for e in elements[:vi])
     n = vert.count
     if len(rows) < skip + n:
-        raise FormatError(f"truncated: the header promises {n:,} vertices but the file has only {lines_word(len(rows) - skip)}")
+        have = lines_word(len(rows) - skip)
+        raise FormatError(f"truncated: the header promises {n:,} vertices but the file has only {have}")
     table = parse_table(rows[skip : skip + n], nos[skip : skip + n], len(vert.props))
     names = [p[0] for p in vert.props]
     col = {name: k for k, name in reversed(list(enumerate(names)))}

@@ -76,7 +76,9 @@ def read_text(path: Path) -> Raw:
             raise FormatError("no points (only a header line)")
     ncols = len(split(rows[0]))
     if header is not None and len(header) != ncols:
-        raise FormatError(f"the header (line {header_line}) names {len(header)} columns but line {nos[0]} has {ncols} values")
+        raise FormatError(
+            f"the header (line {header_line}) names {len(header)} columns but line {nos[0]} has {ncols} values"
+        )
     if ncols < 3:
         raise FormatError(f"line {nos[0]}: expected at least 3 values (x y z), found {ncols}")
     if sep is not None:
