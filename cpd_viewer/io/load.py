@@ -117,7 +117,12 @@ def _finish(path: Path, raw: Raw, units: str) -> Scan:
         pixel_index = np.arange(n_input, dtype=np.int64)
     unit, scale, reason = decide_units(pts, units)
     if scale != 1.0:  # in place when the reader's array is ours to change (np.frombuffer views are not)
-        pts = np.multiply(pts, scale, out=pts) if pts.flags.writeable else pts * scale
+        try:
+            with np.errstate(over="raise"):  # the FP flag check after the multiply: no extra pass
+                pts = np.multiply(pts, scale, out=pts) if pts.flags.writeable else pts * scale
+        except FloatingPointError:
+            raise ScanLoadError(f"{path}: coordinates too large for millimetres ({unit} x {scale:g} "
+                                "overflows float64)") from None
     pts = np.ascontiguousarray(pts)
     return Scan(
         points=pts,

@@ -43,6 +43,8 @@ from cpd_viewer.io.lzf import lzf_decompress
 
 __all__ = ["read_pcd", "write_pcd"]
 
+_MAX_COUNT = 1 << 16
+"""Values per field a PCD header may declare (PCL's largest descriptors, e.g. VFH, hold 308)."""
 _PCD_KEYS = ("VERSION", "FIELDS", "COLUMNS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
 
 
@@ -140,6 +142,8 @@ def _parse_pcd_header(f: IO[bytes]) -> _PcdHeader:
         npts = width * height
     if min(width, height, npts) < 0 or min(counts) < 1:
         raise FormatError("garbled PCD header: negative WIDTH/HEIGHT/POINTS or COUNT < 1")
+    if max(counts) > _MAX_COUNT:
+        raise FormatError(f"garbled PCD header: COUNT {max(counts):,} (at most {_MAX_COUNT:,} values per field)")
     if width * height != npts:
         raise FormatError(f"garbled PCD header: WIDTH x HEIGHT = {width} x {height} but POINTS {npts}")
     lower = [n.lower() for n in names]
@@ -147,8 +151,10 @@ def _parse_pcd_header(f: IO[bytes]) -> _PcdHeader:
         if c not in lower or counts[lower.index(c)] != 1:
             raise FormatError("no x/y/z fields in the PCD header")
     keys: list[str] = []
+    seen: set[str] = set()  # a set: a header may list thousands of padding fields
     for i, nm in enumerate(lower):
-        keys.append(nm if nm not in keys else f"{nm}#{i}")
+        keys.append(nm if nm not in seen else f"{nm}#{i}")
+        seen.add(keys[-1])
     meta: dict[str, Any] = {"pcd_fields": names, "pcd_version": " ".join(hdr.get("VERSION", [])),
                             "viewpoint": " ".join(hdr.get("VIEWPOINT", []))}
     base = [_pcd_dtype(t, s) for t, s in zip(types, sizes)]

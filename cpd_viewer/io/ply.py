@@ -136,18 +136,16 @@ def read_ply(path: Path) -> Raw:
             offset += e.count * np.dtype([(f"p{k}", endian + t) for k, (_, t) in enumerate(e.props)]).itemsize
         if vert.lists:
             raise FormatError(f"vertex list properties ({', '.join(vert.lists)}) are not supported")
-        seen: dict[str, int] = {}
-        fields = []
-        for pname, t in vert.props:
-            key = pname if pname not in seen else f"{pname}#{seen[pname]}"
-            seen[pname] = seen.get(pname, 0) + 1
-            fields.append((key, endian + t))
-        dt = np.dtype(fields)
+        # positional field keys (a header may repeat a name); a name reads its first property
+        dt = np.dtype([(f"f{k}", endian + t) for k, (_, t) in enumerate(vert.props)])
+        key_of: dict[str, str] = {}
+        for k, (pname, _) in enumerate(vert.props):
+            key_of.setdefault(pname, f"f{k}")
         check_bytes(size - offset, n * dt.itemsize, f"{n:,} vertices")
         rec = np.fromfile(path, dtype=dt, count=n, offset=offset)
         if len(rec) != n:
             raise FormatError(f"truncated: read {len(rec):,} of {n:,} vertices")
-    get = lambda name: rec[name]  # noqa: E731
+    get = lambda name: rec[key_of[name]]  # noqa: E731
     return _ply_fields_to_raw(get, names, xyz, n, f"ply ({fmt})", meta)  # type: ignore[arg-type]
 
 
@@ -189,13 +187,12 @@ def _read_ply_ascii(
     table = parse_table(rows[skip : skip + n], nos[skip : skip + n], len(vert.props))
     names = [p[0] for p in vert.props]
     col = {name: k for k, name in reversed(list(enumerate(names)))}
-    types = dict(vert.props)
+    types = {name: t for name, t in reversed(vert.props)}  # a repeated name reads its first property
 
     def get(name: str) -> np.ndarray:
         return table[:, col[name]].astype(types[name])  # the declared type, as a binary file holds it
 
     return _ply_fields_to_raw(get, names, xyz, n, "ply (ascii)", meta)
-
 
 
 def write_ply(

@@ -67,11 +67,13 @@ def organized_grid(rng, h=6, w=8):
 
 
 def ply_bytes(n: int, body: bytes = b"", props: str = "property float x\nproperty float y\nproperty float z\n",
-         fmt: str = "binary_little_endian") -> bytes:  # fmt: skip
+              fmt: str = "binary_little_endian") -> bytes:  # fmt: skip
+    """A PLY file of one vertex element with ``props`` and the raw ``body`` after the header."""
     return f"ply\nformat {fmt} 1.0\nelement vertex {n}\n{props}end_header\n".encode() + body
 
 
 def pcd_bytes(n: int, data: str, body: bytes, w: int | None = None, h: int = 1) -> bytes:
+    """A PCD file of float x y z, ``n`` points (``w`` x ``h``), ``DATA data`` and the raw ``body``."""
     w = n if w is None else w
     return (
         f"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {w}\nHEIGHT {h}\n"
@@ -80,6 +82,7 @@ def pcd_bytes(n: int, data: str, body: bytes, w: int | None = None, h: int = 1) 
 
 
 def npy_bytes(arr: np.ndarray, pickle: bool = False) -> bytes:
+    """``arr`` as the bytes of an ``.npy`` file."""
     import io
 
     buf = io.BytesIO()
@@ -88,6 +91,7 @@ def npy_bytes(arr: np.ndarray, pickle: bool = False) -> bytes:
 
 
 def npz_bytes(tmp_path: Path, **arrays) -> bytes:
+    """``arrays`` as the bytes of an uncompressed ``.npz`` file (written through ``tmp_path``)."""
     p = tmp_path / "_tmp_src.npz"
     np.savez(p, **arrays)
     return p.read_bytes()
