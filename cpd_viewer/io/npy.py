@@ -204,5 +204,5 @@ def write_npz(path: str | os.PathLike, **arrays: npt.ArrayLike) -> Path:
         The path written.
     """
     with atomic_write(path) as f:
-        np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
+        np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]  # numpy's stub
     return Path(path)

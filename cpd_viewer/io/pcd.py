@@ -311,14 +311,16 @@ def write_pcd(
     inten = None if intensity is None else as_intensity(np.asarray(intensity).reshape(-1), n)
     dt = coordinate_dtype(dtype)
 
-    names, sizes, types = ["x", "y", "z"], [dt.itemsize] * 3, ["F"] * 3
-    fields: list[tuple[str, str]] = [(c, "<" + dt.str[1:]) for c in "xyz"]
+    # (name, SIZE, TYPE, numpy type) per field
+    spec = [(c, dt.itemsize, "F", "<" + dt.str[1:]) for c in "xyz"]
     if cols is not None:
-        names.append("rgb"), sizes.append(4), types.append("U")
-        fields.append(("rgb", "<u4"))
+        spec.append(("rgb", 4, "U", "<u4"))
     if inten is not None:
-        names.append("intensity"), sizes.append(4), types.append("F")
-        fields.append(("intensity", "<f4"))
+        spec.append(("intensity", 4, "F", "<f4"))
+    names = [name for name, _, _, _ in spec]
+    sizes = [size for _, size, _, _ in spec]
+    types = [t for _, _, t, _ in spec]
+    fields = [(name, np_t) for name, _, _, np_t in spec]
     header = "\n".join(
         [
             "# .PCD v0.7 - Point Cloud Data file format (written by cpd_viewer)",

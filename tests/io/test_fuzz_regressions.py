@@ -26,7 +26,6 @@ from io_util import REPO, npz_bytes, ply_bytes
 from cpd_viewer import io as cio
 from cpd_viewer.errors import ScanLoadError
 
-
 _NPY_DICT = "{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}"
 
 
