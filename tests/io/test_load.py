@@ -83,3 +83,12 @@ def test_io_imports_neither_open3d_nor_laspy():
     code = "import sys, cpd_viewer.io; sys.exit(sorted({'open3d', 'laspy', 'torch', 'viser'} & set(sys.modules)) or 0)"
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_scan_suffixes_is_the_one_list():
+    """``cpd_viewer.io.SCAN_SUFFIXES`` is the list of files a workspace import picks up: every suffix
+    has a reader, and a file of any other suffix is refused in one line."""
+    assert cio.SCAN_SUFFIXES == (".ply", ".pcd", ".xyz", ".txt", ".csv", ".npy", ".npz", ".las", ".laz")
+    from cpd_viewer.io.load import _READERS
+
+    assert tuple(_READERS) == cio.SCAN_SUFFIXES
