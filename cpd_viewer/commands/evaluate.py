@@ -42,6 +42,8 @@ def add_dataset_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--synth", metavar="N[xR]", help="virtual synthetic dataset: N fasteners x R repeats (default R=5), "
                    "generated on the fly (e.g. 50x5 = the paper's 3,500 scans)")
     p.add_argument("--seed", type=int, default=0, help="synthetic dataset seed (default 0)")
+    p.add_argument("--world", default="default", help="synthetic world of --synth (cpd_viewer.synth.worlds: "
+                   "family[/tolerances[/camera]], e.g. wide, hex-flange/wide; default: default)")
     p.add_argument("--scale", type=float, default=1.0, help="synthetic camera resolution factor (1 = 1280x1024; default 1)")
     add_set_option(p, SYNTH_SET, "scanner.projector_baseline_mm=0")
     p.add_argument("--template", help="template directory (default: the shipped WJ-8)")
@@ -80,6 +82,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="no computation: print the table and (with --report) redraw the report from a saved --json")
     p.add_argument("--prefetch-k", default="", metavar="K,K",
                    help="also cache CPD profiles for these k in the same pass (for a later `sweep`)")
+    g = p.add_argument_group("robustness across synthetic worlds (with --synth NxR)")
+    g.add_argument("--worlds", metavar="W,W", help="evaluate on each of these worlds (with their templates) and print "
+                   "method x world next to each method's floor, e.g. default,wide,hex-flange/wide")
+    g.add_argument("--cross", default="", metavar="A:B,C:D",
+                   help="also fit on all fasteners of world A and test on all of world B")
+    g.add_argument("--learning-curve", default="", metavar="M,M",
+                   help="learning curves (held-out RMSE vs labelled fasteners, 2-sigma coverage) of these methods")
+    g.add_argument("--learning-sizes", default="1,2,3,5,10,20,45", metavar="N,N",
+                   help="labelled fasteners of the learning curves (default 1,2,3,5,10,20,45)")
+    g.add_argument("--learning-repetitions", type=int, default=5, help="learning-curve repetitions (default 5)")
     add_pipeline_options(p, extra_sections=(SYNTH_SET,))
     p.set_defaults(func=run)
 
@@ -92,7 +104,8 @@ def open_from_args(args: argparse.Namespace):
     from cpd_viewer.template import load_template
 
     load_plugins(args.plugin)
-    ds = open_dataset(args.dataset, synth=args.synth, seed=args.seed, scale=args.scale, sets=args.synth_set)
+    ds = open_dataset(args.dataset, synth=args.synth, seed=args.seed, scale=args.scale, sets=args.synth_set,
+                      world=getattr(args, "world", "default"))
     if args.cache:
         root = Path(args.cache)
     elif args.synth:
@@ -100,7 +113,13 @@ def open_from_args(args: argparse.Namespace):
     else:
         d = Path(args.dataset)
         root = (d if d.is_dir() else d.parent) / ".cache"
-    return ds, FeatureCache(root), load_template(args.template)
+    cache = FeatureCache(root)
+    if args.template or not args.synth:
+        return ds, cache, load_template(args.template)
+    from cpd_viewer.evaluation.worlds import world_template
+    from cpd_viewer.synth.worlds import world
+
+    return ds, cache, world_template(world(args.world, scale=args.scale), cache.root)
 
 
 def settings_from_args(args: argparse.Namespace):
@@ -177,11 +196,61 @@ def _from_json(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_worlds(args: argparse.Namespace) -> int:
+    from cpd_viewer.evaluation.datasets import DatasetError, parse_synth_spec
+    from cpd_viewer.evaluation.methods import load_plugins
+    from cpd_viewer.evaluation.robustness_report import format_robustness, write_robustness_report
+    from cpd_viewer.evaluation.run import write_json
+    from cpd_viewer.evaluation.worlds import evaluate_worlds
+    from cpd_viewer.store.features import FeatureCache
+    from cpd_viewer.synth.worlds import world
+
+    if not args.synth or args.dataset:
+        raise DatasetError("--worlds needs --synth N[xR] (virtual synthetic datasets of each world), not a DATASET")
+    n, r = parse_synth_spec(args.synth)
+    worlds = [w.strip() for w in args.worlds.split(",") if w.strip()]
+    cross = []
+    for item in (c.strip() for c in args.cross.split(",") if c.strip()):
+        a, sep, b = item.partition(":")
+        if not sep or not a or not b:
+            raise ValueError(f"--cross {item!r}: expected TRAIN_WORLD:TEST_WORLD")
+        cross.append((a, b))
+    for w in {*worlds, *(x for c in cross for x in c)}:
+        world(w)  # unknown names: one line, before any work
+    load_plugins(args.plugin)
+    cfg = pipeline_config_from_args(args)
+    proto, settings = settings_from_args(args)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    learning = [m.strip() for m in args.learning_curve.split(",") if m.strip()]
+    sizes = [int(v) for v in args.learning_sizes.split(",") if v.strip()]
+    root = Path(args.cache) if args.cache else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cpd_viewer" / "eval"
+    cache = FeatureCache(root)
+    print(f"worlds    {', '.join(worlds)}: {n} fasteners x {r} repeats each, scale {args.scale}, seed {args.seed}")
+    print(f"cache     {cache.root}")
+    sys.stdout.flush()
+    result = evaluate_worlds(worlds, methods, n_fasteners=n, repeats=r, cache=cache, seed=args.seed, scale=args.scale,
+                             cfg=cfg, protocol=proto, settings=settings, cross=cross, learning=learning,
+                             learning_sizes=sizes, learning_repetitions=args.learning_repetitions,
+                             workers=args.workers, progress=not args.no_progress, command=command_line(),
+                             log=lambda m: print(f"          {m}", flush=True))
+    print()
+    print(format_robustness(result))
+    if args.json_out:
+        write_json(args.json_out, result)
+        print(f"\nwrote     {args.json_out}")
+    if args.report:
+        print(f"wrote     {write_robustness_report(result, args.report)}")
+    cache.close()
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from cpd_viewer.evaluation.run import evaluate_dataset, write_json
 
     if args.from_json:
         return _from_json(args)
+    if getattr(args, "worlds", None):
+        return _run_worlds(args)
     cfg = pipeline_config_from_args(args)
     prefetch_k = field_values(args.prefetch_k, "--prefetch-k", "normals.k", allow_empty=True)
     ds, cache, template = open_from_args(args)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.evaluation.methods import FeatureError, Method, register_method
+from cpd_viewer.evaluation.methods import GAP_TRAVEL_PER_MM, FeatureError, Method, register_method
 from cpd_viewer.evaluation.regressors import RidgeCV as RidgeCV
 from cpd_viewer.evaluation.regressors import ridge_regressor as ridge_regressor
 from cpd_viewer.evaluation.regressors import scalar_regressor
@@ -48,7 +48,7 @@ register_method(Method(
 
 register_method(Method(
     name="gap-plus", feature=gap_plus_feature, regressor=scalar_regressor, needs="features", version="1",
-    uses_descriptors=True,
+    uses_descriptors=True, prior_travel_per_unit=GAP_TRAVEL_PER_MM,
     description="midpoint gap with the bar radius measured from the scan (circle fits) and the centerline "
                 "re-extracted with it; the smallest binned underside over the block; same scalar regression as gap",
 ))

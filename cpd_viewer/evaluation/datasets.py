@@ -365,7 +365,7 @@ class SynthDataset(Dataset):
 
 
 def open_dataset(path: str | None = None, *, synth: str | None = None, seed: int = 0, scale: float = 1.0,
-                 sets: list[str] | tuple[str, ...] = ()) -> Dataset:
+                 sets: list[str] | tuple[str, ...] = (), world: str = "default") -> Dataset:
     """The dataset a command line names: a path, or ``--synth NxR``.
 
     Raises:
@@ -375,7 +375,10 @@ def open_dataset(path: str | None = None, *, synth: str | None = None, seed: int
         raise DatasetError("give a DATASET path or --synth N_FASTENERS[xREPEATS], not both or neither")
     if synth is not None:
         n, r = parse_synth_spec(synth)
-        return SynthDataset(n, r, seed=seed, scale=scale, sets=sets)
+        try:
+            return SynthDataset(n, r, seed=seed, scale=scale, sets=sets, world=world)
+        except ValueError as err:
+            raise DatasetError(str(err)) from err
     return FileDataset(path)  # type: ignore[arg-type]
 
 

@@ -196,7 +196,7 @@ def evaluate_method(
             reps.append(rec)
             continue
         t0 = time.perf_counter()
-        model = m.regressor(settings, seed + r)
+        model = m.make_regressor(settings, seed + r, pitch)
         model.fit(X[pos[tr]], angle[tr], groups=fast[tr])
         pred = np.asarray(model.predict(X[pos[te]]), dtype=np.float64).reshape(-1)
         rec["fit_seconds"] = round(time.perf_counter() - t0, 3)

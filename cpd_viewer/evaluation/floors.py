@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from cpd_viewer.evaluation.methods import FeatureError, Method, register_method
+from cpd_viewer.evaluation.methods import GAP_TRAVEL_PER_MM, FeatureError, Method, register_method
 from cpd_viewer.evaluation.regressors import net_regressor, ridge_regressor, scalar_regressor
 
 FLOOR_OF: dict[str, str] = {
@@ -153,8 +153,10 @@ def _register() -> None:
 
     common = {"truth": True, "needs": "preprocess", "version": "1"}
     register_method(Method(name="truth-gap", feature=truth_gap, regressor=scalar_regressor,
+                           prior_travel_per_unit=GAP_TRAVEL_PER_MM,
                            description="floor: the true arch gap", **common))
     register_method(Method(name="truth-top", feature=truth_top, regressor=scalar_regressor,
+                           prior_travel_per_unit=-1.0, prior_spread=0.05,
                            description="floor: the true bolt-top height above the plate", **common))
     register_method(Method(name="truth-cpd", feature=truth_cpd, derive=cpd_resample, regressor=net_regressor,
                            description="floor: sorted depths of the seen true centerline below the true bolt top",
@@ -164,9 +166,11 @@ def _register() -> None:
     register_method(Method(name="truth-cpd-plus", feature=truth_cpd_plus, regressor=ridge_regressor,
                            description="floor: cpd-plus from the truth", **common))
     register_method(Method(name="truth-rel-top", feature=truth_rel_top, reference=_ref_numbers,
+                           prior_travel_per_unit=-1.0, prior_spread=0.05,
                            regressor=scalar_regressor, description="floor: the true bolt travel since the reference",
                            **common))
     register_method(Method(name="truth-rel-gap", feature=truth_rel_gap, reference=_ref_numbers,
+                           prior_travel_per_unit=GAP_TRAVEL_PER_MM,
                            regressor=scalar_regressor, description="floor: the true arch gap change", **common))
     register_method(Method(name="truth-rel-profile", feature=truth_rel_profile, reference=_ref_numbers,
                            regressor=ridge_regressor, description="floor: the true profile change (+ top, gap)",

@@ -124,6 +124,11 @@ class Method:
             datasets have it (others record a failure, stage 'truth').
         uses_descriptors: The feature comes from ``cpd_viewer.descriptors``: their plausibility
             warnings flag its values (``featuresets.feature_flags``).
+        prior_travel_per_unit: For a scalar feature that moves with the bolt: mm of bolt travel
+            per unit of the feature (the bolt top: -1; the arch gap: about -1/1.1). Gives the
+            scalar regressor a physics-prior line (slope ``360 / pitch`` times this, degrees per
+            unit), the one used with a single labelled fastener.
+        prior_spread: That prior slope's standard deviation, as a fraction of it.
     """
 
     name: str
@@ -137,6 +142,16 @@ class Method:
     paper_rmse_states: float | None = None
     truth: bool = False
     uses_descriptors: bool = False
+    prior_travel_per_unit: float | None = None
+    prior_spread: float = 0.25
+
+    def make_regressor(self, settings: TrainingSettings, seed: int, pitch_mm: float) -> Regressor:
+        """An unfitted regressor for this method (its factory), with the physics prior when the
+        method has one and the regressor takes it."""
+        model = self.regressor(settings, seed)
+        if self.prior_travel_per_unit is not None and hasattr(model, "set_prior"):
+            model.set_prior(360.0 / pitch_mm * self.prior_travel_per_unit, self.prior_spread)
+        return model
 
     def __post_init__(self) -> None:
         if self.needs not in STAGE_ORDER:
@@ -323,6 +338,9 @@ def centerline_icp_feature(result: Any, reference: IcpTarget, template: Any) -> 
     return icp_rmse_fitness(template_centerline(result), reference)
 
 
+GAP_TRAVEL_PER_MM = -1.0 / 1.1
+"""Bolt travel per mm of arch gap: the arch moves lambda x the travel, lambda about 1.0-1.3."""
+
 GAP_MIN_SLAB_POINTS = 10
 GAP_MIN_BLOCK_POINTS = 20
 
@@ -380,7 +398,7 @@ def _builtins() -> None:
     ))
     register_method(Method(
         name="gap", feature=gap_feature, regressor=scalar_regressor, needs="centerline",
-        version="1", paper_rmse_states=0.8673,
+        version="1", paper_rmse_states=0.8673, prior_travel_per_unit=GAP_TRAVEL_PER_MM,
         description="midpoint gap: middle-arch underside above the insulation block (mm)",
     ))
     register_method(Method(

@@ -101,11 +101,56 @@ class IsotonicRegressor:
         return np.interp(self.sign_ * Xa[:, 0], self.x_, self.y_)
 
 
-def _candidate(name: str, settings: TrainingSettings, seed: int) -> Any:
+class PriorLinearRegressor:
+    """A straight line on the first feature whose slope has a physical prior: the MAP fit of
+    ``y = a + b x`` with ``b ~ N(slope, (spread * slope)^2)`` and a flat prior on ``a``.
+
+    The prior comes from the thread pitch: 270 degrees of bolt angle are pitch x 0.75 mm of bolt
+    travel, and a feature that moves with the travel (the bolt top: 1 mm per mm; the arch gap:
+    about 1/1.1 mm per mm) has slope ``360 / pitch`` degrees per mm of travel. With one or two
+    labelled fasteners the data alone fits that fastener's own lever ratio or free shape; the
+    prior keeps the slope near physics until many fasteners disagree with it.
+
+    Args:
+        slope: Prior slope (degrees per unit of the feature).
+        spread: Prior standard deviation as a fraction of ``|slope|``.
+    """
+
+    def __init__(self, slope: float, spread: float = 0.25) -> None:
+        self.slope = float(slope)
+        self.spread = float(spread)
+
+    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> PriorLinearRegressor:
+        """Fit; ``groups`` is accepted and ignored. Returns self."""
+        Xa, ya = _xy(X, y)
+        assert ya is not None
+        x = Xa[:, 0]
+        xm, ym = float(x.mean()), float(ya.mean())
+        sxx = float(((x - xm) ** 2).sum())
+        sxy = float(((x - xm) * (ya - ym)).sum())
+        # residual variance of the unconstrained line (at least a quarter state: the labels are states)
+        b_ols = sxy / sxx if sxx > 0 else self.slope
+        res = ya - ym - b_ols * (x - xm)
+        sigma2 = max(float((res**2).sum()) / max(len(x) - 2, 1), (45.0 / 4) ** 2)
+        tau2 = (self.spread * abs(self.slope)) ** 2
+        self.coef_ = (sxy / sigma2 + self.slope / tau2) / (sxx / sigma2 + 1.0 / tau2)
+        self.intercept_ = ym - self.coef_ * xm
+        return self
+
+    def predict(self, X: npt.ArrayLike) -> np.ndarray:
+        """(N,) degrees."""
+        Xa, _ = _xy(X)
+        return self.intercept_ + self.coef_ * Xa[:, 0]
+
+
+def _candidate(name: str, settings: TrainingSettings, seed: int, prior: tuple[float, float] | None = None) -> Any:
     if name == "linear":
         return LinearRegressor()
     if name == "isotonic":
         return IsotonicRegressor()
+    if name == "prior":
+        assert prior is not None
+        return PriorLinearRegressor(*prior)
     return net_regressor(settings, seed)
 
 
@@ -123,28 +168,49 @@ class SelectedRegressor:
     def __init__(self, settings: TrainingSettings, *, seed: int = 0) -> None:
         self.settings = settings
         self.seed = seed
+        self.prior: tuple[float, float] | None = None
+
+    def set_prior(self, slope: float, spread: float) -> SelectedRegressor:
+        """Add the physics-prior line (``PriorLinearRegressor(slope, spread)``) to the candidates;
+        with a single training fastener (no inner CV possible) it is the one used."""
+        self.prior = (float(slope), float(spread))
+        return self
 
     def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> SelectedRegressor:
-        """Select and fit. Returns self."""
+        """Select and fit. Returns self.
+
+        The inner CV holds out whole training fasteners (``inner_folds``; leave-one-out with
+        fewer fasteners than folds). With one training fastener there is nothing to hold out:
+        the physics prior line is used when there is one, else a linear fit.
+        """
         Xa, ya = _xy(X, y)
         assert ya is not None
-        cands = list(self.settings.scalar_candidates)
+        cands = list(self.settings.scalar_candidates) + (["prior"] if self.prior is not None else [])
         g = np.asarray(groups) if groups is not None else np.arange(len(Xa)) % max(2, self.settings.inner_folds)
+        n_groups = len(np.unique(g))
         self.cv_rmse_deg_: dict[str, float] = {}
-        if len(cands) > 1 and len(np.unique(g)) >= 2:
-            folds = grouped_kfold(g, self.settings.inner_folds, seed=self.seed)
+        if len(cands) > 1 and n_groups >= 2:
+            folds = grouped_kfold(g, min(self.settings.inner_folds, n_groups), seed=self.seed)
             for name in cands:
                 pred = np.empty(len(ya))
                 for tr, te in folds:
-                    m = _candidate(name, self.settings, self.seed)
+                    m = _candidate(name, self.settings, self.seed, self.prior)
                     m.fit(Xa[tr], ya[tr], groups=g[tr])
                     pred[te] = m.predict(Xa[te])
                 self.cv_rmse_deg_[name] = float(np.sqrt(np.mean((pred - ya) ** 2)))
             self.chosen_ = min(cands, key=lambda n: (self.cv_rmse_deg_[n], cands.index(n)))
+        elif n_groups < 2:
+            self.chosen_ = "prior" if self.prior is not None else "linear"
         else:
             self.chosen_ = cands[0]
-        self.model_ = _candidate(self.chosen_, self.settings, self.seed).fit(Xa, ya, groups=g)
+        self.model_ = _candidate(self.chosen_, self.settings, self.seed, self.prior).fit(Xa, ya, groups=g)
         return self
+
+    @property
+    def uncertainty_deg_(self) -> float | None:
+        """The chosen candidate's inner-CV RMSE (degrees): how far a fastener the model has not
+        seen is typically off; None without an inner CV."""
+        return self.cv_rmse_deg_.get(self.chosen_)
 
     def predict(self, X: npt.ArrayLike) -> np.ndarray:
         """(N,) degrees."""
@@ -186,14 +252,17 @@ class RidgeCV:
         return (Xf - self.mean_) / self.scale_
 
     def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, *, groups: npt.ArrayLike | None = None) -> RidgeCV:
-        """Pick the penalty by grouped inner CV (3+ groups), refit on everything. Returns self."""
+        """Pick the penalty by grouped inner CV (2+ groups; one group: the strongest penalty),
+        refit on everything. Returns self."""
         y = np.asarray(y, dtype=np.float64)
         X = np.asarray(X, dtype=np.float64)
         if len(X) != len(y):
             raise ValueError(f"X has {len(X)} rows and y {len(y)}")
         g = np.asarray(groups) if groups is not None else np.arange(len(y))
-        best = (np.inf, self.alphas[0])
-        if len(np.unique(g)) >= 3 and len(self.alphas) > 1:
+        # With one training fastener nothing can be held out: the strongest penalty (the
+        # smallest departure from the mean) is the safe choice, not the weakest.
+        best = (np.inf, self.alphas[-1])
+        if len(np.unique(g)) >= 2 and len(self.alphas) > 1:
             folds = grouped_kfold(g, self.inner_folds, seed=self.seed)
             for a in self.alphas:
                 err = []
@@ -205,6 +274,9 @@ class RidgeCV:
                 if e < best[0]:
                     best = (e, a)
         self.alpha_ = best[1]
+        self.uncertainty_deg_ = float(np.sqrt(best[0])) if np.isfinite(best[0]) else None
+        """The chosen penalty's inner-CV RMSE (degrees): a fastener not seen is typically this far
+        off; None without an inner CV."""
         self._fit_alpha(X, y, self.alpha_)
         return self
 
@@ -237,5 +309,6 @@ def ridge_regressor(settings: TrainingSettings, seed: int) -> RidgeCV:
     return RidgeCV(inner_folds=max(2, settings.inner_folds + 1), seed=seed)
 
 
-__all__ = ["IsotonicRegressor", "LinearRegressor", "RidgeCV", "SelectedRegressor", "net_regressor", "pava",
+__all__ = ["IsotonicRegressor", "LinearRegressor", "PriorLinearRegressor", "RidgeCV", "SelectedRegressor",
+           "net_regressor", "pava",
            "ridge_regressor", "scalar_regressor"]

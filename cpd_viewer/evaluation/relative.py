@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from cpd_viewer.evaluation.methods import FeatureError, Method, cpd_profile, register_method
+from cpd_viewer.evaluation.methods import GAP_TRAVEL_PER_MM, FeatureError, Method, cpd_profile, register_method
 from cpd_viewer.evaluation.regressors import ridge_regressor, scalar_regressor
 
 CPD_RIDGE_QUANTILES = 256
@@ -124,13 +124,14 @@ def cpd_quantiles(profile: np.ndarray, cfg: Any) -> np.ndarray:
 def _register() -> None:
     register_method(Method(
         name="top", feature=top_feature, regressor=scalar_regressor, needs="plane", version="1",
+        prior_travel_per_unit=-1.0, prior_spread=0.05,
         description="absolute: the bolt top's height above the base plate (mm)"))
     register_method(Method(
         name="rel-top", feature=rel_top_feature, reference=reference_numbers, regressor=scalar_regressor,
-        needs="plane", version="1", description="the bolt top's height change since the fastener's reference scan"))
+        needs="plane", version="1", prior_travel_per_unit=-1.0, prior_spread=0.05, description="the bolt top's height change since the fastener's reference scan"))
     register_method(Method(
         name="rel-gap", feature=rel_gap_feature, reference=reference_numbers, regressor=scalar_regressor,
-        needs="features", version="1", uses_descriptors=True,
+        needs="features", version="1", uses_descriptors=True, prior_travel_per_unit=GAP_TRAVEL_PER_MM,
         description="the arch gap's change since the reference (measured bar radius)"))
     register_method(Method(
         name="rel-profile", feature=rel_profile_feature, reference=reference_numbers, regressor=ridge_regressor,

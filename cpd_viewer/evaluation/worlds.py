@@ -16,7 +16,9 @@ JSON schema (``format: "cpd_viewer.robustness/1"``)::
                        "extraction": ExtractionReport.to_dict(),
                        "methods": {method: <evaluate.evaluate_method() object without predictions>
                                    + {"floor": floor method name or null, "floor_rmse_states": mean or null,
-                                      "above_floor_states": mean - floor or null}}}},
+                                      "above_floor_states": mean - floor or null}},
+                       "learning": {method: learning.learning_curve() + {"fasteners_for": {target:
+                                    learning.fasteners_for()}}}}},
      "cross": [{"train": world, "test": world, "methods": {method: {"metrics": Metrics,
                "vs_true_angle": Metrics or null, "n_train", "n_test", "big_errors": {...}}}}]}
 """
@@ -38,6 +40,7 @@ from cpd_viewer.evaluation.datasets import SynthDataset
 from cpd_viewer.evaluation.evaluate import BIG_ERROR_STATES, MethodEntry, Protocol, evaluate_table
 from cpd_viewer.evaluation.extract import FeatureSpec, FeatureTable, extract_features
 from cpd_viewer.evaluation.floors import FLOOR_OF
+from cpd_viewer.evaluation.learning import fasteners_for, learning_curve
 from cpd_viewer.evaluation.methods import get_method
 from cpd_viewer.evaluation.metrics import compute_metrics
 from cpd_viewer.model.settings import TrainingSettings
@@ -98,7 +101,7 @@ def cross_evaluate(train: FeatureTable, test: FeatureTable, spec_train: FeatureS
     ga = np.array([train.items[i].fastener for i in ia])
     yb = np.array([test.items[i].angle_deg for i in ib])
     tb = np.array([float(test.truth[i].get("true_angle_deg", np.nan)) for i in ib])
-    model = m.regressor(settings, seed)
+    model = m.make_regressor(settings, seed, train.dataset.pitch_mm)
     model.fit(Xa, ya, groups=ga)
     pred = np.asarray(model.predict(Xb), np.float64).reshape(-1)
     pitch = test.dataset.pitch_mm
@@ -134,19 +137,27 @@ def evaluate_worlds(
     protocol: Protocol | None = None,
     settings: TrainingSettings | None = None,
     cross: Sequence[tuple[str, str]] = (),
+    learning: Sequence[str] = (),
+    learning_sizes: Sequence[int] = (1, 2, 3, 5, 10, 20, 45),
+    learning_repetitions: int = 5,
+    learning_targets: Sequence[float] = (0.2, 0.1),
     workers: int = 2,
     progress: bool = True,
     command: str = "",
     log: Callable[[str], None] = lambda m: None,
 ) -> dict[str, Any]:
-    """The robustness evaluation (module docstring); floors are added to ``methods``."""
+    """The robustness evaluation (module docstring); floors are added to ``methods``.
+
+    ``learning``: methods whose learning curves (``learning.learning_curve``) are computed on
+    every world's table (held-out error vs labelled fasteners, and the 2-sigma coverage), with
+    how many fasteners each ``learning_targets`` error needs."""
     from cpd_viewer.evaluation.run import provenance
     from cpd_viewer.synth.worlds import describe, world
 
     cfg = cfg or PipelineConfig()
     protocol = protocol or Protocol()
     settings = settings or TrainingSettings.evaluation()
-    all_methods = with_floors(methods)
+    all_methods = with_floors([*methods, *(m for m in learning if m not in methods)])
     for m in all_methods:
         get_method(m)
     specs = [FeatureSpec(m, cfg) for m in all_methods]
@@ -178,11 +189,20 @@ def evaluate_worlds(
             r.update(floor=f, floor_rmse_states=fmean,
                      above_floor_states=(mean - fmean) if mean is not None and fmean is not None else None)
             res[m] = r
-        for f in all_methods[len(methods):]:
-            res[f] = _strip(body["methods"][f])
+        for f in all_methods:
+            if f not in res:
+                res[f] = _strip(body["methods"][f])
+        curves: dict[str, Any] = {}
+        for lm in learning:
+            spec = next(sp for sp in specs if sp.method == lm)
+            c = learning_curve(table, spec, cfg, settings, sizes=learning_sizes, n_test=protocol.n_test_fasteners,
+                               repetitions=learning_repetitions, seed=protocol.seed)
+            c["fasteners_for"] = {str(t): fasteners_for(c, t) for t in learning_targets}
+            curves[lm] = c
+            log(f"world {name}: learning curve of {lm} done")
         out["worlds"][name] = {"world": describe(w), "dataset": ds.describe(), "template": tpl.name,
                                "extraction": {**rep.to_dict(), "seconds": round(time.perf_counter() - t0, 1)},
-                               "methods": res}
+                               "methods": res, "learning": curves}
         if "protocol" not in out:
             out["protocol"], out["regression"] = body["protocol"], body["regression"]
     for a, b in cross:

@@ -65,16 +65,34 @@ def _as_features(X: npt.ArrayLike, name: str = "X", n_features: int | None = Non
     return arr, single
 
 
+MIN_VALIDATION_GROUPS = 5
+"""With fewer groups (fasteners) than this, the early-stopping validation part is a share of
+*every* group's samples instead of whole groups: holding one of 2-4 fasteners out would train the
+net on the others alone (with 2 fasteners on one) and stop it after a few iterations."""
+
+
 def _split(
     n: int, groups: FloatArray | None, fraction: float, rng: np.random.Generator
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Train / validation indices. By whole groups when given, so validation groups are unseen."""
+    """Train / validation indices. By whole groups when given (validation groups are unseen) and
+    there are at least ``MIN_VALIDATION_GROUPS`` of them; with fewer, ``fraction`` of each group's
+    samples (every group trains and validates)."""
     all_idx = np.arange(n)
     if fraction <= 0:
         return all_idx, all_idx[:0]
     target = max(1, int(round(fraction * n)))
     if groups is not None:
         uniq, inverse = np.unique(groups, return_inverse=True)
+        if 2 <= len(uniq) < MIN_VALIDATION_GROUPS:
+            val: list[int] = []
+            for g in range(len(uniq)):
+                members = all_idx[inverse == g]
+                k = int(round(fraction * len(members)))
+                if len(members) >= 2 and k >= 1:
+                    val.extend(rng.choice(members, size=min(k, len(members) - 1), replace=False).tolist())
+            val_mask = np.zeros(n, bool)
+            val_mask[val] = True
+            return all_idx[~val_mask], all_idx[val_mask]
         if len(uniq) >= 2:
             counts = np.bincount(inverse)
             chosen: list[int] = []

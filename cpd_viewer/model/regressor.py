@@ -164,7 +164,8 @@ class AngleRegressor(_Estimator):
             X: (N, p) features (the pipeline's sorted projection distances, mm).
             y: (N,) bolt angles in degrees.
             groups: (N,) fastener ids; the validation part then holds whole fasteners, unseen in
-                training. Without it the split is by sample.
+                training (with fewer than ``MIN_VALIDATION_GROUPS`` fasteners: a share of each
+                fastener's scans, so every fastener trains). Without it the split is by sample.
             sample_weight: (N,) non-negative weights (e.g. bootstrap counts); None = all 1.
             callback: called with a ``TrainInfo`` after every epoch; returning False (or raising
                 ``TrainingCancelled``) cancels: fit raises ``TrainingCancelled`` and the
