@@ -99,8 +99,8 @@ def main() -> int:
 
     results: dict[str, dict] = {}
     for name, handle, values in (
-        ("k", s.k_slider, [20, 16, 24, 12, 18]),
-        ("p", s.p_slider, [3000, 4000, 5000, 2000, 4500]),
+        ("k", s.pipeline.k_slider, [20, 16, 24, 12, 18]),
+        ("p", s.pipeline.p_slider, [3000, 4000, 5000, 2000, 4500]),
     ):
         server_ms, pipeline_ms, draw_ms, client_ms = [], [], [], []
         stage_ms: dict[str, list[float]] = {}

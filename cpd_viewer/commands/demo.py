@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         _log(f"using the demo in {root} (--rebuild to make a new one)")
     if args.no_serve:
         return 0
-    from cpd_viewer.gui.app import serve
+    from cpd_viewer.commands.serve import serve_from_args
 
-    serve(root, host=args.host, port=args.port, shared=args.shared, annotator=args.annotator)
+    serve_from_args(str(root), args)
     return 0

@@ -1,8 +1,9 @@
 """In-app retraining: one background job at a time (``ThreadPoolExecutor(max_workers=1)``).
 
 The job is ``Workspace.retrain`` (GUI-free, shared with the CLI); this module only relays its
-progress to every session (progress bar, live loss curve) at most ~8 times a second, and its end
-(metrics, parity plot, new model version) or its failure (a notification, never a crash).
+progress as ``TRAINING`` events (every session shows the progress bar and the live loss curve) at
+most ~8 times a second, and its end (a ``MODEL`` event: metrics, parity plot, new model version)
+or its failure (a notification, never a crash).
 """
 
 from __future__ import annotations
@@ -16,11 +17,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cpd_viewer.gui.events import EventBus, EventKind
 from cpd_viewer.workspace import Progress, RetrainResult
 
 if TYPE_CHECKING:
-    from cpd_viewer.gui.app import ViewerApp
-    from cpd_viewer.gui.session import Session
+    import viser
+
+    from cpd_viewer.gui.context import Notifier
+    from cpd_viewer.workspace import Workspace
 
 log = logging.getLogger(__name__)
 
@@ -41,10 +45,19 @@ class TrainingState:
 
 
 class TrainingJob:
-    """Starts ``Workspace.retrain`` in the background and fans its progress out to the sessions."""
+    """Starts ``Workspace.retrain`` in the background and announces its progress on the bus.
 
-    def __init__(self, app: ViewerApp, *, min_interval_s: float = 0.12) -> None:
-        self.app = app
+    Args:
+        ws: The workspace whose labels train the model.
+        events: Where ``TRAINING`` (state changes) and ``MODEL`` (a new model) events go.
+        notifier: For the end-of-training and failure notifications.
+        min_interval_s: Progress events at most this often (the last one always goes out).
+    """
+
+    def __init__(self, ws: Workspace, events: EventBus, notifier: Notifier, *, min_interval_s: float = 0.12) -> None:
+        self.ws = ws
+        self.events = events
+        self.notifier = notifier
         self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cpd-retrain")
         self.state = TrainingState()
         self.cancel = threading.Event()
@@ -58,29 +71,40 @@ class TrainingJob:
     def running(self) -> bool:
         return self.state.running
 
-    def start(self, starter: Session | None = None) -> bool:
-        """Start a retrain unless one is running. Returns whether it started."""
+    def start(self, starter: viser.ClientHandle | None = None) -> bool:
+        """Start a retrain unless one is running.
+
+        Args:
+            starter: The browser that asked (a failure is shown there); None: every browser.
+
+        Returns:
+            Whether it started (False: one is running).
+        """
         with self._lock:
             if self.state.running:
                 return False
             self.state = TrainingState(running=True, message="starting…")
             self.cancel.clear()
             self._curve_key = None
-        self.app.each_session(lambda s: s.show_training(self.state))
+        self._announce()
         self.future = self.executor.submit(self._run, starter)
         return True
 
-    def _run(self, starter: Session | None) -> None:
+    def _announce(self) -> None:
+        self.events.emit(EventKind.TRAINING, payload=self.state)
+
+    def _run(self, starter: viser.ClientHandle | None) -> None:
         try:
-            res = self.app.ws.retrain(progress=self._progress, cancel=self.cancel)
+            res = self.ws.retrain(progress=self._progress, cancel=self.cancel)
             with self._lock:
                 self.state.result = res
                 self.state.fraction = 1.0
                 cv = (res.metrics.get("cv") or {}).get("rmse_deg")
                 self.state.message = f"model v{res.version} ready" + (f": CV RMSE {cv:.1f}°" if cv is not None else "")
-            self.app.model_changed()
-            self.app.notify(f"Model v{res.version} trained", self.state.message + f" ({res.n_labels} labels, {res.seconds:.0f} s)",
-                            color="green", session=None)
+            self.events.emit(EventKind.MODEL)
+            self.notifier.notify(f"Model v{res.version} trained",
+                                 self.state.message + f" ({res.n_labels} labels, {res.seconds:.0f} s)",
+                                 color="green", broadcast=True)
         except Exception as err:  # noqa: BLE001 - any failure is a notification, never a crash
             from cpd_viewer.model import TrainingCancelled
 
@@ -90,11 +114,12 @@ class TrainingJob:
             with self._lock:
                 self.state.error = msg
                 self.state.message = f"retrain failed: {msg}"
-            self.app.notify("Retrain failed" if msg != "cancelled" else "Retrain cancelled", msg, color="red", session=starter)
+            self.notifier.notify("Retrain failed" if msg != "cancelled" else "Retrain cancelled", msg, color="red",
+                                 client=starter, broadcast=starter is None)
         finally:
             with self._lock:
                 self.state.running = False
-            self.app.each_session(lambda s: s.show_training(self.state))
+            self._announce()
 
     def _progress(self, p: Progress) -> None:
         with self._lock:
@@ -116,8 +141,9 @@ class TrainingJob:
             if now - self._last_push < self._min_interval and p.phase != "done":
                 return
             self._last_push = now
-        self.app.each_session(lambda s: s.show_training(self.state))
+        self._announce()
 
     def shutdown(self) -> None:
+        """Ask a running retrain to stop and let the executor go (does not wait)."""
         self.cancel.set()
         self.executor.shutdown(wait=False, cancel_futures=True)

@@ -49,7 +49,17 @@ def decode_frame(raw: bytes) -> list[dict[str, Any]]:
 class FakeClient:
     """Connect to ``ws://127.0.0.1:port`` and mirror the server's GUI and scene state."""
 
-    def __init__(self, port: int, *, width: int = 1280, height: int = 800) -> None:
+    def __init__(self, port: int, *, width: int = 1280, height: int = 800, storage: dict[str, str] | None = None,
+                 answer_storage: bool = True) -> None:
+        self.storage: dict[str, str] = dict(storage or {})
+        """The browser's localStorage as viser's API sees it (keys without viser's prefix)."""
+        self.answer_storage = answer_storage
+        self.modals: dict[str, dict[str, Any]] = {}
+        """Open modals by uuid (title in ``["title"]``)."""
+        self.scripts: list[str] = []
+        """Javascript sources the server asked this browser to run (never run here)."""
+        self.acks: list[dict[str, Any]] = []
+        """Upload part acknowledgements."""
         self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
                           max_size=None, open_timeout=10)
         self.gui: dict[str, dict[str, Any]] = {}
@@ -59,7 +69,10 @@ class FakeClient:
         """Scene messages received per node name (creations and updates)."""
         self.notifications: list[dict[str, Any]] = []
         self.downloads: list[str] = []
-        self._lock = threading.Lock()
+        self.download_meta: list[dict[str, Any]] = []
+        self.removed_notifications: list[str] = []
+        self._reply: list[vm.Message] = []
+        self._lock = threading.RLock()
         self._closed = False
         self._thread = threading.Thread(target=self._recv_loop, daemon=True)
         self._thread.start()
@@ -81,6 +94,8 @@ class FakeClient:
                 continue
             for m in decode_frame(raw):
                 self._apply(m)
+            while self._reply:
+                self.send(self._reply.pop(0))
 
     def _apply(self, m: dict[str, Any]) -> None:
         t = m.get("type", "")
@@ -101,11 +116,28 @@ class FakeClient:
                 self.commands.pop(m["uuid"], None)
             elif t == "RemoveSceneNodeMessage":
                 self.scene.pop(m["name"], None)
+            elif t == "RemoveNotificationMessage":
+                self.removed_notifications.append(m["uuid"])
             elif t == "NotificationMessage" or t.startswith("Notification"):
                 if "props" in m:
                     self.notifications.append(m)
             elif t == "FileTransferStartDownload":
                 self.downloads.append(m["filename"])
+                self.download_meta.append(m)
+            elif t == "LocalStorageSetItemMessage":
+                self.storage[m["key"]] = m["value"]
+            elif t == "LocalStorageGetItemRequestMessage":
+                if self.answer_storage:
+                    self._reply.append(vm.LocalStorageGetItemResponseMessage(
+                        value=self.storage.get(m["key"]), error=None, request_uuid=m["request_uuid"]))
+            elif t == "GuiModalMessage":
+                self.modals[m["uuid"]] = m
+            elif t == "GuiCloseModalMessage":
+                self.modals.pop(m["uuid"], None)
+            elif t == "RunJavascriptMessage":
+                self.scripts.append(m["source"])
+            elif t == "FileTransferPartAck":
+                self.acks.append(m)
             elif "uuid" in m and "props" in m and "container_uuid" in m:
                 self.gui[m["uuid"]] = m
             elif "name" in m and "props" in m:
@@ -170,6 +202,28 @@ class FakeClient:
         uuid = self.wait_for(lambda: next(u for u, c in self.commands.items() if c["props"]["label"] == command_label),
                              10, f"command {command_label!r}")
         self.send(vm.CommandTriggerMessage(uuid))
+
+    def upload(self, label: str, filename: str, content: bytes, *, declared_size: int | None = None,
+               part_size: int = 512 * 1024) -> str:
+        """Upload a file through the upload button ``label`` as viser's browser does; returns the transfer id."""
+        import uuid as _uuid
+
+        el = self.element(label)
+        transfer = str(_uuid.uuid4())
+        parts = [content[i : i + part_size] for i in range(0, len(content), part_size)]
+        self.send(vm.FileTransferStartUpload(source_component_uuid=el["uuid"], transfer_uuid=transfer, filename=filename,
+                                             mime_type="application/octet-stream", part_count=len(parts),
+                                             size_bytes=len(content) if declared_size is None else declared_size))
+        for i, part in enumerate(parts):
+            self.send(vm.FileTransferPart(source_component_uuid=el["uuid"], transfer_uuid=transfer, part_index=i,
+                                          content=part))
+        return transfer
+
+    def notification(self, uuid: str) -> dict[str, Any] | None:
+        """The latest show/update message of notification ``uuid``."""
+        with self._lock:
+            hits = [n for n in self.notifications if n.get("uuid") == uuid]
+        return hits[-1] if hits else None
 
     def scene_click(self, origin, direction) -> None:
         self.send(vm.ScenePointerMessage(event_type="click", ray_origin=tuple(map(float, origin)),

@@ -36,34 +36,34 @@ def test_session_loads_first_scan_and_draws_layers(app):
     names = set(app.server.scene._handle_from_node_name)
     assert "/scan/rod/points" in names and "/scan/boxes/pose" in names and "/scan/plane/disk" in names
     assert "/scan/projections/lines" in names
-    assert "updated in" in s.status_md.content
-    assert "registration" in s.diag_md.content and "pass" in s.diag_md.content
-    assert "labelled" in s.counts_md.content
-    s.stage_dd.value = "plane"
-    assert "inliers" in s.stage_md.content and "plane" in s.stage_md.content
+    assert "updated in" in s.pipeline.status_md.content
+    assert "registration" in s.pipeline.diag_md.content and "pass" in s.pipeline.diag_md.content
+    assert "labelled" in s.browser.counts_md.content
+    s.pipeline.stage_dd.value = "plane"
+    assert "inliers" in s.pipeline.stage_md.content and "plane" in s.pipeline.stage_md.content
 
 
 def test_k_change_reruns_from_normals_only(app):
     s = app.shared
-    s.k_slider.value = 24
+    s.pipeline.k_slider.value = 24
     wait(s)
     r = s.result
     assert r.config.normals.k == 24
     assert set(r.reused) >= {"preprocess", "registration", "crop", "plane"}
     assert "normals" not in r.reused
     assert s.last_timing["pipeline_ms"] < 5000
-    assert "k=24" in s.diag_md.content
+    assert "k=24" in s.pipeline.diag_md.content
 
 
 def test_p_change_reruns_features_only(app):
     s = app.shared
-    s.p_slider.value = 400
+    s.pipeline.p_slider.value = 400
     wait(s)
     r = s.result
     assert len(r.features.features) == 400
     assert set(r.reused) == {"preprocess", "registration", "crop", "normals", "centerline", "plane"}
     # The distance profile plot follows p.
-    assert len(s.profile_plot.data[0]) == 400
+    assert len(s.pipeline.profile_plot.data[0]) == 400
 
 
 @pytest.mark.parametrize(
@@ -79,7 +79,7 @@ def test_p_change_reruns_features_only(app):
 )
 def test_advanced_parameters(app, attr, value, check):
     s = app.shared
-    getattr(s, attr).value = value
+    getattr(s.pipeline, attr).value = value
     wait(s)
     assert check(s.result.config)
     assert s.result.features is not None
@@ -87,21 +87,21 @@ def test_advanced_parameters(app, attr, value, check):
 
 def test_registration_method_dropdown_reruns_registration(app):
     s = app.shared
-    assert s.reg_method_dd.value == "features" and s.result.registration.method == "features"
-    s.reg_method_dd.value = "icp"
+    assert s.pipeline.reg_method_dd.value == "features" and s.result.registration.method == "features"
+    s.pipeline.reg_method_dd.value = "icp"
     wait(s)
     r = s.result
     assert r.config.registration.method == "icp" and r.registration.method == "icp"
     assert "registration" not in r.reused and "preprocess" in r.reused
     assert r.registration.ok or r.failed_stage == "registration"  # a clear failed stage, never a crash
-    s.reset_cfg_btn.value = True
+    s.pipeline.reset_cfg_btn.value = True
     wait(s)
-    assert s.reg_method_dd.value == "features" and s.result.registration.method == "features"
+    assert s.pipeline.reg_method_dd.value == "features" and s.result.registration.method == "features"
 
 
 def test_arch_gap_layer_shows_the_gap_plus_measurement(app):
     s, ws = app.shared, app.ws
-    assert not s.layer_visible["gap"] and s.arch_gap_mm is None  # off by default: costs a measurement
+    assert not s.layers.layer_visible["gap"] and s.arch_gap_mm is None  # off by default: costs a measurement
     s.set_layer("gap", True)
     wait(s)
     names = set(app.server.scene._handle_from_node_name)
@@ -109,12 +109,12 @@ def test_arch_gap_layer_shows_the_gap_plus_measurement(app):
     # The drawn number is the model's gap-plus input of this scan (known answer: the cache).
     cached = ws.features_of(s.scan_id)
     assert cached is not None and s.arch_gap_mm == pytest.approx(float(cached[0]), abs=1e-6)
-    assert "arch gap" in s.status_md.content
-    s.p_slider.value = 300  # a re-run reuses the measurement's inputs; the layer stays
+    assert "arch gap" in s.pipeline.status_md.content
+    s.pipeline.p_slider.value = 300  # a re-run reuses the measurement's inputs; the layer stays
     wait(s)
     assert "/scan/gap/lines" in set(app.server.scene._handle_from_node_name)
     s.set_layer("gap", False)
-    s.p_slider.value = 400
+    s.pipeline.p_slider.value = 400
     wait(s)
     assert "/scan/gap/lines" not in set(app.server.scene._handle_from_node_name)
 
@@ -122,21 +122,21 @@ def test_arch_gap_layer_shows_the_gap_plus_measurement(app):
 def test_invalid_parameter_is_a_notification(app):
     s = app.shared
     before = s.cfg
-    s.k_slider.value = 2  # viser does not clamp; NormalsConfig refuses k < 3
+    s.pipeline.k_slider.value = 2  # viser does not clamp; NormalsConfig refuses k < 3
     assert s.cfg == before
     assert any(t == "Invalid parameter" for t, _, _ in app.notifications)
 
 
 def test_reset_and_apply_config(app):
     s = app.shared
-    s.k_slider.value = 20
+    s.pipeline.k_slider.value = 20
     wait(s)
-    s.reset_cfg_btn.value = True
+    s.pipeline.reset_cfg_btn.value = True
     wait(s)
-    assert s.cfg == app.ws.cfg and s.k_slider.value == app.ws.cfg.normals.k
-    s.k_slider.value = 18
+    assert s.cfg == app.ws.cfg and s.pipeline.k_slider.value == app.ws.cfg.normals.k
+    s.pipeline.k_slider.value = 18
     wait(s)
-    s.apply_cfg_btn.value = True
+    s.pipeline.apply_cfg_btn.value = True
     assert app.ws.cfg.normals.k == 18
     assert app.ws.store.get_config(config_hash(app.ws.cfg)) is not None
 
@@ -144,84 +144,84 @@ def test_reset_and_apply_config(app):
 def test_layer_toggles_and_legend(app):
     s = app.shared
     for layer in LAYERS:
-        cb = s.layer_cbs[layer.key]
+        cb = s.layers.layer_cbs[layer.key]
         cb.value = not layer.visible
         assert s.layer_nodes[layer.key].visible == (not layer.visible)
-        assert s.layer_visible[layer.key] == (not layer.visible)
-    assert "Rod points" in s.legend_html.content and "opacity:0.4" in s.legend_html.content
+        assert s.layers.layer_visible[layer.key] == (not layer.visible)
+    assert "Rod points" in s.layers.legend_html.content and "opacity:0.4" in s.layers.legend_html.content
 
 
 def test_display_budget_exact_and_colour(app):
     s = app.shared
     n = s.scan.n_points
-    s.budget_num.value = 5000
+    s.layers.budget_num.value = 5000
     wait(s)
     assert s.ctx.counts["raw"] == (5000, n)
-    s.exact_cb.value = True
+    s.layers.exact_cb.value = True
     wait(s)
     assert s.ctx.counts["raw"] == (n, n)
-    s.color_dd.value = "Rod by surface variation"
+    s.layers.color_dd.value = "Rod by surface variation"
     wait(s)
-    s.color_dd.value = "Centerline by plane distance"
+    s.layers.color_dd.value = "Centerline by plane distance"
     wait(s)
-    s.size_sl.value = 1.0
+    s.layers.size_sl.value = 1.0
     wait(s)
     assert s.ctx.point_size_mm == 1.0
 
 
 def test_filters_state_and_navigation(app):
     s, store = app.shared, app.ws.store
-    s.filter_dd.value = "Unlabelled"
-    assert s.filter_ids and all(store.current_label(i) is None for i in s.filter_ids)
-    s.filter_dd.value = "Labelled"
-    s.state_dd.value = "90°"
-    assert s.filter_ids and all(store.current_label(i).angle_deg == 90 for i in s.filter_ids)
-    s.state_dd.value = "any state"
-    s.filter_dd.value = "All scans"
-    first = s.filter_ids[0]
+    s.browser.filter_dd.value = "Unlabelled"
+    assert s.browser.filter_ids and all(store.current_label(i) is None for i in s.browser.filter_ids)
+    s.browser.filter_dd.value = "Labelled"
+    s.browser.state_dd.value = "90°"
+    assert s.browser.filter_ids and all(store.current_label(i).angle_deg == 90 for i in s.browser.filter_ids)
+    s.browser.state_dd.value = "any state"
+    s.browser.filter_dd.value = "All scans"
+    first = s.browser.filter_ids[0]
     s.go_to(first)
-    s.nav.value = "Next ▶"
-    assert s.scan_id == s.filter_ids[1]
-    s.nav.value = "◀ Previous"
+    s.browser.nav.value = "Next ▶"
+    assert s.scan_id == s.browser.filter_ids[1]
+    s.browser.nav.value = "◀ Previous"
     assert s.scan_id == first
-    s.nav.value = "◀ Previous"  # start of list: a notice, not an error
+    s.browser.nav.value = "◀ Previous"  # start of list: a notice, not an error
     assert s.scan_id == first and any(t == "Start of list" for t, _, _ in app.notifications)
-    s.nav.value = "Most useful"
+    s.browser.nav.value = "Most useful"
     assert store.current_label(s.scan_id) is None
     for f in ("Most uncertain first", "Model and label disagree", "A stage failed", "Flagged (unsure / bad)",
               "Next most useful (queue)"):
-        s.filter_dd.value = f  # every filter queries without error
-    s.filter_dd.value = "All scans"
+        s.browser.filter_dd.value = f  # every filter queries without error
+    s.browser.filter_dd.value = "All scans"
     # The scan dropdown jumps.
-    title = next(t for t, i in s.option_ids.items() if i == s.filter_ids[3])
-    s.scan_dd.value = title
-    assert s.scan_id == s.filter_ids[3]
+    title = next(t for t, i in s.browser.option_ids.items() if i == s.browser.filter_ids[3])
+    s.browser.scan_dd.value = title
+    assert s.scan_id == s.browser.filter_ids[3]
     wait(s)
 
 
 def test_jump_by_id_and_name(app):
     s = app.shared
-    s.jump_text.value = "3"
-    s.jump_btn.value = True
+    s.browser.jump_text.value = "3"
+    s.browser.jump_btn.value = True
     assert s.scan_id == 3
-    s.jump_text.value = "f001_s002"
-    s.jump_btn.value = True
+    s.browser.jump_text.value = "f001_s002"
+    s.browser.jump_btn.value = True
     assert "f001_s002" in app.ws.store.get_scan(s.scan_id).path
-    s.jump_text.value = "no-such-scan"
-    s.jump_btn.value = True
+    s.browser.jump_text.value = "no-such-scan"
+    s.browser.jump_btn.value = True
     assert any(t == "Not found" for t, _, _ in app.notifications)
     wait(s)
 
 
 def test_label_button_records_everything_and_advances(app):
     s, store = app.shared, app.ws.store
-    s.filter_dd.value = "Unlabelled"
-    sid = s.filter_ids[0]
+    s.browser.filter_dd.value = "Unlabelled"
+    sid = s.browser.filter_ids[0]
     s.go_to(sid)
     wait(s)
-    s.direction_dd.value = "loosen"
-    s.note_text.value = "toe a bit dirty"
-    s.angle_group.value = "135"
+    s.labelling.direction_dd.value = "loosen"
+    s.labelling.note_text.value = "toe a bit dirty"
+    s.labelling.angle_group.value = "135"
     lab = store.current_label(sid)
     assert (lab.angle_deg, lab.direction, lab.annotator, lab.note) == (135, "loosen", "tester", "toe a bit dirty")
     assert lab.config_hash == config_hash(s.cfg)
@@ -229,24 +229,24 @@ def test_label_button_records_everything_and_advances(app):
     assert lab.model_version == active.version and lab.suggestion_deg is not None and lab.suggestion_std_deg is not None
     assert not lab.blind
     assert s.scan_id != sid  # auto-advance
-    assert s.note_text.value == ""
-    assert f"{store.counts().labelled} / " in s.counts_md.content
+    assert s.labelling.note_text.value == ""
+    assert f"{store.counts().labelled} / " in s.browser.counts_md.content
 
 
 def test_undo_walks_back_and_returns_to_the_scan(app):
     s, store = app.shared, app.ws.store
-    s.filter_dd.value = "Unlabelled"
-    a = s.filter_ids[0]
+    s.browser.filter_dd.value = "Unlabelled"
+    a = s.browser.filter_ids[0]
     s.go_to(a)
-    s.angle_group.value = "45"
+    s.labelling.angle_group.value = "45"
     b = s.scan_id
-    s.angle_group.value = "90"
+    s.labelling.angle_group.value = "90"
     assert store.current_label(a).angle_deg == 45 and store.current_label(b).angle_deg == 90
-    s.undo_btn.value = True
+    s.labelling.undo_btn.value = True
     assert store.current_label(b) is None and s.scan_id == b
-    s.undo_btn.value = True
+    s.labelling.undo_btn.value = True
     assert store.current_label(a) is None and s.scan_id == a
-    s.undo_btn.value = True
+    s.labelling.undo_btn.value = True
     assert any(t == "Nothing to undo" for t, _, _ in app.notifications)
     hist = store.label_history(a)
     assert [e.kind for e in hist] == ["label", "retract"]
@@ -255,63 +255,63 @@ def test_undo_walks_back_and_returns_to_the_scan(app):
 
 def test_auto_advance_off_unsure_and_flags(app):
     s, store = app.shared, app.ws.store
-    s.auto_cb.value = False
+    s.labelling.auto_cb.value = False
     sid = s.scan_id
-    s.unsure_cb.value = True
-    s.angle_group.value = "180"
+    s.labelling.unsure_cb.value = True
+    s.labelling.angle_group.value = "180"
     assert s.scan_id == sid
     assert "unsure" in store.current_flags(sid)
-    assert s.unsure_cb.value is False
-    s.bad_reason.value = "half the clip occluded"
-    s.bad_btn.value = True
+    assert s.labelling.unsure_cb.value is False
+    s.labelling.bad_reason.value = "half the clip occluded"
+    s.labelling.bad_btn.value = True
     assert store.current_flags(sid)["bad_scan"].reason == "half the clip occluded"
-    s.undo_btn.value = True  # undoes the bad-scan flag
+    s.labelling.undo_btn.value = True  # undoes the bad-scan flag
     assert "bad_scan" not in store.current_flags(sid)
-    s.clear_btn.value = True
+    s.labelling.clear_btn.value = True
     assert store.current_flags(sid) == {}
-    assert "flag" in s.history_md.content and "180°" in s.history_md.content
+    assert "flag" in s.labelling.history_md.content and "180°" in s.labelling.history_md.content
 
 
 def test_blind_mode_hides_then_reveals(app):
     s, store = app.shared, app.ws.store
-    s.auto_cb.value = False
-    s.filter_dd.value = "Unlabelled"
-    s.go_to(s.filter_ids[0])
+    s.labelling.auto_cb.value = False
+    s.browser.filter_dd.value = "Unlabelled"
+    s.go_to(s.browser.filter_ids[0])
     wait(s)
-    s.blind_cb.value = True
-    assert "hidden" in s.suggest_md.content
+    s.labelling.blind_cb.value = True
+    assert "hidden" in s.labelling.suggest_md.content
     sid = s.scan_id
-    s.angle_group.value = "225"
+    s.labelling.angle_group.value = "225"
     lab = store.current_label(sid)
     assert lab.blind and lab.suggestion_deg is not None
-    assert "suggests" in s.suggest_md.content  # revealed once the label is in
+    assert "suggests" in s.labelling.suggest_md.content  # revealed once the label is in
 
 
 def test_retrain_registers_a_new_model_and_disables_the_button(app):
     s, store = app.shared, app.ws.store
     before = store.get_active_model().version
-    s.retrain_btn.value = True
-    assert s.retrain_btn.disabled and s.retrain_btn.label == "Training…"
-    s.retrain_btn.value = True  # a second click while running is refused politely
+    s.model.retrain_btn.value = True
+    assert s.model.retrain_btn.disabled and s.model.retrain_btn.label == "Training…"
+    s.model.retrain_btn.value = True  # a second click while running is refused politely
     app.training.future.result(timeout=120)
     t0 = time.monotonic()
     while app.training.running and time.monotonic() - t0 < 10:
         time.sleep(0.05)
-    assert not s.retrain_btn.disabled and s.retrain_btn.label == "Retrain"
+    assert not s.model.retrain_btn.disabled and s.model.retrain_btn.label == "Retrain"
     rec = store.get_active_model()
     assert rec.version == before + 1
     assert rec.metrics["cv"]["rmse_deg"] >= 0 and "rmse_mm" in rec.metrics["cv"]
-    assert s.train_bar.value == pytest.approx(100.0)
-    assert len(s.loss_plot.data[0]) >= 2
-    assert s.parity is not None  # plotly parity plot shown
-    assert f"v{rec.version}" in s.model_md.content
+    assert s.model.train_bar.value == pytest.approx(100.0)
+    assert len(s.model.loss_plot.data[0]) >= 2
+    assert s.model.parity is not None  # plotly parity plot shown
+    assert f"v{rec.version}" in s.model.model_md.content
     assert any(t.startswith(f"Model v{rec.version}") for t, _, _ in app.notifications)
     assert store.get_predictions(rec.version)
     # Older versions stay selectable.
-    s.model_dd.value = next(o for o in s.model_dd.options if o.startswith(f"v{before} "))
-    s.use_model_btn.value = True
+    s.model.model_dd.value = next(o for o in s.model.model_dd.options if o.startswith(f"v{before} "))
+    s.model.use_model_btn.value = True
     assert store.get_active_model().version == before
-    s.parity_btn.value = True
+    s.model.parity_btn.value = True
 
 
 def test_retrain_failure_is_a_notification(app):
@@ -319,13 +319,13 @@ def test_retrain_failure_is_a_notification(app):
     # Bad-scan every labelled scan: nothing left to train on.
     for i in [r.scan_id for r in store.training_set()]:
         store.add_flag(i, "bad_scan", "tester", "test")
-    s.retrain_btn.value = True
+    s.model.retrain_btn.value = True
     app.training.future.result(timeout=60)
     t0 = time.monotonic()
     while app.training.running and time.monotonic() - t0 < 10:
         time.sleep(0.05)
     assert any(t == "Retrain failed" for t, _, _ in app.notifications)
-    assert not s.retrain_btn.disabled
+    assert not s.model.retrain_btn.disabled
 
 
 def test_picking_point_distance_and_plane(app):
@@ -334,41 +334,41 @@ def test_picking_point_distance_and_plane(app):
     pts, _ = s.ctx.shown["rod"]
     target = pts[len(pts) // 2]
     origin = np.zeros(3)  # the camera of the scan frame
-    s.pick_dd.value = "Point coordinates"
+    s.tools.pick_dd.value = "Point coordinates"
     p = s.pick_ray(origin, target - origin)
     assert p is not None and np.linalg.norm(p - target) < 3.0
-    assert "scan frame" in s.pick_md.content and "template frame" in s.pick_md.content
-    s.pick_dd.value = "Distance (2 points)"
+    assert "scan frame" in s.tools.pick_md.content and "template frame" in s.tools.pick_md.content
+    s.tools.pick_dd.value = "Distance (2 points)"
     s.pick_ray(origin, pts[0] - origin)
     s.pick_ray(origin, pts[-1] - origin)
-    assert "distance" in s.pick_md.content and len(s.picks) == 2
-    s.pick_dd.value = "Point to bolt-top plane"
+    assert "distance" in s.tools.pick_md.content and len(s.tools.picks) == 2
+    s.tools.pick_dd.value = "Point to bolt-top plane"
     s.pick_ray(origin, target - origin)
-    assert "bolt-top plane" in s.pick_md.content
-    s.clear_picks_btn.value = True
-    assert s.picks == []
+    assert "bolt-top plane" in s.tools.pick_md.content
+    s.tools.clear_picks_btn.value = True
+    assert s.tools.picks == []
     # A click far from every point.
-    s.pick_dd.value = "Point coordinates"
+    s.tools.pick_dd.value = "Point coordinates"
     assert s.pick_ray(origin, np.array([1.0, 0.0, 0.0])) is None
 
 
 def test_exports_csv_and_static_scene(app):
     s = app.shared
-    s.csv_btn.value = True
+    s.tools.csv_btn.value = True
     name, data = app.last_download
     assert name.endswith(".csv")
     header = data.decode().splitlines()[0].split(",")
     assert header[:3] == ["scan_id", "sha256", "path"] and "f199" in header
-    s.viser_btn.value = True
+    s.tools.viser_btn.value = True
     name, data = app.last_download
     assert name.endswith(".viser") and len(data) > 10_000
-    s.html_btn.value = True
+    s.tools.html_btn.value = True
     name, data = app.last_download
     assert name.endswith(".html") and b"__VISER_EMBED_DATA__" in data
 
 
 def test_screenshot_without_browser_is_a_notice(app):
-    app.shared.shot_btn.value = True
+    app.shared.tools.shot_btn.value = True
     assert any(t == "Screenshot" for t, _, _ in app.notifications)
 
 
@@ -388,12 +388,12 @@ def test_upload_imports_and_shows_the_scan(app, tmp_path):
     s = app.shared
     p = write_ply(tmp_path / "new_scan.ply", synthetic_scan(90, seed=777))
     n_before = app.ws.store.counts().total
-    upload(s.upload_btn, "new scan.ply", p.read_bytes())
+    upload(s.tools.upload_btn, "new scan.ply", p.read_bytes())
     assert app.ws.store.counts().total == n_before + 1
     assert "new_scan" in app.ws.store.get_scan(s.scan_id).path
     wait(s)
     assert s.result.ok
-    upload(s.upload_btn, "junk.ply", b"ply\nformat nonsense\n")
+    upload(s.tools.upload_btn, "junk.ply", b"ply\nformat nonsense\n")
     assert any(t == "Upload failed" for t, _, _ in app.notifications)
 
 
@@ -403,9 +403,9 @@ def test_failed_stage_shows_in_filter_and_diagnostics(app, tmp_path):
     s = app.shared
     far = synthetic_scan(0, seed=5) + np.array([400.0, 0, 0])  # fastener out of the ROI
     p = write_ply(tmp_path / "empty_view.ply", far)
-    upload(s.upload_btn, "empty_view.ply", p.read_bytes())
+    upload(s.tools.upload_btn, "empty_view.ply", p.read_bytes())
     wait(s)
-    assert not s.result.ok and "FAIL" in s.diag_md.content
+    assert not s.result.ok and "FAIL" in s.pipeline.diag_md.content
     assert app.ws.store.list_scans(ScanFilter(stage_failed=True, config_hash=app.ws.config_hash))
-    s.filter_dd.value = "A stage failed"
-    assert s.scan_id in s.filter_ids
+    s.browser.filter_dd.value = "A stage failed"
+    assert s.scan_id in s.browser.filter_ids

@@ -6,31 +6,14 @@ points) because headless chromium rasterises WebGL in software.
 
 from __future__ import annotations
 
-import io
-import shutil
 import time
 
 import numpy as np
 import pytest
 
+from .browser import CANVAS, JS_HAS_NODE, browser, coloured_pixels, row, wait_until  # noqa: F401
+
 pytestmark = pytest.mark.browser
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-JS_HAS_NODE = "(n) => { const m = window.__viserMutable; return !!(m && m.nodeRefFromName && m.nodeRefFromName[n]); }"
-CANVAS = "canvas[data-engine^='three.js']"
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if CHROMIUM is None:
-        pytest.skip("chromium not installed (apt-get install chromium)")
-    sync_api = pytest.importorskip("playwright.sync_api")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture
@@ -50,35 +33,15 @@ def page(browser, client_app, server):
     ctx.close()
 
 
-def wait_until(pred, timeout=30.0, what="condition"):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out: {what}")
-
-
-def row(pg, label):
-    return pg.locator(f"xpath=//label[normalize-space()='{label}']/ancestor::div[contains(@class,'mantine-Flex-root')][1]")
-
-
-def coloured_pixels(png: bytes, rgb, tol=40) -> int:
-    from PIL import Image
-
-    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-    return int((np.abs(img - np.array(rgb)).max(axis=2) < tol).sum())
-
-
 def test_page_layer_toggle_and_k_slider(page):
     pg, s = page
     pg.wait_for_function("() => window.__viserTestpoints.rendererInfo.render.points > 0", timeout=30_000)
     # Toggle a layer from its checkbox.
     pg.get_by_role("tab", name="Layers").click()
     pg.get_by_label("Rod points").uncheck()
-    wait_until(lambda: s.layer_visible["rod"] is False, what="rod hidden")
+    wait_until(lambda: s.layers.layer_visible["rod"] is False, what="rod hidden")
     pg.get_by_label("Rod points").check()
-    wait_until(lambda: s.layer_visible["rod"] is True, what="rod shown")
+    wait_until(lambda: s.layers.layer_visible["rod"] is True, what="rod shown")
     # Move k in the Pipeline tab (the slider's number box).
     pg.get_by_role("tab", name="Pipeline").click()
     box = row(pg, "k (normals)").locator("input.mantine-NumberInput-input")
@@ -93,7 +56,7 @@ def test_page_layer_toggle_and_k_slider(page):
 def test_label_with_button_and_hotkey_then_undo(page, client_app):
     pg, s = page
     store = client_app.ws.store
-    s.filter_dd.value = "Unlabelled"
+    s.browser.filter_dd.value = "Unlabelled"
     first = s.scan_id
     assert store.current_label(first) is None
     pg.get_by_role("button", name="135", exact=True).click()
@@ -135,9 +98,9 @@ def test_retrain_in_the_browser(page, client_app):
 def test_screenshot_has_the_coloured_layers(page, tmp_path):
     pg, s = page
     # Only the rod, big points: its green must dominate the canvas.
-    for key in s.layer_visible:
+    for key in s.layers.layer_visible:
         s.set_layer(key, key == "rod")
-    s.size_sl.value = 1.5
+    s.layers.size_sl.value = 1.5
     assert s.wait_idle(30)
     time.sleep(1.5)
     shot = pg.locator(CANVAS).screenshot()

@@ -61,8 +61,8 @@ def test_each_browser_gets_its_own_session_and_scene(two_clients):
     assert sb.scan_id == b_scan
     # Layer toggles are per client.
     a.set_value("Rod points", False)
-    wait_until(lambda: sa.layer_visible["rod"] is False, what="A hid the rod")
-    assert sb.layer_visible["rod"] is True
+    wait_until(lambda: sa.layers.layer_visible["rod"] is False, what="A hid the rod")
+    assert sb.layers.layer_visible["rod"] is True
 
 
 def test_label_in_one_browser_updates_the_others_counts(two_clients):
@@ -71,7 +71,7 @@ def test_label_in_one_browser_updates_the_others_counts(two_clients):
     n0 = store.counts().labelled
     b.markdown_containing(f"**{n0} / ")
     a.set_value("Filter", "Unlabelled")
-    wait_until(lambda: sa.filter_dd.value == "Unlabelled", what="filter")
+    wait_until(lambda: sa.browser.filter_dd.value == "Unlabelled", what="filter")
     sid = sa.scan_id
     a.set_value("Angle (°)", "90")
     wait_until(lambda: store.current_label(sid) is not None, what="label written")
@@ -84,7 +84,7 @@ def test_hotkeys_label_next_and_undo(two_clients):
     app, (a, sa), _ = two_clients
     store = app.ws.store
     a.set_value("Filter", "Unlabelled")
-    wait_until(lambda: sa.filter_dd.value == "Unlabelled", what="filter")
+    wait_until(lambda: sa.browser.filter_dd.value == "Unlabelled", what="filter")
     sid = sa.scan_id
     a.trigger("Label 135°")  # hotkey "3"
     wait_until(lambda: store.current_label(sid) is not None, what="hotkey label")
@@ -94,7 +94,7 @@ def test_hotkeys_label_next_and_undo(two_clients):
     wait_until(lambda: store.current_label(sid) is None, what="undo")
     wait_until(lambda: sa.scan_id == sid, what="back to the undone scan")
     a.trigger("Toggle tighten / loosen")
-    wait_until(lambda: sa.direction_dd.value == "loosen", what="direction toggled")
+    wait_until(lambda: sa.labelling.direction_dd.value == "loosen", what="direction toggled")
     here = sa.scan_id
     a.trigger("Next scan")
     wait_until(lambda: sa.scan_id != here, what="next")
@@ -102,7 +102,7 @@ def test_hotkeys_label_next_and_undo(two_clients):
     wait_until(lambda: sa.scan_id == here, what="previous")
     a.trigger("Next most useful scan")
     a.trigger("Toggle unsure")
-    wait_until(lambda: sa.unsure_cb.value is True, what="unsure toggled")
+    wait_until(lambda: sa.labelling.unsure_cb.value is True, what="unsure toggled")
 
 
 def test_notifications_go_to_the_acting_browser(two_clients):
@@ -116,7 +116,7 @@ def test_notifications_go_to_the_acting_browser(two_clients):
 def test_scene_click_picks_a_point(two_clients):
     app, (a, sa), _ = two_clients
     a.set_value("Click mode", "Point coordinates")
-    wait_until(lambda: sa.pick_dd.value == "Point coordinates", what="pick mode")
+    wait_until(lambda: sa.tools.pick_dd.value == "Point coordinates", what="pick mode")
     pts, _ = sa.ctx.shown["rod"]
     target_scan = pts[len(pts) // 3]
     # A world-frame ray from above through the target.
@@ -124,8 +124,8 @@ def test_scene_click_picks_a_point(two_clients):
     target_world = T[:3, :3] @ target_scan + T[:3, 3]
     origin = target_world + np.array([0.0, 0.0, 300.0])
     a.scene_click(origin, target_world - origin)
-    wait_until(lambda: len(sa.picks) == 1, what="pick")
-    assert np.linalg.norm(sa.picks[0] - target_scan) < 5.0
+    wait_until(lambda: len(sa.tools.picks) == 1, what="pick")
+    assert np.linalg.norm(sa.tools.picks[0] - target_scan) < 5.0
     a.markdown_containing("scan frame")
 
 
@@ -141,7 +141,7 @@ def test_two_browsers_labelling_interleaved_lose_nothing(two_clients):
     store = app.ws.store
     for c, s in ((a, sa), (b, sb)):
         c.set_value("Auto-advance", False)
-        wait_until(lambda s=s: s.auto_cb.value is False, what="auto-advance off")
+        wait_until(lambda s=s: s.labelling.auto_cb.value is False, what="auto-advance off")
     ids = store.scan_ids("all")
     before = {i: len(store.label_history(i)) for i in ids}
     plan_a = ids[0::2][:6]
@@ -151,7 +151,7 @@ def test_two_browsers_labelling_interleaved_lose_nothing(two_clients):
     def run(c: FakeClient, s, plan, offset):
         for k, sid in enumerate(plan):
             c.set_value("Jump to (id or name)", str(sid))
-            wait_until(lambda: s.jump_text.value == str(sid), what="jump text")
+            wait_until(lambda: s.browser.jump_text.value == str(sid), what="jump text")
             c.click("Jump")
             wait_until(lambda: s.scan_id == sid, what=f"at scan {sid}")
             c.set_value("Angle (°)", str(angles[(k + offset) % 7]))
@@ -178,7 +178,7 @@ def test_same_scan_from_two_browsers_keeps_both_events(two_clients):
     for c, s in ((a, sa), (b, sb)):
         c.set_value("Auto-advance", False)
         c.set_value("Jump to (id or name)", str(sid))
-        wait_until(lambda s=s: s.jump_text.value == str(sid), what="jump text")
+        wait_until(lambda s=s: s.browser.jump_text.value == str(sid), what="jump text")
         c.click("Jump")
         wait_until(lambda s=s: s.scan_id == sid, what="jumped")
     n0 = len(store.label_history(sid))

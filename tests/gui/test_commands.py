@@ -52,10 +52,10 @@ def test_empty_workspace_session_says_what_to_do(tmp_path, server):
     ws = Workspace.init(tmp_path / "empty")
     app = ViewerApp(server, ws, per_client=False)
     s = app.shared
-    assert s.scan_id is None and "No scans" in s.info_md.content
-    s.angle_group.value = "90"  # labelling with no scan is a notice, not a crash
-    s.nav.value = "Next ▶"
-    s.retrain_btn.value = True
+    assert s.scan_id is None and "No scans" in s.browser.info_md.content
+    s.labelling.angle_group.value = "90"  # labelling with no scan is a notice, not a crash
+    s.browser.nav.value = "Next ▶"
+    s.model.retrain_btn.value = True
     app.training.future.result(timeout=60)
     assert any(t == "No scan" for t, _, _ in app.notifications)
     assert any(t == "Retrain failed" for t, _, _ in app.notifications)

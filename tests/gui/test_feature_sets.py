@@ -62,42 +62,42 @@ def test_feature_key_names_the_set_and_the_code():
 
 def test_model_tab_feature_set_dropdown(app):
     s, ws = app.shared, app.ws
-    assert s.features_dd.value == "gap-plus" and "gap-plus" in s.features_md.content
-    assert s.suggestion is not None or ws.store.current_label(s.scan_id) is not None
-    s.features_dd.value = "cpd"
+    assert s.model.features_dd.value == "gap-plus" and "gap-plus" in s.model.features_md.content
+    assert s.labelling.suggestion is not None or ws.store.current_label(s.scan_id) is not None
+    s.model.features_dd.value = "cpd"
     assert ws.model_features == "cpd" and ws.active_model() is None
-    assert "No model for feature set **cpd**" in s.model_md.content
+    assert "No model for feature set **cpd**" in s.model.model_md.content
     assert any(t == "Feature set" for t, _, _ in app.notifications)
-    assert all(o.split(" · ")[1] == "gap-plus" for o in s.model_dd.options)
+    assert all(o.split(" · ")[1] == "gap-plus" for o in s.model.model_dd.options)
     # Using the gap-plus model under 'cpd' is refused with a notification, not a crash.
-    s.model_dd.value = s.model_dd.options[0]
-    s.use_model_btn.value = True
+    s.model.model_dd.value = s.model.model_dd.options[0]
+    s.model.use_model_btn.value = True
     assert any(t == "Cannot use that model" for t, _, _ in app.notifications)
-    s.retrain_btn.value = True
+    s.model.retrain_btn.value = True
     app.training.future.result(timeout=180)
     t0 = time.monotonic()
     while app.training.running and time.monotonic() - t0 < 10:
         time.sleep(0.05)
     rec = ws.active_model()
     assert rec is not None and ws.model_feature_set(rec) == "cpd"
-    assert f"v{rec.version}" in s.model_md.content and s.model_dd.options[0].split(" · ")[1] == "cpd"
-    s.features_dd.value = "gap-plus"
+    assert f"v{rec.version}" in s.model.model_md.content and s.model.model_dd.options[0].split(" · ")[1] == "cpd"
+    s.model.features_dd.value = "gap-plus"
     assert ws.model_feature_set(ws.active_model()) == "gap-plus"
 
 
 def test_arch_gap_calibration_plot(app):
     s, ws = app.shared, app.ws
-    s.gap_btn.value = True
-    assert s.gap_plot is not None
-    traces = s.gap_plot.figure.data
+    s.model.gap_btn.value = True
+    assert s.model.gap_plot is not None
+    traces = s.model.gap_plot.figure.data
     assert len(traces) == 2  # one per labelled fastener
     ys = np.concatenate([np.asarray(t.y, float) for t in traces])
     y, gap, _ = ws.labelled_feature_values("gap-plus")
     assert len(ys) == len(y) == 28 and np.allclose(np.sort(ys), np.sort(gap))
     # Under 'cpd' nothing is cached for new labels yet, but the existing gap values still show.
-    s.features_dd.value = "cpd"
-    s.gap_btn.value = True
-    assert len(s.gap_plot.figure.data) == 2
+    s.model.features_dd.value = "cpd"
+    s.model.gap_btn.value = True
+    assert len(s.model.gap_plot.figure.data) == 2
 
 
 def test_arch_gap_calibration_measures_missing_values_in_the_background(app):
@@ -107,10 +107,10 @@ def test_arch_gap_calibration_measures_missing_values_in_the_background(app):
     for sha in shas:
         ws.cache.discard(sha, ws.feature_key)
     assert not len(ws.labelled_feature_values("gap-plus")[0])
-    s.gap_btn.value = True
-    assert s._gap_job is not None
-    s._gap_job.join(timeout=300)
-    assert s.gap_plot is not None and sum(len(t.y) for t in s.gap_plot.figure.data) == len(shas)
+    s.model.gap_btn.value = True
+    assert s.model._gap_job is not None
+    s.model._gap_job.join(timeout=300)
+    assert s.model.gap_plot is not None and sum(len(t.y) for t in s.model.gap_plot.figure.data) == len(shas)
 
 
 def test_cli_features_computes_only_what_is_missing(ws_dir, capsys, tmp_path):

@@ -1,0 +1,45 @@
+"""The few things the app asks of viser's browser client beyond its public API (viser 1.1.1).
+
+viser's client runs ``RunJavascriptMessage`` sources (it ships plotly.js that way) and prefixes
+the keys of its localStorage API with ``viser-user:``. Both are private details of the pinned
+viser version; this module is the only place that relies on them. Every script is idempotent
+and guarded, so sending it twice (a reconnect) does no harm.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import viser
+from viser import _messages as vm
+
+log = logging.getLogger(__name__)
+
+STORAGE_PREFIX = "viser-user:"
+"""What viser's client puts before the keys of ``client.local_storage``."""
+
+
+def run_js(client: viser.ClientHandle, source: str) -> None:
+    """Run ``source`` in the browser of ``client`` (best effort: a closed tab is ignored)."""
+    try:
+        client._websock_connection.queue_message(vm.RunJavascriptMessage(source=source))  # noqa: SLF001
+    except Exception:  # noqa: BLE001 - the tab went away
+        log.debug("run_js: client %s gone", client.client_id)
+
+
+def url_param_to_storage_js(param: str, key: str) -> str:
+    """A script that moves ``?param=value`` from the page URL into ``client.local_storage[key]``
+    and removes it from the address bar (it is not left on screen or in the history)."""
+    return f"""(() => {{ try {{
+  const q = new URLSearchParams(window.location.search);
+  const v = q.get({json.dumps(param)});
+  if (v === null) return;
+  window.localStorage.setItem({json.dumps(STORAGE_PREFIX + key)}, v);
+  q.delete({json.dumps(param)});
+  const rest = q.toString();
+  window.history.replaceState(null, document.title, window.location.pathname + (rest ? "?" + rest : ""));
+}} catch (e) {{ console.warn("cpd_viewer:", e); }} }})();"""
+
+
+__all__ = ["STORAGE_PREFIX", "run_js", "url_param_to_storage_js"]

@@ -1,0 +1,190 @@
+"""The Pipeline tab: k and p sliders, the advanced parameters, run status, the distance profile
+and the per-stage diagnostics.
+
+``PARAM_RANGES`` is the one place the GUI's parameter ranges live (min, max, step per config
+field) until the config dataclasses carry their own range metadata; then it becomes a one-line
+switch to read them from there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+import viser
+import viser.uplot as vup
+
+from cpd_viewer.config import PipelineConfig
+from cpd_viewer.gui import panels
+from cpd_viewer.gui.events import EventKind
+from cpd_viewer.pipeline import STAGES
+
+if TYPE_CHECKING:
+    from cpd_viewer.gui.session import Session
+    from cpd_viewer.pipeline import PipelineResult
+
+PARAM_RANGES: dict[str, tuple[float, float, float]] = {
+    "normals.k": (3, 64, 1),
+    "features.p": (100, 10_000, 100),
+    "crop.voxel_size_mm": (0.0, 5.0, 0.05),
+    "registration.scan_voxel_mm": (0.2, 10.0, 0.1),
+    "centerline.rod_radius_mm": (1.0, 20.0, 0.1),
+    "registration.max_correspondence_mm": (0.1, 20.0, 0.1),
+    "registration.max_iterations": (1, 500, 1),
+    "plane.threshold_mm": (0.01, 5.0, 0.01),
+}
+"""(min, max, step) of every pipeline parameter the GUI offers, keyed ``section.field``."""
+
+
+def _rng(key: str) -> dict[str, float]:
+    lo, hi, step = PARAM_RANGES[key]
+    return {"min": lo, "max": hi, "step": step}
+
+
+class PipelineTab:
+    """The parameter widgets and what the last run says. The config itself is the session's."""
+
+    def __init__(self, session: Session) -> None:
+        self.s = session
+        g = session.gui
+        c = session.cfg
+        u = session.user
+        self.k_slider = g.add_slider("k (normals)", initial_value=c.normals.k, **_rng("normals.k"))
+        self.p_slider = g.add_slider("p (features)", initial_value=c.features.p, **_rng("features.p"))
+        with g.add_folder("Advanced", expand_by_default=False):
+            self.voxel_num = g.add_number("Rod voxel (mm)", c.crop.voxel_size_mm, **_rng("crop.voxel_size_mm"))
+            self.reg_method_dd = g.add_dropdown(
+                "Registration", ("features", "icp"), initial_value=c.registration.method,
+                hint="features: bolt axis + plate plane + plate outline (default); icp: yaw seeds + point-to-point ICP")
+            self.scan_voxel_num = g.add_number("ICP scan voxel (mm)", c.registration.scan_voxel_mm,
+                                               hint="icp method: the scan is thinned to this voxel",
+                                               **_rng("registration.scan_voxel_mm"))
+            rr = c.centerline.rod_radius_mm or session.ws.template.rod_radius_mm
+            self.radius_num = g.add_number("Rod radius (mm)", rr, **_rng("centerline.rod_radius_mm"))
+            self.icp_dist_num = g.add_number("ICP distance (mm)", c.registration.max_correspondence_mm,
+                                             hint="fitness / RMSE correspondence distance; icp method: the final ICP stage's",
+                                             **_rng("registration.max_correspondence_mm"))
+            self.icp_iter_num = g.add_number("ICP iterations", c.registration.max_iterations,
+                                             hint="icp method: iterations of each ICP stage",
+                                             **_rng("registration.max_iterations"))
+            self.msac_num = g.add_number("MSAC threshold (mm)", c.plane.threshold_mm, **_rng("plane.threshold_mm"))
+            self.reset_cfg_btn = g.add_button("Reset to workspace config", icon=viser.Icon.REFRESH)
+            self.apply_cfg_btn = g.add_button("Make this the workspace config", color="orange", icon=viser.Icon.DEVICE_FLOPPY,
+                                              hint="Features, training and suggestions then use it (features are recomputed)")
+        self.status_md = g.add_markdown("")
+        self.profile_plot = g.add_uplot(
+            data=(np.zeros(2), np.zeros(2)),
+            series=(vup.Series(label="rank"), vup.Series(label="distance (mm)", stroke="#9428bd", width=2)),
+            scales={"x": vup.Scale(time=False), "y": vup.Scale(auto=True)},
+            title="Sorted projection distances (features)", aspect=1.6,
+        )
+        with g.add_folder("Diagnostics", expand_by_default=True):
+            self.diag_md = g.add_markdown(panels.diagnostics_markdown(None))
+            self.stage_dd = g.add_dropdown("Stage details", STAGES, initial_value="registration")
+            self.stage_md = g.add_markdown("")
+        self.stage_dd.on_update(lambda e: u(self.show_stage))
+        for h in self.param_widgets:
+            h.on_update(lambda e: u(self.params_changed))
+        self.reset_cfg_btn.on_click(lambda e: self.reset_config())
+        self.apply_cfg_btn.on_click(lambda e: self.apply_config())
+
+    @property
+    def param_widgets(self) -> tuple:
+        """Every widget that sets a pipeline parameter."""
+        return (self.k_slider, self.p_slider, self.voxel_num, self.reg_method_dd, self.scan_voxel_num, self.radius_num,
+                self.icp_dist_num, self.icp_iter_num, self.msac_num)
+
+    def config_from_widgets(self) -> PipelineConfig:
+        """The session's config with every parameter widget's value (raises ValueError on a bad one)."""
+        c = self.s.cfg
+        rr = float(self.radius_num.value)
+        tpl_r = self.s.ws.template.rod_radius_mm
+        return replace(
+            c,
+            normals=replace(c.normals, k=int(self.k_slider.value)),
+            features=replace(c.features, p=int(self.p_slider.value)),
+            crop=replace(c.crop, voxel_size_mm=float(self.voxel_num.value)),
+            registration=replace(c.registration, method=str(self.reg_method_dd.value),
+                                 scan_voxel_mm=float(self.scan_voxel_num.value),
+                                 max_correspondence_mm=float(self.icp_dist_num.value),
+                                 max_iterations=int(self.icp_iter_num.value)),
+            centerline=replace(c.centerline, rod_radius_mm=None if abs(rr - tpl_r) < 1e-9 else rr),
+            plane=replace(c.plane, threshold_mm=float(self.msac_num.value)),
+        )
+
+    def params_changed(self) -> None:
+        """A parameter widget changed: re-run with the new config (a notice if it is refused)."""
+        try:
+            cfg = self.config_from_widgets()
+        except ValueError as err:  # __post_init__ refused a value
+            self.s.notify("Invalid parameter", str(err), color="yellow")
+            return
+        self.s.cfg = cfg
+        self.s.request_update("params")
+
+    def set_config(self, cfg: PipelineConfig) -> None:
+        """Set every parameter widget from ``cfg`` and re-run."""
+        s = self.s
+        s.cfg = cfg
+        with s.quiet():
+            self.k_slider.value = cfg.normals.k
+            self.p_slider.value = cfg.features.p
+            self.voxel_num.value = cfg.crop.voxel_size_mm
+            self.reg_method_dd.value = cfg.registration.method
+            self.scan_voxel_num.value = cfg.registration.scan_voxel_mm
+            self.radius_num.value = cfg.centerline.rod_radius_mm or s.ws.template.rod_radius_mm
+            self.icp_dist_num.value = cfg.registration.max_correspondence_mm
+            self.icp_iter_num.value = cfg.registration.max_iterations
+            self.msac_num.value = cfg.plane.threshold_mm
+        s.request_update("params")
+
+    def reset_config(self) -> None:
+        """Back to the workspace's config."""
+        self.set_config(self.s.ws.cfg)
+
+    def apply_config(self) -> None:
+        """Make this browser's config the workspace config (every browser follows)."""
+        s = self.s
+        if s.cfg_hash == s.ws.config_hash:
+            s.notify("Workspace config", "This already is the workspace config.", auto_close=3)
+            return
+        s.ws.set_config(s.cfg)
+        s.emit(EventKind.CONFIG)
+        s.notify("Workspace config changed", f"config {s.cfg_hash}: features are recomputed on demand; retrain for "
+                 "suggestions under it.", color="orange", auto_close=10)
+
+    # -- what the last run says --------------------------------------------------------------
+    def show_running(self) -> None:
+        """A run was requested."""
+        self.status_md.content = "… running"
+
+    def show_error(self, msg: str) -> None:
+        """The run failed with ``msg``."""
+        self.status_md.content = f"✗ **Pipeline error:** {msg}"
+
+    def show_result(self, res: PipelineResult, timing: dict[str, float], arch_gap_mm: float | None) -> None:
+        """Status line, diagnostics and stage details of a finished run."""
+        self.diag_md.content = panels.diagnostics_markdown(res)
+        self.show_stage()
+        self.status_md.content = (
+            f"{'✓' if res.ok else '✗'} updated in **{timing['total_ms']:.0f} ms** (pipeline {timing['pipeline_ms']:.0f}, "
+            f"draw {timing['draw_ms']:.0f}; reused: {', '.join(res.reused) or 'none'})"
+            + (f" · arch gap **{arch_gap_mm:.3f} mm**" if arch_gap_mm is not None else "")
+        )
+
+    def show_stage(self) -> None:
+        """The details table of the chosen stage."""
+        self.stage_md.content = panels.stage_details_markdown(self.s.result, self.stage_dd.value)
+
+    def draw_profile(self, res: PipelineResult) -> None:
+        """The sorted distance profile (the features) as a plot."""
+        f = res.features
+        if f is None or len(f.features) < 2:
+            self.profile_plot.data = (np.array([0.0, 1.0]), np.zeros(2))
+            return
+        x = np.arange(len(f.features), dtype=np.float64)
+        self.profile_plot.data = (x, f.features.astype(np.float64))
+
+
+__all__ = ["PARAM_RANGES", "PipelineTab"]
