@@ -136,6 +136,17 @@ MIGRATIONS: list[tuple[str, ...]] = [
             PRIMARY KEY (scan_id, config_hash)) WITHOUT ROWID""",
         "CREATE INDEX stage_status_failed ON stage_status (config_hash, ok)",
     ),
+    # v2 -> v3: several annotators (cpd_viewer/store/leases.py, cpd_viewer/store/agreement.py).
+    # scan_leases: who is looking at a scan now (not history: a lease is replaced, released, expires).
+    # golden_scans: planted scans of known state that every annotator's labels are checked against.
+    (
+        """CREATE TABLE scan_leases (scan_id INTEGER PRIMARY KEY REFERENCES scans (id),
+            holder TEXT NOT NULL, expires_at REAL NOT NULL)""",
+        """CREATE TABLE golden_scans (scan_id INTEGER PRIMARY KEY REFERENCES scans (id),
+            angle_deg INTEGER NOT NULL CHECK (angle_deg IN (0, 45, 90, 135, 180, 225, 270)),
+            direction TEXT CHECK (direction IS NULL OR direction IN ('tighten', 'loosen')),
+            created_at TEXT NOT NULL)""",
+    ),
 ]
 
 SCHEMA_VERSION = len(MIGRATIONS)
