@@ -38,11 +38,16 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
                          "rmse_states_mean", "rmse_states_std", "bias_deg_pooled"}],
           "per_direction": {"tighten"|"loosen": {"n", "rmse_states_pooled", "rmse_deg_pooled",
                             "rmse_states_mean", "rmse_states_std", "bias_deg_pooled"}},
-          "repetitions": [{"rep", "test_fasteners", "n_train", "n_test", "fit_seconds",
+          "repetitions": [{"rep", "test_fasteners", "n_train", "n_test", "fit_seconds", "uncertainty_deg",
+                           "coverage_2sigma", "coverage_2sigma_vs_true", "low_confidence",
                            "metrics": Metrics, "per_state": {angle: {"n", "rmse_states"}},
                            "per_direction": {dir: {"n", "rmse_states"}}, "regressor": {...}}],
+          "calibration": {"coverage_2sigma_mean": share of held-out predictions within twice the
+                          model's stated uncertainty (mean over repetitions) or null,
+                          "uncertainty_deg_mean"},
           "predictions": {"columns": ["rep", "scan_id", "fastener", "angle_deg", "direction",
-                                      "repeat", "pred_deg", "true_angle_deg"], "rows": [[...]]}
+                                      "repeat", "pred_deg", "true_angle_deg", "low_confidence"],
+                          "rows": [[...]]}
       }},
       "paper": {"table4_rmse_states": {...}, "table3_rmse_states": {...}}
     }
@@ -72,6 +77,23 @@ FORMAT = "cpd_viewer.evaluation/1"
 
 BIG_ERROR_STATES = 2.0
 """A prediction this many states off its label is a large error (``big_errors``)."""
+
+LOW_CONFIDENCE_STATES = 0.5
+"""A fitted model whose stated uncertainty (``uncertainty_deg_``: its inner fastener-grouped CV
+RMSE, or the net's validation RMSE on held-out fasteners) exceeds this many states cannot tell
+neighbouring states apart on a fastener it has not seen: each of its predictions is flagged
+'low confidence' (the app does the same with the model's cross-validated RMSE)."""
+
+
+def model_uncertainty_deg(model: Any) -> float | None:
+    """What a fitted regressor says about its error on unseen fasteners (degrees), or None."""
+    sigma = getattr(model, "uncertainty_deg_", None)
+    if sigma is None:
+        m = getattr(model, "metrics_", None)
+        if isinstance(m, dict) and m.get("n_val_groups") and m.get("val_rmse_deg") is not None:
+            # the net's early-stopping validation held out whole fasteners (5+ fasteners)
+            sigma = m["val_rmse_deg"] if m.get("grouped_validation") else None
+    return None if sigma is None or not math.isfinite(float(sigma)) else float(sigma)
 
 PAPER_TABLE4_STATES = {"cpd": 0.2196, "icp": 1.4355, "gap": 0.8673, "centerline-icp": 0.9271}
 """Table 4 of the paper (printed with 'mm' there, but CPD's 0.2196 matches Table 3's state RMSE
@@ -209,10 +231,19 @@ def evaluate_method(
                             for a in ANGLES_DEG if (at == a).any()}
         rec["per_direction"] = {d: {"n": int((dt == d).sum()), "rmse_states": _rmse(e[dt == d]) / 45}
                                 for d in ("tighten", "loosen") if (dt == d).any()}
+        sigma = model_uncertainty_deg(model)
+        rec["uncertainty_deg"] = sigma
+        if sigma is not None:
+            rec["coverage_2sigma"] = float(np.mean(np.abs(pred - angle[te]) <= 2.0 * sigma))
+            rec["coverage_2sigma_vs_true"] = (float(np.mean(np.abs(pred - true_angle[te]) <= 2.0 * sigma))
+                                              if np.isfinite(true_angle[te]).all() else None)
+        low_conf = sigma is not None and sigma > LOW_CONFIDENCE_STATES * 45.0
+        rec["low_confidence"] = bool(low_conf)
         reps.append(rec)
         for j, i in enumerate(te):
             rows.append([r, items[i].scan_id, items[i].fastener, float(angle[i]), items[i].direction, items[i].repeat,
-                         float(pred[j]), None if not math.isfinite(true_angle[i]) else float(true_angle[i])])
+                         float(pred[j]), None if not math.isfinite(true_angle[i]) else float(true_angle[i]),
+                         bool(low_conf)])
         if on_fit is not None:
             on_fit(entry.name, r, len(splits))
 
@@ -256,14 +287,20 @@ def evaluate_method(
     flagged_items = table.flags.get(entry.spec, {})
     big = [row for row in rows if abs(row[6] - row[3]) > BIG_ERROR_STATES * 45.0]
     item_of = {it.scan_id: i for i, it in enumerate(items)}
-    unflagged = [row for row in big if item_of[row[1]] not in flagged_items]
+    unflagged = [row for row in big if item_of[row[1]] not in flagged_items and not row[8]]
+    covs = [rp["coverage_2sigma"] for rp in reps if rp.get("coverage_2sigma") is not None]
     big_errors = {"threshold_states": BIG_ERROR_STATES, "n": len(big), "unflagged": len(unflagged),
                   "n_flagged_predictions": sum(1 for row in rows if item_of[row[1]] in flagged_items),
+                  "n_low_confidence_predictions": sum(1 for row in rows if row[8]),
                   "unflagged_examples": [f"{row[1]}: label {row[3]:.0f}, predicted {row[6]:.1f} deg"
                                          for row in unflagged[:5]]}
     return _nan_to_none({
         "description": m.description,
         "big_errors": big_errors,
+        "calibration": {"coverage_2sigma_mean": float(np.mean(covs)) if covs else None,
+                        "uncertainty_deg_mean": float(np.mean([rp["uncertainty_deg"] for rp in reps
+                                                               if rp.get("uncertainty_deg") is not None]))
+                        if covs else None},
         "spec": {"method": entry.spec.method, "k": entry.cfg.normals.k, "p": entry.cfg.features.p},
         "n_features": int(X.shape[1]) if X.size else 0,
         "n_scans_valid": int(valid.sum()),
@@ -276,7 +313,7 @@ def evaluate_method(
         "per_direction": per_direction,
         "repetitions": reps,
         "predictions": {"columns": ["rep", "scan_id", "fastener", "angle_deg", "direction", "repeat", "pred_deg",
-                                    "true_angle_deg"], "rows": rows},
+                                    "true_angle_deg", "low_confidence"], "rows": rows},
         "paper_rmse_states": m.paper_rmse_states,
     })
 

@@ -245,6 +245,8 @@ class AngleRegressor(_Estimator):
             "n_train": int(len(train_idx)),
             "n_val": int(len(self.val_index_)),
             "n_val_groups": None if ga is None or not has_val else int(len(np.unique(ga[val_idx]))),
+            "grouped_validation": bool(ga is not None and has_val
+                                       and not set(np.unique(ga[val_idx])) & set(np.unique(ga[train_idx]))),
             "n_iter": result.n_iter,
             "best_iter": result.best_iter,
             "stop_reason": result.stop_reason,
