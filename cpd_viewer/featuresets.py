@@ -139,15 +139,48 @@ _describe(FeatureSetInfo("profile", "the clip's centerline height profile (64 bi
                          hidden_units=10, workspace=False))
 
 
+def top_vector(result, template) -> npt.NDArray[np.float64]:
+    from cpd_viewer.pipeline import bolt_top_height
+
+    r = _checked(result)
+    top = bolt_top_height(r.registration.T_scan_template, r.plane)
+    if not np.isfinite(top):
+        raise FeatureSetError("the bolt top's height is not measurable")
+    return np.array([top])
+
+
+_describe(FeatureSetInfo("top", "the bolt top's height above the base plate (mm)", hidden_units=3, workspace=False))
+
+RELATIVE_BASE: dict[str, str] = {"rel-top": "top", "rel-gap": "gap-plus"}
+"""Reference-relative feature set -> the absolute set it subtracts (the fastener's reference
+scan's value from the scan's). The cache holds the absolute vectors; the workspace subtracts."""
+
+_describe(FeatureSetInfo("rel-top", "the bolt top's height change since the fastener's reference scan (mm): "
+                         "the bolt travel; needs a reference scan per fastener", hidden_units=3))
+_describe(FeatureSetInfo("rel-gap", "the arch gap's change since the fastener's reference scan (mm); "
+                         "needs a reference scan per fastener", hidden_units=3))
+
+
+def base_feature_set(name: str) -> str:
+    """The set whose per-scan vectors are cached for ``name`` (itself unless reference-relative)."""
+    return RELATIVE_BASE.get(name, name)
+
+
+def is_relative(name: str) -> bool:
+    """True for the reference-relative feature sets (``RELATIVE_BASE``)."""
+    return name in RELATIVE_BASE
+
+
 FEATURE_SETS: dict[str, Callable[[object, object], npt.NDArray[np.float64]]] = {
     "cpd": cpd_vector,
     "gap-plus": gap_plus_vector,
     "cpd-plus": cpd_plus_vector,
     "profile": profile_vector,
+    "top": top_vector,
 }
 """Feature-set name -> ``fn(pipeline_result, template) -> (d,) finite float vector``."""
 
-WORKSPACE_FEATURE_SETS: tuple[str, ...] = ("gap-plus", "cpd", "cpd-plus")
+WORKSPACE_FEATURE_SETS: tuple[str, ...] = ("gap-plus", "rel-top", "rel-gap", "cpd", "cpd-plus")
 """The feature sets a workspace model can use, in the order the app lists them (the default first)."""
 
 
@@ -165,7 +198,7 @@ def hidden_units(name: str) -> int:
     return 10 if info is None else info.hidden_units
 
 
-USES_DESCRIPTORS: frozenset[str] = frozenset({"gap-plus", "cpd-plus", "profile"})
+USES_DESCRIPTORS: frozenset[str] = frozenset({"gap-plus", "cpd-plus", "profile", "rel-gap"})
 """Feature sets computed from ``cpd_viewer.descriptors`` (their plausibility checks apply)."""
 
 
@@ -185,7 +218,10 @@ def feature_flags(name: str, result, template) -> tuple[str, ...]:
 
 
 def feature_vector(name: str, result, template) -> npt.NDArray[np.float64]:
-    """The named feature set's vector for one scan; ``FeatureSetError`` when it cannot be computed."""
+    """The named feature set's vector for one scan; ``FeatureSetError`` when it cannot be computed.
+    A reference-relative set gives its absolute base vector (the workspace subtracts the
+    reference's)."""
+    name = base_feature_set(name)
     try:
         fn = FEATURE_SETS[name]
     except KeyError:

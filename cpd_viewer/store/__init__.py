@@ -22,6 +22,7 @@ from .labels_csv import parse_direction as parse_direction
 from .labels_csv import read_csv_rows as read_csv_rows
 from .labels_csv import row_label as row_label
 from .records import Counts as Counts
+from .references import Reference as Reference
 from .records import FlagEvent as FlagEvent
 from .records import LabelEvent as LabelEvent
 from .records import ModelRecord as ModelRecord

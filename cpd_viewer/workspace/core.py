@@ -18,6 +18,7 @@ import numpy as np
 
 from cpd_viewer.config import PipelineConfig, config_hash
 from cpd_viewer.errors import ModelError
+from cpd_viewer.featuresets import is_relative
 from cpd_viewer.store import FeatureCache, LabelStore, TrainingArrays
 
 from . import export as _export
@@ -25,6 +26,7 @@ from . import extraction as _extraction
 from . import importing as _importing
 from . import models as _models
 from . import queue as _queue
+from . import relative as _relative
 from . import training as _training
 from .extraction import FeatureOutcome, FeaturesReport
 from .importing import ImportResult
@@ -412,8 +414,41 @@ class Workspace:
 
     # -- models ----------------------------------------------------------------------------
     def training_arrays(self) -> TrainingArrays:
-        """``LabelStore.training_arrays`` of the model's feature set under the workspace config."""
-        return self.store.training_arrays(self.feature_key, self.cache)
+        """``LabelStore.training_arrays`` of the model's feature set under the workspace config
+        (for a reference-relative set: relative to each fastener's reference, ``relative``)."""
+        ta = self.store.training_arrays(self.feature_key, self.cache)
+        if is_relative(self.model_features):
+            ta = _relative.relative_arrays(ta, self.store, self.cache, self.feature_key)
+        return ta
+
+    # -- reference scans (the reference-relative feature sets) -----------------------------
+    def set_reference(self, scan_id: int, angle_deg: float | None = None, *, annotator: str) -> Any:
+        """Make a scan its fastener's reference (``store.Reference``) for the relative feature sets.
+
+        Args:
+            scan_id: The reference scan (its fastener must be known).
+            angle_deg: Its bolt angle; None takes its current label (the state must be known).
+            annotator: Who said so.
+
+        Raises:
+            WorkspaceError: The scan has no label and no angle was given, or no fastener id.
+        """
+        from cpd_viewer.errors import StoreError
+
+        if angle_deg is None:
+            lab = self.store.current_label(scan_id)
+            if lab is None:
+                raise WorkspaceError(f"scan {scan_id}: label its state first (or give the reference angle)")
+            angle_deg = float(lab.angle_deg)
+        try:
+            return self.store.set_reference(scan_id, float(angle_deg), annotator=annotator)
+        except StoreError as err:
+            raise WorkspaceError(str(err)) from err
+
+    def reference_of(self, scan_id: int) -> Any:
+        """The reference (``store.Reference``) of the scan's fastener, or None."""
+        s = self.store.get_scan(scan_id)
+        return None if s is None or not s.fastener_id else self.store.get_reference(s.fastener_id)
 
     def labelled_feature_values(self, feature_set: str = "gap-plus") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Labels and cached one-number feature values of every labelled scan that has them.
@@ -458,7 +493,8 @@ class Workspace:
             return None
         pred = self.store.get_prediction(scan_id, rec.version)
         if pred is not None:
-            return Suggestion(pred.angle_deg, pred.std_deg, rec.version)
+            ref = self.reference_of(scan_id) if is_relative(self.model_features) else None
+            return Suggestion(pred.angle_deg, pred.std_deg, rec.version, relative_to=None if ref is None else ref.scan_id)
         if features is None:
             features = self.features_of(scan_id)
         if features is None:
@@ -472,6 +508,17 @@ class Workspace:
             return None
         if model is None or model.n_features_in_ != len(features):
             return None
+        if is_relative(self.model_features):
+            s = self.store.get_scan(scan_id)
+            rel = _relative.relative_input(self.store, self.cache, self.feature_key, s.fastener_id if s else None,
+                                           np.asarray(features, np.float64))
+            if isinstance(rel, str):
+                return Suggestion(float("nan"), None, rec.version, note=rel)
+            x_rel, ref = rel
+            mean, std = model.predict_with_uncertainty(x_rel)
+            mean = float(mean) + ref.angle_deg
+            self.store.put_predictions(rec.version, [(scan_id, mean, float(std))])
+            return Suggestion(mean, float(std), rec.version, relative_to=ref.scan_id)
         mean, std = model.predict_with_uncertainty(np.asarray(features, np.float64))
         self.store.put_predictions(rec.version, [(scan_id, float(mean), float(std))])
         return Suggestion(float(mean), float(std), rec.version)
@@ -484,6 +531,8 @@ class Workspace:
         model = self.load_model(rec.version)
         if model is None:
             return 0
+        if is_relative(self.model_feature_set(rec)):
+            return _relative.predict_all_relative(self.store, self.cache, model, rec.version, self.feature_key)
         return _models.predict_all(self.store, self.cache, model, rec.version, self.feature_key)
 
     def retrain(
@@ -521,6 +570,8 @@ class Workspace:
         # 1. Features of the labelled scans (5 % of the bar).
         fs, cfg, h, fk = self.model_features, self.cfg, self.config_hash, self.feature_key
         labelled = [r.scan_id for r in self.store.training_set(fk)]
+        if is_relative(fs):  # the references need features too
+            labelled = sorted({*labelled, *(ref.scan_id for ref in self.store.references().values())})
         if len(labelled) < 2:
             raise WorkspaceError(f"need at least 2 labelled scans to train, have {len(labelled)}")
         report("features", 0.0, f"features for {len(labelled)} labelled scans")
@@ -530,7 +581,7 @@ class Workspace:
             raise TrainingCancelled("retrain cancelled")
         if fs != self.model_features:
             raise WorkspaceError(f"the feature set changed to {self.model_features!r} during the retrain; retrain again")
-        ta = self.store.training_arrays(fk, self.cache)
+        ta = self.training_arrays()
         X, y, groups = ta.X.astype(np.float64), ta.y, ta.groups
         n = len(y)
         if n < 2:

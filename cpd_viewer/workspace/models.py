@@ -38,6 +38,15 @@ class Suggestion:
     std_deg: float | None
     """Ensemble spread (degrees)."""
     model_version: int
+    relative_to: int | None = None
+    """The reference scan a reference-relative estimate is relative to (None: absolute)."""
+    note: str | None = None
+    """Why there is no estimate (``angle_deg`` is NaN), e.g. the fastener has no reference."""
+
+    @property
+    def relative(self) -> bool:
+        """True for an estimate relative to the fastener's reference scan."""
+        return self.relative_to is not None
 
 
 def model_feature_set(rec: ModelRecord) -> str:

@@ -20,7 +20,7 @@ from typing import Any
 from cpd_viewer.atomic import write_json
 from cpd_viewer.config import PipelineConfig, config_from_dict, config_to_dict
 from cpd_viewer.errors import CpdError
-from cpd_viewer.featuresets import WORKSPACE_FEATURE_SETS, describe, hidden_units
+from cpd_viewer.featuresets import WORKSPACE_FEATURE_SETS, base_feature_set, describe, hidden_units
 from cpd_viewer.model.settings import TrainingSettings
 
 FORMAT = "cpd_viewer.workspace/1"
@@ -65,7 +65,8 @@ def feature_key(cfg_hash: str, feature_set: str) -> str:
         WorkspaceError: Unknown feature set.
     """
     check_feature_set(feature_set)
-    return cfg_hash if feature_set == "cpd" else f"{cfg_hash}/{feature_set}/{features_fingerprint()}"
+    base = base_feature_set(feature_set)  # a reference-relative set caches its absolute base vectors
+    return cfg_hash if base == "cpd" else f"{cfg_hash}/{base}/{features_fingerprint()}"
 
 
 @functools.lru_cache(maxsize=1)
