@@ -17,7 +17,7 @@ or an extrapolation of the curve's last points (``a + b / sqrt(n)``), or None.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -31,18 +31,22 @@ DEFAULT_SIZES = (1, 2, 3, 5, 10, 20, 45)
 """Labelled fasteners of the issue's learning curves."""
 
 
-def learning_curve(
-    table: FeatureTable,
-    spec: FeatureSpec,
-    cfg: PipelineConfig,
-    settings: TrainingSettings,
+def learning_curve_arrays(
+    X: np.ndarray,
+    y: np.ndarray,
+    groups: np.ndarray,
+    make_regressor: Callable[[int], Any],
     *,
     sizes: Sequence[int] = DEFAULT_SIZES,
     n_test: int = 5,
     repetitions: int = 5,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """The learning curve of one method on one feature table (module docstring).
+    """The learning curve of (X, y) grouped by fastener (module docstring).
+
+    Args:
+        X: (N, d) inputs. y: (N,) angles (degrees). groups: (N,) fastener ids.
+        make_regressor: ``fn(seed) -> unfitted regressor``.
 
     Returns:
         ``{"sizes": [n...], "n_test_fasteners", "repetitions", "points": {n: {"rmse_states_mean",
@@ -50,33 +54,25 @@ def learning_curve(
         "sigma_deg": mean stated sigma or None, "n_test_scans"}}}``; sizes larger than the pool
         of training fasteners are left out.
     """
-    m = get_method(spec.method)
-    X, idx = table.inputs(spec, cfg)
-    items = table.items
-    fast_all = np.array([it.fastener for it in items])
-    angle_all = np.array([it.angle_deg for it in items], np.float64)
-    pos = {int(i): j for j, i in enumerate(idx)}
-    fasteners = list(dict.fromkeys(fast_all.tolist()))
+    fasteners = list(dict.fromkeys(np.asarray(groups).tolist()))
+    groups = np.asarray(groups)
     pool_size = len(fasteners) - n_test
     sizes = [int(n) for n in sizes if 1 <= n <= pool_size]
     points: dict[int, dict[str, list[float]]] = {n: {"rmse": [], "cov": [], "sigma": [], "n": []} for n in sizes}
     for r in range(repetitions):
         order = list(np.random.default_rng(seed + 1000 * r).permutation(fasteners))
-        test_f, pool = set(order[:n_test]), order[n_test:]
-        te = [pos[i] for i in np.flatnonzero(np.isin(fast_all, list(test_f))) if int(i) in pos]
-        if not te:
+        test_f, pool = order[:n_test], order[n_test:]
+        te = np.flatnonzero(np.isin(groups, test_f))
+        if not len(te):
             continue
-        te_items = idx[te]
         for n in sizes:
-            train_f = set(pool[:n])
-            tr = [pos[i] for i in np.flatnonzero(np.isin(fast_all, list(train_f))) if int(i) in pos]
+            tr = np.flatnonzero(np.isin(groups, pool[:n]))
             if len(tr) < 2:
                 continue
-            tr_items = idx[tr]
-            model = m.make_regressor(settings, seed + r, table.dataset.pitch_mm)
-            model.fit(X[tr], angle_all[tr_items], groups=fast_all[tr_items])
+            model = make_regressor(seed + r)
+            model.fit(X[tr], y[tr], groups=groups[tr])
             pred = np.asarray(model.predict(X[te]), np.float64).reshape(-1)
-            err = pred - angle_all[te_items]
+            err = pred - y[te]
             points[n]["rmse"].append(float(np.sqrt(np.mean(err**2))) / 45.0)
             points[n]["n"].append(len(te))
             sigma = getattr(model, "uncertainty_deg_", None)
@@ -94,6 +90,28 @@ def learning_curve(
                        "sigma_deg": float(np.mean(p["sigma"])) if p["sigma"] else None,
                        "n_test_scans": int(np.mean(p["n"]))}
     return {"sizes": [int(n) for n in out], "n_test_fasteners": n_test, "repetitions": repetitions, "points": out}
+
+
+def learning_curve(
+    table: FeatureTable,
+    spec: FeatureSpec,
+    cfg: PipelineConfig,
+    settings: TrainingSettings,
+    *,
+    sizes: Sequence[int] = DEFAULT_SIZES,
+    n_test: int = 5,
+    repetitions: int = 5,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """The learning curve of one method on one feature table (``learning_curve_arrays``)."""
+    m = get_method(spec.method)
+    X, idx = table.inputs(spec, cfg)
+    items = table.items
+    y = np.array([items[i].angle_deg for i in idx], np.float64)
+    g = np.array([items[i].fastener for i in idx])
+    pitch = table.dataset.pitch_mm
+    return learning_curve_arrays(X, y, g, lambda sd: m.make_regressor(settings, sd, pitch), sizes=sizes,
+                                 n_test=n_test, repetitions=repetitions, seed=seed)
 
 
 def fasteners_for(curve: dict[str, Any], target_states: float) -> dict[str, Any]:
@@ -120,4 +138,4 @@ def fasteners_for(curve: dict[str, Any], target_states: float) -> dict[str, Any]
     return {"n": None, "how": "not reached"}
 
 
-__all__ = ["DEFAULT_SIZES", "fasteners_for", "learning_curve"]
+__all__ = ["DEFAULT_SIZES", "fasteners_for", "learning_curve", "learning_curve_arrays"]

@@ -45,6 +45,7 @@ from .settings import (
     template_fingerprint,
     write_settings,
 )
+from .learning import learning_report
 from .training import Progress, RetrainResult
 
 if TYPE_CHECKING:
@@ -610,6 +611,8 @@ class Workspace:
                 "y_cv": [None if not np.isfinite(v) else round(float(v), 4) for v in fit.y_cv],
             },
         }  # fmt: skip
+        metrics["learning_curve"] = learning_report(X, y, groups, fs, float(self.template.thread_pitch_mm),
+                                                    seed=st.seed)
         report("final", 0.96, "saving the model")
         version, path = _models.save_and_register(
             self.store, self.root, fit.model, cfg=cfg, config_hash=h, feature_set=fs, feature_key=fk,

@@ -73,3 +73,20 @@ def test_a_reference_needs_a_known_state(synth_dir, tmp_path):
     ws.store.clear_reference(ref.fastener_id)
     assert ws.reference_of(sid) is None
     ws.close()
+
+
+def test_retrain_records_a_learning_curve_and_how_many_more_fasteners(synth_dir, tmp_path):
+    from cpd_viewer.workspace.learning import more_fasteners_text
+
+    ws = Workspace.init(tmp_path / "ws3", cfg=config_with(PipelineConfig(), ["features.p=200"]), features="gap-plus",
+                        training=TrainingSettings(n_members=2, cv_folds=2, max_iter=60))
+    ws.import_manifest(synth_dir / "manifest.csv", label=True)
+    res = ws.retrain()
+    curve = res.metrics["learning_curve"]
+    assert curve["labelled_fasteners"] == 3 and curve["sizes"] == [1, 2]
+    assert all(0 <= p["rmse_states_mean"] < 2 for p in curve["points"].values())
+    assert set(curve["fasteners_for"]) == {"0.2", "0.1"}
+    text = more_fasteners_text(curve, 0.2)
+    assert "0.2 states" in text
+    assert "two fasteners" in more_fasteners_text(None)
+    ws.close()
