@@ -83,7 +83,7 @@ def test_a_level_rail_foot_is_not_taken_for_the_plate():
 def test_rim_centre_is_unbiased_where_one_side_of_the_rim_loses_pixels():
     """The head top's centre from its rim, not its centroid: drop a third of the rim pixels on
     one side only (what flying pixels next to the lit washer do) and the centre stays."""
-    from cpd_viewer.core.registration import _rim_centre
+    from cpd_viewer.core.registration_features import _rim_centre
 
     rng = np.random.default_rng(0)
     R = 18.0
