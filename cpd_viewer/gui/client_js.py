@@ -42,4 +42,43 @@ def url_param_to_storage_js(param: str, key: str) -> str:
 }} catch (e) {{ console.warn("cpd_viewer:", e); }} }})();"""
 
 
-__all__ = ["STORAGE_PREFIX", "run_js", "url_param_to_storage_js"]
+def keyboard_js(enter_buttons: dict[str, str]) -> str:
+    """A script for the page's keyboard:
+
+    - Arrow, Page and Home/End keys on a focused slider move only the slider: viser's camera
+      controls listen on ``document`` and skip form elements but not sliders, so the key is
+      stopped on ``document.body`` before it gets there.
+    - Enter in a text box whose label is a key of ``enter_buttons`` clicks the button with that
+      label (after the box's value has gone to the server).
+    """
+    return f"""(() => {{ if (window.__cpdKeyboard) return; window.__cpdKeyboard = true;
+  const ENTER = {json.dumps(enter_buttons)};
+  const SLIDER_KEYS = new Set(["ArrowLeft", "ArrowRight", "ArrowUp", "ArrowDown", "PageUp", "PageDown", "Home", "End"]);
+  document.body.addEventListener("keydown", (e) => {{
+    const t = e.target;
+    if (SLIDER_KEYS.has(e.key) && t && t.closest && t.closest('[role="slider"]')) e.stopPropagation();
+  }});
+  const labelOf = (el) => {{
+    for (let n = el.parentElement; n; n = n.parentElement) {{
+      const lab = n.querySelector && n.querySelector("label");
+      if (lab) return lab.textContent.trim();
+    }}
+    return null;
+  }};
+  document.addEventListener("keydown", (e) => {{
+    if (e.key !== "Enter" || e.isComposing) return;
+    const t = e.target;
+    if (!t || t.tagName !== "INPUT") return;
+    const button = ENTER[labelOf(t)];
+    if (!button) return;
+    e.preventDefault();
+    t.blur();
+    setTimeout(() => {{
+      const b = Array.from(document.querySelectorAll("button")).find((x) => x.textContent.trim() === button);
+      if (b) b.click();
+    }}, 250);
+  }}, true);
+}})();"""
+
+
+__all__ = ["STORAGE_PREFIX", "keyboard_js", "run_js", "url_param_to_storage_js"]

@@ -17,12 +17,22 @@ if TYPE_CHECKING:
     from cpd_viewer.scan import Scan
 
 
-def png_bytes(image: np.ndarray) -> bytes:
-    """Encode an (H, W, 3) uint8 image as PNG."""
+BACKGROUND_RGB = (255, 255, 255)
+"""The viewer's background: what transparent pixels of a browser render are shown on."""
+
+
+def png_bytes(image: np.ndarray, background: tuple[int, int, int] = BACKGROUND_RGB) -> bytes:
+    """Encode an (H, W, 3) or (H, W, 4) uint8 image as PNG; RGBA is composited over ``background``
+    (a browser render's background is transparent, which most viewers show black)."""
     from PIL import Image  # pillow: a matplotlib dependency
 
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 4:
+        alpha = img[..., 3:4].astype(np.float32) / 255.0
+        rgb = img[..., :3].astype(np.float32) * alpha + np.asarray(background, np.float32) * (1.0 - alpha)
+        img = np.clip(np.rint(rgb), 0, 255)
     buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image[..., :3], dtype=np.uint8)).save(buf, format="PNG")
+    Image.fromarray(np.ascontiguousarray(img[..., :3], dtype=np.uint8)).save(buf, format="PNG")
     return buf.getvalue()
 
 

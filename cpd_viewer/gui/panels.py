@@ -162,16 +162,20 @@ def scan_info_markdown(row: ScanRow | None, n_points: int | None = None, units: 
 
 def suggestion_markdown(angle_deg: float | None, std_deg: float | None, version: int | None, *, hidden: bool,
                         reason: str = "") -> str:
+    """The model's estimate as an annotator reads it: the nearest state with its hotkey, the angle
+    clipped to the 0-270 degree scale, the uncertainty in states (the ensemble spread / 45 deg)."""
     if version is None:
         return "_No model yet: label a few scans per state, then Retrain._"
     if hidden:
         return f"Model v{version}: suggestion hidden (blind mode) until you label."
     if angle_deg is None:
         return f"Model v{version}: no suggestion for this scan{(' (' + reason + ')') if reason else ''}."
-    state = 1 + angle_deg / 45.0
-    nearest = min(ANGLES_DEG, key=lambda a: abs(a - angle_deg))
-    unc = f" ± {std_deg:.1f}°" if std_deg is not None else ""
-    return f"Model v{version} suggests **{angle_deg:.0f}°{unc}** (state {state:.2f}, nearest {nearest}°)"
+    lo, hi = ANGLES_DEG[0], ANGLES_DEG[-1]
+    shown = min(max(float(angle_deg), lo), hi)
+    key = min(range(len(ANGLES_DEG)), key=lambda i: abs(ANGLES_DEG[i] - shown))
+    unc = f" ± {std_deg / 45.0:.2f} states" if std_deg is not None else ""
+    return (f"Model v{version} suggests **{ANGLES_DEG[key]}° (key {key})** · estimate {shown:.0f}°{unc}"
+            + (" (at the end of the scale)" if shown != float(angle_deg) else ""))
 
 
 def history_markdown(labels: Iterable[LabelEvent], flags: Iterable[FlagEvent]) -> str:

@@ -28,15 +28,18 @@ import viser.transforms as vtf
 
 from cpd_viewer.config import PipelineConfig, config_hash
 from cpd_viewer.errors import CpdError
+from cpd_viewer.gui.client_js import keyboard_js, run_js
 from cpd_viewer.gui.draw import LAYERS, DrawContext, clear, clear_layer, draw, draw_arch_gap, world_from_scan
 from cpd_viewer.gui.events import Event, EventKind
 from cpd_viewer.gui.tabs.label import ANNOTATOR_KEY, HOTKEYS, LabelPanel
 from cpd_viewer.gui.tabs.layers import CAMERA_LOOK_AT, CAMERA_POSITION, COLOR_MODES, LayersTab
 from cpd_viewer.gui.tabs.model import ModelTab
 from cpd_viewer.gui.tabs.pipeline import PipelineTab
+from cpd_viewer.gui.tabs.review import ReviewTab
 from cpd_viewer.gui.tabs.scans import FILTERS, MAX_OPTIONS, STATE_OPTIONS, ScanBrowser
 from cpd_viewer.gui.tabs.tools import PICK_MODES, PICK_NODES, ToolsTab
 from cpd_viewer.gui.worker import LatestWorker, Ticket
+from cpd_viewer.store import leases
 
 if TYPE_CHECKING:
     from cpd_viewer.gui.context import AppContext
@@ -100,15 +103,21 @@ class Session:
             self.model = ModelTab(self)
         with self.side.add_tab("Tools", viser.Icon.TOOL):
             self.tools = ToolsTab(self)
+        with self.side.add_tab("Review", viser.Icon.USERS):
+            self.review = ReviewTab(self)
         with contextlib.suppress(Exception):  # placement is cosmetic
             self.gui.main_panel.dock_right()
             self.gui.main_panel.set_width(400)
             self.side.dock_left()
             self.side.set_width(400)
+        if client is not None:
+            run_js(client, keyboard_js({"Jump to (id or name)": "Jump"}))
         self.browser.refresh()
         self.model.refresh_models()
         self.model.show_training(context.training.state)
-        first = self.ws.next_useful() or (self.browser.filter_ids[0] if self.browser.filter_ids else None)
+        busy = self.held_by_others()
+        unlabelled = [i for i in self.ws.store.scan_ids("unlabelled") if i not in busy]
+        first = unlabelled[0] if unlabelled else (self.browser.filter_ids[0] if self.browser.filter_ids else None)
         if first is not None:
             self.go_to(first)
         else:
@@ -134,9 +143,22 @@ class Session:
                 cam.look_at = CAMERA_LOOK_AT
 
     def close(self) -> None:
-        """Stop the worker (the browser went away)."""
+        """Stop the worker and give up this browser's scan lease (the browser went away)."""
         self.closed = True
         self.worker.close(timeout=2.0)
+        try:
+            leases.release(self.ws.store, self.holder)
+        except Exception:  # noqa: BLE001 - the store is closing too
+            log.debug("lease release failed", exc_info=True)
+
+    @property
+    def holder(self) -> str:
+        """This browser's id in the scan leases."""
+        return f"session#{self.id}"
+
+    def held_by_others(self) -> set[int]:
+        """Scans another browser has open (not served to this one by next / auto-advance)."""
+        return set(leases.held_by_others(self.ws.store, self.holder))
 
     # -- helpers the panels share ------------------------------------------------------------
     def user(self, fn: Callable[..., Any], *args: Any) -> None:
@@ -170,10 +192,10 @@ class Session:
 
     def download(self, name: str, content: bytes) -> None:
         """Send a file to this browser (every browser for the server-wide session)."""
-        if self.client is not None:
-            self.client.send_file_download(name, content)
+        if self.client is not None:  # saved at once: no notification with a link to click
+            self.client.send_file_download(name, content, save_immediately=True)
         else:
-            self.context.server.send_file_download(name, content)
+            self.context.server.send_file_download(name, content, save_immediately=True)
         self.context.last_download = (name, content)
         self.context.downloads.append(name)
 
@@ -204,6 +226,8 @@ class Session:
         k = event.kind
         if k is EventKind.LABELS:
             self.browser.refresh()
+            if self.review.md.content != "_Press Refresh._":
+                self.review.refresh()
         elif k is EventKind.MODEL:
             self.model.refresh_models()
             self.labelling.refresh_suggestion()
@@ -222,6 +246,9 @@ class Session:
             if self.scan_id != scan_id:
                 self.labelling.scan_changed()
                 self.tools.picks = []
+                if self.scan_id is not None:
+                    leases.release(self.ws.store, self.holder, self.scan_id)
+            leases.claim(self.ws.store, scan_id, self.holder, force=True)  # shown here: not served to others
             self.scan_id = scan_id
             self.row = self.row_of(scan_id)
         self.browser.refresh()
@@ -239,6 +266,7 @@ class Session:
             units = scan.units_in_file + (" (auto-detected)" if scan.units_reason.startswith("auto") else "")
         self.browser.show_info(self.row, None if scan is None else scan.n_points, units)
         self.labelling.show_history(sid)
+        self.labelling.show_flags(self.row.flags if self.row is not None else ())
 
     # -- intents (the panels' own methods; here for callers that hold the session) ---------------
     def label(self, angle_deg: int) -> int | None:

@@ -94,6 +94,7 @@ class TrainingJob:
         self.events.emit(EventKind.TRAINING, payload=self.state)
 
     def _run(self, starter: viser.ClientHandle | None) -> None:
+        t0 = time.monotonic()
         try:
             res = self.ws.retrain(progress=self._progress, cancel=self.cancel)
             with self._lock:
@@ -103,7 +104,7 @@ class TrainingJob:
                 self.state.message = f"model v{res.version} ready" + (f": CV RMSE {cv:.1f}°" if cv is not None else "")
             self.events.emit(EventKind.MODEL)
             self.notifier.notify(f"Model v{res.version} trained",
-                                 self.state.message + f" ({res.n_labels} labels, {res.seconds:.0f} s)",
+                                 self.state.message + f" ({res.n_labels} labels, {time.monotonic() - t0:.1f} s)",
                                  color="green", broadcast=True)
         except Exception as err:  # noqa: BLE001 - any failure is a notification, never a crash
             from cpd_viewer.model import TrainingCancelled

@@ -114,9 +114,21 @@ def review_queue(store: LabelStore) -> list[int]:
     return ids
 
 
+def annotator_labels_of(store: LabelStore, scan_id: int) -> dict[str, tuple[int, str]]:
+    """annotator -> (angle_deg, direction) of each annotator's current label of one scan."""
+    out: dict[str, tuple[int, str]] = {}
+    with store.transaction() as db:
+        for who, angle, direction in db.execute(
+                "SELECT e.annotator, e.angle_deg, e.direction FROM label_events e WHERE e.scan_id = ? AND e.kind = 'label' "
+                "AND NOT EXISTS (SELECT 1 FROM label_events r WHERE r.kind = 'retract' AND r.retracts = e.id) "
+                "ORDER BY e.id", (int(scan_id),)):
+            out[who] = (int(angle), direction)
+    return out
+
+
 def other_label(store: LabelStore, scan_id: int, annotator: str) -> dict[str, tuple[int, str]]:
     """The current labels of the scan by annotators other than ``annotator``."""
-    return {w: v for w, v in annotator_labels(store).get(int(scan_id), {}).items() if w != annotator}
+    return {w: v for w, v in annotator_labels_of(store, scan_id).items() if w != annotator}
 
 
 # -- golden scans ------------------------------------------------------------------------------
@@ -275,6 +287,6 @@ def sequence_check(store: LabelStore, *, max_jump_states: int = 2) -> list[Seque
     return issues
 
 
-__all__ = ["AgreementReport", "AnnotatorStats", "Conflict", "SequenceIssue", "agreement", "annotator_labels",
+__all__ = ["AgreementReport", "AnnotatorStats", "Conflict", "SequenceIssue", "agreement", "annotator_labels", "annotator_labels_of",
            "annotator_stats", "conflicts", "golden", "other_label", "plant_golden", "quadratic_weighted_kappa",
            "review_queue", "sequence_check", "state_of"]

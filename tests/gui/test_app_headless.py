@@ -257,11 +257,12 @@ def test_auto_advance_off_unsure_and_flags(app):
     s, store = app.shared, app.ws.store
     s.labelling.auto_cb.value = False
     sid = s.scan_id
-    s.labelling.unsure_cb.value = True
+    s.labelling.unsure_cb.value = True  # flags the scan shown, now
+    assert "unsure" in store.current_flags(sid)
     s.labelling.angle_group.value = "180"
     assert s.scan_id == sid
     assert "unsure" in store.current_flags(sid)
-    assert s.labelling.unsure_cb.value is False
+    assert s.labelling.unsure_cb.value is True  # the checkbox shows the scan's flag
     s.labelling.bad_reason.value = "half the clip occluded"
     s.labelling.bad_btn.value = True
     assert store.current_flags(sid)["bad_scan"].reason == "half the clip occluded"

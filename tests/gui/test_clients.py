@@ -101,8 +101,11 @@ def test_hotkeys_label_next_and_undo(two_clients):
     a.trigger("Previous scan")
     wait_until(lambda: sa.scan_id == here, what="previous")
     a.trigger("Next most useful scan")
+    wait_until(lambda: sa.scan_id != here, what="next most useful")
+    shown = sa.scan_id
     a.trigger("Toggle unsure")
     wait_until(lambda: sa.labelling.unsure_cb.value is True, what="unsure toggled")
+    assert "unsure" in store.current_flags(shown)
 
 
 def test_notifications_go_to_the_acting_browser(two_clients):

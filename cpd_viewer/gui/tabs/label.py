@@ -13,6 +13,7 @@ from cpd_viewer.errors import CpdError
 from cpd_viewer.gui import panels
 from cpd_viewer.gui.events import EventKind
 from cpd_viewer.store import ANGLES_DEG
+from cpd_viewer.store.agreement import annotator_labels_of, other_label
 
 if TYPE_CHECKING:
     from cpd_viewer.gui.session import Session
@@ -25,6 +26,21 @@ HOTKEYS = (
 )
 ANNOTATOR_KEY = "cpd_viewer.annotator"
 """Browser localStorage key of the annotator name this browser used last."""
+
+
+def conflict_markdown(scan_id: int, mine: tuple[int, str] | None, others: dict[str, tuple[int, str]]) -> str:
+    """What other annotators said about the scan: a conflict when it differs from this
+    annotator's own label, else a note (so nobody relabels it unaware)."""
+    if not others:
+        return ""
+    said = ", ".join(f"**{w}** {a}° {d}" for w, (a, d) in sorted(others.items()))
+    if mine is None:
+        return f"ℹ Already labelled on #{scan_id} by {said}."
+    differ = {w: v for w, v in others.items() if v != mine}
+    if not differ:
+        return f"_Same label as {', '.join(sorted(others))}._"
+    said = ", ".join(f"**{w}** {a}° {d}" for w, (a, d) in sorted(differ.items()))
+    return f"⚠ **Conflict** on #{scan_id}: you said {mine[0]}° {mine[1]}, {said} (in the review queue)."
 
 
 class LabelPanel:
@@ -45,7 +61,8 @@ class LabelPanel:
             self.angle_group = g.add_button_group("Angle (°)", tuple(str(a) for a in ANGLES_DEG))
             self.direction_dd = g.add_dropdown("Direction", ("tighten", "loosen"), initial_value="tighten")
             self.note_text = g.add_text("Note", "")
-            self.unsure_cb = g.add_checkbox("Unsure", False, hint="Flag this scan as unsure when you label it")
+            self.unsure_cb = g.add_checkbox("Unsure", False, hint="This scan's unsure flag (U): set on the scan shown "
+                                            "when you press it")
             self.auto_cb = g.add_checkbox("Auto-advance", True, hint="Go to the next scan after labelling")
             self.blind_cb = g.add_checkbox("Blind mode", False, hint="Hide the model's suggestion until the label is in")
             self.undo_btn = g.add_button("Undo last action", icon=viser.Icon.ARROW_BACK_UP)
@@ -56,6 +73,7 @@ class LabelPanel:
             self.annotator_text = g.add_text("Annotator", annotator or "", disabled=annotator_fixed,
                                              hint="Your name: stored with every label and flag")
         with g.add_folder("History", expand_by_default=True):
+            self.conflict_md = g.add_markdown("")
             self.history_md = g.add_markdown("")
         g.add_markdown(HOTKEYS)
         u = session.user
@@ -64,6 +82,7 @@ class LabelPanel:
         self.bad_btn.on_click(lambda e: self.flag_bad(self.bad_reason.value))
         self.clear_btn.on_click(lambda e: self.clear_flags())
         self.blind_cb.on_update(lambda e: u(self.refresh_suggestion))
+        self.unsure_cb.on_update(lambda e: u(self.set_unsure, bool(self.unsure_cb.value)))
         self.annotator_text.on_update(lambda e: u(self._remember_annotator))
         self.commands = self._build_commands()
 
@@ -79,7 +98,7 @@ class LabelPanel:
             ("Previous scan", "B", lambda e: s.browser.previous()),
             ("Next most useful scan", "M", lambda e: s.browser.next_useful()),
             ("Undo last action", "Z", lambda e: self.undo()),
-            ("Toggle unsure", "U", lambda e: self._toggle(self.unsure_cb)),
+            ("Toggle unsure", "U", lambda e: self.toggle_unsure()),
             ("Toggle tighten / loosen", "T", lambda e: self._toggle_direction()),
         ):
             c = g.add_command(label, hotkey=key)  # type: ignore[arg-type]
@@ -88,10 +107,6 @@ class LabelPanel:
         return commands
 
     # -- small helpers ---------------------------------------------------------------------
-    @staticmethod
-    def _toggle(cb: Any) -> None:
-        cb.value = not cb.value
-
     def _toggle_direction(self) -> None:
         self.direction_dd.value = "loosen" if self.direction_dd.value == "tighten" else "tighten"
 
@@ -109,10 +124,18 @@ class LabelPanel:
         """A different scan is shown: its suggestion is hidden again in blind mode."""
         self.revealed = False
 
+    def show_flags(self, flags: tuple[str, ...]) -> None:
+        """The Unsure checkbox follows the shown scan's flag."""
+        with self.s.quiet():
+            self.unsure_cb.value = "unsure" in flags
+
     def show_history(self, scan_id: int) -> None:
-        """The scan's label and flag events, newest first."""
+        """The scan's label and flag events, newest first, and other annotators' different labels."""
         st = self.s.ws.store
         self.history_md.content = panels.history_markdown(st.label_history(scan_id), st.flag_history(scan_id))
+        by = annotator_labels_of(st, scan_id)
+        me = self.annotator
+        self.conflict_md.content = conflict_markdown(scan_id, by.get(me), {w: v for w, v in by.items() if w != me})
 
     def refresh_suggestion(self) -> None:
         """The active model's estimate for the shown scan (hidden in blind mode until labelled)."""
@@ -162,6 +185,7 @@ class LabelPanel:
             if who is None:
                 return None
             nxt = self._next_after_label(sid)
+            prev = s.ws.store.current_label(sid)
             sg = self.suggestion
             blind = bool(self.blind_cb.value) and not self.revealed and sg is not None
             note = (self.note_text.value or "").strip() or None
@@ -174,36 +198,74 @@ class LabelPanel:
                     blind=blind, note=note,
                 )
                 self.undo_stack.append(("label", sid, ev))
-                if self.unsure_cb.value:
-                    s.ws.store.add_flag(sid, "unsure", who, note)
-                    self.undo_stack.append(("flag", sid, "unsure"))
             except (CpdError, ValueError) as err:
                 s.notify("Label not saved", str(err), color="red")
                 return None
             self.revealed = True
             with s.quiet():
                 self.note_text.value = ""
-                self.unsure_cb.value = False
         s.emit(EventKind.LABELS)
         msg = f"#{sid}: {angle_deg}° {self.direction_dd.value}"
+        if prev is not None and prev.angle_deg != int(angle_deg):
+            msg = f"#{sid} relabelled: {prev.angle_deg}° -> {angle_deg}° {self.direction_dd.value}"
         if sg is not None and blind:
             msg += f" (model said {sg.angle_deg:.0f}° ± {sg.std_deg or 0:.0f}°)"
-        s.notify("Labelled", msg, color="green", auto_close=2)
+        s.notify("Labelled" if prev is None or prev.angle_deg == int(angle_deg) else "Relabelled", msg,
+                 color="green" if prev is None else "yellow", auto_close=2)
+        others = {w: v for w, v in other_label(s.ws.store, sid, who).items() if v != (int(angle_deg), self.direction_dd.value)}
+        if others:
+            s.notify("Conflict", f"#{sid}: you said {angle_deg}°, " + ", ".join(
+                f"{w} said {a}° {d}" for w, (a, d) in sorted(others.items())) + ": it is in the review queue.",
+                color="orange", auto_close=8)
         if self.auto_cb.value and nxt is not None:
             s.go_to(nxt)
         else:
+            if self.auto_cb.value:
+                s.notify("Nothing left here", f"No other scan in '{s.browser.filter_dd.value}' and none unlabelled: "
+                         "choose another filter.", color="green", auto_close=6)
             self.refresh_suggestion()
         return ev
 
     def _next_after_label(self, sid: int) -> int | None:
-        b = self.s.browser
+        """Where auto-advance goes after labelling ``sid``: the next scan of the filter, wrapping
+        to its start; when the filter holds nothing else, the next unlabelled scan (never ``sid``)."""
+        s = self.s
+        b = s.browser
+        busy = s.held_by_others() | {sid}
         if b.filter_key == "queue":
-            return self.s.ws.next_useful(exclude={sid})
-        ids = b.filter_ids
-        if sid in ids:
-            j = ids.index(sid)
-            return ids[j + 1] if j + 1 < len(ids) else None
-        return b.neighbour(+1, of=sid)
+            nxt = s.ws.next_useful(exclude=busy)
+        else:
+            nxt = b.neighbour(+1, of=sid, wrap=True, exclude=busy)
+        if nxt is None:
+            nxt = next((i for i in s.ws.store.scan_ids("unlabelled") if i not in busy), None)
+        return nxt
+
+    def toggle_unsure(self) -> None:
+        """U: toggle the unsure flag of the scan shown now (written at once, bound to that scan)."""
+        self.set_unsure(not bool(self.unsure_cb.value))
+
+    def set_unsure(self, on: bool) -> None:
+        """Raise or lower the shown scan's unsure flag (undo-able)."""
+        s = self.s
+        with s.lock:
+            sid = s.scan_id
+            who = self._who() if sid is not None else None
+            if sid is None or who is None:
+                self.show_flags(() if not on else ("unsure",))
+                return
+            has = "unsure" in s.ws.store.current_flags(sid)
+            if has == on:
+                self.show_flags(("unsure",) if on else ())
+                return
+            if on:
+                s.ws.store.add_flag(sid, "unsure", who, (self.note_text.value or "").strip() or None)
+                self.undo_stack.append(("flag", sid, "unsure"))
+            else:
+                s.ws.store.add_flag(sid, "clear", who, "unsure lowered", clears="unsure")
+            self.show_flags(("unsure",) if on else ())
+        s.emit(EventKind.LABELS)
+        s.notify("Unsure" if on else "Not unsure", f"#{sid} {'flagged unsure' if on else 'unsure flag lowered'}",
+                 color="orange" if on else None, auto_close=2)
 
     def undo(self) -> None:
         """Undo this browser's last label or flag (walks back; another browser's work is safe)."""

@@ -113,20 +113,54 @@ class PipelineTab:
             plane=replace(c.plane, threshold_mm=float(self.msac_num.value)),
         )
 
+    def _ranged(self) -> list[tuple[str, object, str]]:
+        """(PARAM_RANGES key, widget, label) of every ranged parameter widget."""
+        return [("normals.k", self.k_slider, "k (normals)"), ("features.p", self.p_slider, "p (features)"),
+                ("crop.voxel_size_mm", self.voxel_num, "Rod voxel (mm)"),
+                ("registration.scan_voxel_mm", self.scan_voxel_num, "ICP scan voxel (mm)"),
+                ("centerline.rod_radius_mm", self.radius_num, "Rod radius (mm)"),
+                ("registration.max_correspondence_mm", self.icp_dist_num, "ICP distance (mm)"),
+                ("registration.max_iterations", self.icp_iter_num, "ICP iterations"),
+                ("plane.threshold_mm", self.msac_num, "MSAC threshold (mm)")]
+
+    def out_of_range(self) -> str | None:
+        """The first widget value outside its range, as a message; None when all are in range.
+        viser does not clamp what is typed into a number box."""
+        for key, h, label in self._ranged():
+            lo, hi, _step = PARAM_RANGES[key]
+            try:
+                v = float(h.value)  # type: ignore[attr-defined]
+            except (TypeError, ValueError):
+                return f"{label}: {h.value!r} is not a number"  # type: ignore[attr-defined]
+            if not lo <= v <= hi:
+                return f"{label} must be in {lo:g}..{hi:g} (got {v:g})"
+        return None
+
     def params_changed(self) -> None:
-        """A parameter widget changed: re-run with the new config (a notice if it is refused)."""
+        """A parameter widget changed: re-run with the new config. A value outside its range or
+        refused by the config is a message, and the widgets go back to the config in use."""
+        bad = self.out_of_range()
+        if bad is not None:
+            self.s.notify("Invalid parameter", bad, color="yellow")
+            self._show_config(self.s.cfg)
+            return
         try:
             cfg = self.config_from_widgets()
         except ValueError as err:  # __post_init__ refused a value
             self.s.notify("Invalid parameter", str(err), color="yellow")
+            self._show_config(self.s.cfg)
             return
         self.s.cfg = cfg
         self.s.request_update("params")
 
     def set_config(self, cfg: PipelineConfig) -> None:
         """Set every parameter widget from ``cfg`` and re-run."""
+        self.s.cfg = cfg
+        self._show_config(cfg)
+        self.s.request_update("params")
+
+    def _show_config(self, cfg: PipelineConfig) -> None:
         s = self.s
-        s.cfg = cfg
         with s.quiet():
             self.k_slider.value = cfg.normals.k
             self.p_slider.value = cfg.features.p
@@ -137,7 +171,6 @@ class PipelineTab:
             self.icp_dist_num.value = cfg.registration.max_correspondence_mm
             self.icp_iter_num.value = cfg.registration.max_iterations
             self.msac_num.value = cfg.plane.threshold_mm
-        s.request_update("params")
 
     def reset_config(self) -> None:
         """Back to the workspace's config."""

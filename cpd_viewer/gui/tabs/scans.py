@@ -8,6 +8,7 @@ import viser
 
 from cpd_viewer.gui import panels
 from cpd_viewer.store import ANGLES_DEG, ScanFilter, ScanRow
+from cpd_viewer.store.agreement import review_queue
 
 if TYPE_CHECKING:
     from cpd_viewer.gui.session import Session
@@ -21,6 +22,7 @@ FILTERS: dict[str, str] = {
     "Model and label disagree": "disagree",
     "A stage failed": "stage_failed",
     "Flagged (unsure / bad)": "flagged",
+    "Disagreements (review)": "review",
 }
 STATE_OPTIONS = ("any state", *(f"{a}°" for a in ANGLES_DEG))
 MAX_OPTIONS = 400
@@ -76,7 +78,10 @@ class ScanBrowser:
         """Re-query the filtered list, the dropdown and the counts (after any write, any browser)."""
         s = self.s
         with s.lock:
-            rows = s.ws.store.list_scans(self._filter())
+            if self.filter_key == "review":  # annotators disagree, or a label contradicts a golden scan
+                rows = [r for r in (s.row_of(i) for i in review_queue(s.ws.store)) if r is not None]
+            else:
+                rows = s.ws.store.list_scans(self._filter())
             self.filter_ids = [r.scan.id for r in rows]
             pos = self.filter_ids.index(s.scan_id) if s.scan_id in self.filter_ids else 0
             lo = max(0, min(pos - MAX_OPTIONS // 2, len(rows) - MAX_OPTIONS))
@@ -125,27 +130,46 @@ class ScanBrowser:
         else:
             self.next_useful()
 
-    def neighbour(self, step: int, of: int | None = None) -> int | None:
-        """The scan ``step`` places from ``of`` (default: the current scan) in the filter, or None."""
-        ids = self.filter_ids
+    def neighbour(self, step: int, of: int | None = None, *, wrap: bool = False,
+                  exclude: set[int] | frozenset[int] = frozenset()) -> int | None:
+        """The scan ``step`` places from ``of`` (default: the current scan) in the filter, or None.
+
+        Args:
+            step: +1 next, -1 previous.
+            of: The scan to count from (it may have left the filter: then the nearest by id).
+            wrap: Past the end, start again at the other end.
+            exclude: Scans never returned.
+        """
+        ids = [i for i in self.filter_ids if i not in exclude or i == of]
         cur = self.s.scan_id if of is None else of
         if not ids:
             return None
         if cur in ids:
             j = ids.index(cur) + step
-            return ids[j] if 0 <= j < len(ids) else None
+            if 0 <= j < len(ids):
+                return ids[j] if ids[j] not in exclude else None
+            nxt = ids[j % len(ids)] if wrap else None
+            return None if nxt is None or nxt == cur or nxt in exclude else nxt
         # Current scan left the filter (e.g. just labelled in 'Unlabelled'): the nearest by id.
-        after = [i for i in ids if (i > (cur or -1)) == (step > 0)]
+        after = [i for i in ids if (i > (cur or -1)) == (step > 0) and i not in exclude]
         if not after:
-            return None
+            rest = [i for i in ids if i not in exclude and i != cur]
+            if not wrap or not rest:
+                return None
+            return min(rest) if step > 0 else max(rest)
         return min(after) if step > 0 else max(after)
 
     def next(self) -> None:
-        """Go to the next scan of the filter (a notice at the end)."""
-        sid = self.neighbour(+1)
+        """Go to the next scan of the filter that no other annotator has open, wrapping to its
+        start (a notice when it wraps)."""
+        busy = self.s.held_by_others()
+        sid = self.neighbour(+1, exclude=busy)
         if sid is None:
-            self.s.notify("End of list", f"No next scan in '{self.filter_dd.value}'.", auto_close=3)
-            return
+            sid = self.neighbour(+1, wrap=True, exclude=busy)
+            if sid is None:
+                self.s.notify("End of list", f"No other scan in '{self.filter_dd.value}'.", auto_close=3)
+                return
+            self.s.notify("From the start", f"Back to the first scan of '{self.filter_dd.value}'.", auto_close=2)
         self.s.go_to(sid)
 
     def previous(self) -> None:
@@ -159,7 +183,7 @@ class ScanBrowser:
     def next_useful(self) -> None:
         """Go to the most useful scan to label next (the workspace's queue)."""
         s = self.s
-        sid = s.ws.next_useful(exclude={s.scan_id} if s.scan_id is not None else ())
+        sid = s.ws.next_useful(exclude=s.held_by_others() | ({s.scan_id} if s.scan_id is not None else set()))
         if sid is None:
             s.notify("Queue empty", "Every scan is labelled (or flagged bad).", color="green", auto_close=4)
             return

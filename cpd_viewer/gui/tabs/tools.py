@@ -37,7 +37,10 @@ class ToolsTab:
         self.pick_md = g.add_markdown("_Choose a click mode, then click a point in the 3D view._")
         self.clear_picks_btn = g.add_button("Clear measurements")
         g.add_divider()
-        self.shot_btn = g.add_button("Screenshot (PNG)", icon=viser.Icon.PHOTO)
+        self.shot_w = g.add_number("PNG width", 1280, min=64, max=4096, step=1, hint="pixels of the exported image")
+        self.shot_h = g.add_number("PNG height", 720, min=64, max=4096, step=1)
+        self.shot_btn = g.add_button("Screenshot (PNG)", icon=viser.Icon.PHOTO,
+                                     hint="this view, as on screen, at the size above")
         self.csv_btn = g.add_button("Export labels + features (CSV)", icon=viser.Icon.TABLE_EXPORT)
         self.viser_btn = g.add_button("Export scene (.viser)", icon=viser.Icon.FILE_EXPORT)
         self.html_btn = g.add_button("Export scene (HTML)", icon=viser.Icon.WORLD_WWW)
@@ -45,7 +48,7 @@ class ToolsTab:
         self.upload_btn = g.add_upload_button("Upload scan", icon=viser.Icon.UPLOAD, hint="PLY, PCD, XYZ, NPY, LAS…")
         self.pick_dd.on_update(lambda e: u(self.clear_picks))
         self.clear_picks_btn.on_click(lambda e: self.clear_picks())
-        self.shot_btn.on_click(lambda e: self.screenshot())
+        self.shot_btn.on_click(lambda e: self.screenshot(*self.shot_size()))
         self.csv_btn.on_click(lambda e: self.export_csv())
         self.viser_btn.on_click(lambda e: self.export_scene("viser"))
         self.html_btn.on_click(lambda e: self.export_scene("html"))
@@ -130,7 +133,16 @@ class ToolsTab:
             "_Choose a click mode, then click a point in the 3D view._"
 
     # -- exports -------------------------------------------------------------------------------
-    def screenshot(self, height: int = 720, width: int = 1280, timeout: float = 30.0) -> bytes | None:
+    def shot_size(self) -> tuple[int, int]:
+        """(height, width) of the PNG export, clamped to 64..4096 pixels."""
+        def px(v: object, default: int) -> int:
+            try:
+                return int(min(4096, max(64, round(float(v)))))  # type: ignore[arg-type]
+            except (TypeError, ValueError):
+                return default
+        return px(self.shot_h.value, 720), px(self.shot_w.value, 1280)
+
+    def screenshot(self, height: int = 720, width: int = 1280, timeout: float = 60.0) -> bytes | None:
         """Render this browser's view to a PNG and download it; returns the PNG bytes."""
         from cpd_viewer.gui.exports import png_bytes
 
