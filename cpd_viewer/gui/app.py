@@ -56,7 +56,7 @@ class ViewerApp:
         *,
         per_client: bool = True,
         annotator: str | None = None,
-        budget: int = 200_000,
+        budget: int = 150_000,
         access: AccessPolicy | None = None,
         limits: UploadLimits | None = None,
         storage_timeout_s: float = 3.0,

@@ -76,7 +76,7 @@ class AppContext:
     training: TrainingJob
     access: AccessPolicy
     limits: UploadLimits
-    budget: int = 200_000
+    budget: int = 150_000
     """Default display budget (points per cloud) of new sessions."""
     annotator: str | None = None
     """The annotator given on the command line (None: each browser is asked)."""

@@ -72,7 +72,7 @@ class DrawContext:
 
     scene: viser.SceneApi
     root: str = "/scan"
-    budget: int = 200_000
+    budget: int = 150_000
     """Most points sent per cloud (raw, preprocessed); 0 or ``exact`` sends all."""
     exact: bool = False
     normals_budget: int = 4000
@@ -95,6 +95,10 @@ class DrawContext:
     drawn: dict[str, int] = field(default_factory=dict)
     """stage -> id() of the result object last drawn (unchanged reused stages are skipped)."""
     color_drawn: str = "layer"
+    visible: dict[str, bool] | None = None
+    """Layer visibility (the Layers tab's): a hidden layer's points are not sent until it is
+    shown (``skipped`` says which were left out)."""
+    skipped: set[str] = field(default_factory=set)
 
     def layer(self, key: str) -> str:
         return f"{self.root}/{key}"
@@ -123,16 +127,53 @@ def colormap(values: npt.ArrayLike, lo: float | None = None, hi: float | None = 
     return (_VIRIDIS[i] * (1 - f) + _VIRIDIS[i + 1] * f).astype(np.uint8)
 
 
+F16_MAX_MM = 512.0
+"""Clouds whose points lie within this distance of their centre go out as float16 (the step is at
+most 0.5 mm at the edge, 0.03 mm within 64 mm of the centre): half the bytes of float32. The
+exact points stay on the server (``DrawContext.shown``): picking and measuring use them."""
+
+
+def compact_points(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+    """(points to send, their offset, precision): centred on the box middle (rounded to 1 mm)
+    and float16 when they fit ``F16_MAX_MM``, else float32 as they are."""
+    pts = np.asarray(points)
+    if len(pts) == 0:
+        return np.zeros((0, 3), np.float32), np.zeros(3), "float32"
+    centre = np.round((pts.min(axis=0) + pts.max(axis=0)) / 2.0)
+    rel = pts - centre
+    if np.abs(rel).max() <= F16_MAX_MM:
+        return np.ascontiguousarray(rel, dtype=np.float16), centre, "float16"
+    return np.ascontiguousarray(pts, dtype=np.float32), np.zeros(3), "float32"
+
+
+def _hidden(ctx: DrawContext, key: str) -> bool:
+    """Leave a hidden layer's data unsent (remember it, so showing the layer redraws it)."""
+    if ctx.visible is not None and not ctx.visible.get(key, True):
+        ctx.skipped.add(key)
+        return True
+    ctx.skipped.discard(key)
+    return False
+
+
 def _cloud(ctx: DrawContext, key: str, points: Points, *, name: str = "points", colors: Any = None,
            size: float | None = None, budget: bool = False) -> None:
     layer = LAYER_BY_KEY[key]
+    if _hidden(ctx, key):
+        try:
+            ctx.scene.remove_by_name(f"{ctx.layer(key)}/{name}")
+        except Exception:  # noqa: BLE001 - not there
+            pass
+        ctx.shown.pop(key, None)
+        ctx.counts[key] = (0, len(points))
+        return
     sel = decimate(len(points), ctx.budget, ctx.exact) if budget else slice(None)
-    pts = np.ascontiguousarray(points[sel], dtype=np.float32)
+    exact = np.asarray(points[sel], dtype=np.float64)
+    pts, offset, precision = compact_points(exact)
     col = layer.color if colors is None else (colors[sel] if isinstance(colors, np.ndarray) and colors.ndim == 2 else colors)
     node = f"{ctx.layer(key)}/{name}"
-    ctx.scene.add_point_cloud(node, pts, col, point_size=size or ctx.point_size_mm, precision="float32",
-                              point_shape=ctx.point_shape)  # type: ignore[arg-type]
-    ctx.shown[key] = (pts.astype(np.float64), node)
+    ctx.scene.add_point_cloud(node, pts, col, point_size=size or ctx.point_size_mm, precision=precision,  # type: ignore[arg-type]
+                              point_shape=ctx.point_shape, position=tuple(offset))  # type: ignore[arg-type]
+    ctx.shown[key] = (exact, node)
     ctx.counts[key] = (len(pts), len(points))
 
 
@@ -218,9 +259,9 @@ def _(res: CropResult, ctx: DrawContext) -> None:
     _box(ctx, f"{base}/roi", res.roi.min, res.roi.max, (150, 150, 150))
     ctx.counts["boxes"] = (len(res.boxes), len(res.boxes))
     _draw_rod(res, ctx)
-    pts = res.bolt_top_points
-    ctx.scene.add_point_cloud(f"{ctx.layer('plane')}/top", np.ascontiguousarray(pts, np.float32), (90, 150, 220),
-                              point_size=ctx.point_size_mm * 1.2, precision="float32", point_shape=ctx.point_shape)
+    pts, offset, precision = compact_points(res.bolt_top_points)
+    ctx.scene.add_point_cloud(f"{ctx.layer('plane')}/top", pts, (90, 150, 220), point_size=ctx.point_size_mm * 1.2,
+                              precision=precision, point_shape=ctx.point_shape, position=tuple(offset))  # type: ignore[arg-type]
 
 
 def _draw_rod(res: CropResult, ctx: DrawContext) -> None:
@@ -246,6 +287,9 @@ def _(res: NormalsResult, ctx: DrawContext) -> None:
     a = pts[sel]
     L = ctx.normal_length_mm
     for key, nrm in (("normals", res.normals), ("raw_normals", res.raw_normals)):
+        if _hidden(ctx, key):
+            ctx.counts[key] = (0, len(pts))
+            continue
         ctx.scene.add_line_segments(f"{ctx.layer(key)}/lines", _segments(a, a + L * nrm[sel]), LAYER_BY_KEY[key].color,
                                     thickness=1.5, thickness_units="screen")
         ctx.counts[key] = (len(a), len(pts))

@@ -52,6 +52,11 @@ log = logging.getLogger(__name__)
 warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection", category=UserWarning)
 
 
+SLIDER_SETTLE_S = 0.06
+"""A parameter change runs after this long without a newer one (viser sends slider moves at most
+every 50 ms): a burst of slider steps costs one pipeline run and one redraw."""
+
+
 class Session:
     """Per-browser state and GUI. ``client`` is None for a server-wide (shared or test) session.
 
@@ -84,6 +89,12 @@ class Session:
         self.closed = False
         self._suppress = False  # set while the code (not the user) changes widget values
         self.worker = LatestWorker(f"cpd-session-{self.id}", on_error=self._worker_error)
+        self.prefetcher = LatestWorker(f"cpd-prefetch-{self.id}")
+        """Loads and runs the scan auto-advance would show next while the annotator looks at this one."""
+        self._prefetch_lock = threading.Lock()
+        self._prefetched: dict[int, tuple[str, Any, Any]] = {}  # scan id -> (config hash, Scan, PipelineResult)
+        self._prefetching: dict[int, threading.Event] = {}
+        self.prefetch_hits = 0
         self.T_world_scan = world_from_scan(self.ws.template.nominal_T_scan_template)
         self.ctx = DrawContext(self.scene, budget=context.budget)
         self.arch_gap_mm: float | None = None
@@ -146,6 +157,7 @@ class Session:
         """Stop the worker and give up this browser's scan lease (the browser went away)."""
         self.closed = True
         self.worker.close(timeout=2.0)
+        self.prefetcher.close(timeout=2.0)
         try:
             leases.release(self.ws.store, self.holder)
         except Exception:  # noqa: BLE001 - the store is closing too
@@ -311,18 +323,66 @@ class Session:
         if self.scan_id is None or self.closed:
             return None
         self.pipeline.show_running()
-        return self.worker.submit(self._job, self.scan_id, self.cfg, reason, time.perf_counter())
+        settle = SLIDER_SETTLE_S if reason in ("params", "display") else 0.0  # a burst runs once, with its last value
+        return self.worker.submit(self._job, self.scan_id, self.cfg, reason, time.perf_counter(), settle_s=settle)
 
     def _atomic(self) -> contextlib.AbstractContextManager:
         return self.context.server.atomic() if self.client is None else self.client.atomic()
+
+    # -- prefetch --------------------------------------------------------------------------------
+    def prefetch(self, scan_id: int | None, cfg: PipelineConfig) -> None:
+        """Load and run ``scan_id`` in the background (the next job that shows it uses the result)."""
+        if scan_id is None or self.closed or scan_id == self.loaded_id:
+            return
+        h = config_hash(cfg)
+        with self._prefetch_lock:
+            got = self._prefetched.get(scan_id)
+            if (got is not None and got[0] == h) or scan_id in self._prefetching:
+                return
+        self.prefetcher.submit(self._prefetch_job, scan_id, cfg, h)
+
+    def _prefetch_job(self, ticket: Ticket, scan_id: int, cfg: PipelineConfig, h: str) -> None:
+        from cpd_viewer.pipeline import run_pipeline
+
+        done = threading.Event()
+        with self._prefetch_lock:
+            self._prefetching[scan_id] = done
+        try:
+            scan = self.ws.load_scan(scan_id)
+            res = run_pipeline(scan, self.ws.template, cfg)
+            with self._prefetch_lock:
+                self._prefetched = {k: v for k, v in self._prefetched.items() if k == self.loaded_id}
+                self._prefetched[scan_id] = (h, scan, res)
+        except Exception as err:  # noqa: BLE001 - the real job reports it when the scan is shown
+            log.debug("prefetch of #%s failed: %s", scan_id, err)
+        finally:
+            with self._prefetch_lock:
+                self._prefetching.pop(scan_id, None)
+            done.set()
+
+    def _take_prefetched(self, scan_id: int, cfg: PipelineConfig) -> tuple[Any, Any] | None:
+        """(Scan, PipelineResult or None) prefetched for ``scan_id``; waits for a prefetch under way."""
+        with self._prefetch_lock:
+            ev = self._prefetching.get(scan_id)
+        if ev is not None:
+            ev.wait(60.0)
+        with self._prefetch_lock:
+            got = self._prefetched.pop(scan_id, None)
+        if got is None:
+            return None
+        self.prefetch_hits += 1
+        h, scan, res = got
+        return scan, (res if h == config_hash(cfg) else None)
 
     def _job(self, ticket: Ticket, scan_id: int, cfg: PipelineConfig, reason: str, t_request: float) -> None:
         from cpd_viewer.pipeline import run_pipeline
 
         t0 = time.perf_counter()
         new_scan = self.loaded_id != scan_id
+        ready = None
         if new_scan:
-            scan = self.ws.load_scan(scan_id)
+            hit = self._take_prefetched(scan_id, cfg)
+            scan, ready = hit if hit is not None else (self.ws.load_scan(scan_id), None)
             if ticket.stale or self.closed:
                 return
             with self._atomic():
@@ -332,14 +392,14 @@ class Session:
                         self.scene.remove_by_name(n)
                 draw(scan, self.ctx)
             self.scan, self.loaded_id, self.result = scan, scan_id, None
-        elif reason == "display":
+        elif reason in ("display", "layer"):
             assert self.scan is not None
             self.ctx.drawn.clear()
             draw(self.scan, self.ctx)
         scan = self.scan
         assert scan is not None
         t_load = time.perf_counter()
-        res = run_pipeline(scan, self.ws.template, cfg, previous=self.result)
+        res = ready if ready is not None else run_pipeline(scan, self.ws.template, cfg, previous=self.result)
         t_run = time.perf_counter()
         self.result = res  # newer jobs reuse its stages even if we do not draw it
         if ticket.stale or self.closed:
@@ -370,6 +430,11 @@ class Session:
                 log.warning("cannot cache features: %s", err)
             if new_scan or self.labelling.suggestion is None:
                 self.labelling.refresh_suggestion()
+        if new_scan and not ticket.stale:
+            try:
+                self.prefetch(self.labelling.next_after_label(scan_id), cfg)
+            except Exception:  # noqa: BLE001 - a prefetch is only a head start
+                log.debug("prefetch scheduling failed", exc_info=True)
 
     def _arch_gap(self, res: PipelineResult) -> Any:
         """The gap-plus descriptors of ``res`` (``compute_descriptors`` reuses them for the same

@@ -66,6 +66,7 @@ class TrainingJob:
         self._last_push = 0.0
         self._min_interval = min_interval_s
         self._curve_key: tuple | None = None
+        self._t_start = time.monotonic()
 
     @property
     def running(self) -> bool:
@@ -84,6 +85,7 @@ class TrainingJob:
             if self.state.running:
                 return False
             self.state = TrainingState(running=True, message="starting…")
+            self._t_start = time.monotonic()  # the toast reports the wait from the click to the new model in use
             self.cancel.clear()
             self._curve_key = None
         self._announce()
@@ -94,7 +96,7 @@ class TrainingJob:
         self.events.emit(EventKind.TRAINING, payload=self.state)
 
     def _run(self, starter: viser.ClientHandle | None) -> None:
-        t0 = time.monotonic()
+        t0 = self._t_start
         try:
             res = self.ws.retrain(progress=self._progress, cancel=self.cancel)
             with self._lock:

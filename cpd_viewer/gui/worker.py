@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -42,6 +43,7 @@ class LatestWorker:
         self.on_error = on_error
         self._cv = threading.Condition()
         self._pending: tuple[Ticket, Callable[..., Any], tuple[Any, ...]] | None = None
+        self._not_before = 0.0
         self._busy = False
         self._closed = False
         self._next_id = 0
@@ -52,8 +54,15 @@ class LatestWorker:
         """Jobs replaced before they started."""
         self._thread: threading.Thread | None = None
 
-    def submit(self, fn: Callable[..., Any], *args: Any) -> Ticket:
-        """Queue ``fn(ticket, *args)``, replacing any job that has not started yet."""
+    def submit(self, fn: Callable[..., Any], *args: Any, settle_s: float = 0.0) -> Ticket:
+        """Queue ``fn(ticket, *args)``, replacing any job that has not started yet.
+
+        Args:
+            fn: The job; called with its ``Ticket`` first.
+            *args: Its arguments.
+            settle_s: Start it only after this long without a newer submit (a slider burst then
+                runs once, with its last value).
+        """
         with self._cv:
             if self._closed:
                 raise RuntimeError(f"{self.name} is closed")
@@ -63,6 +72,7 @@ class LatestWorker:
             if self._pending is not None:
                 self.dropped += 1
             self._pending = (ticket, fn, args)
+            self._not_before = time.monotonic() + max(0.0, settle_s)
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
                 self._thread.start()
@@ -72,10 +82,18 @@ class LatestWorker:
     def _run(self) -> None:
         while True:
             with self._cv:
-                while self._pending is None and not self._closed:
-                    self._cv.wait()
+                while not self._closed:
+                    if self._pending is None:
+                        self._cv.wait()
+                        continue
+                    wait = self._not_before - time.monotonic()
+                    if wait <= 0:
+                        break
+                    self._cv.wait(wait)  # a newer submit moves the start on
                 if self._closed and self._pending is None:
                     return
+                if self._pending is None:
+                    continue
                 assert self._pending is not None
                 ticket, fn, args = self._pending
                 self._pending = None

@@ -1,6 +1,6 @@
 """Real-browser helpers: Debian chromium driven by playwright (never `playwright install`).
 
-The ``browser`` fixture skips where chromium or playwright is missing.
+The ``browser`` fixture (conftest.py) skips where chromium or playwright is missing.
 """
 
 from __future__ import annotations
@@ -10,24 +10,12 @@ import shutil
 import time
 
 import numpy as np
-import pytest
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 JS_HAS_NODE = "(n) => { const m = window.__viserMutable; return !!(m && m.nodeRefFromName && m.nodeRefFromName[n]); }"
 CANVAS = "canvas[data-engine^='three.js']"
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if CHROMIUM is None:
-        pytest.skip("chromium not installed (apt-get install chromium)")
-    sync_api = pytest.importorskip("playwright.sync_api")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
 
 
 def wait_until(pred, timeout=30.0, what="condition"):

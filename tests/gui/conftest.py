@@ -78,3 +78,17 @@ def client_app(server, ws):
     a = ViewerApp(server, ws, per_client=True, annotator="tester", budget=30_000)
     yield a
     a.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Headless Debian chromium through playwright (skipped where either is missing)."""
+    from .browser import ARGS, CHROMIUM
+
+    if CHROMIUM is None:
+        pytest.skip("chromium not installed (apt-get install chromium)")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()

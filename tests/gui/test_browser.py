@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from .browser import CANVAS, JS_HAS_NODE, browser, coloured_pixels, row, wait_until  # noqa: F401
+from .browser import CANVAS, JS_HAS_NODE, coloured_pixels, row, wait_until
 
 pytestmark = pytest.mark.browser
 

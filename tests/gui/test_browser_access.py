@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from .browser import CANVAS, JS_HAS_NODE, browser, notices, open_page, wait_until  # noqa: F401
+from .browser import JS_HAS_NODE, notices, open_page, wait_until
 
 pytestmark = pytest.mark.browser
 

@@ -4,14 +4,13 @@ tests find widgets through ``w()``, which also reads the old, unsplit session)."
 
 from __future__ import annotations
 
-import io
 import re
 import time
 
 import numpy as np
 import pytest
 
-from .browser import CANVAS, JS_HAS_NODE, browser, notices, open_page, row, wait_until  # noqa: F401
+from .browser import CANVAS, JS_HAS_NODE, notices, open_page, row, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -160,8 +159,6 @@ def test_8_exports_download_directly_and_their_toasts_go_away(tab):
 
 
 def test_9_the_suggestion_is_said_as_the_annotator_thinks(tab, client_app):
-    from cpd_viewer.store import ANGLES_DEG
-
     pg, s = tab
     ws = client_app.ws
     rec = ws.active_model()
@@ -186,7 +183,7 @@ def test_10_the_retrain_toast_says_how_long_it_took(tab, client_app):
     wait_until(lambda: any("trained" in t for t in notices(pg)), 180, "the end-of-training toast")
     took = time.monotonic() - t0
     text = next(t for t in notices(pg) if "trained" in t)
-    m = re.search(r"(\d+(?:\.\d+)?) s\)", text)
+    m = re.search(r"(\d+\.\d) s\)", text)  # tenths: "0 s" after seconds of waiting was the complaint
     assert m, text
-    assert abs(float(m.group(1)) - took) < max(2.0, 0.5 * took), (text, took)
+    assert abs(float(m.group(1)) - took) <= 0.35 * took + 0.3, (text, took)
 

@@ -127,7 +127,7 @@ class _RecordingScene:
             del self.nodes[n]
 
 
-def test_drawers_send_float32_and_reuse_unchanged_stages():
+def test_drawers_send_centred_float16_and_reuse_unchanged_stages():
     from dataclasses import replace
 
     from cpd_viewer.pipeline import run_pipeline
@@ -139,7 +139,13 @@ def test_drawers_send_float32_and_reuse_unchanged_stages():
     ctx = DrawContext(sc, budget=10_000)  # type: ignore[arg-type]
     draw(res, ctx)
     kind, kw = sc.nodes["/scan/rod/points"]
-    assert kind == "add_point_cloud" and kw["precision"] == "float32" and kw["args"][0].dtype == np.float32
+    assert kind == "add_point_cloud" and kw["precision"] == "float16" and kw["args"][0].dtype == np.float16
+    # Sent relative to the node's position: within float16's step (< 0.06 mm this close) of the exact points,
+    # which the server keeps for picking.
+    sent = kw["args"][0].astype(np.float64) + np.asarray(kw["position"])
+    half_step = float(np.spacing(np.float16(np.abs(kw["args"][0]).max()))) / 2
+    assert half_step <= 0.0625 and np.abs(sent - res.crop.rod_points).max() <= half_step + 1e-9
+    assert np.array_equal(ctx.shown["rod"][0], res.crop.rod_points)
     assert sc.nodes["/scan/boxes/pose"][0] == "add_frame"
     kind, kw = sc.nodes["/scan/boxes/pose/removal"]
     assert kind == "add_line_segments" and kw["args"][0].shape == (12 * len(res.crop.boxes), 2, 3)
@@ -153,3 +159,18 @@ def test_drawers_send_float32_and_reuse_unchanged_stages():
     assert set(sc.nodes) == {"/scan/projections/lines"}
     with pytest.raises(TypeError):
         draw(object(), ctx)
+
+
+def test_worker_settle_runs_a_burst_once_with_its_last_value():
+    import time as _time
+
+    ran: list[int] = []
+    w = LatestWorker("test-settle")
+    for v in range(10):
+        w.submit(lambda t, v: ran.append(v), v, settle_s=0.05)
+        _time.sleep(0.01)  # closer together than the settle time
+    assert w.wait_idle(5)
+    assert ran == [9]
+    w.submit(lambda t, v: ran.append(v), 10)  # no settle: at once
+    assert w.wait_idle(5) and ran == [9, 10]
+    w.close()

@@ -184,7 +184,7 @@ class LabelPanel:
             who = self._who()
             if who is None:
                 return None
-            nxt = self._next_after_label(sid)
+            nxt = self.next_after_label(sid)
             prev = s.ws.store.current_label(sid)
             sg = self.suggestion
             blind = bool(self.blind_cb.value) and not self.revealed and sg is not None
@@ -226,7 +226,7 @@ class LabelPanel:
             self.refresh_suggestion()
         return ev
 
-    def _next_after_label(self, sid: int) -> int | None:
+    def next_after_label(self, sid: int) -> int | None:
         """Where auto-advance goes after labelling ``sid``: the next scan of the filter, wrapping
         to its start; when the filter holds nothing else, the next unlabelled scan (never ``sid``)."""
         s = self.s

@@ -23,6 +23,7 @@ class LayersTab:
     def __init__(self, session: Session) -> None:
         self.s = session
         self.layer_visible = {layer.key: layer.visible for layer in LAYERS}
+        session.ctx.visible = self.layer_visible  # hidden layers are not sent until shown
         g = session.gui
         u = session.user
         self.legend_html = g.add_html(panels.legend_html(self.layer_visible, {}))
@@ -53,6 +54,9 @@ class LayersTab:
         s.layer_nodes[key].visible = on
         if key == "gap" and on:  # computed on demand: every stage is reused, only the measurement runs
             s.request_update("gap")
+        elif on and key in s.ctx.skipped:  # its data was not sent while hidden
+            s.ctx.drawn.clear()
+            s.request_update("layer")
         self.refresh_legend()
 
     def refresh_legend(self) -> None:

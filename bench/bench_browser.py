@@ -1,0 +1,199 @@
+"""Browser benchmark of the labelling loop: what a keyboard-only annotator feels.
+
+Headless Debian chromium (software WebGL) on the demo workspace (5 fasteners x 14 states at
+scale 0.5, the default display budget). Per label keypress on the canvas (filter 'Unlabelled',
+auto-advance on): the time until the next scan's header is on the page, until its cloud is in
+the page's scene and two frames have been rendered after it ("drawn"), and the websocket bytes
+the page received for it. Then bursts of ten quick ArrowRight presses on the focused k slider:
+the time until the last value's run is drawn, and how many pipeline runs the burst cost.
+
+    .venv/bin/python bench/bench_browser.py [--workspace demo_workspace] [--labels 20]
+
+Writes bench/results/browser.json (command, commit, machine, medians). Never collected by pytest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import RESULTS, git_commit, machine, write_result  # noqa: E402
+
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CANVAS = "canvas[data-engine^='three.js']"
+JS_MARK = """(n) => {
+  const m = window.__viserMutable; const o = m && m.nodeRefFromName && m.nodeRefFromName[n];
+  let arr = null;
+  if (o) o.traverse((c) => { if (!arr && c.geometry && c.geometry.attributes && c.geometry.attributes.position) arr = c.geometry.attributes.position.array; });
+  window.__cpdMark = arr; return !!arr;
+}"""
+JS_WAIT_DRAWN = """async (n) => {
+  const m = window.__viserMutable;
+  const t0 = performance.now();
+  const current = () => { const o = m && m.nodeRefFromName && m.nodeRefFromName[n]; let arr = null;
+    if (o) o.traverse((c) => { if (!arr && c.geometry && c.geometry.attributes && c.geometry.attributes.position) arr = c.geometry.attributes.position.array; });
+    return arr; };
+  while (performance.now() - t0 < 60000) {
+    const a = current();
+    if (a && a !== window.__cpdMark) break;
+    await new Promise((r) => setTimeout(r, 5));
+  }
+  await new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)));
+  return performance.now() - t0;
+}"""
+
+
+def med(xs: list[float]) -> float:
+    return round(float(statistics.median(xs)), 1) if xs else float("nan")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--workspace", help="a demo workspace to copy (default: build one, as `make demo` does)")
+    ap.add_argument("--labels", type=int, default=20, help="label keypresses measured")
+    ap.add_argument("--bursts", type=int, default=5, help="k-slider bursts measured")
+    ap.add_argument("--out", default=str(RESULTS / "browser.json"))
+    args = ap.parse_args()
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        print("error: chromium not installed (apt-get install chromium)", file=sys.stderr)
+        return 1
+    from playwright.sync_api import sync_playwright
+    import viser
+
+    from cpd_viewer.commands.demo import build_demo
+    from cpd_viewer.gui.app import ViewerApp
+    from cpd_viewer.workspace import Workspace
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_browser_"))
+    root = tmp / "ws"
+    if args.workspace:
+        shutil.copytree(args.workspace, root)
+    else:
+        build_demo(root, log=lambda m: None, progress=False)
+    ws = Workspace.open(root)
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = ViewerApp(server, ws, per_client=True, annotator="bench")
+    received: list[int] = []
+    out: dict = {}
+    def say(msg: str) -> None:
+        print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+    with sync_playwright() as p:
+        say("browser")
+        browser = p.chromium.launch(executable_path=chromium, args=ARGS)
+        page = browser.new_context(viewport={"width": 1400, "height": 900}).new_page()
+        page.on("websocket", lambda w: w.on("framereceived", lambda f: received.append(len(f) if isinstance(f, (bytes, str)) else 0)))
+        page.goto(f"http://127.0.0.1:{server.get_port()}/")
+        page.wait_for_selector(CANVAS, timeout=60_000)
+        t0 = time.monotonic()
+        while not app.sessions and time.monotonic() - t0 < 60:
+            time.sleep(0.05)
+        s = next(iter(app.sessions.values()))
+        assert s.wait_idle(120)
+        say(f"session on scan #{s.scan_id}")
+        page.wait_for_function("(n) => !!(window.__viserMutable.nodeRefFromName[n])", arg="/scan/raw/points", timeout=60_000)
+        say("scene on the page")
+        page.get_by_role("combobox", name="Filter").click()
+        page.get_by_role("option", name="Unlabelled", exact=True).click()
+        time.sleep(1.0)
+        say("filter set")
+        bb = page.locator(CANVAS).bounding_box()
+
+        def focus() -> None:
+            page.mouse.click(bb["x"] + bb["width"] * 0.5, bb["y"] + bb["height"] * 0.85)
+
+        header_ms, drawn_ms, mbytes, hits0 = [], [], [], s.prefetch_hits
+        for i in range(args.labels + 1):
+            assert s.wait_idle(120)
+            time.sleep(1.0)  # the annotator looks at the scan (and the prefetch runs)
+            page.evaluate(JS_MARK, "/scan/raw/points")
+            before, n0 = s.scan_id, len(received)
+            focus()
+            t = time.perf_counter()
+            page.keyboard.press(str(i % 7))
+            say(f"pressed {i % 7} on #{before}")
+            drawn = page.evaluate(JS_WAIT_DRAWN, "/scan/raw/points")
+            t_drawn = (time.perf_counter() - t) * 1e3
+            sid = s.scan_id
+            name = Path(ws.store.get_scan(sid).path).name
+            page.wait_for_function("(t) => document.body.innerText.includes(t)", arg=name, timeout=30_000)
+            t_header = (time.perf_counter() - t) * 1e3
+            assert s.wait_idle(120)
+            time.sleep(0.3)
+            if i == 0:
+                continue  # warm-up
+            say(f"label {i}: drawn {t_drawn:.0f} ms, header {t_header:.0f} ms, {sum(received[n0:]) / 1e6:.2f} MB")
+            header_ms.append(min(t_header, t_drawn))
+            drawn_ms.append(t_drawn)
+            mbytes.append(sum(received[n0:]) / 1e6)
+            del drawn, before
+        out["label_to_next_scan"] = {
+            "header_ms_median": med(header_ms), "drawn_ms_median": med(drawn_ms), "drawn_ms_max": round(max(drawn_ms), 1),
+            "mb_per_scan_median": round(float(statistics.median(mbytes)), 3), "labels": len(drawn_ms),
+            "prefetch_hits": s.prefetch_hits - hits0, "display_budget": s.ctx.budget,
+            "points_shown_raw": s.ctx.counts.get("raw", (0, 0))[0],
+        }
+        # Slider bursts: ten quick presses on the focused k slider.
+        page.get_by_role("tab", name="Pipeline").click()
+        slider = page.locator("xpath=//label[normalize-space()='k (normals)']/ancestor::div[contains(@class,'mantine-Flex-root')][1]"
+                              ).locator("[role=slider]")
+        settle_ms, runs = [], []
+        for b in range(args.bursts):
+            assert s.wait_idle(120)
+            time.sleep(0.5)
+            slider.focus()
+            k0, u0 = s.pipeline.k_slider.value, s.updates
+            key = "ArrowRight" if b % 2 == 0 else "ArrowLeft"
+            t = time.perf_counter()
+            for _ in range(10):
+                page.keyboard.press(key)
+            want = k0 + (10 if key == "ArrowRight" else -10)
+            while not (s.result is not None and s.result.config.normals.k == want and s.worker.idle):
+                time.sleep(0.005)
+            settle_ms.append((time.perf_counter() - t) * 1e3)
+            runs.append(s.updates - u0)
+        out["k_slider_burst_of_10"] = {"settle_ms_median": med(settle_ms), "pipeline_runs_median": statistics.median(runs),
+                                       "bursts": len(settle_ms)}
+        browser.close()
+    cyc = out["label_to_next_scan"]["drawn_ms_median"] / 1e3
+    out["labels_per_hour"] = {"machine_bound": round(3600 / cyc), "with_2s_per_decision": round(3600 / (cyc + 2.0))}
+    data = {
+        "bench": "browser",
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "commit": git_commit(),
+        "machine": machine(),
+        "browser": "headless Debian chromium, software WebGL (SwiftShader)",
+        "workspace": {"scans": ws.store.counts().total, "source": args.workspace or "build_demo defaults"},
+        "targets": {"drawn_ms_median": 500, "mb_per_scan": 1.5},
+        "results": out,
+    }
+    path = write_result(Path(args.out).stem, data) if Path(args.out).parent == RESULTS else None
+    if path is None:
+        from cpd_viewer.atomic import write_json
+
+        path = write_json(Path(args.out), data, indent=1)
+    print(out)
+    print(f"wrote {path}")
+    app.close()
+    with contextlib.redirect_stdout(io.StringIO()):
+        server.stop()
+    ws.close()
+    shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
