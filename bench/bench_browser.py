@@ -2,9 +2,10 @@
 
 Headless Debian chromium (software WebGL) on the demo workspace (5 fasteners x 14 states at
 scale 0.5, the default display budget). Per label keypress on the canvas (filter 'Unlabelled',
-auto-advance on): the time until the next scan's header is on the page, until its cloud is in
-the page's scene and two frames have been rendered after it ("drawn"), and the websocket bytes
-the page received for it. Then bursts of ten quick ArrowRight presses on the focused k slider:
+auto-advance on), timed in the page from its keydown event: until the next scan's header is in
+the page, until its cloud is in the page's scene and two frames have been rendered after it
+("drawn"), and the websocket bytes the page received for it. The annotator looks at each scan
+for one second before the key (the prefetch of the next scan runs meanwhile). Then bursts of ten quick ArrowRight presses on the focused k slider:
 the time until the last value's run is drawn, and how many pipeline runs the burst cost.
 
     .venv/bin/python bench/bench_browser.py [--workspace demo_workspace] [--labels 20]
@@ -32,25 +33,30 @@ from _common import RESULTS, git_commit, machine, write_result  # noqa: E402
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 CANVAS = "canvas[data-engine^='three.js']"
-JS_MARK = """(n) => {
-  const m = window.__viserMutable; const o = m && m.nodeRefFromName && m.nodeRefFromName[n];
-  let arr = null;
-  if (o) o.traverse((c) => { if (!arr && c.geometry && c.geometry.attributes && c.geometry.attributes.position) arr = c.geometry.attributes.position.array; });
-  window.__cpdMark = arr; return !!arr;
-}"""
-JS_WAIT_DRAWN = """async (n) => {
+JS_ARM = """([n, header]) => {
   const m = window.__viserMutable;
-  const t0 = performance.now();
-  const current = () => { const o = m && m.nodeRefFromName && m.nodeRefFromName[n]; let arr = null;
+  const arrayOf = () => { const o = m && m.nodeRefFromName && m.nodeRefFromName[n]; let arr = null;
     if (o) o.traverse((c) => { if (!arr && c.geometry && c.geometry.attributes && c.geometry.attributes.position) arr = c.geometry.attributes.position.array; });
     return arr; };
-  while (performance.now() - t0 < 60000) {
-    const a = current();
-    if (a && a !== window.__cpdMark) break;
-    await new Promise((r) => setTimeout(r, 5));
-  }
-  await new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)));
-  return performance.now() - t0;
+  const old = arrayOf();
+  const r = window.__cpdRun = {t0: null, header: null, drawn: null, done: false};
+  const onKey = () => { if (r.t0 === null) r.t0 = performance.now(); };
+  document.addEventListener("keydown", onKey, true);
+  const tick = () => {
+    if (r.t0 !== null) {
+      if (r.header === null && Array.from(document.querySelectorAll("strong")).some((e) => e.textContent === header))
+        r.header = performance.now() - r.t0;
+      const a = arrayOf();
+      if (r.drawn === null && a && a !== old) {
+        requestAnimationFrame(() => requestAnimationFrame(() => { r.drawn = performance.now() - r.t0; }));
+        r.drawn = -1;
+      }
+      if (r.header !== null && r.drawn !== null && r.drawn >= 0) { r.done = true; document.removeEventListener("keydown", onKey, true); return; }
+    }
+    setTimeout(tick, 5);
+  };
+  tick();
+  return !!old;
 }"""
 
 
@@ -119,27 +125,23 @@ def main() -> int:
         for i in range(args.labels + 1):
             assert s.wait_idle(120)
             time.sleep(1.0)  # the annotator looks at the scan (and the prefetch runs)
-            page.evaluate(JS_MARK, "/scan/raw/points")
             before, n0 = s.scan_id, len(received)
+            nxt = s.labelling.next_after_label(before)
             focus()
-            t = time.perf_counter()
+            page.evaluate(JS_ARM, ["/scan/raw/points", f"#{nxt}"])  # the header's bold scan id
             page.keyboard.press(str(i % 7))
-            say(f"pressed {i % 7} on #{before}")
-            drawn = page.evaluate(JS_WAIT_DRAWN, "/scan/raw/points")
-            t_drawn = (time.perf_counter() - t) * 1e3
-            sid = s.scan_id
-            name = Path(ws.store.get_scan(sid).path).name
-            page.wait_for_function("(t) => document.body.innerText.includes(t)", arg=name, timeout=30_000)
-            t_header = (time.perf_counter() - t) * 1e3
+            page.wait_for_function("() => window.__cpdRun.done", timeout=60_000, polling=50)
+            run = page.evaluate("() => window.__cpdRun")
+            t_header, t_drawn = float(run["header"]), float(run["drawn"])
+            assert s.scan_id == nxt, (s.scan_id, nxt)
             assert s.wait_idle(120)
             time.sleep(0.3)
             if i == 0:
                 continue  # warm-up
             say(f"label {i}: drawn {t_drawn:.0f} ms, header {t_header:.0f} ms, {sum(received[n0:]) / 1e6:.2f} MB")
-            header_ms.append(min(t_header, t_drawn))
+            header_ms.append(t_header)
             drawn_ms.append(t_drawn)
             mbytes.append(sum(received[n0:]) / 1e6)
-            del drawn, before
         out["label_to_next_scan"] = {
             "header_ms_median": med(header_ms), "drawn_ms_median": med(drawn_ms), "drawn_ms_max": round(max(drawn_ms), 1),
             "mb_per_scan_median": round(float(statistics.median(mbytes)), 3), "labels": len(drawn_ms),
