@@ -178,12 +178,14 @@ def test_9_the_suggestion_is_said_as_the_annotator_thinks(tab, client_app):
 def test_10_the_retrain_toast_says_how_long_it_took(tab, client_app):
     pg, s = tab
     pg.get_by_role("tab", name="Model").click()
-    t0 = time.monotonic()
     pg.get_by_role("button", name="Retrain").click()
-    wait_until(lambda: any("trained" in t for t in notices(pg)), 180, "the end-of-training toast")
-    took = time.monotonic() - t0
+    # The job as the server runs it: from the click's arrival to the toast going out.
+    wait_until(lambda: client_app.training.running, 30, "training started")
+    t_start = time.monotonic()
+    wait_until(lambda: any("trained" in t for t, _, _ in client_app.notifications), 180, "the end-of-training notice")
+    took = time.monotonic() - t_start
+    wait_until(lambda: any("trained" in t for t in notices(pg)), 60, "the toast on the page")
     text = next(t for t in notices(pg) if "trained" in t)
     m = re.search(r"(\d+\.\d) s\)", text)  # tenths: "0 s" after seconds of waiting was the complaint
     assert m, text
-    assert abs(float(m.group(1)) - took) <= 0.35 * took + 0.3, (text, took)
-
+    assert abs(float(m.group(1)) - took) <= 0.2 * took + 0.25, (text, took)
