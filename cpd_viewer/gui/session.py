@@ -28,15 +28,18 @@ import viser.transforms as vtf
 
 from cpd_viewer.config import PipelineConfig, config_hash
 from cpd_viewer.errors import CpdError
+from cpd_viewer.gui.client_js import keyboard_js, run_js
 from cpd_viewer.gui.draw import LAYERS, DrawContext, clear, clear_layer, draw, draw_arch_gap, world_from_scan
 from cpd_viewer.gui.events import Event, EventKind
 from cpd_viewer.gui.tabs.label import ANNOTATOR_KEY, HOTKEYS, LabelPanel
 from cpd_viewer.gui.tabs.layers import CAMERA_LOOK_AT, CAMERA_POSITION, COLOR_MODES, LayersTab
 from cpd_viewer.gui.tabs.model import ModelTab
 from cpd_viewer.gui.tabs.pipeline import PipelineTab
+from cpd_viewer.gui.tabs.review import ReviewTab
 from cpd_viewer.gui.tabs.scans import FILTERS, MAX_OPTIONS, STATE_OPTIONS, ScanBrowser
 from cpd_viewer.gui.tabs.tools import PICK_MODES, PICK_NODES, ToolsTab
 from cpd_viewer.gui.worker import LatestWorker, Ticket
+from cpd_viewer.store import leases
 
 if TYPE_CHECKING:
     from cpd_viewer.gui.context import AppContext
@@ -47,6 +50,11 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 # A tab closed while its worker was drawing: viser warns that the messages go nowhere. Expected; quiet.
 warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection", category=UserWarning)
+
+
+SLIDER_SETTLE_S = 0.06
+"""A parameter change runs after this long without a newer one (viser sends slider moves at most
+every 50 ms): a burst of slider steps costs one pipeline run and one redraw."""
 
 
 class Session:
@@ -81,6 +89,12 @@ class Session:
         self.closed = False
         self._suppress = False  # set while the code (not the user) changes widget values
         self.worker = LatestWorker(f"cpd-session-{self.id}", on_error=self._worker_error)
+        self.prefetcher = LatestWorker(f"cpd-prefetch-{self.id}")
+        """Loads and runs the scan auto-advance would show next while the annotator looks at this one."""
+        self._prefetch_lock = threading.Lock()
+        self._prefetched: dict[int, tuple[str, Any, Any]] = {}  # scan id -> (config hash, Scan, PipelineResult)
+        self._prefetching: dict[int, threading.Event] = {}
+        self.prefetch_hits = 0
         self.T_world_scan = world_from_scan(self.ws.template.nominal_T_scan_template)
         self.ctx = DrawContext(self.scene, budget=context.budget)
         self.arch_gap_mm: float | None = None
@@ -100,15 +114,21 @@ class Session:
             self.model = ModelTab(self)
         with self.side.add_tab("Tools", viser.Icon.TOOL):
             self.tools = ToolsTab(self)
+        with self.side.add_tab("Review", viser.Icon.USERS):
+            self.review = ReviewTab(self)
         with contextlib.suppress(Exception):  # placement is cosmetic
             self.gui.main_panel.dock_right()
             self.gui.main_panel.set_width(400)
             self.side.dock_left()
             self.side.set_width(400)
+        if client is not None:
+            run_js(client, keyboard_js({"Jump to (id or name)": "Jump"}))
         self.browser.refresh()
         self.model.refresh_models()
         self.model.show_training(context.training.state)
-        first = self.ws.next_useful() or (self.browser.filter_ids[0] if self.browser.filter_ids else None)
+        busy = self.held_by_others()
+        unlabelled = [i for i in self.ws.store.scan_ids("unlabelled") if i not in busy]
+        first = unlabelled[0] if unlabelled else (self.browser.filter_ids[0] if self.browser.filter_ids else None)
         if first is not None:
             self.go_to(first)
         else:
@@ -134,9 +154,23 @@ class Session:
                 cam.look_at = CAMERA_LOOK_AT
 
     def close(self) -> None:
-        """Stop the worker (the browser went away)."""
+        """Stop the worker and give up this browser's scan lease (the browser went away)."""
         self.closed = True
         self.worker.close(timeout=2.0)
+        self.prefetcher.close(timeout=2.0)
+        try:
+            leases.release(self.ws.store, self.holder)
+        except Exception:  # noqa: BLE001 - the store is closing too
+            log.debug("lease release failed", exc_info=True)
+
+    @property
+    def holder(self) -> str:
+        """This browser's id in the scan leases."""
+        return f"session#{self.id}"
+
+    def held_by_others(self) -> set[int]:
+        """Scans another browser has open (not served to this one by next / auto-advance)."""
+        return set(leases.held_by_others(self.ws.store, self.holder))
 
     # -- helpers the panels share ------------------------------------------------------------
     def user(self, fn: Callable[..., Any], *args: Any) -> None:
@@ -170,10 +204,10 @@ class Session:
 
     def download(self, name: str, content: bytes) -> None:
         """Send a file to this browser (every browser for the server-wide session)."""
-        if self.client is not None:
-            self.client.send_file_download(name, content)
+        if self.client is not None:  # saved at once: no notification with a link to click
+            self.client.send_file_download(name, content, save_immediately=True)
         else:
-            self.context.server.send_file_download(name, content)
+            self.context.server.send_file_download(name, content, save_immediately=True)
         self.context.last_download = (name, content)
         self.context.downloads.append(name)
 
@@ -204,6 +238,8 @@ class Session:
         k = event.kind
         if k is EventKind.LABELS:
             self.browser.refresh()
+            if self.review.md.content != "_Press Refresh._":
+                self.review.refresh()
         elif k is EventKind.MODEL:
             self.model.refresh_models()
             self.labelling.refresh_suggestion()
@@ -222,6 +258,9 @@ class Session:
             if self.scan_id != scan_id:
                 self.labelling.scan_changed()
                 self.tools.picks = []
+                if self.scan_id is not None:
+                    leases.release(self.ws.store, self.holder, self.scan_id)
+            leases.claim(self.ws.store, scan_id, self.holder, force=True)  # shown here: not served to others
             self.scan_id = scan_id
             self.row = self.row_of(scan_id)
         self.browser.refresh()
@@ -239,6 +278,7 @@ class Session:
             units = scan.units_in_file + (" (auto-detected)" if scan.units_reason.startswith("auto") else "")
         self.browser.show_info(self.row, None if scan is None else scan.n_points, units)
         self.labelling.show_history(sid)
+        self.labelling.show_flags(self.row.flags if self.row is not None else ())
 
     # -- intents (the panels' own methods; here for callers that hold the session) ---------------
     def label(self, angle_deg: int) -> int | None:
@@ -283,18 +323,66 @@ class Session:
         if self.scan_id is None or self.closed:
             return None
         self.pipeline.show_running()
-        return self.worker.submit(self._job, self.scan_id, self.cfg, reason, time.perf_counter())
+        settle = SLIDER_SETTLE_S if reason in ("params", "display") else 0.0  # a burst runs once, with its last value
+        return self.worker.submit(self._job, self.scan_id, self.cfg, reason, time.perf_counter(), settle_s=settle)
 
     def _atomic(self) -> contextlib.AbstractContextManager:
         return self.context.server.atomic() if self.client is None else self.client.atomic()
+
+    # -- prefetch --------------------------------------------------------------------------------
+    def prefetch(self, scan_id: int | None, cfg: PipelineConfig) -> None:
+        """Load and run ``scan_id`` in the background (the next job that shows it uses the result)."""
+        if scan_id is None or self.closed or scan_id == self.loaded_id:
+            return
+        h = config_hash(cfg)
+        with self._prefetch_lock:
+            got = self._prefetched.get(scan_id)
+            if (got is not None and got[0] == h) or scan_id in self._prefetching:
+                return
+        self.prefetcher.submit(self._prefetch_job, scan_id, cfg, h)
+
+    def _prefetch_job(self, ticket: Ticket, scan_id: int, cfg: PipelineConfig, h: str) -> None:
+        from cpd_viewer.pipeline import run_pipeline
+
+        done = threading.Event()
+        with self._prefetch_lock:
+            self._prefetching[scan_id] = done
+        try:
+            scan = self.ws.load_scan(scan_id)
+            res = run_pipeline(scan, self.ws.template, cfg)
+            with self._prefetch_lock:
+                self._prefetched = {k: v for k, v in self._prefetched.items() if k == self.loaded_id}
+                self._prefetched[scan_id] = (h, scan, res)
+        except Exception as err:  # noqa: BLE001 - the real job reports it when the scan is shown
+            log.debug("prefetch of #%s failed: %s", scan_id, err)
+        finally:
+            with self._prefetch_lock:
+                self._prefetching.pop(scan_id, None)
+            done.set()
+
+    def _take_prefetched(self, scan_id: int, cfg: PipelineConfig) -> tuple[Any, Any] | None:
+        """(Scan, PipelineResult or None) prefetched for ``scan_id``; waits for a prefetch under way."""
+        with self._prefetch_lock:
+            ev = self._prefetching.get(scan_id)
+        if ev is not None:
+            ev.wait(60.0)
+        with self._prefetch_lock:
+            got = self._prefetched.pop(scan_id, None)
+        if got is None:
+            return None
+        self.prefetch_hits += 1
+        h, scan, res = got
+        return scan, (res if h == config_hash(cfg) else None)
 
     def _job(self, ticket: Ticket, scan_id: int, cfg: PipelineConfig, reason: str, t_request: float) -> None:
         from cpd_viewer.pipeline import run_pipeline
 
         t0 = time.perf_counter()
         new_scan = self.loaded_id != scan_id
+        ready = None
         if new_scan:
-            scan = self.ws.load_scan(scan_id)
+            hit = self._take_prefetched(scan_id, cfg)
+            scan, ready = hit if hit is not None else (self.ws.load_scan(scan_id), None)
             if ticket.stale or self.closed:
                 return
             with self._atomic():
@@ -304,14 +392,14 @@ class Session:
                         self.scene.remove_by_name(n)
                 draw(scan, self.ctx)
             self.scan, self.loaded_id, self.result = scan, scan_id, None
-        elif reason == "display":
+        elif reason in ("display", "layer"):
             assert self.scan is not None
             self.ctx.drawn.clear()
             draw(self.scan, self.ctx)
         scan = self.scan
         assert scan is not None
         t_load = time.perf_counter()
-        res = run_pipeline(scan, self.ws.template, cfg, previous=self.result)
+        res = ready if ready is not None else run_pipeline(scan, self.ws.template, cfg, previous=self.result)
         t_run = time.perf_counter()
         self.result = res  # newer jobs reuse its stages even if we do not draw it
         if ticket.stale or self.closed:
@@ -342,6 +430,11 @@ class Session:
                 log.warning("cannot cache features: %s", err)
             if new_scan or self.labelling.suggestion is None:
                 self.labelling.refresh_suggestion()
+        if new_scan and not ticket.stale:
+            try:
+                self.prefetch(self.labelling.next_after_label(scan_id), cfg)
+            except Exception:  # noqa: BLE001 - a prefetch is only a head start
+                log.debug("prefetch scheduling failed", exc_info=True)
 
     def _arch_gap(self, res: PipelineResult) -> Any:
         """The gap-plus descriptors of ``res`` (``compute_descriptors`` reuses them for the same
