@@ -161,21 +161,49 @@ def scan_info_markdown(row: ScanRow | None, n_points: int | None = None, units: 
 
 
 def suggestion_markdown(angle_deg: float | None, std_deg: float | None, version: int | None, *, hidden: bool,
-                        reason: str = "") -> str:
+                        reason: str = "", relative_to: int | None = None, relative_model: bool = False) -> str:
     """The model's estimate as an annotator reads it: the nearest state with its hotkey, the angle
-    clipped to the 0-270 degree scale, the uncertainty in states (the ensemble spread / 45 deg)."""
+    clipped to the 0-270 degree scale, the uncertainty in states (the ensemble spread / 45 deg),
+    and whether it is relative to the fastener's reference scan or absolute."""
     if version is None:
         return "_No model yet: label a few scans per state, then Retrain._"
     if hidden:
         return f"Model v{version}: suggestion hidden (blind mode) until you label."
-    if angle_deg is None:
+    if angle_deg is None or not math.isfinite(angle_deg):
         return f"Model v{version}: no suggestion for this scan{(' (' + reason + ')') if reason else ''}."
+    kind = (f" · _relative to reference #{relative_to}_" if relative_to is not None
+            else (" · _absolute_" if not relative_model else ""))
     lo, hi = ANGLES_DEG[0], ANGLES_DEG[-1]
     shown = min(max(float(angle_deg), lo), hi)
     key = min(range(len(ANGLES_DEG)), key=lambda i: abs(ANGLES_DEG[i] - shown))
     unc = f" ± {std_deg / 45.0:.2f} states" if std_deg is not None else ""
     return (f"Model v{version} suggests **{ANGLES_DEG[key]}° (key {key})** · estimate {shown:.0f}°{unc}"
-            + (" (at the end of the scale)" if shown != float(angle_deg) else ""))
+            + (" (at the end of the scale)" if shown != float(angle_deg) else "") + kind)
+
+
+def reference_markdown(fastener_id: str | None, ref: Any, scan_id: int | None, relative_model: bool) -> str:
+    """The shown scan's fastener reference (the reference-relative feature sets need one)."""
+    if not fastener_id:
+        return "_This scan has no fastener id: no reference possible._"
+    if ref is None:
+        need = " **The model is reference-relative: mark one** (a scan of known state)." if relative_model else ""
+        return f"Fastener **{html.escape(fastener_id)}** has no reference scan.{need}"
+    this = " (this scan)" if ref.scan_id == scan_id else ""
+    return (f"Fastener **{html.escape(fastener_id)}**: reference scan #{ref.scan_id}{this} at {ref.angle_deg:.0f}° "
+            f"(set by {html.escape(ref.annotator)})")
+
+
+def learning_markdown(curve: dict[str, Any] | None, text: str) -> str:
+    """The learning curve as a small table (held-out RMSE per number of labelled fasteners) and
+    how many more fasteners a target needs."""
+    if not curve or not curve.get("points"):
+        return f"_{text}_"
+    pts = curve["points"]
+    ns = sorted(int(n) for n in pts)
+    head = "| labelled fasteners | " + " | ".join(str(n) for n in ns) + " |"
+    sep = "|---|" + "---:|" * len(ns)
+    row = "| held-out RMSE (states) | " + " | ".join(f"{pts[str(n)]['rmse_states_mean']:.2f}" for n in ns) + " |"
+    return f"{head}\n{sep}\n{row}\n\n**{text}**"
 
 
 def history_markdown(labels: Iterable[LabelEvent], flags: Iterable[FlagEvent]) -> str:

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from cpd_viewer.errors import CpdError
+from cpd_viewer.featuresets import is_relative
 from cpd_viewer.gui import panels
 from cpd_viewer.gui.events import EventKind
 from cpd_viewer.store import ANGLES_DEG
@@ -66,6 +67,11 @@ class LabelPanel:
             self.auto_cb = g.add_checkbox("Auto-advance", True, hint="Go to the next scan after labelling")
             self.blind_cb = g.add_checkbox("Blind mode", False, hint="Hide the model's suggestion until the label is in")
             self.undo_btn = g.add_button("Undo last action", icon=viser.Icon.ARROW_BACK_UP)
+            with g.add_folder("Reference", expand_by_default=False):
+                self.reference_md = g.add_markdown("")
+                self.reference_btn = g.add_button("Mark as its fastener's reference", icon=viser.Icon.ANCHOR,
+                                                  hint="The reference-relative feature sets (rel-top, rel-gap) measure "
+                                                  "the change since this scan; its state is its label")
             with g.add_folder("Flag", expand_by_default=False):
                 self.bad_reason = g.add_text("Bad scan reason", "")
                 self.bad_btn = g.add_button("Flag bad scan", color="red", icon=viser.Icon.FLAG)
@@ -81,6 +87,7 @@ class LabelPanel:
         self.undo_btn.on_click(lambda e: self.undo())
         self.bad_btn.on_click(lambda e: self.flag_bad(self.bad_reason.value))
         self.clear_btn.on_click(lambda e: self.clear_flags())
+        self.reference_btn.on_click(lambda e: self.mark_reference())
         self.blind_cb.on_update(lambda e: u(self.refresh_suggestion))
         self.unsure_cb.on_update(lambda e: u(self.set_unsure, bool(self.unsure_cb.value)))
         self.annotator_text.on_update(lambda e: u(self._remember_annotator))
@@ -158,11 +165,44 @@ class LabelPanel:
             self.suggestion = None
         sg = self.suggestion
         hidden = bool(self.blind_cb.value) and not self.revealed
+        relative_model = is_relative(s.ws.model_features)
+        reason = "features not computed yet" if sg is None and rec is not None else ""
+        if sg is not None and sg.note:
+            reason = sg.note
         self.suggest_md.content = panels.suggestion_markdown(
             None if sg is None else sg.angle_deg, None if sg is None else sg.std_deg,
-            None if rec is None else rec.version, hidden=hidden,
-            reason="features not computed yet" if sg is None and rec is not None else "",
+            None if rec is None else rec.version, hidden=hidden, reason=reason,
+            relative_to=None if sg is None else sg.relative_to, relative_model=relative_model,
         )
+        self.show_reference(sid)
+
+    def show_reference(self, scan_id: int | None) -> None:
+        """The shown scan's fastener and its reference scan."""
+        s = self.s
+        row = None if scan_id is None else s.ws.store.get_scan(scan_id)
+        ref = None if scan_id is None else s.ws.reference_of(scan_id)
+        self.reference_md.content = panels.reference_markdown(None if row is None else row.fastener_id, ref, scan_id,
+                                                              is_relative(s.ws.model_features))
+
+    def mark_reference(self) -> None:
+        """Make the shown scan its fastener's reference (its label is the reference state)."""
+        s = self.s
+        sid = s.scan_id
+        who = self._who()
+        if sid is None or who is None:
+            return
+        try:
+            ref = s.ws.set_reference(sid, annotator=who)
+        except CpdError as err:
+            s.notify("No reference", str(err), color="yellow", auto_close=5)
+            return
+        if is_relative(s.ws.model_features) and s.ws.active_model() is not None:
+            with contextlib.suppress(CpdError):
+                s.ws.predict_all()
+        s.emit(EventKind.MODEL)
+        s.notify("Reference", f"Scan #{ref.scan_id} ({ref.angle_deg:.0f}°) is fastener {ref.fastener_id}'s reference",
+                 auto_close=3)
+        self.refresh_suggestion()
 
     # -- intents ---------------------------------------------------------------------------
     def _who(self) -> str | None:

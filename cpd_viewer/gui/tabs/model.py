@@ -63,6 +63,15 @@ class ModelTab:
         with self.gap_slot:
             self.gap_md = g.add_markdown("_The gap-plus input of every labelled scan against its label, per fastener._")
             self.gap_btn = g.add_button("Show arch gap vs label", icon=viser.Icon.CHART_DOTS, color="gray")
+        with g.add_folder("Learning curve", expand_by_default=False):
+            self.learning_md = g.add_markdown("_Retrain to see how the error falls with labelled fasteners._")
+            self.learning_plot = g.add_uplot(
+                data=(np.array([1.0, 2.0]), np.zeros(2)),
+                series=(vup.Series(label="labelled fasteners"), vup.Series(label="held-out RMSE (states)",
+                                                                             stroke="#2ca02c", width=2)),
+                scales={"x": vup.Scale(time=False), "y": vup.Scale(auto=True)},
+                title="Held-out error vs labelled fasteners", aspect=1.6, visible=False,
+            )
         self.model_dd = g.add_dropdown("Model version", ("(none)",), initial_value="(none)")
         self.use_model_btn = g.add_button("Use this model for suggestions", icon=viser.Icon.CHECK)
         self.parity_btn = g.add_button("Show its parity plot", icon=viser.Icon.CHART_DOTS, color="gray")
@@ -211,6 +220,20 @@ class ModelTab:
         self.features_md.content = panels.feature_set_markdown(fs)
         self.model_md.content = panels.model_markdown(active) if active is not None else panels.no_model_markdown(
             fs, len(recs))
+        self.show_learning(None if active is None else (active.metrics or {}).get("learning_curve"))
+
+    def show_learning(self, curve: dict | None) -> None:
+        """The active model's learning curve (recorded at its retrain) and the fasteners still needed."""
+        from cpd_viewer.workspace.learning import more_fasteners_text
+
+        self.learning_md.content = panels.learning_markdown(curve, more_fasteners_text(curve, 0.2))
+        pts = (curve or {}).get("points") or {}
+        if len(pts) >= 2:
+            ns = sorted(int(n) for n in pts)
+            self.learning_plot.data = (np.asarray(ns, float), np.asarray([pts[str(n)]["rmse_states_mean"] for n in ns]))
+            self.learning_plot.visible = True
+        else:
+            self.learning_plot.visible = False
 
     def set_feature_set(self, name: str) -> None:
         """Switch the workspace model's feature set (every browser follows)."""
