@@ -126,9 +126,11 @@ class Session:
         self.browser.refresh()
         self.model.refresh_models()
         self.model.show_training(context.training.state)
-        busy = self.held_by_others()
-        unlabelled = [i for i in self.ws.store.scan_ids("unlabelled") if i not in busy]
-        first = unlabelled[0] if unlabelled else (self.browser.filter_ids[0] if self.browser.filter_ids else None)
+        # The first unlabelled scan nobody else has open, leased in one transaction (two tabs
+        # opening at once do not both get it).
+        first = leases.claim_first(self.ws.store, self.ws.store.scan_ids("unlabelled"), self.holder)
+        if first is None:
+            first = self.browser.filter_ids[0] if self.browser.filter_ids else None
         if first is not None:
             self.go_to(first)
         else:

@@ -184,8 +184,10 @@ def test_filters_state_and_navigation(app):
     assert s.scan_id == s.browser.filter_ids[1]
     s.browser.nav.value = "◀ Previous"
     assert s.scan_id == first
-    s.browser.nav.value = "◀ Previous"  # start of list: a notice, not an error
-    assert s.scan_id == first and any(t == "Start of list" for t, _, _ in app.notifications)
+    s.browser.nav.value = "◀ Previous"  # start of list: wraps to its end, with a notice
+    assert s.scan_id == s.browser.filter_ids[-1] and any(t == "From the end" for t, _, _ in app.notifications)
+    s.browser.nav.value = "Next ▶"  # and back
+    assert s.scan_id == first and any(t == "From the start" for t, _, _ in app.notifications)
     s.browser.nav.value = "Most useful"
     assert store.current_label(s.scan_id) is None
     for f in ("Most uncertain first", "Model and label disagree", "A stage failed", "Flagged (unsure / bad)",

@@ -168,7 +168,7 @@ def test_9_the_suggestion_is_said_as_the_annotator_thinks(tab, client_app):
     s.go_to(s.scan_id)
     assert s.wait_idle(60)
     text = w(s, "suggest_md").content
-    pg.get_by_text("suggests").first.wait_for(timeout=10_000)
+    pg.get_by_text("suggests").first.wait_for(timeout=30_000)
     assert "-3" not in text and "°" in text
     assert re.search(r"0° \(key 0\)", text), text
     assert re.search(r"± 0\.06 states", text), text

@@ -173,11 +173,16 @@ class ScanBrowser:
         self.s.go_to(sid)
 
     def previous(self) -> None:
-        """Go to the previous scan of the filter (a notice at the start)."""
-        sid = self.neighbour(-1)
+        """Go to the previous scan of the filter that no other annotator has open, wrapping to its
+        end (a notice when it wraps)."""
+        busy = self.s.held_by_others()
+        sid = self.neighbour(-1, exclude=busy)
         if sid is None:
-            self.s.notify("Start of list", f"No previous scan in '{self.filter_dd.value}'.", auto_close=3)
-            return
+            sid = self.neighbour(-1, wrap=True, exclude=busy)
+            if sid is None:
+                self.s.notify("Start of list", f"No other scan in '{self.filter_dd.value}'.", auto_close=3)
+                return
+            self.s.notify("From the end", f"On to the last scan of '{self.filter_dd.value}'.", auto_close=2)
         self.s.go_to(sid)
 
     def next_useful(self) -> None:
