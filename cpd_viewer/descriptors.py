@@ -367,7 +367,7 @@ def _compute_descriptors(result, template, n_bins: int) -> Descriptors:
     rad = estimate_rod_radius(result.crop.rod_points, nres.normals)
     r = rad.radius_mm if np.isfinite(rad.radius_mm) else template.rod_radius_mm
     cfg_c = replace(result.config.centerline, rod_radius_mm=r)
-    cl = extract_centerline(result.crop.rod_points, nres.normals, r, cfg_c, neighbors=nres.neighbors[:, : nres.k])
+    cl = extract_centerline(result.crop.rod_points, nres.normals, r, cfg_c, neighbors=nres.neighbors, k=nres.k)
     pts = cl.points
     n_leak = 0
     leak = getattr(result.checks, "leak_index", None)

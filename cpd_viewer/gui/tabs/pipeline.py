@@ -1,9 +1,9 @@
 """The Pipeline tab: k and p sliders, the advanced parameters, run status, the distance profile
 and the per-stage diagnostics.
 
-``PARAM_RANGES`` is the one place the GUI's parameter ranges live (min, max, step per config
-field) until the config dataclasses carry their own range metadata; then it becomes a one-line
-switch to read them from there.
+The allowed range of every parameter is the config field's own (``config.field_spec``, from the
+dataclass metadata that ``__post_init__`` and the CLI read too); ``PARAM_RANGES`` only narrows it
+to a widget's practical span and gives the step.
 """
 
 from __future__ import annotations
@@ -24,21 +24,32 @@ if TYPE_CHECKING:
     from cpd_viewer.gui.session import Session
     from cpd_viewer.pipeline import PipelineResult
 
-PARAM_RANGES: dict[str, tuple[float, float, float]] = {
-    "normals.k": (3, 64, 1),
+PARAM_RANGES: dict[str, tuple[float | None, float | None, float]] = {
+    "normals.k": (None, None, 1),
     "features.p": (100, 10_000, 100),
-    "crop.voxel_size_mm": (0.0, 5.0, 0.05),
+    "crop.voxel_size_mm": (None, 5.0, 0.05),
     "registration.scan_voxel_mm": (0.2, 10.0, 0.1),
     "centerline.rod_radius_mm": (1.0, 20.0, 0.1),
     "registration.max_correspondence_mm": (0.1, 20.0, 0.1),
-    "registration.max_iterations": (1, 500, 1),
+    "registration.max_iterations": (None, 500, 1),
     "plane.threshold_mm": (0.01, 5.0, 0.01),
 }
-"""(min, max, step) of every pipeline parameter the GUI offers, keyed ``section.field``."""
+"""(min, max, step) of every pipeline parameter the GUI offers, keyed ``section.field``: the
+widget's practical span *within* the config field's own range (``config.field_spec``, the one
+source of what is allowed); None takes the field's bound (``normals.k``: its 3..64)."""
 
 
 def _rng(key: str) -> dict[str, float]:
+    from cpd_viewer.config import field_spec
+
+    spec = field_spec(PipelineConfig, key)
     lo, hi, step = PARAM_RANGES[key]
+    f_lo = spec.min + (step if spec.min_exclusive else 0) if spec.min is not None else None
+    f_hi = spec.max - (step if spec.max_exclusive else 0) if spec.max is not None else None
+    lo = f_lo if lo is None else (lo if f_lo is None else max(lo, f_lo))
+    hi = f_hi if hi is None else (hi if f_hi is None else min(hi, f_hi))
+    if lo is None or hi is None:
+        raise ValueError(f"{key}: the GUI needs a bound the config field does not give")
     return {"min": lo, "max": hi, "step": step}
 
 
