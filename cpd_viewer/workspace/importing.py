@@ -131,6 +131,13 @@ def copy_in(root: Path, src: Path, sha: str) -> str:
     raise WorkspaceError(f"{scans}: no free name for {src.name}")
 
 
+def detected_units(scale_to_mm: float) -> str | None:
+    """The unit name (``io.UNITS``) that ``units='auto'`` chose for a file, from its scale to mm."""
+    from cpd_viewer.io import UNITS
+
+    return next((name for name, f in UNITS.items() if abs(f - scale_to_mm) < 1e-12), None)
+
+
 def register_file(
     store: LabelStore,
     path: Path,
@@ -169,7 +176,8 @@ def register_file(
     ftype = fastener_type() if callable(fastener_type) else fastener_type
     sid = store.add_scan(
         rel, sha, fastener_id=fastener_id or guess_fastener(path), fastener_type=ftype,
-        units=None if units == "auto" else units, n_points=scan.n_points, source=source, meta=meta or {},
+        units=units if units != "auto" else detected_units(scan.scale_to_mm), n_points=scan.n_points, source=source,
+        meta=meta or {},
     )  # fmt: skip
     return sid, True
 

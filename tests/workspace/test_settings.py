@@ -47,13 +47,16 @@ def test_old_field_names_and_a_missing_feature_set(tmp_path: Path) -> None:
 
 
 def test_feature_set_info_is_derived_from_featuresets() -> None:
-    assert list(FEATURE_SET_INFO) == list(featuresets.WORKSPACE_FEATURE_SETS) == ["gap-plus", "cpd", "cpd-plus"]
-    assert set(featuresets.WORKSPACE_FEATURE_SETS) <= set(featuresets.FEATURE_SETS)
-    assert set(featuresets.FEATURE_SET_INFOS) == set(featuresets.FEATURE_SETS)
+    assert list(FEATURE_SET_INFO) == list(featuresets.WORKSPACE_FEATURE_SETS) == [
+        "gap-plus", "rel-top", "rel-gap", "cpd", "cpd-plus"]
+    computed = set(featuresets.FEATURE_SETS) | set(featuresets.RELATIVE_BASE)  # relative: from their base set
+    assert set(featuresets.WORKSPACE_FEATURE_SETS) <= computed
+    assert set(featuresets.RELATIVE_BASE.values()) <= set(featuresets.FEATURE_SETS)
+    assert set(featuresets.FEATURE_SET_INFOS) == computed
     assert {n for n, i in featuresets.FEATURE_SET_INFOS.items() if i.workspace} == set(FEATURE_SET_INFO)
     for name, text in FEATURE_SET_INFO.items():
         assert text == featuresets.describe(name) and HIDDEN_UNITS[name] == featuresets.hidden_units(name)
-    assert HIDDEN_UNITS == {"gap-plus": 3, "cpd": 10, "cpd-plus": 3}
+    assert HIDDEN_UNITS == {"gap-plus": 3, "rel-top": 3, "rel-gap": 3, "cpd": 10, "cpd-plus": 3}
     assert TrainingSettings().hidden_units("cpd") == 10
     with pytest.raises(featuresets.FeatureSetError, match="unknown feature set"):
         featuresets.describe("nope")
