@@ -167,7 +167,12 @@ def load_template(path: str | os.PathLike[str] | None = None) -> Template:
 
 
 def save_template(tpl: Template, out_dir: str | os.PathLike[str]) -> Path:
-    """Write ``tpl`` as a template directory, atomically (a temporary directory, then rename)."""
+    """Write ``tpl`` as a template directory, atomically (a temporary directory, then rename).
+
+    The template owns ``template.json`` and its part files; anything else already in the
+    directory (its source meshes, a check report, older versions) is carried over."""
+    import shutil
+
     from cpd_viewer.io import write_ply
 
     out = Path(out_dir)
@@ -178,17 +183,29 @@ def save_template(tpl: Template, out_dir: str | os.PathLike[str]) -> Path:
             write_ply(tmp / f"{name}.ply", as_points(pts, name))
         (tmp / "template.json").write_text(json.dumps(tpl.to_json(), indent=2) + "\n", encoding="utf-8")
         if out.exists():
+            owned = {"template.json", *(f"{n}.ply" for n in tpl.parts)} | _part_files(out)
+            for entry in out.iterdir():  # copied, not moved: a failure below leaves `out` whole
+                if entry.name not in owned and not (tmp / entry.name).exists():
+                    if entry.is_dir() and not entry.is_symlink():
+                        shutil.copytree(entry, tmp / entry.name, symlinks=True)
+                    else:
+                        shutil.copy2(entry, tmp / entry.name, follow_symlinks=False)
             backup = out.with_name(f".{out.name}.old")
             os.replace(out, backup)
             os.replace(tmp, out)
-            import shutil
-
             shutil.rmtree(backup, ignore_errors=True)
         else:
             os.replace(tmp, out)
     except BaseException:
-        import shutil
-
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def _part_files(root: Path) -> set[str]:
+    """The part files an existing template directory's ``template.json`` names (empty if none)."""
+    try:
+        spec = json.loads((root / "template.json").read_text(encoding="utf-8"))
+        return {str(f) for f in spec.get("parts", {}).values()}
+    except (OSError, ValueError, AttributeError):
+        return set()
