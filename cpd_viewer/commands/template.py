@@ -400,8 +400,7 @@ def run_check(args: argparse.Namespace) -> int:
 
     from cpd_viewer.commands import pipeline_config_from_args
     from cpd_viewer.template import load_template
-    from cpd_viewer.templates.check import check_template, truth_poses_from_manifest
-    from cpd_viewer.templates.report import write_report
+    from cpd_viewer.templates.report import check_template, truth_poses_from_manifest, write_report
 
     cfg = pipeline_config_from_args(args)
     tpl = load_template(args.template_dir)
@@ -410,6 +409,6 @@ def run_check(args: argparse.Namespace) -> int:
     for line in report.lines():
         print(line, file=sys.stdout)
     if args.report:
-        out = write_report(report, args.report)
+        out = write_report(report, args.report, tpl)
         print(f"wrote {out}", file=sys.stdout)
     return EXIT_CHECK_FAILED if report.status == "fail" else 0
