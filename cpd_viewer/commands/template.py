@@ -75,8 +75,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     cad.add_argument("--cad-units", default="auto", help="units of the mesh files: mm, cm, m, in, ... or auto "
                      "(default: the file's own, glTF is metres; else from the extent)")
     cad.add_argument("--frame", help="CAD axes -> template axes: an axis mapping 'x,-z,y' (the CAD axes that become "
-                     "template x, y, z), 16 numbers of T_template_cad (row-major, translation in mm) or a file "
-                     "holding either (.txt / .json)")
+                     "template x, y, z), 16 numbers of T_template_cad (row-major, translation in mm; write "
+                     "--frame=-0.5,... when the first is negative) or a file holding either (.txt / .json)")
     cad.add_argument("--origin", help="auto (the bolt axis at the base plate's top; default with an axis mapping), "
                      "keep (the frame's translation; default with a matrix) or X,Y,Z (CAD coordinates)")
     cad.add_argument("--centerline", metavar="FILE", help="the nominal clip centerline as an ordered point file "
@@ -270,12 +270,8 @@ def cad_template(args: argparse.Namespace, name: str, meta: dict[str, Any]):
     from cpd_viewer.templates.cad import CadTemplateInputs, Margins, template_from_meshes
     from cpd_viewer.templates.mesh_io import load_assembly, load_polyline, parse_cad_args
 
-    files = parse_cad_args(args.cad)
-    asm = load_assembly(files, units=args.cad_units, frame=args.frame, origin=args.origin)
-    centerline = None
-    if args.centerline:
-        first = next(iter(asm.scale_to_mm.values()))
-        centerline = asm.to_template(load_polyline(args.centerline), first)
+    from cpd_viewer.templates.cad import CAD_PARTS, TEMPLATE_PARTS
+
     margins = Margins()
     for item in args.margin:
         key, sep, val = item.partition("=")
@@ -285,6 +281,18 @@ def cad_template(args: argparse.Namespace, name: str, meta: dict[str, Any]):
             margins = replace(margins, **{key.strip(): float(val)})
         except ValueError as err:
             raise ValueError(f"--margin {item!r}: {err}") from None
+    files = parse_cad_args(args.cad)
+    unknown = sorted(set(files) - set(CAD_PARTS))
+    if unknown:
+        raise ValueError(f"--cad: unknown CAD part(s) {', '.join(unknown)} (known: {', '.join(CAD_PARTS)})")
+    missing = [n for n in TEMPLATE_PARTS if n not in files]
+    if missing:
+        raise ValueError(f"--cad: missing CAD part(s) {', '.join(missing)} (--cad NAME=FILE)")
+    asm = load_assembly(files, units=args.cad_units, frame=args.frame, origin=args.origin)
+    centerline = None
+    if args.centerline:
+        first = next(iter(asm.scale_to_mm.values()))
+        centerline = asm.to_template(load_polyline(args.centerline), first)
     scanner = ScannerConfig(standoff_mm=args.standoff_mm, projector_baseline_mm=args.projector_baseline_mm)
     spec = _boxes_spec(args.boxes) if args.boxes else {}
     inputs = CadTemplateInputs(

@@ -13,6 +13,8 @@ template gives (``report`` loads the scans and writes the report and the crop im
   (the part's region's count plus the leaked ones). A template that lets 1 % of the
   insulation block into the rod set fails here (``PART_LEAK_FAIL``) instead of giving a wrong
   arch gap downstream;
+* **off-clip points**: rod points far from the template's nominal clip centerline
+  (``OFF_CLIP_MM``): what no part's leak test sees (the rail foot when its region is missing);
 * **coverage** of the nominal clip centerline by the measured one, the **bolt-top plane**'s
   inliers and RMS, the **checks** stage's verdict (``core.checks``: its limits come from the
   template).
@@ -39,6 +41,12 @@ PART_LEAK_FAIL = 0.002
 shows as 0.3-0.5 %)."""
 PART_LEAK_WARN_POINTS = 5
 """... a part with at least this many leaked points warns."""
+OFF_CLIP_MM = 6.0
+"""A rod point farther than a bar radius + this from the template's nominal clip centerline is
+not the clip (the clip bends and sinks by ~3 mm, is placed within ~1.5 mm): the rail, the slab,
+a part with no removal region."""
+OFF_CLIP_FAIL, OFF_CLIP_WARN = 0.01, 0.001
+"""Fraction of the rod points off the clip that fails / warns."""
 FITNESS_WARN = 0.95
 """Registration fitness below this warns (template points the scan does not have)."""
 TRUTH_WARN_MM, TRUTH_WARN_DEG = 0.1, 0.1
@@ -214,6 +222,20 @@ def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transfor
         m["leakage"] = {"points_full": int(len(idx)), "by_part_full": by_part,
                         "fraction_of_part": {k: _f(v, 6) for k, v in frac_of_part.items()},
                         "fraction_of_rod": _f(len(idx) / max(len(rod_full), 1), 6)}
+        cl = template.parts.get("rod_centerline")
+        if cl is not None and len(cl) > 1 and len(rod_full):
+            from .tube import distance_to_polyline
+
+            off = distance_to_polyline(rod_full, np.asarray(cl, float)) > template.rod_radius_mm + OFF_CLIP_MM
+            frac_off = float(off.mean())
+            m["rod"]["off_clip"] = int(off.sum())
+            m["rod"]["off_clip_fraction"] = _f(frac_off, 6)
+            msg = (f"rod: {int(off.sum())} rod points ({frac_off:.1%}) lie more than {OFF_CLIP_MM:g} mm off the clip's "
+                   "nominal surface: something the removal regions do not cover (a missing or misplaced region?)")
+            if frac_off > OFF_CLIP_FAIL:
+                fails.append(msg)
+            elif frac_off > OFF_CLIP_WARN:
+                warns.append(msg)
         if res.checks is not None:
             m["leakage"]["checks_stage"] = {"points": int(res.checks.leaked_points),
                                             "fraction": _f(res.checks.leak_fraction, 6)}
@@ -241,5 +263,5 @@ def check_scans(template, scans: list[tuple[str, Any, Transform | None]], cfg=No
     return TemplateCheck(template.name, None if template.path is None else str(template.path), config_hash(cfg), out)
 
 
-__all__ = ["FITNESS_WARN", "PART_LEAK_FAIL", "PART_LEAK_WARN_POINTS", "CropView", "ScanCheck", "TemplateCheck",
+__all__ = ["FITNESS_WARN", "OFF_CLIP_FAIL", "OFF_CLIP_MM", "OFF_CLIP_WARN", "PART_LEAK_FAIL", "PART_LEAK_WARN_POINTS", "CropView", "ScanCheck", "TemplateCheck",
            "check_scan", "check_scans"]

@@ -209,7 +209,11 @@ def load_assembly(
     if mode == "auto":
         if "bolt" not in rotated or "base_plate" not in rotated:
             raise ValueError("--origin auto needs the bolt and base_plate meshes")
-        o, info = find_origin(rotated["bolt"], rotated["base_plate"])
+        try:
+            o, info = find_origin(rotated["bolt"], rotated["base_plate"])
+        except ValueError as err:
+            raise ValueError(f"--origin auto: the bolt or base plate has {err}; the template's +z must be "
+                             "the CAD's up (give --frame)") from None
         shift = -o
         meta["origin"] = {"mode": "auto: the bolt's flat top centre at the base plate's seating face", **info}
     elif mode == "keep":

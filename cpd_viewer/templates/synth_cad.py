@@ -81,7 +81,8 @@ def export_meshes(
         mesh = transformed(concatenate(ms), T)
         mesh = trimesh.Trimesh(np.asarray(mesh.vertices) * scale, np.asarray(mesh.faces), process=False)
         f = out / f"{name}.{fmt}"
-        write_bytes(f, mesh.export(file_type=fmt))
+        data = mesh.export(file_type=fmt)
+        write_bytes(f, data.encode("utf-8") if isinstance(data, str) else data)
         files[name] = f
     return files
 
