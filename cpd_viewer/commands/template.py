@@ -102,6 +102,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     c.add_argument("template_dir", metavar="DIR", help="template directory")
     c.add_argument("scans", nargs="+", metavar="SCAN", help="scan files")
     c.add_argument("--report", metavar="OUT", help="write report.json, report.md and crop images (PNG) here")
+    c.add_argument("--images", choices=("all", "problems", "none"), default="all",
+                   help="crop images for every scan (default), for those that warn or fail (and the first), or none")
     c.add_argument("--units", default="auto", help="units of the scan files (default auto)")
     c.add_argument("--manifest", metavar="CSV", help="a synthetic manifest: registration errors against the true pose")
     add_pipeline_options(c)
@@ -250,14 +252,12 @@ def apply_spec(tpl, spec: dict[str, Any], where: str):
     return replace(tpl, **changes)
 
 
-def _meta(git: bool = True) -> dict[str, Any]:
+def _meta() -> dict[str, Any]:
+    """What ``template.json``'s meta starts with (no time stamps or commits: a rebuild from the
+    same inputs is byte for byte the same, and so is the template's fingerprint)."""
     from cpd_viewer import __version__
-    from cpd_viewer.provenance import git_info
 
-    meta: dict[str, Any] = {"built_by": "cpd-viewer template", "cpd_viewer_version": __version__}
-    if git:  # (not for --mesh-from-synth: the shipped WJ-8 rebuilds byte for byte)
-        meta["git"] = git_info()
-    return meta
+    return {"built_by": "cpd-viewer template", "cpd_viewer_version": __version__}
 
 
 def cad_template(args: argparse.Namespace, name: str, meta: dict[str, Any]):
@@ -324,7 +324,7 @@ def run(args: argparse.Namespace) -> int:
         raise TemplateError("template: give one source: --cad, --scan or --mesh-from-synth")
     if not sources and not args.cad:
         raise TemplateError("template: give a source: --cad NAME=FILE ..., --scan REF_SCAN or --mesh-from-synth")
-    meta = _meta(git=not args.mesh_from_synth)
+    meta = _meta()
     spec: dict[str, Any] = {}
     if args.boxes:
         spec = _boxes_spec(args.boxes)
@@ -413,10 +413,11 @@ def run_check(args: argparse.Namespace) -> int:
     cfg = pipeline_config_from_args(args)
     tpl = load_template(args.template_dir)
     truth = truth_poses_from_manifest(args.manifest) if args.manifest else {}
-    report = check_template(tpl, [Path(s) for s in args.scans], cfg, units=args.units, truth=truth)
+    report = check_template(tpl, [Path(s) for s in args.scans], cfg, units=args.units, truth=truth,
+                            keep_view=bool(args.report) and args.images != "none")
     for line in report.lines():
         print(line, file=sys.stdout)
     if args.report:
-        out = write_report(report, args.report, tpl)
+        out = write_report(report, args.report, tpl, images=args.images)
         print(f"wrote {out}", file=sys.stdout)
     return EXIT_CHECK_FAILED if report.status == "fail" else 0

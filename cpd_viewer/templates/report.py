@@ -93,7 +93,7 @@ def crop_image(template, check: ScanCheck) -> bytes:
     step = max(1, len(v.points) // MAX_DRAWN_POINTS)
     p, reg = v.points[::step], v.region[::step]
     cmap = plt.get_cmap("tab10")
-    fig, axes = plt.subplots(1, 2, figsize=(15, 6.5), dpi=110, gridspec_kw={"width_ratios": [1.15, 1]})
+    fig, axes = plt.subplots(1, 2, figsize=(14, 6), dpi=90, gridspec_kw={"width_ratios": [1.15, 1]})
     for ax, (a, b, label) in zip(axes, ((0, 1, "top view (x-y)"), (0, 2, "side view (x-z)"))):
         ax.scatter(p[reg < 0, a], p[reg < 0, b], s=0.4, c="0.75", linewidths=0, rasterized=True)
         for i, r in enumerate(template.crop_boxes):
@@ -164,26 +164,36 @@ def markdown(report: TemplateCheck, images: dict[str, str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+IMAGES = ("all", "problems", "none")
+"""Which scans get a crop image: every one, those that warn or fail (and the first, as an
+example), none."""
+
+
 def write_report(report: TemplateCheck, out_dir: str | os.PathLike[str], template=None, *,
-                 images: bool = True) -> Path:
+                 images: str = "all") -> Path:
     """Write ``report.json``, ``report.md`` and ``crops/*.png`` into ``out_dir``; returns ``report.json``.
 
     Args:
         template: The template the check used (its regions are drawn); loaded from the report's
             path when None.
+        images: ``IMAGES``: which scans get a crop image.
     """
+    if images not in IMAGES:
+        raise ValueError(f"images must be one of {', '.join(IMAGES)}, got {images!r}")
     from cpd_viewer.jsonable import jsonable
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pngs: dict[str, str] = {}
-    if images and any(s.view is not None for s in report.scans):
+    drawn = [s for k, s in enumerate(report.scans) if s.view is not None and (
+        images == "all" or (images == "problems" and (k == 0 or s.status != "pass")))]
+    if drawn:
         if template is None:
             from cpd_viewer.template import load_template
 
             template = load_template(report.template_path)
         used: set[str] = set()
-        for s in report.scans:
+        for s in drawn:
             png = crop_image(template, s)
             if png:
                 rel = f"crops/{_stem(s.scan, used)}.png"
@@ -198,5 +208,5 @@ def write_report(report: TemplateCheck, out_dir: str | os.PathLike[str], templat
     return path
 
 
-__all__ = ["MAX_DRAWN_POINTS", "REPORT_FORMAT", "check_template", "crop_image", "markdown",
+__all__ = ["IMAGES", "MAX_DRAWN_POINTS", "REPORT_FORMAT", "check_template", "crop_image", "markdown",
            "truth_poses_from_manifest", "write_report"]
