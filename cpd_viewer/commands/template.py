@@ -267,10 +267,18 @@ def cad_template(args: argparse.Namespace, name: str, meta: dict[str, Any]):
     import numpy as np
 
     from cpd_viewer.synth.config import ScannerConfig
-    from cpd_viewer.templates.cad import CadTemplateInputs, Margins, template_from_meshes
-    from cpd_viewer.templates.mesh_io import load_assembly, load_polyline, parse_cad_args
-
-    from cpd_viewer.templates.cad import CAD_PARTS, TEMPLATE_PARTS
+    from cpd_viewer.templates.cad import (
+        CAD_PARTS,
+        TEMPLATE_PARTS,
+        CadTemplateInputs,
+        Margins,
+        template_from_meshes,
+    )
+    from cpd_viewer.templates.mesh_io import (
+        load_assembly,
+        load_polyline,
+        parse_cad_args,
+    )
 
     margins = Margins()
     for item in args.margin:
@@ -349,7 +357,7 @@ def run(args: argparse.Namespace) -> int:
         # The nominal clip centerline (a polyline, not a registration part): the regional
         # descriptors bin centerline points by arc length along it.
         polyline = make_fastener(None).state(0.0, "tighten").centerline
-        parts["rod_centerline"] = polyline[:: max(1, int(round(1.0 / 0.5)))]  # ~1 mm spacing
+        parts["rod_centerline"] = polyline[:: max(1, round(1.0 / 0.5))]  # ~1 mm spacing
         tpl = build_template(spec, parts, name=args.name or "WJ-8", where=str(args.boxes), meta=meta)
     elif args.scan:
         from pathlib import Path
@@ -408,7 +416,11 @@ def run_check(args: argparse.Namespace) -> int:
 
     from cpd_viewer.commands import pipeline_config_from_args
     from cpd_viewer.template import load_template
-    from cpd_viewer.templates.report import check_template, truth_poses_from_manifest, write_report
+    from cpd_viewer.templates.report import (
+        check_template,
+        truth_poses_from_manifest,
+        write_report,
+    )
 
     cfg = pipeline_config_from_args(args)
     tpl = load_template(args.template_dir)

@@ -330,7 +330,7 @@ def visible_parts(
         p = np.concatenate([vis[n].points for n in ((name, "washer") if name == "bolt" else (name,)) if n in vis])
         inside = roi.contains(p)
         out[name] = voxel_centroids(p[inside], vox[name])
-        counts[name] = {"visible": int(len(p)), "in_roi": int(inside.sum()), "points": int(len(out[name]))}
+        counts[name] = {"visible": len(p), "in_roi": int(inside.sum()), "points": len(out[name])}
     return out, vis.get("rail"), counts
 
 

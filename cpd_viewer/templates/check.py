@@ -187,7 +187,7 @@ def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transfor
     if reg is not None:
         m["registration"] = {"fitness": _f(reg.fitness), "rmse_mm": _f(reg.rmse), "yaw_deg": _f(reg.yaw_deg),
                              "tilt_deg": _f(reg.tilt_deg), "offset_mm": _f(reg.correction_from_nominal_mm, 3),
-                             "method": reg.method, "template_points": int(len(reg.aligned))}
+                             "method": reg.method, "template_points": len(reg.aligned)}
         if reg.ok and reg.fitness < FITNESS_WARN:
             warns.append(f"registration: fitness {reg.fitness:.3f} < {FITNESS_WARN}: template points the scan does "
                          "not have (surfaces it cannot see? another fastener type?)")
@@ -204,11 +204,11 @@ def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transfor
     if crop is not None and reg is not None:
         T = reg.T_scan_template
         m["regions"] = {"removed": {k: int(v) for k, v in crop.removed.items()}, "roi_points": int(crop.n_roi)}
-        m["rod"] = {"points_full": int(crop.rod_points_full), "points": int(len(crop.rod_points)),
+        m["rod"] = {"points_full": int(crop.rod_points_full), "points": len(crop.rod_points),
                     "isolated_dropped": int(crop.n_isolated)}
         rod_full = to_frame(T, res.preprocess.source[crop.rod_index])
         lk = leaked(rod_full, plausibility_limits(template))
-        by_part = {k: int(len(v)) for k, v in lk.items()}
+        by_part = {k: len(v) for k, v in lk.items()}
         idx = np.unique(np.concatenate(list(lk.values()))) if lk else np.zeros(0, np.int64)
         frac_of_part = {}
         for part, n in by_part.items():
@@ -219,7 +219,7 @@ def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transfor
                              f"points) survive the crops into the rod set: its removal region is too small or misplaced")
             elif n >= PART_LEAK_WARN_POINTS:
                 warns.append(f"leakage: {n} points of the {part} ({frac_of_part[part]:.2%}) survive the crops")
-        m["leakage"] = {"points_full": int(len(idx)), "by_part_full": by_part,
+        m["leakage"] = {"points_full": len(idx), "by_part_full": by_part,
                         "fraction_of_part": {k: _f(v, 6) for k, v in frac_of_part.items()},
                         "fraction_of_rod": _f(len(idx) / max(len(rod_full), 1), 6)}
         cl = template.parts.get("rod_centerline")
@@ -247,7 +247,7 @@ def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transfor
             res.checks.diagnostics.metrics.get("coverage_vs_template", float("nan")))}
         m["bolt_top_z_mm"] = _f(res.checks.bolt_top_z_mm)
     if res.plane is not None:
-        m["plane"] = {"inliers": int(len(res.plane.inliers)), "points": int(res.plane.n_points),
+        m["plane"] = {"inliers": len(res.plane.inliers), "points": int(res.plane.n_points),
                       "rms_mm": _f(res.plane.rms_mm), "tilt_deg": _f(res.plane.tilt_deg)}
     status = "fail" if fails else "warn" if warns else "pass"
     return ScanCheck(name, status, tuple(dict.fromkeys(fails + warns)), m, view if keep_view else None)

@@ -138,10 +138,10 @@ def markdown(report: TemplateCheck, images: dict[str, str]) -> str:
     """``report.md``: the summary, a table of the scans, the reasons and the images."""
     c = report.counts()
     lines = [f"# Template check: {report.template}", "",
-             f"Status **{report.status}**: {c['pass']} pass, {c['warn']} warn, {c['fail']} fail of "
-             f"{len(report.scans)} scans (pipeline config {report.config_hash}).", "",
-             "| scan | status | fitness | RMSE (mm) | vs truth (mm / deg) | rod points | leaked | coverage | "
-             "plane inliers |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+             (f"Status **{report.status}**: {c['pass']} pass, {c['warn']} warn, {c['fail']} fail of "
+              f"{len(report.scans)} scans (pipeline config {report.config_hash})."), "",
+             ("| scan | status | fitness | RMSE (mm) | vs truth (mm / deg) | rod points | leaked | coverage | "
+              "plane inliers |"), "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for s in report.scans:
         m = s.metrics
         reg = m.get("registration", {})

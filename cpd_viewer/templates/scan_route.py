@@ -30,7 +30,13 @@ import numpy as np
 from scipy import ndimage
 
 from cpd_viewer.core.regions import Box, Region
-from cpd_viewer.types import Points, Transform, invert_transform, rotation_about, transform_points
+from cpd_viewer.types import (
+    Points,
+    Transform,
+    invert_transform,
+    rotation_about,
+    transform_points,
+)
 
 from .tube import distance_to_polyline, order_polyline
 from .visibility import MAX_INCIDENCE_DEG
@@ -361,7 +367,7 @@ def template_from_scan(
         if centerline[0, 0] > centerline[-1, 0]:
             centerline = centerline[::-1].copy()
         info["centerline"] = {"from": "measured on the reference scan", "pieces": pieces,
-                              "points": int(len(res.centerline.points)),
+                              "points": len(res.centerline.points),
                               "length_mm": round(float(np.linalg.norm(np.diff(centerline, axis=0), axis=1).sum()), 2)}
     # the parts without the clip: no point within a bar radius (+ CLIP_CLEARANCE_MM) of its centerline
     c_scan = transform_points(np.asarray(T, float), np.asarray(centerline, float))

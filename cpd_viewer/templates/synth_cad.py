@@ -67,7 +67,7 @@ def export_meshes(
     scale = 1.0 / UNITS_MM[units]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    step = max(1, int(round(ring_step_mm / float(fastener_cfg.centerline_step_mm))))
+    step = max(1, round(ring_step_mm / float(fastener_cfg.centerline_step_mm)))
     cl = st.centerline[::step]
     if len(st.centerline) and not np.allclose(cl[-1], st.centerline[-1]):
         cl = np.vstack([cl, st.centerline[-1]])

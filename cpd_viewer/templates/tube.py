@@ -131,7 +131,7 @@ def resample(polyline: Points, spacing_mm: float) -> Points:
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
     if s[-1] <= 0:
         return p[:1].copy()
-    n = max(2, int(round(s[-1] / spacing_mm)) + 1)
+    n = max(2, round(float(s[-1]) / spacing_mm) + 1)
     t = np.linspace(0.0, s[-1], n)
     return np.column_stack([np.interp(t, s, p[:, d]) for d in range(3)])
 

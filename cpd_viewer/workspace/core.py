@@ -44,19 +44,19 @@ from .settings import (
     write_settings,
 )
 from .training import Progress, RetrainResult
+from .types import FastenerTypesMixin, type_indicator
 
 if TYPE_CHECKING:
     from cpd_viewer.model import EnsembleRegressor
     from cpd_viewer.pipeline import PipelineResult
     from cpd_viewer.scan import Scan
     from cpd_viewer.store import ModelRecord
-    from cpd_viewer.template import Template
 
 SCAN_CACHE_SIZE = 4
 """Scans ``load_scan`` keeps in memory (the app's previous / next)."""
 
 
-class Workspace:
+class Workspace(FastenerTypesMixin):
     """A workspace directory: store, feature cache, scans, models and settings.
 
     ::
@@ -79,7 +79,6 @@ class Workspace:
         self.store = LabelStore.in_workspace(self.root)
         self.cache = FeatureCache(self.features_dir)
         self._lock = threading.RLock()
-        self._template: Template | None = None
         self._models: dict[int, EnsembleRegressor] = {}
         self._scan_cache: dict[int, Scan] = {}
         self._scan_order: list[int] = []
@@ -95,12 +94,15 @@ class Workspace:
         cfg: PipelineConfig | None = None,
         training: TrainingSettings | None = None,
         features: str = DEFAULT_FEATURES,
+        templates: dict[str, str] | None = None,
     ) -> Workspace:
         """Create a workspace (or open the existing one at ``root``, unchanged).
 
         Args:
             root: The directory (created with its parents).
-            template: Template directory (None: the shipped WJ-8); stored absolute.
+            template: Template directory (None: the shipped WJ-8); stored absolute. Its name is
+                the default fastener type.
+            templates: Other fastener types -> their template directories (``workspace.types``).
             cfg: Pipeline config (default ``PipelineConfig()``).
             training: How Retrain trains (default ``TrainingSettings()``).
             features: The model's feature set (``FEATURE_SET_INFO``).
@@ -118,9 +120,11 @@ class Workspace:
         for sub in SUBDIRS:
             (rootp / sub).mkdir(exist_ok=True)
         tpl = None if template is None else str(Path(template).resolve())
+        extra = {str(k): str(Path(v).resolve()) for k, v in (templates or {}).items()}
         settings = Settings(template=tpl, pipeline=cfg or PipelineConfig(), training=training or TrainingSettings(),
                             name=rootp.resolve().name, template_fingerprint=template_fingerprint(tpl),
-                            model_features=features)
+                            model_features=features, templates=extra,
+                            template_fingerprints={k: template_fingerprint(v) for k, v in extra.items()})
         write_settings(rootp, settings)
         return cls(rootp, settings)
 
@@ -189,7 +193,8 @@ class Workspace:
         self._activate_compatible()
 
     def _activate_compatible(self) -> ModelRecord | None:
-        return _models.activate_compatible(self.store, feature_set=self.model_features, config_hash=self.config_hash)
+        return _models.activate_compatible(self.store, feature_set=self.model_features, config_hash=self.config_hash,
+                                           fastener_types=self.fastener_types)
 
     @property
     def model_features(self) -> str:
@@ -226,15 +231,18 @@ class Workspace:
 
     def incompatibility(self, rec: ModelRecord) -> str | None:
         """Why a registered model cannot serve this workspace now (None when it can)."""
-        return _models.incompatibility(rec, feature_set=self.model_features, config_hash=self.config_hash)
+        return _models.incompatibility(rec, feature_set=self.model_features, config_hash=self.config_hash,
+                                       fastener_types=self.fastener_types)
 
     def compatible_models(self) -> list[ModelRecord]:
         """Registered models of the workspace's feature set and config, oldest first."""
-        return _models.compatible_models(self.store, feature_set=self.model_features, config_hash=self.config_hash)
+        return _models.compatible_models(self.store, feature_set=self.model_features, config_hash=self.config_hash,
+                                         fastener_types=self.fastener_types)
 
     def active_model(self) -> ModelRecord | None:
         """The active model when it fits the workspace's feature set and config, else None."""
-        return _models.active_model(self.store, feature_set=self.model_features, config_hash=self.config_hash)
+        return _models.active_model(self.store, feature_set=self.model_features, config_hash=self.config_hash,
+                                    fastener_types=self.fastener_types)
 
     def check_models(self) -> dict[int, str]:
         """Registered models whose files are not whole: version -> why (empty when all are)."""
@@ -244,35 +252,6 @@ class Workspace:
             if why is not None:
                 out[rec.version] = why
         return out
-
-    # -- template --------------------------------------------------------------------------
-    @property
-    def template_dir(self) -> str | None:
-        """The template directory (absolute), None for the shipped one."""
-        t = self.settings.template
-        if t is None:
-            return None
-        p = Path(t)
-        return str(p if p.is_absolute() else self.root / p)
-
-    @property
-    def template_changed(self) -> bool:
-        """True when the template's files differ from those the workspace was made with."""
-        fp = self.settings.template_fingerprint
-        return fp is not None and fp != template_fingerprint(self.template_dir)
-
-    @property
-    def template(self) -> Template:
-        """The template, loaded on first use."""
-        with self._lock:
-            if self._template is None:
-                from cpd_viewer.template import load_template
-
-                self._template = load_template(self.template_dir)
-            return self._template
-
-    def _fastener_type(self) -> str:
-        return self.template.name
 
     # -- scans -----------------------------------------------------------------------------
     def scan_path(self, scan_id: int) -> Path:
@@ -342,7 +321,7 @@ class Workspace:
     ) -> ImportResult:
         """Import the scans a manifest CSV lists, with their labels (``importing.import_manifest``)."""
         return _importing.import_manifest(self.store, manifest, copy=copy, label=label, annotator=annotator,
-                                          fastener_type=self._fastener_type)
+                                          fastener_type=self._fastener_type, known_types=self.fastener_types)
 
     # -- features --------------------------------------------------------------------------
     def features_of(self, scan_id: int) -> np.ndarray | None:
@@ -382,8 +361,13 @@ class Workspace:
         """
         if result.config_hash != self.config_hash:
             return
-        _extraction.record_result(self.store, self.cache, self.template, scan_id, result,
-                                  feature_set=self.model_features, outcome=outcome)
+        s = self.store.get_scan(scan_id)
+        if s is None:
+            return
+        tt = self.type_templates
+        _extraction.record_result(self.store, self.cache, tt.template(s.fastener_type), scan_id, result,
+                                  feature_set=self.model_features, outcome=outcome,
+                                  template_fingerprint=tt.fingerprint(s.fastener_type))
 
     def compute_features(
         self,
@@ -405,15 +389,33 @@ class Workspace:
             progress: called with (done, total).
             cancel: When set, scans not started yet are left for later.
         """
+        tt = self.type_templates
         return _extraction.compute_features(
             self.store, self.cache, cfg=self.cfg, feature_set=self.model_features, template_dir=self.template_dir,
             scan_ids=scan_ids, workers=workers, progress=progress, cancel=cancel,
+            templates={t: tt.dirs[t] for t in tt.types}, default_type=tt.default,
         )  # fmt: skip
 
     # -- models ----------------------------------------------------------------------------
     def training_arrays(self) -> TrainingArrays:
-        """``LabelStore.training_arrays`` of the model's feature set under the workspace config."""
-        return self.store.training_arrays(self.feature_key, self.cache)
+        """``LabelStore.training_arrays`` of the model's feature set under the workspace config,
+        with the fastener-type indicator columns when the workspace has several types."""
+        return self._with_types(self.store.training_arrays(self.feature_key, self.cache))
+
+    def _with_types(self, ta: TrainingArrays) -> TrainingArrays:
+        types = self.fastener_types
+        if len(types) <= 1:
+            return ta
+        ind = self.type_columns(ta.scan_ids)
+        return replace(ta, X=np.hstack([np.asarray(ta.X, np.float64), ind]).astype(ta.X.dtype))
+
+    def type_columns(self, scan_ids: Sequence[int] | np.ndarray) -> np.ndarray:
+        """(n, T) one-hot fastener type of the scans (T = 0 with one type): the pooled model's
+        type indicator (``workspace.types.type_indicator``), appended to its features."""
+        tt = self.type_templates
+        rows = [tt.key(s.fastener_type) if (s := self.store.get_scan(int(i))) is not None else tt.default
+                for i in scan_ids]
+        return type_indicator(rows, tt.types)
 
     def labelled_feature_values(self, feature_set: str = "gap-plus") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Labels and cached one-number feature values of every labelled scan that has them.
@@ -463,6 +465,7 @@ class Workspace:
             features = self.features_of(scan_id)
         if features is None:
             return None
+        features = np.r_[np.asarray(features, np.float64), self.type_columns([scan_id])[0]]
         try:
             model = self.load_model(rec.version)
         except ModelError as err:
@@ -484,7 +487,8 @@ class Workspace:
         model = self.load_model(rec.version)
         if model is None:
             return 0
-        return _models.predict_all(self.store, self.cache, model, rec.version, self.feature_key)
+        return _models.predict_all(self.store, self.cache, model, rec.version, self.feature_key,
+                                   extra_columns=self.type_columns if len(self.fastener_types) > 1 else None)
 
     def retrain(
         self,
@@ -530,7 +534,7 @@ class Workspace:
             raise TrainingCancelled("retrain cancelled")
         if fs != self.model_features:
             raise WorkspaceError(f"the feature set changed to {self.model_features!r} during the retrain; retrain again")
-        ta = self.store.training_arrays(fk, self.cache)
+        ta = self._with_types(self.store.training_arrays(fk, self.cache))
         X, y, groups = ta.X.astype(np.float64), ta.y, ta.groups
         n = len(y)
         if n < 2:
@@ -551,7 +555,7 @@ class Workspace:
             "n_labels": n, "n_fasteners": int(len(np.unique(groups))), "states": states,
             "excluded": len(ta.excluded), "trainer": st.trainer, "n_members": st.n_members,
             "n_hidden": fit.n_hidden, "feature_set": fs, "feature_key": fk, "p": int(X.shape[1]),
-            "k": int(cfg.normals.k),
+            "k": int(cfg.normals.k), "fastener_types": list(self.fastener_types),
             "cv_predictions": {  # for the parity plot of this version
                 "scan_id": [int(i) for i in ta.scan_ids],
                 "group": [str(g) for g in groups],
@@ -564,6 +568,7 @@ class Workspace:
             self.store, self.root, fit.model, cfg=cfg, config_hash=h, feature_set=fs, feature_key=fk,
             trainer=st.trainer, metrics=metrics, training_set_id=ta.training_set_id,
             workspace_name=self.settings.name, activate=fs == self.model_features,
+            fastener_types=list(self.fastener_types),
         )  # fmt: skip
         with self._lock:
             self._models[version] = fit.model
@@ -577,7 +582,9 @@ class Workspace:
     # -- the "next most useful scan" queue -------------------------------------------------
     def next_useful(self, *, exclude: Iterable[int] = (), min_per_state: int = 2) -> int | None:
         """The unlabelled scan whose label would help the model most (``queue.next_useful``)."""
+        tt = self.type_templates
         return _queue.next_useful(self.store, self.cache, config_hash=self.config_hash, model=self.active_model(),
+                                  types=(tt.types, tt.default) if len(tt.types) > 1 else None,
                                   exclude=exclude, min_per_state=min_per_state)
 
     # -- export and backup -----------------------------------------------------------------

@@ -92,9 +92,12 @@ def feature_set_outcome(result: PipelineResult, template: Template, feature_set:
         return FeatureOutcome(None, feature_set, f"{type(err).__name__}: {err}")
 
 
-def small_summary(res: PipelineResult) -> dict[str, Any]:
-    """The diagnostics stored beside a cache entry: stage status, registration fit, rod points."""
-    out: dict[str, Any] = {"status": res.stage_status()}
+def small_summary(res: PipelineResult, template_fingerprint: str | None = None) -> dict[str, Any]:
+    """The diagnostics stored beside a cache entry: stage status, registration fit, rod points,
+    and the template (name, and version: its files' fingerprint) the features came from."""
+    out: dict[str, Any] = {"status": res.stage_status(), "template": res.template_name}
+    if template_fingerprint is not None:
+        out["template_fingerprint"] = template_fingerprint
     if res.registration is not None:
         out["fitness"] = float(res.registration.fitness)
         out["rmse_mm"] = float(res.registration.rmse) if math.isfinite(res.registration.rmse) else None
@@ -126,6 +129,8 @@ class ScanJob:
     sha256: str
     path: str
     units: str
+    fastener_type: str | None = None
+    """Its type (``init_scan_worker``'s ``templates``); None: the default template."""
 
 
 @dataclass(frozen=True)
@@ -137,15 +142,36 @@ class ScanOutcome:
     features: FeatureOutcome
 
 
-def init_scan_worker(template_dir: str | None, cfg_json: str, feature_set: str, cache_root: str) -> None:
-    """``run_jobs`` init: the template, config, keys and cache of this process."""
+def init_scan_worker(template_dir: str | None, cfg_json: str, feature_set: str, cache_root: str,
+                     templates_json: str = "{}") -> None:
+    """``run_jobs`` init: the templates (the default one, and per fastener type, loaded on first
+    use), config, keys and cache of this process."""
     from cpd_viewer.store import FeatureCache
     from cpd_viewer.template import load_template
+
+    from .settings import template_fingerprint
 
     cfg = config_from_dict(json.loads(cfg_json))
     h = config_hash(cfg)
     worker_state().update(template=load_template(template_dir), cfg=cfg, feature_set=feature_set,
-                          keys=(h, feature_key(h, feature_set)), cache=FeatureCache(cache_root))
+                          keys=(h, feature_key(h, feature_set)), cache=FeatureCache(cache_root),
+                          type_dirs=json.loads(templates_json), type_templates={},
+                          fingerprints={None: template_fingerprint(template_dir)})
+
+
+def _job_template(state: dict[str, Any], fastener_type: str | None) -> tuple[Any, str | None]:
+    """The template of a job's fastener type in this worker, and its fingerprint."""
+    from cpd_viewer.template import load_template
+
+    from .settings import template_fingerprint
+
+    dirs = state.get("type_dirs") or {}
+    if fastener_type is None or fastener_type not in dirs:
+        return state["template"], state["fingerprints"][None]
+    if fastener_type not in state["type_templates"]:
+        state["type_templates"][fastener_type] = load_template(dirs[fastener_type])
+        state["fingerprints"][fastener_type] = template_fingerprint(dirs[fastener_type])
+    return state["type_templates"][fastener_type], state["fingerprints"][fastener_type]
 
 
 def extract_scan(job: ScanJob) -> ScanOutcome:
@@ -154,7 +180,8 @@ def extract_scan(job: ScanJob) -> ScanOutcome:
     from cpd_viewer.pipeline import run_pipeline
 
     state = worker_state()
-    template, fs, keys, cache = state["template"], state["feature_set"], state["keys"], state["cache"]
+    fs, keys, cache = state["feature_set"], state["keys"], state["cache"]
+    template, fp = _job_template(state, job.fastener_type)
     summary: dict[str, Any] = {}
     try:
         scan = load_scan(job.path, units=job.units)
@@ -164,7 +191,7 @@ def extract_scan(job: ScanJob) -> ScanOutcome:
         res = run_pipeline(scan, template, state["cfg"])
         cpd = feature_set_outcome(res, template, "cpd")
         out = cpd if fs == "cpd" else feature_set_outcome(res, template, fs)
-        summary = small_summary(res)
+        summary = small_summary(res, fp)
     cache.put_many(cache_entries(job.sha256, keys, (cpd, out), summary))
     report_progress(1)
     return ScanOutcome(job.scan_id, cpd, out)
@@ -181,8 +208,14 @@ def compute_features(
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     cancel: threading.Event | None = None,
+    templates: dict[str, str | None] | None = None,
+    default_type: str | None = None,
 ) -> FeaturesReport:
     """Features (via the cache) for the given scans (default: all), missing ones computed.
+
+    With ``templates`` (fastener type -> template directory), each scan runs with its own
+    type's template, and a cached entry computed with another version of that template (its
+    recorded fingerprint differs) is computed again.
 
     Args:
         store: The labels database (scans, and the mirror ``sync_from_cache`` updates).
@@ -194,6 +227,8 @@ def compute_features(
         workers: Processes (default: both cores, ``min(2, os.cpu_count())``); 1 runs in-process.
         progress: Called with (done, total).
         cancel: When set, scans not started are left for later.
+        templates: Fastener type -> template directory (None: one template for every scan).
+        default_type: The type of scans that record none (a key of ``templates``).
 
     Returns:
         Counts for the model's feature set, failures per stage, unexpected errors (not cached).
@@ -204,7 +239,20 @@ def compute_features(
     recs = {i: r for i, r in ((i, store.get_scan(i)) for i in ids) if r is not None}
     shas = [r.sha256 for r in recs.values()]
     missing = set(cache.missing(shas, h)) | set(cache.missing(shas, fk))
-    jobs = [ScanJob(i, r.sha256, str(store.resolve(r.path)), r.units or "auto")
+    types: dict[int, str | None] = {}
+    if templates:
+        from .settings import template_fingerprint
+
+        fps = {t: template_fingerprint(d) for t, d in templates.items()}
+        types = {i: (r.fastener_type if r.fastener_type in templates else default_type) for i, r in recs.items()}
+        entries = cache.get_many(shas, h)
+        for i, r in recs.items():  # features of another version of the scan's template: stale
+            e = entries.get(r.sha256)
+            recorded = None if e is None else (e.diagnostics or {}).get("template_fingerprint")
+            if recorded is not None and recorded != fps.get(types[i]):
+                missing.add(r.sha256)
+    jobs = [ScanJob(i, r.sha256, str(store.resolve(r.path)), r.units or "auto",
+                    None if types.get(i) == default_type else types.get(i))
             for i, r in recs.items() if r.sha256 in missing]
     rep = FeaturesReport(cached=len(recs) - len(jobs))
     total = len(jobs)
@@ -226,7 +274,8 @@ def compute_features(
 
     if jobs:
         run_jobs(extract_scan, jobs, workers=workers or min(2, os.cpu_count() or 1), init=init_scan_worker,
-                 initargs=(template_dir, json.dumps(config_to_dict(cfg)), feature_set, str(cache.root)),
+                 initargs=(template_dir, json.dumps(config_to_dict(cfg)), feature_set, str(cache.root),
+                           json.dumps({t: d for t, d in (templates or {}).items() if t != default_type})),
                  on_result=take, on_error=crashed, cancel=cancel)
     for key in dict.fromkeys((h, fk)):
         store.sync_from_cache(cache, key)
@@ -242,11 +291,13 @@ def record_result(
     *,
     feature_set: str,
     outcome: FeatureOutcome | None = None,
+    template_fingerprint: str | None = None,
 ) -> bool:
     """Cache a pipeline result computed elsewhere (the app's live run) and mirror it in the store.
 
     Args:
         outcome: The feature set's vector of ``result`` when the caller has it; computed when None.
+        template_fingerprint: The version of ``template`` (recorded with the entry).
 
     Returns:
         False when the scan is not in the store (nothing written).
@@ -258,7 +309,7 @@ def record_result(
     cpd = feature_set_outcome(result, template, "cpd")
     if outcome is None:
         outcome = cpd if feature_set == "cpd" else feature_set_outcome(result, template, feature_set)
-    cache.put_many(cache_entries(s.sha256, keys, (cpd, outcome), small_summary(result)))
+    cache.put_many(cache_entries(s.sha256, keys, (cpd, outcome), small_summary(result, template_fingerprint)))
     for key in dict.fromkeys(keys):
         store.sync_from_cache(cache, key, sha256s=[s.sha256])
     return True

@@ -251,19 +251,22 @@ def import_manifest(
     copy: bool = True,
     label: bool | Callable[[dict[str, str]], bool] = True,
     annotator: str = SYNTHETIC_ANNOTATOR,
+    known_types: tuple[str, ...] | None = None,
 ) -> ImportResult:
     """Import the scans a manifest CSV lists, with their labels (the synth manifest format).
 
     Columns: ``scan`` (or ``path``; relative to the manifest's folder), ``fastener_id``,
-    ``angle_deg``, ``direction`` (the spellings of ``cpd_viewer.store.labels_csv``; tighten when
-    missing); the other columns (``state``, ``repeat``, truth such as bolt travel, arch gap,
-    pose) are kept as scan metadata. A row whose file or label is bad is reported in
-    ``errors``; the others go in.
+    ``fastener_type`` (the scan's type; empty: ``fastener_type``), ``angle_deg``, ``direction``
+    (the spellings of ``cpd_viewer.store.labels_csv``; tighten when missing); the other columns
+    (``state``, ``repeat``, truth such as bolt travel, arch gap, pose) are kept as scan metadata.
+    A row whose file, type or label is bad is reported in ``errors``; the others go in.
 
     Args:
         store: The workspace's store.
         manifest: The CSV file.
-        fastener_type: Recorded on new scans.
+        fastener_type: Recorded on new scans whose row names no type.
+        known_types: The types the workspace has templates for (a row of another type is an
+            error); None: any.
         copy: Copy the files into ``scans/`` (else the store keeps their paths).
         label: Write labels from ``angle_deg``/``direction``: True, False, or a per-row predicate
             (the demo labels some fasteners and leaves the others for the annotator).
@@ -284,7 +287,14 @@ def import_manifest(
     for line, row in enumerate(rows, start=2):
         rel = row.get("scan") or row.get("path") or ""
         f = Path(rel) if Path(rel).is_absolute() else mpath.parent / rel
-        meta = {k: _num(v) for k, v in row.items() if k not in ("scan", "path") and v not in (None, "")}
+        row_type = (row.get("fastener_type") or "").strip() or None
+        if row_type is not None and known_types is not None and row_type not in known_types:
+            res.errors.append(f"{mpath}:{line}: fastener type {row_type!r} has no template in this workspace (known: "
+                              f"{', '.join(known_types)}); add one with `cpd-viewer init WORKSPACE --template "
+                              f"{row_type}=DIR`")
+            continue
+        meta = {k: _num(v) for k, v in row.items() if k not in ("scan", "path", "fastener_type")
+                and v not in (None, "")}
         if "angle_deg" in meta:
             meta.setdefault("true_angle_deg", meta["angle_deg"])
         if row.get("direction"):
@@ -294,7 +304,7 @@ def import_manifest(
                 pass  # the label below reports it
         try:
             sid, new = register_file(store, f, copy=copy, fastener_id=row.get("fastener_id") or None, source=source,
-                                     meta=meta, fastener_type=fastener_type)  # fmt: skip
+                                     meta=meta, fastener_type=row_type or fastener_type)  # fmt: skip
         except (CpdError, OSError) as err:
             res.errors.append(f"{mpath}:{line}: {err}")
             continue

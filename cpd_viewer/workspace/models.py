@@ -14,6 +14,7 @@ workspace root), not a ``Workspace``. Torch is imported only when a model is rea
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -45,8 +46,10 @@ def model_feature_set(rec: ModelRecord) -> str:
     return str((rec.metrics or {}).get("feature_set") or LEGACY_FEATURES)
 
 
-def incompatibility(rec: ModelRecord, *, feature_set: str, config_hash: str) -> str | None:
-    """Why a registered model cannot serve a workspace of this feature set and config (None: it can)."""
+def incompatibility(rec: ModelRecord, *, feature_set: str, config_hash: str,
+                    fastener_types: tuple[str, ...] | None = None) -> str | None:
+    """Why a registered model cannot serve a workspace of this feature set and config (None: it
+    can); with several ``fastener_types`` also of these types (its type indicator columns)."""
     fs = model_feature_set(rec)
     if fs != feature_set:
         return (f"model v{rec.version} was trained on feature set {fs!r}, the workspace uses "
@@ -54,28 +57,40 @@ def incompatibility(rec: ModelRecord, *, feature_set: str, config_hash: str) -> 
     if rec.config_hash != config_hash:
         return (f"model v{rec.version} was trained under pipeline config {rec.config_hash}, the workspace "
                 f"config is {config_hash}: retrain, or switch back to that config")
+    if fastener_types is not None:
+        trained = list((rec.metrics or {}).get("fastener_types") or [])
+        if len(fastener_types) > 1 and trained != list(fastener_types):
+            return (f"model v{rec.version} was trained for fastener types {trained or 'one type'}, the workspace has "
+                    f"{list(fastener_types)}: retrain")
+        if len(fastener_types) <= 1 and len(trained) > 1:
+            return f"model v{rec.version} was trained for fastener types {trained}: retrain"
     return None
 
 
-def compatible_models(store: LabelStore, *, feature_set: str, config_hash: str) -> list[ModelRecord]:
-    """Registered models of the feature set and config, oldest first."""
-    return [r for r in store.list_models()
-            if incompatibility(r, feature_set=feature_set, config_hash=config_hash) is None]
+def compatible_models(store: LabelStore, *, feature_set: str, config_hash: str,
+                      fastener_types: tuple[str, ...] | None = None) -> list[ModelRecord]:
+    """Registered models of the feature set, config (and fastener types), oldest first."""
+    return [r for r in store.list_models() if incompatibility(
+        r, feature_set=feature_set, config_hash=config_hash, fastener_types=fastener_types) is None]
 
 
-def active_model(store: LabelStore, *, feature_set: str, config_hash: str) -> ModelRecord | None:
-    """The active model when it fits the feature set and config, else None."""
+def active_model(store: LabelStore, *, feature_set: str, config_hash: str,
+                 fastener_types: tuple[str, ...] | None = None) -> ModelRecord | None:
+    """The active model when it fits the feature set and config (and fastener types), else None."""
     rec = store.get_active_model()
-    return rec if rec is not None and incompatibility(rec, feature_set=feature_set, config_hash=config_hash) is None \
-        else None
+    ok = rec is not None and incompatibility(rec, feature_set=feature_set, config_hash=config_hash,
+                                             fastener_types=fastener_types) is None
+    return rec if ok else None
 
 
-def activate_compatible(store: LabelStore, *, feature_set: str, config_hash: str) -> ModelRecord | None:
+def activate_compatible(store: LabelStore, *, feature_set: str, config_hash: str,
+                        fastener_types: tuple[str, ...] | None = None) -> ModelRecord | None:
     """Keep the active model if it fits, else make the newest fitting one active (or none)."""
     cur = store.get_active_model()
-    if cur is not None and incompatibility(cur, feature_set=feature_set, config_hash=config_hash) is None:
+    if cur is not None and incompatibility(cur, feature_set=feature_set, config_hash=config_hash,
+                                           fastener_types=fastener_types) is None:
         return cur  # the user's choice among usable versions stays
-    usable = compatible_models(store, feature_set=feature_set, config_hash=config_hash)
+    usable = compatible_models(store, feature_set=feature_set, config_hash=config_hash, fastener_types=fastener_types)
     rec = usable[-1] if usable else None
     if cur is not None or rec is not None:
         store.set_active_model(None if rec is None else rec.version)
@@ -135,8 +150,12 @@ def save_and_register(
     training_set_id: str,
     workspace_name: str,
     activate: bool,
+    fastener_types: list[str] | None = None,
 ) -> tuple[int, Path]:
     """Write the model's files into ``root/models/`` and register it (files first, then the row).
+
+    ``fastener_types``: with more than one, the model's inputs end with their one-hot indicator
+    (``workspace.types``), recorded in the file's metadata.
 
     Returns:
         ``(version, weights path)``.
@@ -150,7 +169,10 @@ def save_and_register(
         i += 1
     meta: dict[str, Any] = {"metrics": {"cv": metrics.get("cv")}, "workspace": workspace_name,
                             "feature_set": feature_set, "feature_key": feature_key}
-    if feature_set == "cpd":
+    pooled = fastener_types is not None and len(fastener_types) > 1
+    if pooled:
+        meta["fastener_types"] = list(fastener_types or [])
+    if feature_set == "cpd" and not pooled:
         model.save(path, config=cfg, metadata=meta)
     else:  # the model file's config check wants features.p inputs: record the config beside it
         meta.update(pipeline_config=config_to_dict(cfg), pipeline_config_hash=config_hash)
@@ -162,14 +184,19 @@ def save_and_register(
     return version, path
 
 
-def predict_all(store: LabelStore, cache: FeatureCache, model: EnsembleRegressor, version: int, key: str) -> int:
-    """Store a model's predictions for every scan with cached features under ``key``; returns how many."""
+def predict_all(store: LabelStore, cache: FeatureCache, model: EnsembleRegressor, version: int, key: str,
+                extra_columns: Callable[[list[int]], np.ndarray] | None = None) -> int:
+    """Store a model's predictions for every scan with cached features under ``key``; returns how
+    many. ``extra_columns(scan_ids)`` gives columns appended to the features (the type indicator)."""
     scans = store.list_scans("all")
     m = cache.load_matrix([r.scan.sha256 for r in scans], key)
-    if not len(m.sha256) or m.X.shape[1] != model.n_features_in_:
-        return 0
     by_sha = {r.scan.sha256: r.scan.id for r in scans}
-    mean, std = model.predict_with_uncertainty(m.X.astype(np.float64))
+    X = m.X.astype(np.float64)
+    if extra_columns is not None and len(m.sha256):
+        X = np.hstack([X, extra_columns([by_sha[s] for s in m.sha256])])
+    if not len(m.sha256) or X.shape[1] != model.n_features_in_:
+        return 0
+    mean, std = model.predict_with_uncertainty(X)
     return store.put_predictions(version, [(by_sha[s], float(a), float(b)) for s, a, b in zip(m.sha256, mean, std)])
 
 

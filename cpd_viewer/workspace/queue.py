@@ -21,8 +21,13 @@ def next_useful(
     model: ModelRecord | None,
     exclude: Iterable[int] = (),
     min_per_state: int = 2,
+    types: tuple[tuple[str, ...], str] | None = None,
 ) -> int | None:
     """The unlabelled scan whose label would help the model most.
+
+    With several fastener types (``types``: the types and the default one, for scans that
+    record none), the type with the fewest labels that still has unlabelled scans is served
+    first, and everything below is counted within that type.
 
     With a model (``model``: the active, usable one): until every state holds ``min_per_state``
     labels, the scan predicted nearest to the least-covered state (cold start covering every
@@ -39,7 +44,26 @@ def next_useful(
     rows = [r for r in store.list_scans(ScanFilter.preset("queue")) if r.scan.id not in skip]
     if not rows:
         return None
+    all_rows = store.list_scans("all")
     counts = store.counts().per_state
+    if types is not None:
+        names, default = types
+
+        def type_of(r) -> str:
+            return r.scan.fastener_type if r.scan.fastener_type in names else default
+
+        labelled = {t: 0 for t in names}
+        for r in all_rows:
+            if r.label is not None:
+                labelled[type_of(r)] += 1
+        waiting = {type_of(r) for r in rows}
+        serve = min(waiting, key=lambda t: (labelled[t], names.index(t)))
+        rows = [r for r in rows if type_of(r) == serve]
+        all_rows = [r for r in all_rows if type_of(r) == serve]
+        counts = {a: 0 for a in ANGLES_DEG}
+        for r in all_rows:
+            if r.label is not None:
+                counts[r.label.angle_deg] = counts.get(r.label.angle_deg, 0) + 1
     if model is not None:
         preds = [r for r in rows if r.prediction is not None]
         if preds:
@@ -51,7 +75,6 @@ def next_useful(
                     return best.scan.id
             return max(preds, key=lambda r: (r.prediction.std_deg or 0.0, -r.scan.id)).scan.id
     # Cold start: spread over the feature summary.
-    all_rows = store.list_scans("all")
     entries = cache.get_many([r.scan.sha256 for r in all_rows], config_hash)
 
     def summary(sha: str) -> float | None:

@@ -1,7 +1,8 @@
 """``workspace.json``: the workspace's settings, and the names every part of the workspace shares.
 
-``workspace.json`` holds the format, the template path and fingerprint, the pipeline config, the
-model's feature set and the training settings (``cpd_viewer.model.TrainingSettings``; files
+``workspace.json`` holds the format, the template path and fingerprint (and those of the other
+fastener types: ``templates``, ``workspace.types``), the pipeline config, the model's feature set
+and the training settings (``cpd_viewer.model.TrainingSettings``; files
 written before the one settings class keep loading: ``hidden`` / ``members`` are read as
 ``n_hidden`` / ``n_members``). A file written before ``model_features`` existed is a CPD
 workspace (``LEGACY_FEATURES``).
@@ -110,10 +111,17 @@ class Settings:
     are only valid for that template (the config hash does not cover it)."""
     model_features: str = DEFAULT_FEATURES
     """The feature set the model is trained on and predicts from (``FEATURE_SET_INFO``)."""
+    templates: dict[str, str | None] = field(default_factory=dict)
+    """Fastener types other than the default one (``template``'s name) -> their template
+    directory (``workspace.types``); each scan records its type."""
+    template_fingerprints: dict[str, str | None] = field(default_factory=dict)
+    """Fingerprints of ``templates`` when they were added."""
 
     def __post_init__(self) -> None:
         if self.model_features not in FEATURE_SET_INFO:
             raise ValueError(f"model_features must be one of {', '.join(FEATURE_SET_INFO)}, got {self.model_features!r}")
+        if not isinstance(self.templates, dict) or not all(isinstance(k, str) and k.strip() for k in self.templates):
+            raise ValueError(f"templates must map fastener type names to template directories, got {self.templates!r}")
 
     def to_json(self) -> dict[str, Any]:
         """The ``workspace.json`` object."""
@@ -125,6 +133,8 @@ class Settings:
             "model_features": self.model_features,
             "training": self.training.to_json(),
             "template_fingerprint": self.template_fingerprint,
+            **({"templates": dict(self.templates), "template_fingerprints": dict(self.template_fingerprints)}
+               if self.templates else {}),
         }
 
     @staticmethod
@@ -144,6 +154,8 @@ class Settings:
                 name=str(data.get("name") or "workspace"),
                 template_fingerprint=data.get("template_fingerprint"),
                 model_features=str(data.get("model_features", LEGACY_FEATURES)),
+                templates=dict(data.get("templates") or {}),
+                template_fingerprints=dict(data.get("template_fingerprints") or {}),
             )
         except (TypeError, ValueError) as err:
             raise WorkspaceError(f"{where}: {err}") from err
