@@ -30,7 +30,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from cpd_viewer.config import config_hash
     from cpd_viewer.workspace import Workspace
-
     from cpd_viewer.workspace.types import parse_template_pairs
 
     existed = Workspace.exists(args.workspace)

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import pytest
-
 import numpy as np
+import pytest
 
 from .conftest import T_CAD_TEMPLATE_METRES, cad_args, run_cli
 

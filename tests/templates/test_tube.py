@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cpd_viewer.templates.tube import chain_pieces, distance_to_polyline, fit_tube, order_polyline, resample
+from cpd_viewer.templates.tube import (
+    chain_pieces,
+    distance_to_polyline,
+    fit_tube,
+    order_polyline,
+    resample,
+)
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gui.fastener import make_scan, make_template
 
 from cpd_viewer.config import PipelineConfig, config_with
 from cpd_viewer.io import write_ply
@@ -20,7 +21,6 @@ from cpd_viewer.workspace.types import (
     templates_for_manifest,
     type_indicator,
 )
-from gui.fastener import make_scan, make_template
 
 
 def second_type(out: Path) -> Path:
