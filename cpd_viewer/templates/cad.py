@@ -152,6 +152,7 @@ def _flat_top_inscribed_radius(bolt: list[trimesh.Trimesh]) -> float:
         if not len(f):
             continue
         sub = m.submesh([f], append=True)
+        assert isinstance(sub, trimesh.Trimesh)
         p, _, _ = surface_samples(sub, 0.2)
         pts.append(p[p[:, 2] > z_top - 0.3])
     p = np.concatenate(pts)

@@ -192,21 +192,21 @@ def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transfor
             warns.append(f"registration: fitness {reg.fitness:.3f} < {FITNESS_WARN}: template points the scan does "
                          "not have (surfaces it cannot see? another fastener type?)")
         if T_true is not None:
-            d = invert_transform(np.asarray(T_true, float)) @ reg.T_scan_template
-            err_mm, err_deg = float(np.linalg.norm(d[:3, 3])), _rot_deg(d[:3, :3])
+            dT = invert_transform(np.asarray(T_true, float)) @ reg.T_scan_template
+            err_mm, err_deg = float(np.linalg.norm(dT[:3, 3])), _rot_deg(dT[:3, :3])
             m["registration"]["error_vs_truth"] = {"mm": _f(err_mm), "deg": _f(err_deg)}
             if err_mm > TRUTH_FAIL_MM or err_deg > TRUTH_FAIL_DEG:
                 fails.append(f"registration: {err_mm:.3f} mm / {err_deg:.3f} deg off the true pose")
             elif err_mm > TRUTH_WARN_MM or err_deg > TRUTH_WARN_DEG:
                 warns.append(f"registration: {err_mm:.3f} mm / {err_deg:.3f} deg off the true pose "
                              f"(> {TRUTH_WARN_MM} mm / {TRUTH_WARN_DEG} deg)")
-    crop = res.crop
-    if crop is not None and reg is not None:
+    crop, pre = res.crop, res.preprocess
+    if crop is not None and reg is not None and pre is not None:
         T = reg.T_scan_template
         m["regions"] = {"removed": {k: int(v) for k, v in crop.removed.items()}, "roi_points": int(crop.n_roi)}
         m["rod"] = {"points_full": int(crop.rod_points_full), "points": len(crop.rod_points),
                     "isolated_dropped": int(crop.n_isolated)}
-        rod_full = to_frame(T, res.preprocess.source[crop.rod_index])
+        rod_full = to_frame(T, pre.source[crop.rod_index])
         lk = leaked(rod_full, plausibility_limits(template))
         by_part = {k: len(v) for k, v in lk.items()}
         idx = np.unique(np.concatenate(list(lk.values()))) if lk else np.zeros(0, np.int64)

@@ -78,8 +78,8 @@ def parse_cad_args(items: list[str]) -> dict[str, list[Path]]:
     return out
 
 
-def load_frame(spec: str) -> tuple[Transform | None, str]:
-    """A ``--frame`` value: ``(T_template_cad or None for an axis mapping's rotation-only, description)``.
+def load_frame(spec: str) -> tuple[Transform, str]:
+    """A ``--frame`` value: ``(T_template_cad, description)``.
 
     Accepted: an axis mapping (``"x,-z,y"``: the CAD axes that become template x, y, z), 16
     numbers (a 4 x 4 ``T_template_cad``, row-major, comma or space separated; translation in

@@ -193,7 +193,7 @@ def _level(p_t: Points) -> Transform:
     """``T_old_new``: the frame whose z = 0 is the plane fitted to ``p_t`` (plate-top points in the
     old frame, trimmed least squares), its origin below the old one."""
     q = p_t
-    coef = np.zeros(3)
+    coef: np.ndarray = np.zeros(3)
     for _ in range(5):
         A = np.c_[q[:, 0], q[:, 1], np.ones(len(q))]
         coef = np.linalg.lstsq(A, q[:, 2], rcond=None)[0]
@@ -360,7 +360,7 @@ def template_from_scan(
                     midpoint_gap=mg, axis_part="bolt", plane_part="base_plate")
     if centerline is None:
         res = run_pipeline(scan, base, cfg, stop_after="centerline")
-        if res.centerline is None:
+        if res.centerline is None or res.registration is None:
             raise ValueError(f"the reference scan's clip centerline cannot be measured ({res.error})")
         c_t = transform_points(invert_transform(res.registration.T_scan_template), res.centerline.points)
         centerline, pieces = order_polyline(c_t, voxel_mm=1.0, link_mm=3.5, spacing_mm=1.0)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -81,7 +82,7 @@ def export_meshes(
         mesh = transformed(concatenate(ms), T)
         mesh = trimesh.Trimesh(np.asarray(mesh.vertices) * scale, np.asarray(mesh.faces), process=False)
         f = out / f"{name}.{fmt}"
-        data = mesh.export(file_type=fmt)
+        data: Any = mesh.export(file_type=fmt)
         write_bytes(f, data.encode("utf-8") if isinstance(data, str) else data)
         files[name] = f
     return files

@@ -120,11 +120,11 @@ class Workspace(FastenerTypesMixin):
         for sub in SUBDIRS:
             (rootp / sub).mkdir(exist_ok=True)
         tpl = None if template is None else str(Path(template).resolve())
-        extra = {str(k): str(Path(v).resolve()) for k, v in (templates or {}).items()}
+        extra: dict[str, str | None] = {str(k): str(Path(v).resolve()) for k, v in (templates or {}).items()}
         settings = Settings(template=tpl, pipeline=cfg or PipelineConfig(), training=training or TrainingSettings(),
                             name=rootp.resolve().name, template_fingerprint=template_fingerprint(tpl),
                             model_features=features, templates=extra,
-                            template_fingerprints={k: template_fingerprint(v) for k, v in extra.items()})
+                            template_fingerprints={k: template_fingerprint(v) for k, v in extra.items()})  # fmt: skip
         write_settings(rootp, settings)
         return cls(rootp, settings)
 

@@ -243,7 +243,7 @@ def compute_features(
     if templates:
         from .settings import template_fingerprint
 
-        fps = {t: template_fingerprint(d) for t, d in templates.items()}
+        fps: dict[str | None, str | None] = {t: template_fingerprint(d) for t, d in templates.items()}
         types = {i: (r.fastener_type if r.fastener_type in templates else default_type) for i, r in recs.items()}
         entries = cache.get_many(shas, h)
         for i, r in recs.items():  # features of another version of the scan's template: stale
