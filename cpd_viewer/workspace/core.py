@@ -18,6 +18,7 @@ import numpy as np
 
 from cpd_viewer.config import PipelineConfig, config_hash
 from cpd_viewer.errors import ModelError
+from cpd_viewer.featuresets import is_relative
 from cpd_viewer.store import FeatureCache, LabelStore, TrainingArrays
 
 from . import export as _export
@@ -25,9 +26,11 @@ from . import extraction as _extraction
 from . import importing as _importing
 from . import models as _models
 from . import queue as _queue
+from . import relative as _relative
 from . import training as _training
 from .extraction import FeatureOutcome, FeaturesReport
 from .importing import ImportResult
+from .learning import learning_report
 from .models import Suggestion
 from .settings import (
     DEFAULT_FEATURES,
@@ -44,7 +47,7 @@ from .settings import (
     write_settings,
 )
 from .training import Progress, RetrainResult
-from .types import FastenerTypesMixin, type_indicator
+from .types import FastenerTypesMixin
 
 if TYPE_CHECKING:
     from cpd_viewer.model import EnsembleRegressor
@@ -398,24 +401,43 @@ class Workspace(FastenerTypesMixin):
 
     # -- models ----------------------------------------------------------------------------
     def training_arrays(self) -> TrainingArrays:
-        """``LabelStore.training_arrays`` of the model's feature set under the workspace config,
-        with the fastener-type indicator columns when the workspace has several types."""
-        return self._with_types(self.store.training_arrays(self.feature_key, self.cache))
+        """``LabelStore.training_arrays`` of the model's feature set under the workspace config
+        (for a reference-relative set: relative to each fastener's reference, ``relative``),
+        with the fastener-type indicator columns when the workspace has several types (not for a
+        relative set: each fastener's own reference already takes its type's offset out)."""
+        ta = self.store.training_arrays(self.feature_key, self.cache)
+        if is_relative(self.model_features):
+            return _relative.relative_arrays(ta, self.store, self.cache, self.feature_key)
+        return self._with_types(ta)
 
-    def _with_types(self, ta: TrainingArrays) -> TrainingArrays:
-        types = self.fastener_types
-        if len(types) <= 1:
-            return ta
-        ind = self.type_columns(ta.scan_ids)
-        return replace(ta, X=np.hstack([np.asarray(ta.X, np.float64), ind]).astype(ta.X.dtype))
+    # -- reference scans (the reference-relative feature sets) -----------------------------
+    def set_reference(self, scan_id: int, angle_deg: float | None = None, *, annotator: str) -> Any:
+        """Make a scan its fastener's reference (``store.Reference``) for the relative feature sets.
 
-    def type_columns(self, scan_ids: Sequence[int] | np.ndarray) -> np.ndarray:
-        """(n, T) one-hot fastener type of the scans (T = 0 with one type): the pooled model's
-        type indicator (``workspace.types.type_indicator``), appended to its features."""
-        tt = self.type_templates
-        rows = [tt.key(s.fastener_type) if (s := self.store.get_scan(int(i))) is not None else tt.default
-                for i in scan_ids]
-        return type_indicator(rows, tt.types)
+        Args:
+            scan_id: The reference scan (its fastener must be known).
+            angle_deg: Its bolt angle; None takes its current label (the state must be known).
+            annotator: Who said so.
+
+        Raises:
+            WorkspaceError: The scan has no label and no angle was given, or no fastener id.
+        """
+        from cpd_viewer.errors import StoreError
+
+        if angle_deg is None:
+            lab = self.store.current_label(scan_id)
+            if lab is None:
+                raise WorkspaceError(f"scan {scan_id}: label its state first (or give the reference angle)")
+            angle_deg = float(lab.angle_deg)
+        try:
+            return self.store.set_reference(scan_id, float(angle_deg), annotator=annotator)
+        except StoreError as err:
+            raise WorkspaceError(str(err)) from err
+
+    def reference_of(self, scan_id: int) -> Any:
+        """The reference (``store.Reference``) of the scan's fastener, or None."""
+        s = self.store.get_scan(scan_id)
+        return None if s is None or not s.fastener_id else self.store.get_reference(s.fastener_id)
 
     def labelled_feature_values(self, feature_set: str = "gap-plus") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Labels and cached one-number feature values of every labelled scan that has them.
@@ -460,12 +482,14 @@ class Workspace(FastenerTypesMixin):
             return None
         pred = self.store.get_prediction(scan_id, rec.version)
         if pred is not None:
-            return Suggestion(pred.angle_deg, pred.std_deg, rec.version)
+            ref = self.reference_of(scan_id) if is_relative(self.model_features) else None
+            return Suggestion(pred.angle_deg, pred.std_deg, rec.version, relative_to=None if ref is None else ref.scan_id)
         if features is None:
             features = self.features_of(scan_id)
         if features is None:
             return None
-        features = np.r_[np.asarray(features, np.float64), self.type_columns([scan_id])[0]]
+        if not is_relative(self.model_features):
+            features = np.r_[np.asarray(features, np.float64), self.type_columns([scan_id])[0]]
         try:
             model = self.load_model(rec.version)
         except ModelError as err:
@@ -475,6 +499,17 @@ class Workspace(FastenerTypesMixin):
             return None
         if model is None or model.n_features_in_ != len(features):
             return None
+        if is_relative(self.model_features):
+            s = self.store.get_scan(scan_id)
+            rel = _relative.relative_input(self.store, self.cache, self.feature_key, s.fastener_id if s else None,
+                                           np.asarray(features, np.float64))
+            if isinstance(rel, str):
+                return Suggestion(float("nan"), None, rec.version, note=rel)
+            x_rel, ref = rel
+            mean, std = model.predict_with_uncertainty(x_rel)
+            mean = float(mean) + ref.angle_deg
+            self.store.put_predictions(rec.version, [(scan_id, mean, float(std))])
+            return Suggestion(mean, float(std), rec.version, relative_to=ref.scan_id)
         mean, std = model.predict_with_uncertainty(np.asarray(features, np.float64))
         self.store.put_predictions(rec.version, [(scan_id, float(mean), float(std))])
         return Suggestion(float(mean), float(std), rec.version)
@@ -487,6 +522,8 @@ class Workspace(FastenerTypesMixin):
         model = self.load_model(rec.version)
         if model is None:
             return 0
+        if is_relative(self.model_feature_set(rec)):
+            return _relative.predict_all_relative(self.store, self.cache, model, rec.version, self.feature_key)
         return _models.predict_all(self.store, self.cache, model, rec.version, self.feature_key,
                                    extra_columns=self.type_columns if len(self.fastener_types) > 1 else None)
 
@@ -525,6 +562,8 @@ class Workspace(FastenerTypesMixin):
         # 1. Features of the labelled scans (5 % of the bar).
         fs, cfg, h, fk = self.model_features, self.cfg, self.config_hash, self.feature_key
         labelled = [r.scan_id for r in self.store.training_set(fk)]
+        if is_relative(fs):  # the references need features too
+            labelled = sorted({*labelled, *(ref.scan_id for ref in self.store.references().values())})
         if len(labelled) < 2:
             raise WorkspaceError(f"need at least 2 labelled scans to train, have {len(labelled)}")
         report("features", 0.0, f"features for {len(labelled)} labelled scans")
@@ -534,7 +573,7 @@ class Workspace(FastenerTypesMixin):
             raise TrainingCancelled("retrain cancelled")
         if fs != self.model_features:
             raise WorkspaceError(f"the feature set changed to {self.model_features!r} during the retrain; retrain again")
-        ta = self._with_types(self.store.training_arrays(fk, self.cache))
+        ta = self.training_arrays()
         X, y, groups = ta.X.astype(np.float64), ta.y, ta.groups
         n = len(y)
         if n < 2:
@@ -563,6 +602,8 @@ class Workspace(FastenerTypesMixin):
                 "y_cv": [None if not np.isfinite(v) else round(float(v), 4) for v in fit.y_cv],
             },
         }  # fmt: skip
+        metrics["learning_curve"] = learning_report(X, y, groups, fs, float(self.template.thread_pitch_mm),
+                                                    seed=st.seed)
         report("final", 0.96, "saving the model")
         version, path = _models.save_and_register(
             self.store, self.root, fit.model, cfg=cfg, config_hash=h, feature_set=fs, feature_key=fk,

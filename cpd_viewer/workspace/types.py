@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import threading
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,6 +28,7 @@ import numpy as np
 from .settings import WorkspaceError, template_fingerprint
 
 if TYPE_CHECKING:
+    from cpd_viewer.store import TrainingArrays
     from cpd_viewer.template import Template
 
 TYPE_COLUMN = "fastener_type"
@@ -256,6 +258,22 @@ class FastenerTypesMixin:
             raise WorkspaceError(f"{self.root}: no scan with id {scan_id}")
         return self.template_for(s.fastener_type)
 
+    def _with_types(self, ta: TrainingArrays) -> TrainingArrays:
+        """``ta`` with the type indicator columns appended (unchanged with one type)."""
+        types = self.fastener_types
+        if len(types) <= 1:
+            return ta
+        ind = self.type_columns(ta.scan_ids)
+        return replace(ta, X=np.hstack([np.asarray(ta.X, np.float64), ind]).astype(ta.X.dtype))
+
+    def type_columns(self, scan_ids: Sequence[int] | np.ndarray) -> np.ndarray:
+        """(n, T) one-hot fastener type of the scans (T = 0 with one type): the pooled model's
+        type indicator (``workspace.types.type_indicator``), appended to its features."""
+        tt = self.type_templates
+        rows = [tt.key(s.fastener_type) if (s := self.store.get_scan(int(i))) is not None else tt.default
+                for i in scan_ids]
+        return type_indicator(rows, tt.types)
+
     def add_template(self, fastener_type: str, template_dir: str | os.PathLike[str]) -> Template:
         """Map ``fastener_type`` to a template directory (stored absolute; loaded now to check it).
         Mapping the default type replaces the workspace's ``template``.
@@ -263,8 +281,6 @@ class FastenerTypesMixin:
         Raises:
             TemplateError: The directory is not a template. WorkspaceError: An empty type name.
         """
-        from dataclasses import replace
-
         from cpd_viewer.template import load_template
 
         name = str(fastener_type).strip()
