@@ -35,6 +35,7 @@ from cpd_viewer.gui.tabs.layers import CAMERA_LOOK_AT, CAMERA_POSITION, COLOR_MO
 from cpd_viewer.gui.tabs.model import ModelTab
 from cpd_viewer.gui.tabs.pipeline import PipelineTab
 from cpd_viewer.gui.tabs.scans import FILTERS, MAX_OPTIONS, STATE_OPTIONS, ScanBrowser
+from cpd_viewer.gui.tabs.template import TemplateTab
 from cpd_viewer.gui.tabs.tools import PICK_MODES, PICK_NODES, ToolsTab
 from cpd_viewer.gui.worker import LatestWorker, Ticket
 
@@ -83,6 +84,8 @@ class Session:
         self.worker = LatestWorker(f"cpd-session-{self.id}", on_error=self._worker_error)
         self.T_world_scan = world_from_scan(self.ws.template.nominal_T_scan_template)
         self.ctx = DrawContext(self.scene, budget=context.budget)
+        self.template_used: Any = None
+        """The template of the last pipeline run (the scan's fastener type's)."""
         self.arch_gap_mm: float | None = None
         """The arch gap of the shown result (mm) while the arch-gap layer is on."""
         self._build_scene()
@@ -100,6 +103,8 @@ class Session:
             self.model = ModelTab(self)
         with self.side.add_tab("Tools", viser.Icon.TOOL):
             self.tools = ToolsTab(self)
+        with self.side.add_tab("Template", viser.Icon.SHAPE):
+            self.template_tab = TemplateTab(self)
         with contextlib.suppress(Exception):  # placement is cosmetic
             self.gui.main_panel.dock_right()
             self.gui.main_panel.set_width(400)
@@ -137,6 +142,7 @@ class Session:
         """Stop the worker (the browser went away)."""
         self.closed = True
         self.worker.close(timeout=2.0)
+        self.template_tab.close()
 
     # -- helpers the panels share ------------------------------------------------------------
     def user(self, fn: Callable[..., Any], *args: Any) -> None:
@@ -209,6 +215,10 @@ class Session:
             self.labelling.refresh_suggestion()
             self.browser.refresh()
         elif k is EventKind.CONFIG:
+            if self.scan_id is not None and self.template_used is not None \
+                    and self.ws.template_of(self.scan_id) is not self.template_used:
+                self.result = None  # a new version of the template: nothing of the old run is reused
+                self.request_update("template")
             self.model.refresh_models()
             self.labelling.refresh_suggestion()
             self.browser.refresh_counts()
@@ -311,7 +321,9 @@ class Session:
         scan = self.scan
         assert scan is not None
         t_load = time.perf_counter()
-        res = run_pipeline(scan, self.ws.template, cfg, previous=self.result)
+        tpl = self.ws.template_of(scan_id)  # the scan's fastener type's
+        res = run_pipeline(scan, tpl, cfg, previous=self.result if tpl is self.template_used else None)
+        self.template_used = tpl
         t_run = time.perf_counter()
         self.result = res  # newer jobs reuse its stages even if we do not draw it
         if ticket.stale or self.closed:
@@ -321,7 +333,7 @@ class Session:
             draw(res, self.ctx)
             self.pipeline.draw_profile(res)
             if gap_desc is not None:
-                draw_arch_gap(gap_desc, res, (self.ws.template.midpoint_gap or {}).get("block_top_box"), self.ctx)
+                draw_arch_gap(gap_desc, res, (tpl.midpoint_gap or {}).get("block_top_box"), self.ctx)
             else:
                 clear_layer(self.ctx, "gap")
         t_draw = time.perf_counter()
@@ -333,6 +345,8 @@ class Session:
         self.layers.refresh_legend()
         if new_scan:
             self.refresh_scan_panels()
+        if new_scan or reason == "template":
+            self.template_tab.scan_changed(res)
         # Feed the cache when looking at the workspace config (the features are then free).
         if res.config_hash == self.ws.config_hash:
             try:
@@ -352,7 +366,8 @@ class Session:
         from cpd_viewer.descriptors import compute_descriptors
 
         try:
-            desc = compute_descriptors(res, self.ws.template)
+            desc = compute_descriptors(res, self.ws.template_of(self.scan_id) if self.scan_id is not None
+                                       else self.ws.template)
         except (ValueError, np.linalg.LinAlgError) as err:
             log.warning("arch gap: %s", err)
             desc = None

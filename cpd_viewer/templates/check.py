@@ -84,6 +84,8 @@ class ScanCheck:
     metrics: dict[str, Any]
     """JSON-able numbers: registration, regions, rod, leakage, coverage, plane, stages."""
     view: CropView | None = field(default=None, repr=False, compare=False)
+    T_scan_template: Transform | None = field(default=None, repr=False, compare=False)
+    """The registered pose (None when registration did not run)."""
 
     def to_json(self) -> dict[str, Any]:
         """The report's entry."""
@@ -172,10 +174,17 @@ def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transfor
         keep_view: Keep the points the crop images draw.
     """
     from cpd_viewer.config import PipelineConfig
-    from cpd_viewer.pipeline import plausibility_limits, run_pipeline
+    from cpd_viewer.pipeline import run_pipeline
 
-    cfg = cfg or PipelineConfig()
-    res = run_pipeline(scan, template, cfg)
+    res = run_pipeline(scan, template, cfg or PipelineConfig())
+    return check_result(template, res, name=name, T_true=T_true, keep_view=keep_view)
+
+
+def check_result(template, res, *, name: str = "scan", T_true: Transform | None = None,
+                 keep_view: bool = True) -> ScanCheck:
+    """The template check of a pipeline result ``res`` of ``template`` (``check_scan`` without the run)."""
+    from cpd_viewer.pipeline import plausibility_limits
+
     fails: list[str] = []
     warns: list[str] = []
     m: dict[str, Any] = {"stages": res.stage_status(), "failed_stage": res.failed_stage}
@@ -250,7 +259,8 @@ def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transfor
         m["plane"] = {"inliers": len(res.plane.inliers), "points": int(res.plane.n_points),
                       "rms_mm": _f(res.plane.rms_mm), "tilt_deg": _f(res.plane.tilt_deg)}
     status = "fail" if fails else "warn" if warns else "pass"
-    return ScanCheck(name, status, tuple(dict.fromkeys(fails + warns)), m, view if keep_view else None)
+    return ScanCheck(name, status, tuple(dict.fromkeys(fails + warns)), m, view if keep_view else None,
+                     None if reg is None else reg.T_scan_template)
 
 
 def check_scans(template, scans: list[tuple[str, Any, Transform | None]], cfg=None,
@@ -263,5 +273,5 @@ def check_scans(template, scans: list[tuple[str, Any, Transform | None]], cfg=No
     return TemplateCheck(template.name, None if template.path is None else str(template.path), config_hash(cfg), out)
 
 
-__all__ = ["FITNESS_WARN", "OFF_CLIP_FAIL", "OFF_CLIP_MM", "OFF_CLIP_WARN", "PART_LEAK_FAIL", "PART_LEAK_WARN_POINTS", "CropView", "ScanCheck", "TemplateCheck",
-           "check_scan", "check_scans"]
+__all__ = ["FITNESS_WARN", "OFF_CLIP_FAIL", "OFF_CLIP_MM", "OFF_CLIP_WARN", "PART_LEAK_FAIL", "PART_LEAK_WARN_POINTS",
+           "CropView", "ScanCheck", "TemplateCheck", "check_result", "check_scan", "check_scans"]
