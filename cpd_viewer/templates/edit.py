@@ -23,7 +23,14 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.core.regions import Box, Cylinder, HalfSpace, NearPart, OrientedBox, Region
+from cpd_viewer.core.regions import (
+    Box,
+    Cylinder,
+    HalfSpace,
+    NearPart,
+    OrientedBox,
+    Region,
+)
 
 
 def handle_point(r: Region) -> np.ndarray:

@@ -269,8 +269,8 @@ class TemplateTab:
                  f"- rod points **{rod.get('points_full', 0)}** (off the clip {rod.get('off_clip', 0)})",
                  f"- leaked part points **{leak.get('points_full', 0)}** "
                  + ", ".join(f"{k} {v}" for k, v in (leak.get("by_part_full") or {}).items() if v),
-                 f"- fitness {reg.get('fitness', float('nan')):.3f}, RMSE {reg.get('rmse_mm', float('nan')):.3f} mm, "
-                 f"coverage {m.get('coverage', {}).get('fraction', float('nan')):.0%}"]
+                 (f"- fitness {reg.get('fitness', float('nan')):.3f}, RMSE {reg.get('rmse_mm', float('nan')):.3f} mm, "
+                  f"coverage {m.get('coverage', {}).get('fraction', float('nan')):.0%}")]
         lines += [f"- _{r}_" for r in c.reasons[:6]]
         return "\n".join(lines)
 
