@@ -6,17 +6,14 @@ import time
 
 import pytest
 
-from .browser import CANVAS, JS_HAS_NODE, browser, row, wait_until  # noqa: F401
+from .browser import JS_HAS_NODE, open_page, row, wait_until
 
 pytestmark = pytest.mark.browser
 
 
 def test_moving_a_region_in_the_template_tab_changes_the_rod_points(browser, client_app, server):
-    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-    pg = ctx.new_page()
+    pg = open_page(browser, server.get_port())
     try:
-        pg.goto(f"http://127.0.0.1:{server.get_port()}/")
-        pg.wait_for_selector(CANVAS, timeout=30_000)
         t0 = time.monotonic()
         while not client_app.sessions and time.monotonic() - t0 < 30:
             time.sleep(0.05)
@@ -39,4 +36,4 @@ def test_moving_a_region_in_the_template_tab_changes_the_rod_points(browser, cli
         pg.get_by_text(f"rod points {rod1}").first.wait_for(timeout=30_000)
         assert pg.get_by_text("FAIL on").first.is_visible()
     finally:
-        ctx.close()
+        pg.context.close()
