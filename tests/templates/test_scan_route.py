@@ -40,6 +40,15 @@ def from_cad(tmp_path_factory, reference, cad_dirs):
 
 
 @pytest.fixture(scope="module")
+def from_like(tmp_path_factory, reference, cad_template_dir):
+    """Registered against an existing template of the type (its regions kept)."""
+    out = tmp_path_factory.mktemp("scan-like") / "hexf"
+    assert run_cli(["template", "--out", out, "--scan", reference[0], "--like", cad_template_dir,
+                    "--name", "hex-flange-like"]) == 0
+    return load_template(out)
+
+
+@pytest.fixture(scope="module")
 def from_boxes(tmp_path_factory, reference, cad_template):
     """Regions written by hand (here: the CAD template's), no CAD, no pose."""
     d = tmp_path_factory.mktemp("scan-boxes")
@@ -52,7 +61,7 @@ def from_boxes(tmp_path_factory, reference, cad_template):
     return load_template(d / "hexf")
 
 
-@pytest.mark.parametrize("which", ["from_cad", "from_boxes"])
+@pytest.mark.parametrize("which", ["from_cad", "from_like", "from_boxes"])
 def test_the_reference_pose_is_found(which, request, reference):
     tpl = request.getfixturevalue(which)
     T = np.array(tpl.meta["reference_scan"]["T_scan_template"])
