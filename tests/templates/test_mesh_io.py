@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from cpd_viewer.errors import TemplateError
-from cpd_viewer.templates.mesh_io import load_assembly, load_frame, load_meshes, parse_cad_args
+from cpd_viewer.templates.mesh_io import (
+    load_assembly,
+    load_frame,
+    load_meshes,
+    parse_cad_args,
+)
 
 
 def test_frames_from_text_files_and_json(tmp_path):
