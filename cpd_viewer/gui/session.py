@@ -37,6 +37,7 @@ from cpd_viewer.gui.tabs.model import ModelTab
 from cpd_viewer.gui.tabs.pipeline import PipelineTab
 from cpd_viewer.gui.tabs.review import ReviewTab
 from cpd_viewer.gui.tabs.scans import FILTERS, MAX_OPTIONS, STATE_OPTIONS, ScanBrowser
+from cpd_viewer.gui.tabs.template import TemplateTab
 from cpd_viewer.gui.tabs.tools import PICK_MODES, PICK_NODES, ToolsTab
 from cpd_viewer.gui.worker import LatestWorker, Ticket
 from cpd_viewer.store import leases
@@ -97,6 +98,8 @@ class Session:
         self.prefetch_hits = 0
         self.T_world_scan = world_from_scan(self.ws.template.nominal_T_scan_template)
         self.ctx = DrawContext(self.scene, budget=context.budget)
+        self.template_used: Any = None
+        """The template of the last pipeline run (the scan's fastener type's)."""
         self.arch_gap_mm: float | None = None
         """The arch gap of the shown result (mm) while the arch-gap layer is on."""
         self._build_scene()
@@ -116,6 +119,8 @@ class Session:
             self.tools = ToolsTab(self)
         with self.side.add_tab("Review", viser.Icon.USERS):
             self.review = ReviewTab(self)
+        with self.side.add_tab("Template", viser.Icon.SHAPE):
+            self.template_tab = TemplateTab(self)
         with contextlib.suppress(Exception):  # placement is cosmetic
             self.gui.main_panel.dock_right()
             self.gui.main_panel.set_width(400)
@@ -159,6 +164,7 @@ class Session:
         """Stop the worker and give up this browser's scan lease (the browser went away)."""
         self.closed = True
         self.worker.close(timeout=2.0)
+        self.template_tab.close()
         self.prefetcher.close(timeout=2.0)
         try:
             leases.release(self.ws.store, self.holder)
@@ -247,6 +253,12 @@ class Session:
             self.labelling.refresh_suggestion()
             self.browser.refresh()
         elif k is EventKind.CONFIG:
+            if self.scan_id is not None and self.template_used is not None \
+                    and self.ws.template_of(self.scan_id) is not self.template_used:
+                self.result = None  # a new version of the template: nothing of the old run is reused
+                with self._prefetch_lock:
+                    self._prefetched.clear()
+                self.request_update("template")
             self.model.refresh_models()
             self.labelling.refresh_suggestion()
             self.browser.refresh_counts()
@@ -351,7 +363,7 @@ class Session:
             self._prefetching[scan_id] = done
         try:
             scan = self.ws.load_scan(scan_id)
-            res = run_pipeline(scan, self.ws.template, cfg)
+            res = run_pipeline(scan, self.ws.template_of(scan_id), cfg)
             with self._prefetch_lock:
                 self._prefetched = {k: v for k, v in self._prefetched.items() if k == self.loaded_id}
                 self._prefetched[scan_id] = (h, scan, res)
@@ -401,7 +413,12 @@ class Session:
         scan = self.scan
         assert scan is not None
         t_load = time.perf_counter()
-        res = ready if ready is not None else run_pipeline(scan, self.ws.template, cfg, previous=self.result)
+        tpl = self.ws.template_of(scan_id)  # the scan's fastener type's
+        if ready is not None and ready.template_name == tpl.name:
+            res = ready
+        else:
+            res = run_pipeline(scan, tpl, cfg, previous=self.result if tpl is self.template_used else None)
+        self.template_used = tpl
         t_run = time.perf_counter()
         self.result = res  # newer jobs reuse its stages even if we do not draw it
         if ticket.stale or self.closed:
@@ -411,7 +428,7 @@ class Session:
             draw(res, self.ctx)
             self.pipeline.draw_profile(res)
             if gap_desc is not None:
-                draw_arch_gap(gap_desc, res, (self.ws.template.midpoint_gap or {}).get("block_top_box"), self.ctx)
+                draw_arch_gap(gap_desc, res, (tpl.midpoint_gap or {}).get("block_top_box"), self.ctx)
             else:
                 clear_layer(self.ctx, "gap")
         t_draw = time.perf_counter()
@@ -423,6 +440,8 @@ class Session:
         self.layers.refresh_legend()
         if new_scan:
             self.refresh_scan_panels()
+        if new_scan or reason == "template":
+            self.template_tab.scan_changed(res)
         # Feed the cache when looking at the workspace config (the features are then free).
         if res.config_hash == self.ws.config_hash:
             try:
@@ -447,7 +466,8 @@ class Session:
         from cpd_viewer.descriptors import compute_descriptors
 
         try:
-            desc = compute_descriptors(res, self.ws.template)
+            desc = compute_descriptors(res, self.ws.template_of(self.scan_id) if self.scan_id is not None
+                                       else self.ws.template)
         except (ValueError, np.linalg.LinAlgError) as err:
             log.warning("arch gap: %s", err)
             desc = None
