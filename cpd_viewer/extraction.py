@@ -94,6 +94,13 @@ def _start(init: Callable[..., None] | None, initargs: tuple[Any, ...], progress
         _STATE[_INIT_ERROR] = f"worker start-up failed: {type(err).__name__}: {err}"
 
 
+def start_worker(init: Callable[..., None] | None, initargs: tuple[Any, ...] = ()) -> None:
+    """Make this process a worker of another scheduler (a dask.distributed worker runs jobs of
+    ``cpd_viewer.line.batch``): ``init(*initargs)`` fills :func:`worker_state`, as in a pool
+    worker; an error of ``init`` is raised by every job (``worker_state``). No progress queue."""
+    _start(init, initargs, None, worker=True)
+
+
 def _stop() -> None:
     global _PROGRESS, _IN_WORKER
     cache = _STATE.get("cache")
@@ -281,5 +288,5 @@ def failure_entry(sha256: str, key: str, stage: str, message: str = "",
 __all__ = [
     "MESSAGE_CHARS", "THREAD_ENV", "ExtractionError", "RunStats", "failure_entry", "in_worker_process",
     "report_progress", "run_jobs",
-    "single_threaded_children", "vector_entry", "worker_state",
+    "single_threaded_children", "start_worker", "vector_entry", "worker_state",
 ]  # fmt: skip

@@ -7,6 +7,8 @@
 - ``sha256_file``: the content hash that identifies a scan in both.
 - ``read_csv_rows`` / ``row_label`` / ``parse_direction`` / ``parse_angle``: the one CSV label
   reader (labels CSV imports and scan manifests accept the same spellings).
+- ``LinePosition`` / ``Inspection`` / ``InspectionRow`` / ``ScanEstimate``: the line's records
+  (``store.line``: fasteners by position, inspections, batch estimates).
 """
 
 from .features import CacheEntry as CacheEntry
@@ -21,6 +23,11 @@ from .labels_csv import parse_angle as parse_angle
 from .labels_csv import parse_direction as parse_direction
 from .labels_csv import read_csv_rows as read_csv_rows
 from .labels_csv import row_label as row_label
+from .line import Inspection as Inspection
+from .line import InspectionRow as InspectionRow
+from .line import LineFastener as LineFastener
+from .line import LinePosition as LinePosition
+from .line import ScanEstimate as ScanEstimate
 from .records import Counts as Counts
 from .records import FlagEvent as FlagEvent
 from .records import LabelEvent as LabelEvent

@@ -7,7 +7,8 @@ append-only (triggers refuse UPDATE and DELETE): a correction is a new label, an
 ``'retract'`` event that cancels the latest label. Schema: ``cpd_viewer.store.schema``.
 
 ``LabelStore`` is the one public face; its parts live in their own modules (``_base`` lists
-them): ``scans``, ``events``, ``models``, ``stage_status``, ``training``, ``labels_csv``.
+them): ``scans``, ``events``, ``models``, ``stage_status``, ``training``, ``labels_csv``,
+``line`` (fasteners on the line, inspections, batch estimates).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any
 
 from ._sqlite import Database
 from .labels_csv import ImportReport, LabelsCsvMixin
+from .line import LineMixin
 from .models import ModelsMixin
 from .schema import APPLICATION_ID, MIGRATIONS
 from .stage_status import StageStatusMixin, SyncReport
@@ -29,7 +31,7 @@ DB_FILE = "cpd_viewer.sqlite"
 """The database file name inside a workspace directory."""
 
 
-class LabelStore(LabelsCsvMixin, TrainingMixin, ModelsMixin, StageStatusMixin):
+class LabelStore(LabelsCsvMixin, TrainingMixin, ModelsMixin, StageStatusMixin, LineMixin):
     """The workspace database. Thread-safe; several processes may open the same file.
 
     Args:

@@ -24,6 +24,16 @@ Tables (v2):
 - ``predictions``: one estimate per (scan, model version), replaced when re-predicted (not history).
 - ``features``: index of the feature cache entries per (scan content, config hash).
 - ``stage_status``: per (scan, config hash) whether the pipeline ran and, if not, which stage failed.
+
+Tables (v3, the line: ``cpd_viewer.store.line``):
+
+- ``line_fasteners``: one physical fastener (``key``: an explicit id or its position), where it
+  is (line, track, kilometre point, sleeper, side, position) and its reference scan.
+- ``inspections``: one inspection run (id, time); the model version, config and feature key of
+  its last batch, which select its estimates.
+- ``inspection_scans``: the scan of each fastener in an inspection.
+- ``scan_estimates``: a batch's estimate of a scan's content by a model under a feature key
+  (angle, uncertainty, flags) or the stage that failed; the reference-relative estimate beside it.
 """
 
 from __future__ import annotations
@@ -135,6 +145,37 @@ MIGRATIONS: list[tuple[str, ...]] = [
             CHECK ((ok = 1) = (failed_stage IS NULL)),
             PRIMARY KEY (scan_id, config_hash)) WITHOUT ROWID""",
         "CREATE INDEX stage_status_failed ON stage_status (config_hash, ok)",
+    ),
+    # v2 -> v3: the line (issue 10): fasteners by position, inspections, batch estimates.
+    (
+        # A physical fastener: its identity is its key (an explicit id, or its position on the
+        # line); the position columns say where it is; reference_scan_id its reference scan.
+        """CREATE TABLE line_fasteners (id INTEGER PRIMARY KEY, key TEXT NOT NULL UNIQUE CHECK (key != ''),
+            line TEXT, track TEXT, km REAL, sleeper INTEGER, side TEXT, position TEXT,
+            reference_scan_id INTEGER REFERENCES scans (id), created_at TEXT NOT NULL)""",
+        "CREATE INDEX line_fasteners_km ON line_fasteners (line, track, km, sleeper)",
+        # One inspection run; the model/config of its last batch define its estimates.
+        """CREATE TABLE inspections (id TEXT PRIMARY KEY CHECK (id != ''), inspected_at TEXT,
+            created_at TEXT NOT NULL, source TEXT, note TEXT,
+            model_version INTEGER REFERENCES models (version), config_hash TEXT, feature_key TEXT,
+            batch_at TEXT) WITHOUT ROWID""",
+        # Which scan shows which fastener in which inspection (a re-scan replaces it).
+        """CREATE TABLE inspection_scans (inspection_id TEXT NOT NULL REFERENCES inspections (id),
+            fastener_id INTEGER NOT NULL REFERENCES line_fasteners (id),
+            scan_id INTEGER NOT NULL REFERENCES scans (id), scanned_at TEXT, recorded_at TEXT NOT NULL,
+            PRIMARY KEY (inspection_id, fastener_id)) WITHOUT ROWID""",
+        "CREATE INDEX inspection_scans_scan ON inspection_scans (scan_id)",
+        # A batch's estimate of one scan's content by one model (or why there is none); the
+        # reference-relative estimate beside the absolute one where a reference scan exists.
+        """CREATE TABLE scan_estimates (scan_id INTEGER NOT NULL REFERENCES scans (id),
+            model_version INTEGER NOT NULL REFERENCES models (version), feature_key TEXT NOT NULL,
+            ok INTEGER NOT NULL CHECK (ok IN (0, 1)), failed_stage TEXT, message TEXT,
+            angle_deg REAL, std_deg REAL CHECK (std_deg IS NULL OR std_deg >= 0),
+            flags TEXT NOT NULL DEFAULT '[]' CHECK (json_valid(flags)),
+            reference_scan_id INTEGER REFERENCES scans (id), relative_angle_deg REAL, relative_std_deg REAL,
+            relative_method TEXT, created_at TEXT NOT NULL,
+            CHECK ((ok = 1) = (failed_stage IS NULL)), CHECK (ok = 0 OR angle_deg IS NOT NULL),
+            PRIMARY KEY (scan_id, model_version, feature_key)) WITHOUT ROWID""",
     ),
 ]
 

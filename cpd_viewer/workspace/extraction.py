@@ -19,6 +19,7 @@ import json
 import math
 import os
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -148,26 +149,57 @@ def init_scan_worker(template_dir: str | None, cfg_json: str, feature_set: str, 
                           keys=(h, feature_key(h, feature_set)), cache=FeatureCache(cache_root))
 
 
-def extract_scan(job: ScanJob) -> ScanOutcome:
-    """Load one scan, run the pipeline, cache the CPD vector and the feature set (one transaction)."""
+def scan_outcome(job: ScanJob) -> tuple[ScanOutcome, list[CacheEntry]]:
+    """Load one scan, run the pipeline and the feature set: the outcome and the cache entries
+    to write, nothing written (``worker_state()``: template, cfg, feature_set, keys).
+
+    The entries' diagnostics hold ``small_summary``, the scan's point count (``n_points``), the
+    time of the read, each pipeline stage and the feature set (``timings_ms``) and, when the
+    feature set has a value, the warnings it carries (``flags``, ``featuresets.feature_flags``):
+    what a batch records beside a prediction.
+    """
     from cpd_viewer.io import load_scan
     from cpd_viewer.pipeline import run_pipeline
 
     state = worker_state()
-    template, fs, keys, cache = state["template"], state["feature_set"], state["keys"], state["cache"]
+    template, fs, keys = state["template"], state["feature_set"], state["keys"]
     summary: dict[str, Any] = {}
+    t0 = time.perf_counter()
     try:
         scan = load_scan(job.path, units=job.units)
     except ScanLoadError as err:
         cpd = out = FeatureOutcome(None, "load", str(err))
     else:
+        t1 = time.perf_counter()
         res = run_pipeline(scan, template, state["cfg"])
+        t2 = time.perf_counter()
         cpd = feature_set_outcome(res, template, "cpd")
         out = cpd if fs == "cpd" else feature_set_outcome(res, template, fs)
         summary = small_summary(res)
-    cache.put_many(cache_entries(job.sha256, keys, (cpd, out), summary))
+        summary["n_points"] = int(scan.n_points)
+        if out.ok:
+            summary["flags"] = list(_flags(fs, res, template))
+        ms = {"load": (t1 - t0) * 1e3, **{k: v for k, v in res.timings_ms.items() if k != "total"},
+              "feature_set": (time.perf_counter() - t2) * 1e3}
+        summary["timings_ms"] = {k: round(float(v), 2) for k, v in ms.items()}
+    return ScanOutcome(job.scan_id, cpd, out), cache_entries(job.sha256, keys, (cpd, out), summary)
+
+
+def _flags(feature_set: str, result: PipelineResult, template: Template) -> tuple[str, ...]:
+    from cpd_viewer.featuresets import feature_flags
+
+    try:
+        return feature_flags(feature_set, result, template)
+    except (ValueError, np.linalg.LinAlgError) as err:  # a flag that cannot be computed is a flag
+        return (f"flags: {type(err).__name__}: {err}",)
+
+
+def extract_scan(job: ScanJob) -> ScanOutcome:
+    """Load one scan, run the pipeline, cache the CPD vector and the feature set (one transaction)."""
+    outcome, entries = scan_outcome(job)
+    worker_state()["cache"].put_many(entries)
     report_progress(1)
-    return ScanOutcome(job.scan_id, cpd, out)
+    return outcome
 
 
 def compute_features(
@@ -266,5 +298,5 @@ def record_result(
 
 __all__ = [
     "FeatureOutcome", "FeaturesReport", "ScanJob", "ScanOutcome", "cache_entries", "compute_features",
-    "extract_scan", "feature_set_outcome", "init_scan_worker", "record_result", "small_summary",
+    "extract_scan", "feature_set_outcome", "init_scan_worker", "record_result", "scan_outcome", "small_summary",
 ]  # fmt: skip

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from cpd_viewer.errors import StoreError
-from cpd_viewer.store import ANGLES_DEG, FeatureCache, LabelStore
+from cpd_viewer.store import ANGLES_DEG, SCHEMA_VERSION, FeatureCache, LabelStore
 
 from ._util import CFG, sha
 
@@ -104,9 +104,9 @@ def test_concurrent_first_open_migrates_once(tmp_path: Path, child) -> None:
     children = [child("open", path) for _ in range(3)]
     for c in children:
         c.go()
-    assert [c.finish() for c in children] == [["2"]] * 3
+    assert [c.finish() for c in children] == [[str(SCHEMA_VERSION)]] * 3
     with LabelStore(path) as store:
-        assert store.schema_version == 2 and store.integrity_check() == "ok"
+        assert store.schema_version == SCHEMA_VERSION and store.integrity_check() == "ok"
 
 
 @pytest.mark.slow

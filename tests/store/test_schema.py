@@ -43,7 +43,7 @@ def test_the_shipped_v1_migration_was_not_edited(tmp_path: Path) -> None:
 
 def test_v1_database_upgrades_keeping_its_data(v1_copy: Path) -> None:
     with LabelStore(v1_copy) as store:
-        assert store.schema_version == SCHEMA_VERSION == 2
+        assert store.schema_version == SCHEMA_VERSION == 3
         assert store.integrity_check() == "ok"
         scans = [store.get_scan(i) for i in (1, 2, 3, 4)]
         assert [s.path for s in scans] == ["scans/f01_000.pcd", "scans/f01_090.pcd", "scans/f02_270.pcd",
@@ -75,10 +75,10 @@ def test_v1_database_upgrades_keeping_its_data(v1_copy: Path) -> None:
 
 
 def test_failed_migration_changes_nothing(v1_copy: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    broken = [*MIGRATIONS, ("CREATE TABLE v3_table (a)", "INSERT INTO no_such_table VALUES (1)")]
+    broken = [*MIGRATIONS, ("CREATE TABLE next_table (a)", "INSERT INTO no_such_table VALUES (1)")]
     monkeypatch.setattr(labels_module, "MIGRATIONS", broken)
     before = _schema(v1_copy)
-    with pytest.raises(StoreError, match=r"migration v2 -> v3 failed, database left at v1") as err:
+    with pytest.raises(StoreError, match=rf"migration v{SCHEMA_VERSION} -> v{SCHEMA_VERSION + 1} failed, database left at v1") as err:
         LabelStore(v1_copy)
     assert str(v1_copy) in str(err.value) and "\n" not in str(err.value)
     assert _schema(v1_copy) == before  # v1 -> v2 rolled back too: all or nothing

@@ -1,0 +1,490 @@
+"""``run_batch``: every scan through the pipeline and the active model on dask.distributed.
+
+::
+
+    parent (this process: the one writer)                  dask workers (LocalCluster or a scheduler)
+    items -> put fasteners / inspections --------------->  hash_scan(path)      -> sha256
+             sha256 cached under both keys? yes: no work    compute_scan(path)   -> outcome + cache entries
+             no: submit compute_scan  ------------------>   (read, pipeline, feature set; nothing written)
+             every ~0.5 s: cache.put_many (one transaction), predict, store rows (one transaction)
+
+* **Scheduler**: dask.distributed: a ``LocalCluster`` of ``workers`` single-threaded processes by
+  default, or an existing scheduler (``scheduler="tcp://host:8786"``: workers on many machines
+  that read the scan files at the same paths). No scheduler of our own.
+* **One writer**: workers never open the workspace's databases; this process writes the feature
+  cache and the store, in one transaction each per flush, so SQLite is never a lock fight.
+* **Resumable, idempotent by content**: a scan is identified by its SHA-256 (hashed by a
+  worker); one whose features are in the cache under the config and the feature set is not
+  computed again, only predicted and recorded. A run killed at any point restarts where it
+  stopped: what was flushed is kept (the cache and the store are the truth), the rest is done.
+* **Failures by stage**: a scan that cannot be read (``load``), a pipeline stage that fails,
+  a feature set that cannot be computed, a model that does not take the vector (``model``), a
+  worker that crashed (``worker``, not cached: tried again next run): each is a result row with
+  its stage and message, never a silent skip.
+* **Results**: per scan content and model version in ``scan_estimates`` (angle, uncertainty,
+  flags) and ``predictions`` (the app's browser); per inspection the scan of each fastener.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cpd_viewer.errors import CpdError, one_line
+from cpd_viewer.store.line import ScanEstimate
+
+from .items import LineItem
+
+if TYPE_CHECKING:
+    from distributed import Client
+
+    from cpd_viewer.store import CacheEntry
+    from cpd_viewer.workspace import Workspace
+
+FLUSH_SECONDS = 0.5
+"""The parent writes what arrived at least this often (and at the end)."""
+FLUSH_ROWS = 64
+"""... or as soon as this many results wait."""
+
+
+class BatchError(CpdError):
+    """The batch cannot start (no model, no scheduler)."""
+
+
+def state_of(angle_deg: float) -> int:
+    """The state 1-7 nearest an estimated angle (0 deg -> 1, 270 deg -> 7; clipped)."""
+    return int(np.clip(np.rint(float(angle_deg) / 45.0), 0, 6)) + 1
+
+
+@dataclass(frozen=True)
+class BatchRow:
+    """One item's result (what the CSV / Parquet export holds)."""
+
+    item: LineItem
+    sha256: str | None
+    scan_id: int | None
+    estimate: ScanEstimate | None
+    computed: bool
+    """Features computed in this run (False: from the cache, or the file was unreadable)."""
+    failed_stage: str | None = None
+    message: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        """True when the scan has an estimate."""
+        return self.estimate is not None and self.estimate.ok
+
+
+@dataclass
+class BatchReport:
+    """What ``run_batch`` did."""
+
+    total: int = 0
+    """Items."""
+    computed: int = 0
+    """Scans whose features were computed in this run."""
+    cached: int = 0
+    """Scans whose features came from the cache (an earlier run, or ``cpd-viewer features``)."""
+    failed: int = 0
+    """Items without an estimate (any stage)."""
+    failed_stages: dict[str, int] = field(default_factory=dict)
+    cancelled: int = 0
+    """Items not done because the run was cancelled."""
+    workers: int = 0
+    threads: int = 0
+    scheduler: str = ""
+    dashboard: str | None = None
+    model_version: int = 0
+    feature_set: str = ""
+    config_hash: str = ""
+    feature_key: str = ""
+    inspections: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    """Wall time from the first task submitted to the last result written."""
+    startup_seconds: float = 0.0
+    """Starting the cluster (or connecting) and setting up the workers."""
+    worker_seconds: dict[str, float] = field(default_factory=dict)
+    """Task time summed over workers: ``hash``, ``compute``."""
+    stage_ms: dict[str, float] = field(default_factory=dict)
+    """Median per computed scan: load, each pipeline stage, the feature set."""
+    write_seconds: float = 0.0
+    """Parent time in cache and store writes (incl. prediction)."""
+    flushes: int = 0
+    rows: list[BatchRow] = field(default_factory=list, repr=False)
+
+    @property
+    def done(self) -> int:
+        """Items with a result row."""
+        return len(self.rows)
+
+    @property
+    def scans_per_s(self) -> float:
+        """Items per second of wall time."""
+        return self.done / self.seconds if self.seconds > 0 else 0.0
+
+    def summary(self) -> str:
+        """One line for the CLI."""
+        stages = ", ".join(f"{n} at {st}" for st, n in sorted(self.failed_stages.items()))
+        s = (f"{self.done}/{self.total} scans ({self.computed} computed, {self.cached} from the cache, "
+             f"{self.failed} failed{' (' + stages + ')' if stages else ''}) in {self.seconds:.1f} s: "
+             f"{self.scans_per_s:.2f} scans/s on {self.workers} worker(s); model v{self.model_version} "
+             f"({self.feature_set})")
+        if self.cancelled:
+            s += f"; {self.cancelled} not started (cancelled)"
+        return s
+
+
+# -- the dask client ----------------------------------------------------------------------------
+
+
+def dashboard_available() -> bool:
+    """The dask dashboard needs bokeh (not a dependency of cpd_viewer)."""
+    return importlib.util.find_spec("bokeh") is not None
+
+
+@contextmanager
+def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> Iterator[Client]:
+    """A ``distributed.Client``: of an existing scheduler, or of a new ``LocalCluster`` of
+    ``workers`` single-threaded worker processes (default: one per core), closed at the end.
+
+    Raises:
+        BatchError: The scheduler cannot be reached (one line).
+    """
+    from distributed import Client, LocalCluster
+
+    from cpd_viewer.extraction import single_threaded_children
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as err:
+            raise BatchError(f"dask scheduler {scheduler}: cannot connect ({one_line(err)})") from err
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = int(workers or os.cpu_count() or 1)
+    if n < 1:
+        raise BatchError(f"--workers must be >= 1, got {n}")
+    with single_threaded_children():  # spawned workers inherit one BLAS/OpenMP/numba thread each
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=":0" if dashboard_available() else None,
+                               silence_logs=logging.ERROR)
+    try:
+        client = Client(cluster)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+# -- the run ------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Done:
+    index: int
+    sha256: str
+    entries: list[CacheEntry]
+    computed: bool
+
+
+def run_batch(
+    ws: Workspace,
+    items: Sequence[LineItem],
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    client: Client | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    on_start: Callable[[BatchReport], None] | None = None,
+    cancel: threading.Event | None = None,
+    flush_seconds: float = FLUSH_SECONDS,
+    flush_rows: int = FLUSH_ROWS,
+) -> BatchReport:
+    """Run every item through the pipeline and the workspace's active model (module docstring).
+
+    Args:
+        ws: The workspace (its config, model feature set, active model, cache and store).
+        items: The scans (``read_items``; ``workspace_items`` for scans already in the store).
+        scheduler: An existing dask scheduler's address (None: a LocalCluster).
+        workers: LocalCluster worker processes (default: one per core).
+        client: A ``distributed.Client`` to use instead (not closed here).
+        progress: Called with (items done, total).
+        on_start: Called once the cluster is up (the report has workers and the dashboard link).
+        cancel: When set, items not started are left (run again to finish).
+        flush_seconds, flush_rows: How often the parent writes.
+
+    Returns:
+        Counts, timings and one ``BatchRow`` per item done.
+
+    Raises:
+        BatchError: No model can serve the workspace's feature set and config, or no scheduler.
+        ModelError: The active model's files are missing or corrupt.
+    """
+    from cpd_viewer.config import config_to_dict
+
+    rec = ws.active_model()
+    if rec is None:
+        raise BatchError(f"{ws.root}: no model for feature set {ws.model_features!r} under config {ws.config_hash}: "
+                         "label and retrain first (cpd-viewer serve), then run the batch")
+    model = ws.load_model(rec.version)
+    if model is None:
+        raise BatchError(f"{ws.root}: model v{rec.version} has no file")
+    store, cache = ws.store, ws.cache
+    h, fk, fs = ws.config_hash, ws.feature_key, ws.model_features
+    rep = BatchReport(total=len(items), model_version=rec.version, feature_set=fs, config_hash=h, feature_key=fk)
+    # Fasteners and inspections first (cheap, no file read): the identity of every item.
+    inspections: dict[str, LineItem] = {}
+    for it in items:
+        if it.inspection is not None:
+            inspections.setdefault(it.inspection, it)
+    with store.transaction():
+        fid = store.put_line_fasteners({it.fastener_key: it.position for it in items if it.inspection}.items())
+        for iid, first in inspections.items():
+            store.put_inspection(iid, inspected_at=first.inspected_at, source=first.source.rsplit(":", 1)[0] or None)
+            store.set_inspection_batch(iid, model_version=rec.version, config_hash=h, feature_key=fk)
+    rep.inspections = list(inspections)
+    if not items:
+        return rep
+
+    t_start = time.perf_counter()
+    with _client_of(client, scheduler, workers) as cl:
+        from distributed import as_completed
+
+        from .jobs import LineWorkerPlugin, compute_scan, hash_scan
+
+        cl.register_plugin(LineWorkerPlugin(ws.template_dir, json.dumps(config_to_dict(ws.cfg)), fs),
+                           name=LineWorkerPlugin.name)
+        nthreads = cl.nthreads()
+        rep.workers, rep.threads = len(nthreads), int(sum(nthreads.values()))
+        rep.scheduler = str(cl.scheduler.address) if cl.scheduler is not None else ""
+        rep.dashboard = cl.dashboard_link if dashboard_available() else None
+        rep.startup_seconds = time.perf_counter() - t_start
+        if on_start is not None:
+            on_start(rep)
+        t0 = time.perf_counter()
+        writer = _Writer(ws, items, fid, rep, model, rec.version)
+        todo = deque(range(len(items)))
+        inflight: dict[Any, tuple[str, int]] = {}
+        ac = as_completed()
+        window = max(4, 3 * max(rep.threads, 1))
+        last_flush = time.monotonic()
+
+        def top_up() -> None:
+            while todo and len(inflight) < window and not (cancel is not None and cancel.is_set()):
+                i = todo.popleft()
+                fut = cl.submit(hash_scan, items[i].path, pure=False, priority=0)
+                inflight[fut] = ("hash", i)
+                ac.add(fut)
+
+        top_up()
+        try:
+            for fut in ac:
+                kind, i = inflight.pop(fut)
+                if fut.cancelled():
+                    rep.cancelled += 1
+                elif fut.status == "error":
+                    writer.fail(i, "worker", f"{type(fut.exception()).__name__}: {one_line(fut.exception())}")
+                elif kind == "hash":
+                    hr = fut.result()
+                    rep.worker_seconds["hash"] = rep.worker_seconds.get("hash", 0.0) + hr.seconds
+                    if hr.sha256 is None:
+                        writer.fail(i, "load", hr.error or "cannot read")
+                    else:
+                        entries = writer.cached(hr.sha256)
+                        if entries is not None:
+                            writer.add(_Done(i, hr.sha256, entries, computed=False))
+                        else:
+                            c = cl.submit(compute_scan, items[i].path, hr.sha256, items[i].units, pure=False,
+                                          priority=1)
+                            inflight[c] = ("compute", i)
+                            ac.add(c)
+                else:
+                    cr = fut.result()
+                    rep.worker_seconds["compute"] = rep.worker_seconds.get("compute", 0.0) + cr.seconds
+                    writer.add(_Done(i, cr.sha256, cr.entries, computed=True))
+                if cancel is not None and cancel.is_set() and todo:
+                    rep.cancelled += len(todo)
+                    todo.clear()
+                if writer.waiting and (len(writer.pending) >= flush_rows or time.monotonic() - last_flush >= flush_seconds
+                                       or not inflight):
+                    writer.flush()
+                    last_flush = time.monotonic()
+                    if progress is not None:
+                        progress(rep.done, rep.total)
+                top_up()
+        finally:
+            writer.flush()  # what arrived is written, even on Ctrl-C
+            if progress is not None:
+                progress(rep.done, rep.total)
+        rep.seconds = time.perf_counter() - t0
+    if not rep.cancelled:
+        for iid in inspections:
+            store.set_inspection_batch(iid, model_version=rec.version, config_hash=h, feature_key=fk, finished=True)
+    rep.stage_ms = writer.stage_medians()
+    return rep
+
+
+@contextmanager
+def _client_of(client: Client | None, scheduler: str | None, workers: int | None) -> Iterator[Client]:
+    if client is not None:
+        yield client
+        return
+    with dask_client(scheduler, workers=workers) as c:
+        yield c
+
+
+class _Writer:
+    """The parent's side: collects results, writes the cache and the store in groups."""
+
+    def __init__(self, ws: Workspace, items: Sequence[LineItem], fid: dict[str, int], rep: BatchReport,
+                 model: Any, version: int) -> None:
+        self.ws, self.items, self.fid, self.rep, self.model, self.version = ws, items, fid, rep, model, version
+        self.keys = (ws.config_hash, ws.feature_key)
+        self.pending: list[_Done] = []
+        self.failures: list[tuple[int, str, str]] = []
+        self.root = ws.root
+        self.ftype = ws.template.name
+        self.timings: dict[str, list[float]] = {}
+
+    @property
+    def waiting(self) -> bool:
+        return bool(self.pending or self.failures)
+
+    def cached(self, sha: str) -> list[CacheEntry] | None:
+        """Both entries of a scan (CPD, feature set) when the cache has them."""
+        out = []
+        for k in dict.fromkeys(self.keys):
+            e = self.ws.cache.get(sha, k)
+            if e is None:
+                return None
+            out.append(e)
+        return out
+
+    def add(self, done: _Done) -> None:
+        self.pending.append(done)
+
+    def fail(self, index: int, stage: str, message: str) -> None:
+        """An item without cache entries: an unreadable file (no content hash) or a crashed task."""
+        self.failures.append((index, stage, message))
+
+    def _scan_path(self, path: str) -> str:
+        p = Path(path)
+        return str(p.relative_to(self.root)) if p.is_relative_to(self.root) else str(p)
+
+    def flush(self) -> None:
+        if not self.waiting:
+            return
+        t0 = time.perf_counter()
+        pending, failures = self.pending, self.failures
+        self.pending, self.failures = [], []
+        ws, rep = self.ws, self.rep
+        # 1. the cache (the truth of what was computed), one transaction
+        new = [e for d in pending if d.computed for e in d.entries]
+        if new:
+            ws.cache.put_many(new)
+        # 2. predictions of the feature-set vectors, in one call
+        fk = self.keys[1]
+        fs_entry = {d.index: next(e for e in d.entries if e.config_hash == fk) for d in pending}
+        ok = [d.index for d in pending if fs_entry[d.index].ok
+              and len(fs_entry[d.index].features) == self.model.n_features_in_]
+        pred: dict[int, tuple[float, float]] = {}
+        if ok:
+            X = np.stack([np.asarray(fs_entry[i].features, np.float64) for i in ok])
+            mean, std = self.model.predict_with_uncertainty(X)
+            pred = {i: (float(a), float(s)) for i, a, s in zip(ok, np.atleast_1d(mean), np.atleast_1d(std))}
+        # 3. the store, one transaction
+        store = ws.store
+        with store.transaction():
+            ids = store.add_scans([dict(
+                path=self._scan_path(self.items[d.index].path), sha256=d.sha256,
+                fastener_id=self.items[d.index].fastener_key, fastener_type=self.ftype,
+                units=None if self.items[d.index].units == "auto" else self.items[d.index].units,
+                n_points=(fs_entry[d.index].diagnostics or {}).get("n_points"),
+                source=f"inspection {self.items[d.index].inspection}" if self.items[d.index].inspection else "batch",
+                meta=self.items[d.index].meta) for d in pending])  # fmt: skip
+            sid = {d.index: s for d, s in zip(pending, ids)}
+            by_ins: dict[str, list[tuple[int, int, str | None]]] = {}
+            refs = []
+            for d in pending:
+                it = self.items[d.index]
+                if it.inspection is not None:
+                    by_ins.setdefault(it.inspection, []).append((self.fid[it.fastener_key], sid[d.index], it.scanned_at))
+                    if it.reference:
+                        refs.append((self.fid[it.fastener_key], sid[d.index]))
+            for iid, rows in by_ins.items():
+                store.put_inspection_scans(iid, rows)
+            if refs:
+                store.set_reference_scans(refs)
+            ests = []
+            for d in pending:
+                e = fs_entry[d.index]
+                flags = tuple((e.diagnostics or {}).get("flags") or _status_flags(e.diagnostics))
+                if d.index in pred:
+                    a, s = pred[d.index]
+                    est = ScanEstimate(sid[d.index], self.version, fk, True, angle_deg=a, std_deg=s, flags=flags)
+                elif e.ok:
+                    est = ScanEstimate(sid[d.index], self.version, fk, False, "model",
+                                       f"model v{self.version} takes {self.model.n_features_in_} features, "
+                                       f"the scan has {len(e.features)}", flags=flags)
+                else:
+                    est = ScanEstimate(sid[d.index], self.version, fk, False, e.failed_stage, e.message, flags=flags)
+                ests.append(est)
+            store.put_scan_estimates(ests)
+            store.put_predictions(self.version, [(sid[i], a, s) for i, (a, s) in pred.items()])
+            shas = [d.sha256 for d in pending]
+            for key in dict.fromkeys(self.keys):
+                store.sync_from_cache(ws.cache, key, sha256s=shas)
+        # 4. the report
+        for d, est in zip(pending, ests):
+            self._count("computed" if d.computed else "cached", est.failed_stage)
+            rep.rows.append(BatchRow(self.items[d.index], d.sha256, sid[d.index], est, d.computed,
+                                     est.failed_stage, est.message))
+            if d.computed:
+                for k, v in ((fs_entry[d.index].diagnostics or {}).get("timings_ms") or {}).items():
+                    self.timings.setdefault(k, []).append(float(v))
+        for i, stage, msg in failures:
+            self._count("none", stage)
+            rep.rows.append(BatchRow(self.items[i], None, None, None, False, stage, msg))
+        rep.write_seconds += time.perf_counter() - t0
+        rep.flushes += 1
+
+    def _count(self, source: str, failed_stage: str | None) -> None:
+        """``source``: 'computed', 'cached' (features from the cache) or 'none' (no entries)."""
+        rep = self.rep
+        if source == "computed":
+            rep.computed += 1
+        elif source == "cached":
+            rep.cached += 1
+        if failed_stage is not None:
+            rep.failed += 1
+            rep.failed_stages[failed_stage] = rep.failed_stages.get(failed_stage, 0) + 1
+
+    def stage_medians(self) -> dict[str, float]:
+        return {k: round(float(np.median(v)), 2) for k, v in self.timings.items() if v}
+
+
+def _status_flags(diag: dict[str, Any] | None) -> list[str]:
+    """Flags of an entry cached without them (by ``cpd-viewer features``): the stages that warned."""
+    status = (diag or {}).get("status") or {}
+    return [f"{stage}: warn" for stage, s in status.items() if s == "warn"]
+
+
+__all__ = ["FLUSH_ROWS", "FLUSH_SECONDS", "BatchError", "BatchReport", "BatchRow", "dask_client",
+           "dashboard_available", "run_batch", "state_of"]

@@ -1,0 +1,125 @@
+"""The batch's tasks on dask.distributed workers: hash a scan, compute one scan's features.
+
+Workers only compute: they read scan files, run the pipeline and the feature set through the
+extraction service's per-scan job (``workspace.extraction.scan_outcome``) and return the
+outcome with the cache entries; they never open the workspace's databases. The parent process
+(``line.batch``) is the one writer of the feature cache and the store.
+
+A worker is set up once by :class:`LineWorkerPlugin` (the template, the pipeline config, the
+model's feature set and the cache keys, in ``cpd_viewer.extraction.worker_state``), also on
+workers that join later. Each task is a module-level function, so a remote worker needs only
+``cpd_viewer`` installed and the scan files at the same paths.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from cpd_viewer.extraction import ExtractionError, start_worker, worker_state
+
+if TYPE_CHECKING:
+    from cpd_viewer.store import CacheEntry
+    from cpd_viewer.workspace.extraction import ScanOutcome
+
+try:  # dask is a dependency; the import stays lazy for the rest of the package
+    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
+except ImportError:  # pragma: no cover - only without the declared dependency
+    _WorkerPlugin = object  # type: ignore[assignment,misc]
+
+
+def init_line_worker(template_dir: str | None, cfg_json: str, feature_set: str) -> None:
+    """``start_worker`` init: the template, config, feature set and cache keys of this process."""
+    from cpd_viewer.config import config_from_dict, config_hash
+    from cpd_viewer.template import load_template
+    from cpd_viewer.workspace.settings import feature_key
+
+    cfg = config_from_dict(json.loads(cfg_json))
+    h = config_hash(cfg)
+    worker_state().update(template=load_template(template_dir), cfg=cfg, feature_set=feature_set,
+                          keys=(h, feature_key(h, feature_set)), line_setup=(template_dir, cfg_json, feature_set))
+
+
+class LineWorkerPlugin(_WorkerPlugin):  # type: ignore[misc,valid-type]
+    """Sets up each dask worker for one batch config (``init_line_worker``).
+
+    Args:
+        template_dir: The template (None: the shipped one), a path the worker can read.
+        cfg_json: The pipeline config as JSON (``config_to_dict``).
+        feature_set: The model's feature set.
+    """
+
+    name = "cpd_viewer-line"
+
+    def __init__(self, template_dir: str | None, cfg_json: str, feature_set: str) -> None:
+        self.template_dir = template_dir
+        self.cfg_json = cfg_json
+        self.feature_set = feature_set
+
+    def setup(self, worker: Any = None) -> None:
+        """Run on the worker when the plugin is registered or the worker starts."""
+        import os
+
+        os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+        start_worker(init_line_worker, (self.template_dir, self.cfg_json, self.feature_set))
+
+
+@dataclass(frozen=True)
+class HashResult:
+    """A scan file's content hash, or why it could not be read."""
+
+    path: str
+    sha256: str | None
+    error: str | None
+    seconds: float
+    worker_pid: int
+
+
+@dataclass(frozen=True)
+class ComputeResult:
+    """One scan computed: the outcome (CPD vector and feature set) and the entries to cache."""
+
+    path: str
+    sha256: str
+    outcome: ScanOutcome
+    entries: list[CacheEntry]
+    seconds: float
+    """Wall time of the task in the worker."""
+    worker_pid: int
+
+
+def hash_scan(path: str) -> HashResult:
+    """SHA-256 of the scan file (its identity in the cache and the store)."""
+    import os
+
+    from cpd_viewer.errors import StoreError
+    from cpd_viewer.store import sha256_file
+
+    t0 = time.perf_counter()
+    try:
+        sha, err = sha256_file(path), None
+    except StoreError as e:
+        sha, err = None, str(e)
+    return HashResult(path, sha, err, time.perf_counter() - t0, os.getpid())
+
+
+def compute_scan(path: str, sha256: str, units: str) -> ComputeResult:
+    """Read the scan, run the pipeline and the feature set (nothing written).
+
+    Raises:
+        ExtractionError: The worker was not set up (no ``LineWorkerPlugin``) or its set-up failed.
+    """
+    import os
+
+    from cpd_viewer.workspace.extraction import ScanJob, scan_outcome
+
+    if "template" not in worker_state():
+        raise ExtractionError("this dask worker was not set up for a cpd_viewer batch (LineWorkerPlugin)")
+    t0 = time.perf_counter()
+    outcome, entries = scan_outcome(ScanJob(-1, sha256, path, units))
+    return ComputeResult(path, sha256, outcome, entries, time.perf_counter() - t0, os.getpid())
+
+
+__all__ = ["ComputeResult", "HashResult", "LineWorkerPlugin", "compute_scan", "hash_scan", "init_line_worker"]
