@@ -17,6 +17,7 @@ from types import ModuleType
 from cpd_viewer import __version__
 from cpd_viewer.commands import (
     backup,
+    batch,
     demo,
     evaluate,
     extract,
@@ -24,6 +25,7 @@ from cpd_viewer.commands import (
     import_scans,
     info,
     init,
+    report,
     serve,
     sweep,
     synth,
@@ -39,6 +41,8 @@ SUBCOMMANDS: tuple[ModuleType, ...] = (
     init,
     import_scans,
     features,
+    batch,
+    report,
     serve,
     demo,
     evaluate,

@@ -23,10 +23,13 @@ import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cpd_viewer.errors import CpdError, StoreError
 from cpd_viewer.store.line import LinePosition, positions_from_mapping
+
+if TYPE_CHECKING:
+    from cpd_viewer.store import LabelStore
 
 MANIFEST_KEYS: frozenset[str] = frozenset({
     "scan", "path", "inspection", "inspected_at", "scanned_at", "line", "track", "km", "sleeper", "side", "position",
@@ -194,4 +197,33 @@ def read_items(
     return [out[i] for i in sorted(seen.values())]
 
 
-__all__ = ["MANIFEST_KEYS", "BatchInputError", "LineItem", "is_manifest", "read_items", "read_manifest"]
+def workspace_items(store: LabelStore, inspection: str | None = None) -> list[LineItem]:
+    """Items of scans already in the store: the scans of every recorded inspection (or of the
+    one named), else (no inspection recorded) every scan of the workspace without an inspection.
+
+    Raises:
+        BatchInputError: ``inspection`` is not recorded.
+    """
+    ins = [i for i in store.list_inspections() if inspection is None or i.id == inspection]
+    if inspection is not None and not ins:
+        known = ", ".join(i.id for i in store.list_inspections()) or "none"
+        raise BatchInputError(f"{store.path}: no inspection {inspection!r} (recorded: {known})")
+    out = []
+    for i in ins:
+        for r in store.inspection_rows(i.id):
+            scan = store.get_scan(r.scan_id)
+            out.append(LineItem(str(store.resolve(r.scan_path)), r.fastener.key, r.fastener.position, i.id,
+                                i.inspected_at, r.scanned_at, r.fastener.reference_scan_id == r.scan_id,
+                                (scan.units if scan is not None else None) or "auto", dict(scan.meta) if scan else {},
+                                f"inspection {i.id}"))
+    if ins:
+        return out
+    for row in store.list_scans("all"):
+        s = row.scan
+        out.append(LineItem(str(store.resolve(s.path)), s.fastener_id or Path(s.path).stem, units=s.units or "auto",
+                            meta=dict(s.meta), source="workspace"))
+    return out
+
+
+__all__ = ["MANIFEST_KEYS", "BatchInputError", "LineItem", "is_manifest", "read_items", "read_manifest",
+           "workspace_items"]
