@@ -46,6 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--features", default="gap-plus", metavar="NAME",
                    help="the model's feature set: gap-plus (default), cpd (the paper's) or cpd-plus")
+    p.add_argument("--line", type=int, default=8, metavar="SLEEPERS",
+                   help="also a short synthetic line of SLEEPERS x 4 fasteners in two inspections, run through the "
+                   "model by cpd-viewer batch (the Line tab and the report; default 8, 0: none)")
     p.add_argument("--rebuild", action="store_true", help="delete a previous demo in the directory and build again")
     p.add_argument("--no-serve", action="store_true", help="only build the workspace")
     p.set_defaults(func=run)
@@ -74,8 +77,14 @@ def build_demo(
     features: str = "gap-plus",
     log=_log,
     progress: bool = True,
+    line_sleepers: int = 0,
 ) -> Path:
-    """Build the demo workspace in ``root`` (which must be empty, absent, or an unfinished demo)."""
+    """Build the demo workspace in ``root`` (which must be empty, absent, or an unfinished demo).
+
+    ``line_sleepers`` > 0 adds a synthetic line (``synth.line``: that many sleepers x 4
+    fasteners, two inspections) run through the trained model by the batch (``line.batch``), with
+    the report of the second inspection in ``root/reports``.
+    """
     from cpd_viewer.atomic import write_json
     from cpd_viewer.errors import CpdError
     from cpd_viewer.synth import ScannerConfig
@@ -135,10 +144,15 @@ def build_demo(
             f"{rr.n_labels} labels, {rr.metrics.get('n_fasteners')} fasteners, {rr.metrics.get('cv_folds')} folds")
     except CpdError as err:
         log(f"no model trained ({err}); retrain in the app once scans are labelled")
+    line_info = None
+    if line_sleepers > 0 and cv_info is not None:
+        line_info = _build_line(ws, sleepers=line_sleepers, scale=scale, seed=seed, workers=workers, log=log,
+                                progress=progress)
     c = ws.store.counts()
     info = {"fasteners": fasteners, "labelled_fasteners": sorted(labelled_ids), "repeats": repeats, "scale": scale,
             "seed": seed, "scans": c.total, "labelled": c.labelled, "feature_set": ws.model_features,
-            "feature_failures": rep.failed, "cv": cv_info, "build_seconds": round(time.perf_counter() - t0, 1)}
+            "feature_failures": rep.failed, "cv": cv_info, "line": line_info,
+            "build_seconds": round(time.perf_counter() - t0, 1)}
     write_json(rootp / MARKER, info, indent=2)
     (rootp / BUILDING).unlink(missing_ok=True)
     ws.close()
@@ -146,11 +160,34 @@ def build_demo(
     return rootp
 
 
+def _build_line(ws, *, sleepers: int, scale: float, seed: int, workers: int, log, progress: bool) -> dict:
+    """The demo's short line: synthesised into scans/line, both inspections batched, reported."""
+    from cpd_viewer.line.batch import run_batch
+    from cpd_viewer.line.items import read_items
+    from cpd_viewer.line.report import write_report
+    from cpd_viewer.synth import ScannerConfig
+    from cpd_viewer.synth.line import LineSpec, generate_line
+
+    log(f"scanning a line of {sleepers} sleepers x 4 fasteners in two inspections (scale {scale})")
+    manifests = generate_line(ws.scans_dir / "line", LineSpec(sleepers=sleepers), seed=seed,
+                              scanner_cfg=ScannerConfig(scale=scale), workers=workers, progress=progress)
+    out: dict = {"sleepers": sleepers, "inspections": []}
+    for m in manifests:
+        rep = run_batch(ws, read_items([m]), workers=workers)
+        log(f"batch {m.parent.name}: {rep.summary()}")
+        out["inspections"].append({"id": m.parent.name, "scans": rep.done, "failed": rep.failed})
+    last = ws.store.list_inspections()[-1].id
+    files = write_report(ws.store, last, ws.root / "reports" / last, title=f"demo line: inspection {last}")
+    log(f"report: {files.maintenance} fasteners to act on, {files.out_dir / 'index.html'}")
+    out["report"] = str((files.out_dir / "index.html").relative_to(ws.root))
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     root = Path(args.workspace)
     if args.rebuild or not is_demo(root):
         build_demo(root, fasteners=args.fasteners, labelled=args.labelled, repeats=args.repeats, scale=args.scale,
-                   seed=args.seed, features=args.features)
+                   seed=args.seed, features=args.features, line_sleepers=getattr(args, "line", 0) or 0)
     else:
         _log(f"using the demo in {root} (--rebuild to make a new one)")
     if args.no_serve:

@@ -30,6 +30,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="also write <scan>_truth.npz (per-pixel part labels, outlier mask, normals, centerline)")
     p.add_argument("--force", action="store_true", help="replace the synthetic files of a previous run in DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--line", type=int, default=None, metavar="SLEEPERS",
+                   help="write a line instead: SLEEPERS x 4 fasteners with positions, mostly tight, some loose, a few "
+                   "failures, in two inspections (a few loosen in the second); for cpd-viewer batch")
     p.add_argument(
         "--set",
         action="append",
@@ -55,6 +58,15 @@ def run(args: argparse.Namespace) -> int:
     from cpd_viewer.synth.dataset import generate
 
     scfg, fcfg = configs_from_sets(args.set, args.scale)
+    if args.line is not None:
+        from cpd_viewer.synth.line import LineSpec, generate_line
+
+        manifests = generate_line(args.out, LineSpec(sleepers=args.line), seed=args.seed, scanner_cfg=scfg,
+                                  fastener_cfg=fcfg, fmt=args.fmt, workers=args.workers, force=args.force,
+                                  progress=not args.no_progress)
+        print(f"wrote a line of {args.line} sleepers x 4 fasteners in {len(manifests)} inspections: "
+              + ", ".join(str(m) for m in manifests), file=sys.stdout)
+        return 0
     manifest = generate(
         args.out,
         n_fasteners=args.fasteners,

@@ -16,7 +16,7 @@ States (first inspection): mostly fully tight (270 degrees), some loose (0-225, 
 loosening), a few scans that fail: a missing clip (the pipeline cannot find it: a real finding)
 or a truncated file (the read fails). Second inspection: the same bolts, except a few that
 loosened (turned back by one state, or by more than one: the alerts of the track manager's
-view), and failures drawn anew. The truth (``true_angle_deg``, ``true_state``, ``failure``,
+view), and failures drawn anew (never on a fastener that loosens, so its alert shows). The truth (``true_angle_deg``, ``true_state``, ``failure``,
 ``loosened_states``) is in the manifest columns; nothing there is a label (no ``angle_deg``
 column), so importing a line never labels it.
 
@@ -129,6 +129,7 @@ def plan(spec: LineSpec, seed: int) -> dict[int, list[dict[str, Any]]]:
         else:
             first.append({"angle_deg": 270, "direction": "tighten"})
     out = {1: first}
+    drops: dict[int, int] = {}
     if spec.inspections == 2:
         tight = [int(f) for f in order[n_loose:]]
         k = min(len(tight), _count(spec.loosened_fraction, n, at_least=2))
@@ -141,10 +142,11 @@ def plan(spec: LineSpec, seed: int) -> dict[int, list[dict[str, Any]]]:
             s["loosened_states"] = drops.get(f, 0)
             second.append(s)
         out[2] = second
+    free = [f for f in range(n) if f not in drops]  # the loosened ones show their alerts: their scans work
     for i, states in out.items():
         frng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7002, i)))
-        n_fail = _count(spec.failure_fraction, n)
-        failing = frng.choice(n, size=n_fail, replace=False) if n_fail else []
+        n_fail = min(len(free), _count(spec.failure_fraction, n))
+        failing = frng.choice(free, size=n_fail, replace=False) if n_fail else []
         for j, f in enumerate(sorted(int(x) for x in failing)):
             states[f]["failure"] = FAILURES[(j + i - 1) % len(FAILURES)]
         for s in states:
