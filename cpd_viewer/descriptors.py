@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
 from cpd_viewer.core.geometry import to_frame
 from cpd_viewer.types import Points
@@ -60,33 +61,39 @@ def estimate_rod_radius(
     _, nb = cKDTree(rod_points).query(rod_points[::stride], k=k)
     Q = rod_points[nb]
     M = normals[nb]
-    _, vec = np.linalg.eigh(np.einsum("nki,nkj->nij", M, M))
+    # Batched matrix products (matmul), not einsum: the same sums, ~10x faster on (m, k, 3).
+    _, vec = np.linalg.eigh(M.transpose(0, 2, 1) @ M)
     axis = vec[:, :, 0]
     helper = np.where(np.abs(axis[:, [0]]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
     e1 = np.cross(axis, helper)
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(axis, e1)
     X = Q - Q.mean(axis=1, keepdims=True)
-    u = np.einsum("nki,ni->nk", X, e1)
-    v = np.einsum("nki,ni->nk", X, e2)
-    A = np.stack([u, v, np.ones_like(u)], axis=-1)
-    b = -(u * u + v * v)
-    AtA = np.einsum("nki,nkj->nij", A, A) + 1e-12 * np.eye(3)
-    sol = np.linalg.solve(AtA, np.einsum("nki,nk->ni", A, b)[..., None])[..., 0]
-    cx, cy = -sol[:, 0] / 2, -sol[:, 1] / 2
-    r = np.sqrt(np.maximum(cx * cx + cy * cy - sol[:, 2], 0.0))
-    for _ in range(5):
-        du, dv = u - cx[:, None], v - cy[:, None]
-        d = np.sqrt(du * du + dv * dv) + 1e-12
-        J = np.stack([-du / d, -dv / d, -np.ones_like(d)], axis=-1)
-        JtJ = np.einsum("nki,nkj->nij", J, J) + 1e-9 * np.eye(3)
-        step = np.linalg.solve(JtJ, -np.einsum("nki,nk->ni", J, d - r[:, None])[..., None])[..., 0]
-        cx, cy, r = cx + step[:, 0], cy + step[:, 1], r + step[:, 2]
+    uv = X @ np.stack([e1, e2], axis=-1)  # (m, k, 2): the points in the plane across the axis
+    r = kernels.circle_fits(np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1]), 5)
     good = np.isfinite(r) & (r > 0)
     if not good.any():
         return RodRadiusEstimate(nan, nan, 0)
     q25, q50, q75 = np.percentile(r[good], [25, 50, 75])
     return RodRadiusEstimate(float(q50), float((q75 - q25) / 2), int(good.sum()))
+
+
+def _circle_fits_numpy(u: np.ndarray, v: np.ndarray, iters: int = 5) -> np.ndarray:
+    """The numpy reference of ``kernels.circle_fits``: (m, k) points per row -> (m,) radii."""
+    A = np.stack([u, v, np.ones_like(u)], axis=-1)
+    b = -(u * u + v * v)
+    AtA = A.transpose(0, 2, 1) @ A + 1e-12 * np.eye(3)
+    sol = np.linalg.solve(AtA, A.transpose(0, 2, 1) @ b[..., None])[..., 0]
+    cx, cy = -sol[:, 0] / 2, -sol[:, 1] / 2
+    r = np.sqrt(np.maximum(cx * cx + cy * cy - sol[:, 2], 0.0))
+    for _ in range(iters):
+        du, dv = u - cx[:, None], v - cy[:, None]
+        d = np.sqrt(du * du + dv * dv) + 1e-12
+        J = np.stack([-du / d, -dv / d, -np.ones_like(d)], axis=-1)
+        Jt = J.transpose(0, 2, 1)
+        step = np.linalg.solve(Jt @ J + 1e-9 * np.eye(3), -(Jt @ (d - r[:, None])[..., None]))[..., 0]
+        cx, cy, r = cx + step[:, 0], cy + step[:, 1], r + step[:, 2]
+    return r
 
 
 @dataclass(frozen=True)
@@ -382,8 +389,10 @@ def _compute_descriptors(result, template, n_bins: int) -> Descriptors:
     box = mg.get("block_top_box")
     if box is not None:
         lo, hi = np.asarray(box["min"], float), np.asarray(box["max"], float)
-        pre_t = to_frame(T, result.preprocess.points)
-        block = pre_t[np.all((pre_t >= lo) & (pre_t <= hi), axis=1)]
+        # Only the points in the box, transformed in one pass (not the whole cloud: ~1 M points).
+        pre = result.preprocess
+        block = kernels.to_frame_in_box_at(np.ascontiguousarray(pre.source, np.float64), pre.index,
+                                           np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), lo, hi)
         # The block's footprint: the top box grown back by its inset (it stays clear of the edges).
         foot_lo, foot_hi = (lo[0] - 2.0, lo[1] - 2.0), (hi[0] + 2.0, hi[1] + 2.0)
     else:

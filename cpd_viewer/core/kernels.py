@@ -954,6 +954,33 @@ def to_frame_in_box(points, R, t, lo, hi, stride=1):
 
 
 @nb.njit(**_JIT)
+def to_frame_in_box_at(points, index, R, t, lo, hi):
+    """``to_frame_in_box(points[index], R, t, lo, hi)`` without gathering ``points[index]``."""
+    n = index.shape[0]
+    out = np.empty((n, 3))
+    m = 0
+    for j in range(n):
+        i = index[j]
+        dx = points[i, 0] - t[0]
+        dy = points[i, 1] - t[1]
+        dz = points[i, 2] - t[2]
+        x = dx * R[0, 0] + dy * R[1, 0] + dz * R[2, 0]
+        if x < lo[0] or x > hi[0]:
+            continue
+        y = dx * R[0, 1] + dy * R[1, 1] + dz * R[2, 1]
+        if y < lo[1] or y > hi[1]:
+            continue
+        z = dx * R[0, 2] + dy * R[1, 2] + dz * R[2, 2]
+        if z < lo[2] or z > hi[2]:
+            continue
+        out[m, 0] = x
+        out[m, 1] = y
+        out[m, 2] = z
+        m += 1
+    return out[:m]
+
+
+@nb.njit(**_JIT)
 def outline_scores(points2, segs, yaws_rad, tol):
     """For each yaw, how many 2D points (rotated by -yaw) lie within ``tol`` of any segment
     ``segs[e] = (ax, ay, bx, by)``."""
@@ -1099,6 +1126,94 @@ def lattice_points(points, index, pixel_index, width, step):
             m += 1
     return out[:m]
 
+
+# --- descriptors: circle fits of the bar's cross-sections --------------------------------------
+
+
+@nb.njit(**_JIT)
+def _solve3(a, b):
+    """x of a (3, 3) x = b (3,), Gaussian elimination with partial pivoting (as LAPACK's gesv)."""
+    m = a.copy()
+    x = b.copy()
+    for c in range(3):
+        piv = c
+        for r in range(c + 1, 3):
+            if abs(m[r, c]) > abs(m[piv, c]):
+                piv = r
+        if piv != c:
+            for k in range(3):
+                m[c, k], m[piv, k] = m[piv, k], m[c, k]
+            x[c], x[piv] = x[piv], x[c]
+        for r in range(c + 1, 3):
+            f = m[r, c] / m[c, c]
+            for k in range(c, 3):
+                m[r, k] -= f * m[c, k]
+            x[r] -= f * x[c]
+    for c in range(2, -1, -1):
+        acc = x[c]
+        for k in range(c + 1, 3):
+            acc -= m[c, k] * x[k]
+        x[c] = acc / m[c, c]
+    return x
+
+
+@nb.njit(**_JIT)
+def circle_fits(u, v, iters):
+    """Radius of a circle fitted to each row of 2D points ``(u[i], v[i])``: the algebraic fit
+    (Kasa), then ``iters`` Gauss-Newton steps on the geometric distance. (m, k) -> (m,) radii
+    (NaN where a system is singular). Reference: the numpy code of
+    ``descriptors._circle_fits_numpy``."""
+    m, k = u.shape
+    out = np.empty(m)
+    A = np.empty((3, 3))
+    g = np.empty(3)
+    for i in range(m):
+        A[:, :] = 0.0
+        g[:] = 0.0
+        for j in range(k):
+            a0, a1 = u[i, j], v[i, j]
+            bj = -(a0 * a0 + a1 * a1)
+            A[0, 0] += a0 * a0
+            A[0, 1] += a0 * a1
+            A[0, 2] += a0
+            A[1, 1] += a1 * a1
+            A[1, 2] += a1
+            A[2, 2] += 1.0
+            g[0] += a0 * bj
+            g[1] += a1 * bj
+            g[2] += bj
+        A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+        for c in range(3):
+            A[c, c] += 1e-12
+        sol = _solve3(A, g)
+        cx, cy = -sol[0] / 2.0, -sol[1] / 2.0
+        r = np.sqrt(max(cx * cx + cy * cy - sol[2], 0.0))
+        for _ in range(iters):
+            A[:, :] = 0.0
+            g[:] = 0.0
+            for j in range(k):
+                du, dv = u[i, j] - cx, v[i, j] - cy
+                d = np.sqrt(du * du + dv * dv) + 1e-12
+                j0, j1 = -du / d, -dv / d
+                res = d - r
+                A[0, 0] += j0 * j0
+                A[0, 1] += j0 * j1
+                A[0, 2] -= j0
+                A[1, 1] += j1 * j1
+                A[1, 2] -= j1
+                A[2, 2] += 1.0
+                g[0] -= j0 * res
+                g[1] -= j1 * res
+                g[2] += res
+            A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+            for c in range(3):
+                A[c, c] += 1e-9
+            step = _solve3(A, g)
+            cx, cy, r = cx + step[0], cy + step[1], r + step[2]
+        out[i] = r
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from the on-disk cache) every kernel on tiny inputs."""
     rng = np.random.default_rng(0)
@@ -1122,6 +1237,7 @@ def warm_up() -> None:
     refine_centerline(p, p / np.linalg.norm(p, axis=1, keepdims=True), nbrs, 8, 1.0, 1)
     msac_best(p, np.array([[0, 1, 2]], np.int64), 0.01)
     to_frame_in_box(p, R, t, lo, hi, 1)
+    to_frame_in_box_at(p, np.arange(64, dtype=np.int64), R, t, lo, hi)
     roi_flying_pixels(p, np.arange(64, dtype=np.int64), 8, 8, R, t, lo, hi, lo, hi, True, 1.0, 3, 2,
                       np.empty(100, np.float32), np.empty(64, np.int32), np.empty(64, np.int32))
     outline_scores(p[:, :2].copy(), np.array([[0.0, 0.0, 1.0, 0.0]]), np.zeros(2), 0.5)
@@ -1129,3 +1245,4 @@ def warm_up() -> None:
     plate_grid(p, R, t, -2.0, -2.0, 0.5, 8, 8, 0.5, 1.0)
     pixel_lines(idx, np.arange(64, dtype=np.int64), 8, 2)
     lattice_points(p, idx, np.arange(64, dtype=np.int64), 8, 2)
+    circle_fits(p[:4, :2].T.copy(), p[:4, 1:].T.copy(), 1)

@@ -589,25 +589,23 @@ def _plate_planes(src: Points, T_nom: Transform, model: RegistrationModel, cfg: 
     for _ in range(max_planes):
         if len(p) < 100:
             break
-        best = (np.inf, np.array([0.0, 0.0, 1.0]), 0.0)
-        for i, j, k in rng.integers(0, len(p), size=(300, 3)):
-            nrm = np.cross(p[j] - p[i], p[k] - p[i])
-            ln = float(np.linalg.norm(nrm))
-            if ln < 1e-6:
-                continue
-            nrm = nrm / ln
-            if nrm[2] < 0:
-                nrm = -nrm
-            if nrm[2] < cos_max:
-                continue
-            d = float(nrm @ p[i])
-            res = p @ nrm - d
-            cost = float(np.minimum(res * res, thr * thr).sum())
-            if cost < best[0]:
-                best = (cost, nrm, d)
-        if not np.isfinite(best[0]):
+        # 300 hypotheses at once: normals of random triples, the near-level ones scored by the
+        # MSAC cost over all points (one matrix product); the first of the cheapest wins.
+        ijk = rng.integers(0, len(p), size=(300, 3))
+        nrm_all = np.cross(p[ijk[:, 1]] - p[ijk[:, 0]], p[ijk[:, 2]] - p[ijk[:, 0]])
+        ln = np.linalg.norm(nrm_all, axis=1)
+        ok = ln >= 1e-6
+        nrm_all = nrm_all[ok] / ln[ok, None]
+        nrm_all *= np.where(nrm_all[:, 2] < 0, -1.0, 1.0)[:, None]
+        level = nrm_all[:, 2] >= cos_max
+        nrm_all, first = nrm_all[level], p[ijk[ok, 0][level]]
+        if not len(nrm_all):
             break
-        nrm, d = best[1], best[2]
+        d_all = np.einsum("ij,ij->i", nrm_all, first)
+        res = p @ nrm_all.T - d_all
+        cost = np.minimum(res * res, thr * thr).sum(axis=0)
+        b = int(np.argmin(cost))
+        nrm, d = nrm_all[b], float(d_all[b])
         keep = np.abs(p @ nrm - d) < thr
         for _ in range(4):
             inl = p[keep]

@@ -15,14 +15,15 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from cpd_viewer.extraction import ExtractionError, start_worker, worker_state
 
 if TYPE_CHECKING:
     from cpd_viewer.store import CacheEntry
-    from cpd_viewer.workspace.extraction import ScanOutcome
 
 try:  # dask is a dependency; the import stays lazy for the rest of the package
     from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
@@ -79,11 +80,11 @@ class HashResult:
 
 @dataclass(frozen=True)
 class ComputeResult:
-    """One scan computed: the outcome (CPD vector and feature set) and the entries to cache."""
+    """One scan computed: the cache entries of its CPD vector and its feature set (float32, as
+    the cache keeps them: the vectors travel once, at half the size)."""
 
     path: str
     sha256: str
-    outcome: ScanOutcome
     entries: list[CacheEntry]
     seconds: float
     """Wall time of the task in the worker."""
@@ -106,7 +107,7 @@ def hash_scan(path: str) -> HashResult:
 
 
 def compute_scan(path: str, sha256: str, units: str) -> ComputeResult:
-    """Read the scan, run the pipeline and the feature set (nothing written).
+    """Read the scan, run the pipeline and the feature set; the entries to cache (nothing written).
 
     Raises:
         ExtractionError: The worker was not set up (no ``LineWorkerPlugin``) or its set-up failed.
@@ -118,8 +119,9 @@ def compute_scan(path: str, sha256: str, units: str) -> ComputeResult:
     if "template" not in worker_state():
         raise ExtractionError("this dask worker was not set up for a cpd_viewer batch (LineWorkerPlugin)")
     t0 = time.perf_counter()
-    outcome, entries = scan_outcome(ScanJob(-1, sha256, path, units))
-    return ComputeResult(path, sha256, outcome, entries, time.perf_counter() - t0, os.getpid())
+    _, entries = scan_outcome(ScanJob(-1, sha256, path, units))
+    slim = [e if e.features is None else replace(e, features=np.asarray(e.features, np.float32)) for e in entries]
+    return ComputeResult(path, sha256, slim, time.perf_counter() - t0, os.getpid())
 
 
 __all__ = ["ComputeResult", "HashResult", "LineWorkerPlugin", "compute_scan", "hash_scan", "init_line_worker"]
