@@ -118,6 +118,17 @@ class Method:
         version: Part of the cache key; bump it when ``feature``'s output changes.
         description: One line for reports.
         paper_rmse_states: The paper's Table 4 figure, when the method is one of its rows.
+        truth: A *floor* method: ``feature`` and ``reference`` take the synthetic truth
+            (``synth.SynthTruth``) instead of a pipeline result, so the method is a perfect
+            measurement of some quantity, put through the same regression. Only synthetic
+            datasets have it (others record a failure, stage 'truth').
+        uses_descriptors: The feature comes from ``cpd_viewer.descriptors``: their plausibility
+            warnings flag its values (``featuresets.feature_flags``).
+        prior_travel_per_unit: For a scalar feature that moves with the bolt: mm of bolt travel
+            per unit of the feature (the bolt top: -1; the arch gap: about -1/1.1). Gives the
+            scalar regressor a physics-prior line (slope ``360 / pitch`` times this, degrees per
+            unit), the one used with a single labelled fastener.
+        prior_spread: That prior slope's standard deviation, as a fraction of it.
     """
 
     name: str
@@ -129,6 +140,18 @@ class Method:
     version: str = "1"
     description: str = ""
     paper_rmse_states: float | None = None
+    truth: bool = False
+    uses_descriptors: bool = False
+    prior_travel_per_unit: float | None = None
+    prior_spread: float = 0.25
+
+    def make_regressor(self, settings: TrainingSettings, seed: int, pitch_mm: float) -> Regressor:
+        """An unfitted regressor for this method (its factory), with the physics prior when the
+        method has one and the regressor takes it."""
+        model = self.regressor(settings, seed)
+        if self.prior_travel_per_unit is not None and hasattr(model, "set_prior"):
+            model.set_prior(360.0 / pitch_mm * self.prior_travel_per_unit, self.prior_spread)
+        return model
 
     def __post_init__(self) -> None:
         if self.needs not in STAGE_ORDER:
@@ -142,6 +165,8 @@ class Method:
 
     def fails_with(self, failed_stage: str | None) -> bool:
         """Whether a pipeline failing at ``failed_stage`` leaves this method without input."""
+        if self.truth:
+            return False
         return failed_stage is not None and (failed_stage not in STAGE_ORDER
                                              or STAGE_ORDER.index(failed_stage) <= STAGE_ORDER.index(self.needs))
 
@@ -313,6 +338,9 @@ def centerline_icp_feature(result: Any, reference: IcpTarget, template: Any) -> 
     return icp_rmse_fitness(template_centerline(result), reference)
 
 
+GAP_TRAVEL_PER_MM = -1.0 / 1.1
+"""Bolt travel per mm of arch gap: the arch moves lambda x the travel, lambda about 1.0-1.3."""
+
 GAP_MIN_SLAB_POINTS = 10
 GAP_MIN_BLOCK_POINTS = 20
 
@@ -370,7 +398,7 @@ def _builtins() -> None:
     ))
     register_method(Method(
         name="gap", feature=gap_feature, regressor=scalar_regressor, needs="centerline",
-        version="1", paper_rmse_states=0.8673,
+        version="1", paper_rmse_states=0.8673, prior_travel_per_unit=GAP_TRAVEL_PER_MM,
         description="midpoint gap: middle-arch underside above the insulation block (mm)",
     ))
     register_method(Method(

@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cpd_viewer.errors import CpdError, one_line
+from cpd_viewer.errors import CpdError, ModelError, one_line
 from cpd_viewer.store.line import ScanEstimate
 
 from .items import LineItem
@@ -52,6 +52,8 @@ if TYPE_CHECKING:
 
     from cpd_viewer.store import CacheEntry
     from cpd_viewer.workspace import Workspace
+
+    from .models import BatchModels
 
 FLUSH_SECONDS = 0.5
 """The parent writes what arrived at least this often (and at the end)."""
@@ -107,6 +109,8 @@ class BatchReport:
     scheduler: str = ""
     dashboard: str | None = None
     model_version: int = 0
+    models: str = ""
+    """Which models made the estimates (absolute, relative)."""
     feature_set: str = ""
     config_hash: str = ""
     feature_key: str = ""
@@ -139,8 +143,7 @@ class BatchReport:
         stages = ", ".join(f"{n} at {st}" for st, n in sorted(self.failed_stages.items()))
         s = (f"{self.done}/{self.total} scans ({self.computed} computed, {self.cached} from the cache, "
              f"{self.failed} failed{' (' + stages + ')' if stages else ''}) in {self.seconds:.1f} s: "
-             f"{self.scans_per_s:.2f} scans/s on {self.workers} worker(s); model v{self.model_version} "
-             f"({self.feature_set})")
+             f"{self.scans_per_s:.2f} scans/s on {self.workers} worker(s); {self.models or self.feature_set}")
         if self.cancelled:
             s += f"; {self.cancelled} not started (cancelled)"
         return s
@@ -239,16 +242,18 @@ def run_batch(
     """
     from cpd_viewer.config import config_to_dict
 
-    rec = ws.active_model()
-    if rec is None:
-        raise BatchError(f"{ws.root}: no model for feature set {ws.model_features!r} under config {ws.config_hash}: "
-                         "label and retrain first (cpd-viewer serve), then run the batch")
-    model = ws.load_model(rec.version)
-    if model is None:
-        raise BatchError(f"{ws.root}: model v{rec.version} has no file")
+    from .models import batch_models
+
+    try:
+        models = batch_models(ws)
+    except ModelError:
+        raise
+    except CpdError as err:
+        raise BatchError(str(err)) from err
     store, cache = ws.store, ws.cache
     h, fk, fs = ws.config_hash, ws.feature_key, ws.model_features
-    rep = BatchReport(total=len(items), model_version=rec.version, feature_set=fs, config_hash=h, feature_key=fk)
+    rep = BatchReport(total=len(items), model_version=models.version, feature_set=fs, config_hash=h, feature_key=fk,
+                      models=models.describe())
     # Fasteners and inspections first (cheap, no file read): the identity of every item.
     inspections: dict[str, LineItem] = {}
     for it in items:
@@ -258,7 +263,7 @@ def run_batch(
         fid = store.put_line_fasteners({it.fastener_key: it.position for it in items if it.inspection}.items())
         for iid, first in inspections.items():
             store.put_inspection(iid, inspected_at=first.inspected_at, source=first.source.rsplit(":", 1)[0] or None)
-            store.set_inspection_batch(iid, model_version=rec.version, config_hash=h, feature_key=fk)
+            store.set_inspection_batch(iid, model_version=models.version, config_hash=h, feature_key=fk)
     rep.inspections = list(inspections)
     if not items:
         return rep
@@ -279,7 +284,7 @@ def run_batch(
         if on_start is not None:
             on_start(rep)
         t0 = time.perf_counter()
-        writer = _Writer(ws, items, fid, rep, model, rec.version)
+        writer = _Writer(ws, items, fid, rep, models)
         todo = deque(range(len(items)))
         inflight: dict[Any, tuple[str, int]] = {}
         ac = as_completed()
@@ -336,7 +341,7 @@ def run_batch(
         rep.seconds = time.perf_counter() - t0
     if not rep.cancelled:
         for iid in inspections:
-            store.set_inspection_batch(iid, model_version=rec.version, config_hash=h, feature_key=fk, finished=True)
+            store.set_inspection_batch(iid, model_version=models.version, config_hash=h, feature_key=fk, finished=True)
     rep.stage_ms = writer.stage_medians()
     return rep
 
@@ -354,8 +359,9 @@ class _Writer:
     """The parent's side: collects results, writes the cache and the store in groups."""
 
     def __init__(self, ws: Workspace, items: Sequence[LineItem], fid: dict[str, int], rep: BatchReport,
-                 model: Any, version: int) -> None:
-        self.ws, self.items, self.fid, self.rep, self.model, self.version = ws, items, fid, rep, model, version
+                 models: BatchModels) -> None:
+        self.ws, self.items, self.fid, self.rep, self.models = ws, items, fid, rep, models
+        self.version = models.version
         self.keys = (ws.config_hash, ws.feature_key)
         self.pending: list[_Done] = []
         self.failures: list[tuple[int, str, str]] = []
@@ -399,17 +405,9 @@ class _Writer:
         new = [e for d in pending if d.computed for e in d.entries]
         if new:
             ws.cache.put_many(new)
-        # 2. predictions of the feature-set vectors, in one call
+        # 2. the store, one transaction: scans, the inspection's scans, references, estimates
         fk = self.keys[1]
         fs_entry = {d.index: next(e for e in d.entries if e.config_hash == fk) for d in pending}
-        ok = [d.index for d in pending if fs_entry[d.index].ok
-              and len(fs_entry[d.index].features) == self.model.n_features_in_]
-        pred: dict[int, tuple[float, float]] = {}
-        if ok:
-            X = np.stack([np.asarray(fs_entry[i].features, np.float64) for i in ok])
-            mean, std = self.model.predict_with_uncertainty(X)
-            pred = {i: (float(a), float(s)) for i, a, s in zip(ok, np.atleast_1d(mean), np.atleast_1d(std))}
-        # 3. the store, one transaction
         store = ws.store
         with store.transaction():
             ids = store.add_scans([dict(
@@ -421,33 +419,37 @@ class _Writer:
                 meta=self.items[d.index].meta) for d in pending])  # fmt: skip
             sid = {d.index: s for d, s in zip(pending, ids)}
             by_ins: dict[str, list[tuple[int, int, str | None]]] = {}
-            refs = []
             for d in pending:
                 it = self.items[d.index]
                 if it.inspection is not None:
                     by_ins.setdefault(it.inspection, []).append((self.fid[it.fastener_key], sid[d.index], it.scanned_at))
-                    if it.reference:
-                        refs.append((self.fid[it.fastener_key], sid[d.index]))
             for iid, rows in by_ins.items():
                 store.put_inspection_scans(iid, rows)
-            if refs:
-                store.set_reference_scans(refs)
-            ests = []
+            fids = self._fastener_ids(store, [sid[d.index] for d in pending])
+            for d in pending:  # references first: a reference's own relative estimate uses it
+                it, e = self.items[d.index], fs_entry[d.index]
+                if it.reference and it.reference_angle_deg is not None and fids.get(sid[d.index]):
+                    ref = store.set_reference(sid[d.index], it.reference_angle_deg, annotator="batch")
+                    if e.ok:
+                        self.models.refs[ref.fastener_id] = (ref, np.asarray(e.features, np.float64))
+            # predictions of the feature-set vectors, in one call per model
+            n_in = self.models.n_features
+            ok = [d.index for d in pending if fs_entry[d.index].ok and len(fs_entry[d.index].features) == n_in]
+            X = np.stack([np.asarray(fs_entry[i].features, np.float64) for i in ok]) if ok else np.zeros((0, n_in))
+            absolute, relative = self.models.predict(X, [fids.get(sid[i]) for i in ok])
+            pred = {i: (a, r) for i, a, r in zip(ok, absolute, relative)}
+            ests, served = [], []
             for d in pending:
                 e = fs_entry[d.index]
                 flags = tuple((e.diagnostics or {}).get("flags") or _status_flags(e.diagnostics))
-                if d.index in pred:
-                    a, s = pred[d.index]
-                    est = ScanEstimate(sid[d.index], self.version, fk, True, angle_deg=a, std_deg=s, flags=flags)
-                elif e.ok:
-                    est = ScanEstimate(sid[d.index], self.version, fk, False, "model",
-                                       f"model v{self.version} takes {self.model.n_features_in_} features, "
-                                       f"the scan has {len(e.features)}", flags=flags)
-                else:
-                    est = ScanEstimate(sid[d.index], self.version, fk, False, e.failed_stage, e.message, flags=flags)
+                est = self._estimate(sid[d.index], e, pred.get(d.index), flags, fids.get(sid[d.index]))
                 ests.append(est)
+                served_relative = self.models.relative is not None and self.models.relative[0] == self.version
+                a, sd = (est.relative_angle_deg, est.relative_std_deg) if served_relative else (est.angle_deg, est.std_deg)
+                if est.ok and a is not None:
+                    served.append((sid[d.index], a, sd))
             store.put_scan_estimates(ests)
-            store.put_predictions(self.version, [(sid[i], a, s) for i, (a, s) in pred.items()])
+            store.put_predictions(self.version, served)  # what the app shows: the active model's estimate
             shas = [d.sha256 for d in pending]
             for key in dict.fromkeys(self.keys):
                 store.sync_from_cache(ws.cache, key, sha256s=shas)
@@ -464,6 +466,36 @@ class _Writer:
             rep.rows.append(BatchRow(self.items[i], None, None, None, False, stage, msg))
         rep.write_seconds += time.perf_counter() - t0
         rep.flushes += 1
+
+    @staticmethod
+    def _fastener_ids(store: Any, scan_ids: list[int]) -> dict[int, str | None]:
+        """scan id -> the fastener id the store has for it (references are keyed by it)."""
+        out = {}
+        for i in dict.fromkeys(scan_ids):
+            s = store.get_scan(i)
+            out[i] = None if s is None else s.fastener_id
+        return out
+
+    def _estimate(self, scan_id: int, e: CacheEntry, pred: tuple[Any, Any] | None, flags: tuple[str, ...],
+                  fastener_id: str | None) -> ScanEstimate:
+        """The row of one scan: the absolute estimate, the relative one beside it, or why none."""
+        fk, v = self.keys[1], self.version
+        if not e.ok:
+            return ScanEstimate(scan_id, v, fk, False, e.failed_stage, e.message, flags=flags)
+        if pred is None:
+            return ScanEstimate(scan_id, v, fk, False, "model", f"model v{v} takes {self.models.n_features} "
+                                f"features, the scan has {len(e.features)}", flags=flags)
+        absolute, relative = pred
+        rel = {} if relative is None else {
+            "reference_scan_id": relative[2], "relative_angle_deg": relative[0], "relative_std_deg": relative[1],
+            "relative_method": f"{self.models.relative[2]} v{self.models.relative[0]}"}  # type: ignore[index]
+        if absolute is not None:
+            return ScanEstimate(scan_id, v, fk, True, angle_deg=absolute[0], std_deg=absolute[1], flags=flags, **rel)
+        if relative is not None:  # only a relative model: its estimate is the estimate
+            return ScanEstimate(scan_id, v, fk, True, angle_deg=relative[0], std_deg=relative[1], flags=flags, **rel)
+        why = (f"fastener {fastener_id} has no reference scan with features (mark one: reference=1 with its "
+               "reference_angle_deg)" if fastener_id else "the scan has no fastener id, so no reference")
+        return ScanEstimate(scan_id, v, fk, False, "reference", why, flags=flags)
 
     def _count(self, source: str, failed_stage: str | None) -> None:
         """``source``: 'computed', 'cached' (features from the cache) or 'none' (no entries)."""

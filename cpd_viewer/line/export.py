@@ -18,7 +18,7 @@ from typing import Any
 from cpd_viewer.atomic import atomic_path, write_text
 
 from .batch import BatchRow, state_of
-from .status import FastenerStatus
+from .status import FastenerStatus, shown_angle
 
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("inspection", "string"), ("inspected_at", "string"), ("fastener", "string"),
@@ -28,7 +28,8 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("model_version", "int64"), ("feature_key", "string"), ("angle_deg", "float64"), ("std_deg", "float64"),
     ("state", "int64"), ("flags", "string"), ("previous_state", "int64"), ("change_states", "int64"),
     ("change_deg", "float64"), ("alerts", "string"), ("action", "string"), ("reference_scan_id", "int64"),
-    ("relative_angle_deg", "float64"), ("relative_method", "string"), ("computed", "bool"),
+    ("relative_angle_deg", "float64"), ("relative_std_deg", "float64"), ("relative_method", "string"),
+    ("computed", "bool"),
 )  # fmt: skip
 """(name, Arrow type) of every exported column, in order."""
 COLUMN_NAMES: tuple[str, ...] = tuple(n for n, _ in COLUMNS)
@@ -46,8 +47,11 @@ def batch_records(rows: Iterable[BatchRow]) -> list[dict[str, Any]]:
             "status": "ok" if ok else "failed", "failed_stage": r.failed_stage, "message": r.message,
             "model_version": None if e is None else e.model_version, "feature_key": None if e is None else e.feature_key,
             "angle_deg": e.angle_deg if ok else None, "std_deg": e.std_deg if ok else None,
-            "state": state_of(e.angle_deg) if ok else None, "flags": "; ".join(e.flags) if e is not None else None,
-            "computed": r.computed,
+            "state": state_of(shown_angle(e)) if ok else None, "flags": "; ".join(e.flags) if e is not None else None,
+            "reference_scan_id": None if e is None else e.reference_scan_id,
+            "relative_angle_deg": None if e is None else e.relative_angle_deg,
+            "relative_std_deg": None if e is None else e.relative_std_deg,
+            "relative_method": None if e is None else e.relative_method, "computed": r.computed,
         })  # fmt: skip
     return out
 
@@ -69,6 +73,7 @@ def status_records(statuses: Iterable[FastenerStatus], inspected_at: str | None 
             "change_states": s.change_states, "change_deg": s.change_deg, "alerts": "; ".join(s.alerts),
             "action": s.action, "reference_scan_id": r.fastener.reference_scan_id,
             "relative_angle_deg": None if e is None else e.relative_angle_deg,
+            "relative_std_deg": None if e is None else e.relative_std_deg,
             "relative_method": None if e is None else e.relative_method,
         })  # fmt: skip
     return out

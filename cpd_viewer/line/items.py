@@ -6,7 +6,8 @@ Sources (``read_items``):
   to the manifest's folder), and optionally ``inspection`` (id), ``inspected_at`` (ISO 8601),
   ``scanned_at``, the position ``line``, ``track``, ``km`` (kilometre point), ``sleeper``,
   ``side``, ``position``, ``fastener_id`` (an explicit identity; else the position is the
-  identity), ``reference`` (1: the fastener's reference scan) and ``units``. Other columns are
+  identity), ``reference`` (1: the fastener's reference scan, of known state
+  ``reference_angle_deg``) and ``units``. Other columns are
   kept as scan metadata. A bad row is a one-line error naming the file and line, before any
   work.
 - a **folder**: every scan file in it (recursively); the fastener is named by the file
@@ -33,7 +34,7 @@ if TYPE_CHECKING:
 
 MANIFEST_KEYS: frozenset[str] = frozenset({
     "scan", "path", "inspection", "inspected_at", "scanned_at", "line", "track", "km", "sleeper", "side", "position",
-    "fastener_id", "reference", "units",
+    "fastener_id", "reference", "reference_angle_deg", "units",
 })  # fmt: skip
 """Manifest columns the batch reads; the others become scan metadata."""
 
@@ -59,7 +60,9 @@ class LineItem:
     inspected_at: str | None = None
     scanned_at: str | None = None
     reference: bool = False
-    """The fastener's reference scan."""
+    """The fastener's reference scan (``LabelStore.set_reference``)."""
+    reference_angle_deg: float | None = None
+    """The reference scan's known bolt angle (degrees): what relative estimates add the change to."""
     units: str = "auto"
     meta: dict[str, Any] = field(default_factory=dict, compare=False)
     """Other manifest columns (synthetic truth ...), kept with the scan."""
@@ -121,6 +124,17 @@ def read_manifest(path: str | os.PathLike[str], *, inspection: str | None = None
             pos = positions_from_mapping(row)
         except ValueError as err:
             raise BatchInputError(f"{where}: {err}") from None
+        ref = _flag(row.get("reference"), where)
+        ref_angle = None
+        if ref:
+            txt = (row.get("reference_angle_deg") or "").strip()
+            try:
+                ref_angle = float(txt)
+            except ValueError:
+                raise BatchInputError(f"{where}: a reference scan needs its known state: reference_angle_deg "
+                                      f"(degrees, 0-270), got {txt!r}") from None
+            if not 0.0 <= ref_angle <= 360.0:
+                raise BatchInputError(f"{where}: reference_angle_deg must be in 0..360 degrees, got {txt!r}")
         fid = (row.get("fastener_id") or "").strip()
         key = fid or (pos.key() if pos.known else _file_key(f, mpath.parent))
         meta = {k: _value(v) for k, v in row.items() if k not in MANIFEST_KEYS and v not in (None, "")}
@@ -129,7 +143,7 @@ def read_manifest(path: str | os.PathLike[str], *, inspection: str | None = None
             inspection=(row.get("inspection") or "").strip() or inspection,
             inspected_at=(row.get("inspected_at") or "").strip() or inspected_at,
             scanned_at=(row.get("scanned_at") or "").strip() or None,
-            reference=_flag(row.get("reference"), where), units=(row.get("units") or "").strip() or units,
+            reference=ref, reference_angle_deg=ref_angle, units=(row.get("units") or "").strip() or units,
             meta=meta, source=where,
         ))  # fmt: skip
     return out
@@ -213,9 +227,8 @@ def workspace_items(store: LabelStore, inspection: str | None = None) -> list[Li
         for r in store.inspection_rows(i.id):
             scan = store.get_scan(r.scan_id)
             out.append(LineItem(str(store.resolve(r.scan_path)), r.fastener.key, r.fastener.position, i.id,
-                                i.inspected_at, r.scanned_at, r.fastener.reference_scan_id == r.scan_id,
-                                (scan.units if scan is not None else None) or "auto", dict(scan.meta) if scan else {},
-                                f"inspection {i.id}"))
+                                i.inspected_at, r.scanned_at, units=(scan.units if scan is not None else None) or "auto",
+                                meta=dict(scan.meta) if scan else {}, source=f"inspection {i.id}"))
     if ins:
         return out
     for row in store.list_scans("all"):

@@ -165,6 +165,8 @@ def _row_html(i: int, s: FastenerStatus, root: Path | None) -> str:
     if not scan.is_absolute() and root is not None:
         scan = root / scan
     est = ("" if e is None or not e.ok else f"{e.angle_deg:.0f} &plusmn; {e.std_deg or 0:.0f}")
+    if e is not None and e.ok and e.relative_angle_deg is not None:
+        est += f" (relative {e.relative_angle_deg:.0f} &plusmn; {e.relative_std_deg or 0:.0f})"
     failed = "" if e is None or e.ok else f"{html.escape(str(e.failed_stage))}: {html.escape(str(e.message or ''))}"
     attrs = (f'data-index="{i}" data-loose="{int(s.loose)}" data-changed="{int(s.changed)}" '
              f'data-uncertain="{int(s.uncertain)}" data-failed="{int(s.failed)}" data-flagged="{int(s.flagged)}"')
@@ -204,7 +206,8 @@ def render_html(statuses: list[FastenerStatus], *, inspection_id: str, inspected
 <div class="meta">inspected {esc(inspected_at or "(time not given)")} &middot; model {esc(model or "-")} &middot;
 compared with {esc(previous or "no earlier inspection")} &middot; loose: state below {th.tight_state};
 uncertain: spread over {th.uncertain_std_deg:g} deg; loosened: more than {th.loosened_states} state(s).
-Change is measured between the inspections' absolute estimates.</div>
+States are the reference-relative estimates where a fastener has a reference scan and a relative model
+exists, else the absolute ones; change compares the two inspections on the same basis.</div>
 <div class="cards">{cards}</div>
 <h2>The line</h2>
 <div class="filters">show: <label><input type="checkbox" value="loose">loose</label>

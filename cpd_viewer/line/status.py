@@ -1,9 +1,9 @@
 """Per fastener of an inspection: its estimate, the change since the last inspection, alerts.
 
-The change is measured between the two inspections' estimates of the same fastener (same
-identity: position or id). Until a reference-relative method exists (a feature set that
-compares a scan with its fastener's reference scan: issue 8), the change comes from the
-absolute estimates; where a relative estimate was stored it is shown beside it.
+The state shown is the reference-relative estimate where the fastener has one (its reference
+scan and a relative model: ``line.models``), else the absolute estimate. The change is measured
+between the two inspections' estimates of the same fastener (same identity: position or id):
+from the relative estimates when both inspections have one, else from the absolute ones.
 
 Alerts (``Thresholds``):
 
@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 from .batch import state_of
 
 if TYPE_CHECKING:
-    from cpd_viewer.store import InspectionRow, LabelStore
+    from cpd_viewer.store import InspectionRow, LabelStore, ScanEstimate
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,11 @@ class FastenerStatus:
         return None
 
 
+def shown_angle(e: ScanEstimate) -> float:
+    """The estimate a person sees: the reference-relative one when there is one, else the absolute."""
+    return float(e.relative_angle_deg if e.relative_angle_deg is not None else e.angle_deg)  # type: ignore[arg-type]
+
+
 def fastener_statuses(store: LabelStore, inspection_id: str, thresholds: Thresholds | None = None,
                       ) -> list[FastenerStatus]:
     """Every fastener of an inspection in line order, with change and alerts (module docstring).
@@ -112,7 +117,7 @@ def _histories(store: LabelStore, upto: str) -> dict[int, tuple[tuple[str, int |
     for iid in ins:
         for r in store.inspection_rows(iid):
             e = r.estimate
-            out.setdefault(r.fastener.id, []).append((iid, state_of(e.angle_deg) if e is not None and e.ok else None))
+            out.setdefault(r.fastener.id, []).append((iid, state_of(shown_angle(e)) if e is not None and e.ok else None))
     return {k: tuple(v) for k, v in out.items()}
 
 
@@ -128,19 +133,22 @@ def status_of(row: InspectionRow, previous: InspectionRow | None, th: Thresholds
             alerts.append("failed")
         return FastenerStatus(row, None, previous_inspection=previous_inspection, alerts=tuple(alerts), failed=failed,
                               flagged=bool(e is not None and e.flags), history=history)
-    state = state_of(e.angle_deg)
+    state = state_of(shown_angle(e))
     pe = previous.estimate if previous is not None else None
     p_state = p_angle = change = change_deg = None
     if pe is not None and pe.ok and pe.angle_deg is not None:
-        p_angle = float(pe.angle_deg)
+        both_rel = e.relative_angle_deg is not None and pe.relative_angle_deg is not None
+        now = float(e.relative_angle_deg if both_rel else e.angle_deg)  # type: ignore[arg-type]
+        p_angle = float(pe.relative_angle_deg if both_rel else pe.angle_deg)  # type: ignore[arg-type]
         p_state = state_of(p_angle)
-        change = state - p_state
-        change_deg = float(e.angle_deg) - p_angle
+        change = state_of(now) - p_state
+        change_deg = now - p_angle
         if -change > th.loosened_states:
             alerts.append("loosened")
         elif change < 0:
             alerts.append("turned-back")
-    uncertain = e.std_deg is not None and float(e.std_deg) > th.uncertain_std_deg
+    std = e.relative_std_deg if e.relative_angle_deg is not None else e.std_deg
+    uncertain = std is not None and float(std) > th.uncertain_std_deg
     if uncertain:
         alerts.append("uncertain")
     flagged = bool(e.flags)
@@ -151,4 +159,4 @@ def status_of(row: InspectionRow, previous: InspectionRow | None, th: Thresholds
                           history=history)
 
 
-__all__ = ["FastenerStatus", "Thresholds", "fastener_statuses", "status_of"]
+__all__ = ["FastenerStatus", "Thresholds", "fastener_statuses", "shown_angle", "status_of"]

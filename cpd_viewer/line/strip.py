@@ -83,6 +83,8 @@ def strip_marks(statuses: Sequence[FastenerStatus]) -> tuple[list[Mark], list[st
         est = "no estimate yet" if e is None else (
             f"{e.angle_deg:.0f} deg +- {e.std_deg or 0:.0f} (state {st.state})" if e.ok else
             f"failed at {e.failed_stage}: {e.message}")
+        if e is not None and e.ok and e.relative_angle_deg is not None:
+            est += f"; relative to its reference {e.relative_angle_deg:.0f} deg +- {e.relative_std_deg or 0:.0f}"
         change = "" if st.change_states is None else f"; change {st.change_states:+d} states since {st.previous_inspection}"
         alerts = f"; {', '.join(st.alerts)}" if st.alerts else ""
         title = f"{st.row.fastener.key} ({pos.label()}): {est}{change}{alerts}; scan {st.row.scan_path}"

@@ -164,7 +164,8 @@ class AngleRegressor(_Estimator):
             X: (N, p) features (the pipeline's sorted projection distances, mm).
             y: (N,) bolt angles in degrees.
             groups: (N,) fastener ids; the validation part then holds whole fasteners, unseen in
-                training. Without it the split is by sample.
+                training (with fewer than ``MIN_VALIDATION_GROUPS`` fasteners: a share of each
+                fastener's scans, so every fastener trains). Without it the split is by sample.
             sample_weight: (N,) non-negative weights (e.g. bootstrap counts); None = all 1.
             callback: called with a ``TrainInfo`` after every epoch; returning False (or raising
                 ``TrainingCancelled``) cancels: fit raises ``TrainingCancelled`` and the
@@ -244,6 +245,8 @@ class AngleRegressor(_Estimator):
             "n_train": int(len(train_idx)),
             "n_val": int(len(self.val_index_)),
             "n_val_groups": None if ga is None or not has_val else int(len(np.unique(ga[val_idx]))),
+            "grouped_validation": bool(ga is not None and has_val
+                                       and not set(np.unique(ga[val_idx])) & set(np.unique(ga[train_idx]))),
             "n_iter": result.n_iter,
             "best_iter": result.best_iter,
             "stop_reason": result.stop_reason,

@@ -29,6 +29,7 @@ from .line import LineFastener as LineFastener
 from .line import LinePosition as LinePosition
 from .line import ScanEstimate as ScanEstimate
 from .records import Counts as Counts
+from .references import Reference as Reference
 from .records import FlagEvent as FlagEvent
 from .records import LabelEvent as LabelEvent
 from .records import ModelRecord as ModelRecord

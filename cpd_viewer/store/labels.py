@@ -8,7 +8,8 @@ append-only (triggers refuse UPDATE and DELETE): a correction is a new label, an
 
 ``LabelStore`` is the one public face; its parts live in their own modules (``_base`` lists
 them): ``scans``, ``events``, ``models``, ``stage_status``, ``training``, ``labels_csv``,
-``line`` (fasteners on the line, inspections, batch estimates).
+``references`` (each fastener's reference scan), ``line`` (fasteners on the line, inspections,
+batch estimates).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from ._sqlite import Database
 from .labels_csv import ImportReport, LabelsCsvMixin
 from .line import LineMixin
 from .models import ModelsMixin
+from .references import ReferencesMixin
 from .schema import APPLICATION_ID, MIGRATIONS
 from .stage_status import StageStatusMixin, SyncReport
 from .training import TrainingArrays, TrainingMixin
@@ -31,7 +33,7 @@ DB_FILE = "cpd_viewer.sqlite"
 """The database file name inside a workspace directory."""
 
 
-class LabelStore(LabelsCsvMixin, TrainingMixin, ModelsMixin, StageStatusMixin, LineMixin):
+class LabelStore(LabelsCsvMixin, TrainingMixin, ModelsMixin, StageStatusMixin, ReferencesMixin, LineMixin):
     """The workspace database. Thread-safe; several processes may open the same file.
 
     Args:

@@ -8,9 +8,10 @@ failed (``scan_estimates``, keyed by scan, model version and feature key, so a s
 in two inspections is estimated once). The inspection row names the model version and feature
 key of its last batch: :meth:`LineMixin.inspection_rows` joins the estimates of those.
 
-A fastener may have a reference scan (``line_fasteners.reference_scan_id``, e.g. its scan at
-installation); a reference-relative estimate is stored beside the absolute one
-(``relative_*`` columns) by the method that makes it (:meth:`LineMixin.put_relative_estimates`).
+A fastener's reference scan is the store's one record of references (``store.references``:
+``set_reference``, keyed by the fastener id its scans carry, which is the line key); the
+reference-relative estimate is stored beside the absolute one (``relative_*`` columns, by the
+batch or :meth:`LineMixin.put_relative_estimates`).
 
 All writes go through the one writer of a batch (the parent process); each call is one
 transaction (group several with ``LabelStore.transaction()``).
@@ -87,6 +88,7 @@ class LineFastener:
     key: str
     position: LinePosition
     reference_scan_id: int | None
+    """Its reference scan (``store.references``), or None."""
     created_at: str
 
 
@@ -145,7 +147,9 @@ class InspectionRow:
     estimate: ScanEstimate | None = field(default=None)
 
 
-_FASTENER_COLS = "f.id, f.key, f.line, f.track, f.km, f.sleeper, f.side, f.position, f.reference_scan_id, f.created_at"
+_REF_SQL = ("(SELECT CAST(json_extract(st.value, '$.scan_id') AS INTEGER) FROM settings st "
+            "WHERE st.key = 'reference:' || f.key)")
+_FASTENER_COLS = f"f.id, f.key, f.line, f.track, f.km, f.sleeper, f.side, f.position, {_REF_SQL}, f.created_at"
 _INSPECTION_COLS = "id, inspected_at, created_at, source, note, model_version, config_hash, feature_key, batch_at"
 _ESTIMATE_COLS = (
     "e.scan_id, e.model_version, e.feature_key, e.ok, e.failed_stage, e.message, e.angle_deg, e.std_deg, e.flags, "
@@ -209,18 +213,6 @@ class LineMixin(StoreBase):
         with self._db.read() as db:
             r = db.execute(f"SELECT {_FASTENER_COLS} FROM line_fasteners f WHERE f.{col} = ?", (key_or_id,)).fetchone()
         return None if r is None else _fastener_of(r)
-
-    def set_reference_scans(self, refs: Iterable[tuple[int, int | None]]) -> int:
-        """Set (or clear, with None) the reference scan of fasteners: ``(fastener_id, scan_id)``."""
-        rows = [(None if s is None else int(s), int(f)) for f, s in refs]
-        with self._db.transaction() as db:
-            for scan_id, fid in rows:
-                if db.execute("SELECT 1 FROM line_fasteners WHERE id = ?", (fid,)).fetchone() is None:
-                    raise StoreError(f"{self.path}: no line fastener with id {fid}")
-                if scan_id is not None:
-                    self._require_scan(db, scan_id)
-                db.execute("UPDATE line_fasteners SET reference_scan_id = ? WHERE id = ?", (scan_id, fid))
-        return len(rows)
 
     # -- inspections -------------------------------------------------------------------------
     def put_inspection(
@@ -295,7 +287,7 @@ class LineMixin(StoreBase):
     # -- estimates ---------------------------------------------------------------------------
     def put_scan_estimates(self, estimates: Iterable[ScanEstimate]) -> int:
         """Store batch results (replacing a scan's earlier result of the same model and key),
-        in one transaction. The relative columns of an existing row are kept."""
+        in one transaction. Relative columns left None keep what an existing row has."""
         now = utc_now()
         rows = []
         for e in estimates:
@@ -306,15 +298,21 @@ class LineMixin(StoreBase):
                 raise ValueError(f"scan {e.scan_id}: an ok estimate needs angle_deg")
             rows.append((int(e.scan_id), int(e.model_version), check_name(e.feature_key, "feature_key"), int(e.ok),
                          e.failed_stage, e.message, a, check_opt_float(e.std_deg, "std_deg", nonneg=True),
-                         json.dumps(list(e.flags)), e.reference_scan_id, now))
+                         json.dumps(list(e.flags)), e.reference_scan_id,
+                         check_opt_float(e.relative_angle_deg, "relative_angle_deg"),
+                         check_opt_float(e.relative_std_deg, "relative_std_deg", nonneg=True), e.relative_method, now))
         with self._db.transaction() as db:
             db.executemany(
                 """INSERT INTO scan_estimates (scan_id, model_version, feature_key, ok, failed_stage, message,
-                       angle_deg, std_deg, flags, reference_scan_id, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
+                       angle_deg, std_deg, flags, reference_scan_id, relative_angle_deg, relative_std_deg,
+                       relative_method, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
                    ON CONFLICT (scan_id, model_version, feature_key) DO UPDATE SET ok = excluded.ok,
                        failed_stage = excluded.failed_stage, message = excluded.message, angle_deg = excluded.angle_deg,
                        std_deg = excluded.std_deg, flags = excluded.flags,
                        reference_scan_id = coalesce(excluded.reference_scan_id, reference_scan_id),
+                       relative_angle_deg = coalesce(excluded.relative_angle_deg, relative_angle_deg),
+                       relative_std_deg = coalesce(excluded.relative_std_deg, relative_std_deg),
+                       relative_method = coalesce(excluded.relative_method, relative_method),
                        created_at = excluded.created_at""",
                 rows,
             )

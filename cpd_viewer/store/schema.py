@@ -25,10 +25,11 @@ Tables (v2):
 - ``features``: index of the feature cache entries per (scan content, config hash).
 - ``stage_status``: per (scan, config hash) whether the pipeline ran and, if not, which stage failed.
 
-Tables (v3, the line: ``cpd_viewer.store.line``):
+Tables (v4, the line: ``cpd_viewer.store.line``):
 
-- ``line_fasteners``: one physical fastener (``key``: an explicit id or its position), where it
-  is (line, track, kilometre point, sleeper, side, position) and its reference scan.
+- ``line_fasteners``: one physical fastener (``key``: an explicit id or its position; the
+  ``fastener_id`` of its scans), where it is (line, track, kilometre point, sleeper, side,
+  position). Its reference scan is the one the store keeps per fastener (``store.references``).
 - ``inspections``: one inspection run (id, time); the model version, config and feature key of
   its last batch, which select its estimates.
 - ``inspection_scans``: the scan of each fastener in an inspection.
@@ -146,13 +147,24 @@ MIGRATIONS: list[tuple[str, ...]] = [
             PRIMARY KEY (scan_id, config_hash)) WITHOUT ROWID""",
         "CREATE INDEX stage_status_failed ON stage_status (config_hash, ok)",
     ),
-    # v2 -> v3: the line (issue 10): fasteners by position, inspections, batch estimates.
+    # v2 -> v3: several annotators (cpd_viewer/store/leases.py, cpd_viewer/store/agreement.py).
+    # scan_leases: who is looking at a scan now (not history: a lease is replaced, released, expires).
+    # golden_scans: planted scans of known state that every annotator's labels are checked against.
+    (
+        """CREATE TABLE scan_leases (scan_id INTEGER PRIMARY KEY REFERENCES scans (id),
+            holder TEXT NOT NULL, expires_at REAL NOT NULL)""",
+        """CREATE TABLE golden_scans (scan_id INTEGER PRIMARY KEY REFERENCES scans (id),
+            angle_deg INTEGER NOT NULL CHECK (angle_deg IN (0, 45, 90, 135, 180, 225, 270)),
+            direction TEXT CHECK (direction IS NULL OR direction IN ('tighten', 'loosen')),
+            created_at TEXT NOT NULL)""",
+    ),
+    # v3 -> v4: the line (issue 10): fasteners by position, inspections, batch estimates.
     (
         # A physical fastener: its identity is its key (an explicit id, or its position on the
-        # line); the position columns say where it is; reference_scan_id its reference scan.
+        # line; scans.fastener_id of its scans); the position columns say where it is. Its
+        # reference scan is the store's one record of references (settings 'reference:<key>').
         """CREATE TABLE line_fasteners (id INTEGER PRIMARY KEY, key TEXT NOT NULL UNIQUE CHECK (key != ''),
-            line TEXT, track TEXT, km REAL, sleeper INTEGER, side TEXT, position TEXT,
-            reference_scan_id INTEGER REFERENCES scans (id), created_at TEXT NOT NULL)""",
+            line TEXT, track TEXT, km REAL, sleeper INTEGER, side TEXT, position TEXT, created_at TEXT NOT NULL)""",
         "CREATE INDEX line_fasteners_km ON line_fasteners (line, track, km, sleeper)",
         # One inspection run; the model/config of its last batch define its estimates.
         """CREATE TABLE inspections (id TEXT PRIMARY KEY CHECK (id != ''), inspected_at TEXT,

@@ -50,10 +50,11 @@ LOOSE_ANGLES: tuple[int, ...] = (0, 45, 90, 135, 180, 225)
 
 MANIFEST_COLUMNS: tuple[str, ...] = (
     "scan", "inspection", "inspected_at", "line", "track", "km", "sleeper", "side", "position", "fastener_id",
-    "reference", "true_angle_deg", "true_state", "true_direction", "failure", "loosened_states",
+    "reference", "reference_angle_deg", "true_angle_deg", "true_state", "true_direction", "failure", "loosened_states",
 )  # fmt: skip
-"""A line manifest's columns: the first eleven are what ``cpd-viewer batch`` reads; the rest is
-the synthetic truth (kept as scan metadata)."""
+"""A line manifest's columns: the first twelve are what ``cpd-viewer batch`` reads; the rest is
+the synthetic truth (kept as scan metadata). The first inspection's working scans are the
+fasteners' reference scans, of known state (``reference_angle_deg``: the installation record)."""
 
 
 @dataclass(frozen=True)
@@ -300,6 +301,7 @@ def generate_line(
                 "scan": scan_name(spec, f, fmt), "inspection": f"inspection-{i}",
                 "inspected_at": INSPECTION_TIMES[i - 1], **pos, "km": f"{pos['km']:.6f}",
                 "fastener_id": f"{spec.line}-{spec.track}-f{f:05d}", "reference": int(i == 1 and not s["failure"]),
+                "reference_angle_deg": s["angle_deg"] if i == 1 and not s["failure"] else "",
                 "true_angle_deg": s["angle_deg"], "true_state": s["angle_deg"] // 45 + 1,
                 "true_direction": s["direction"], "failure": s["failure"], "loosened_states": s["loosened_states"],
             })  # fmt: skip

@@ -221,3 +221,56 @@ def test_kill_9_mid_batch_then_resume_computes_only_the_rest_and_loses_nothing(w
         assert ws.store.get_inspection("inspection-2").batch_at is not None
     finally:
         ws.close()
+
+
+@pytest.mark.slow
+def test_relative_estimates_beside_the_absolute_with_references_from_the_first_inspection(ws_dir, line_dir):
+    """A rel-gap model (trained on the demo fasteners' references) beside the gap-plus one: the
+    first inspection's reference rows become the line fasteners' references; the second
+    inspection's scans get a relative estimate beside the absolute one."""
+    from cpd_viewer.line.batch import run_batch
+    from cpd_viewer.line.items import read_items
+    from cpd_viewer.line.status import fastener_statuses
+    from cpd_viewer.workspace import TrainingSettings, Workspace
+
+    ws = Workspace.open(ws_dir)
+    try:
+        gap_version = ws.active_model().version
+        for row in ws.store.list_scans("labelled"):  # each demo fastener's fully tight scan (as installed)
+            if row.label.angle_deg == 270 and row.label.direction == "tighten":
+                ws.set_reference(row.scan.id, annotator="test")
+        ws.set_model_features("rel-gap")
+        ws.retrain(settings=TrainingSettings(n_members=2, cv_folds=2, max_iter=60))
+        rel_version = ws.active_model().version
+        assert rel_version != gap_version
+        reps = [run_batch(ws, read_items([line_dir / f"inspection-{i}" / "manifest.csv"]), workers=2) for i in (1, 2)]
+        assert f"absolute v{gap_version}" in reps[0].models and f"relative v{rel_version} (rel-gap)" in reps[0].models
+        second = {r["fastener_id"]: r for r in manifest_rows(line_dir, 2)}
+        first = {r["fastener_id"]: r for r in manifest_rows(line_dir, 1)}
+        refs = ws.store.references()
+        for k, r in first.items():  # the references the manifest named, with their known angles
+            assert (k in refs) == (r["reference"] == "1")
+            if k in refs:
+                assert refs[k].angle_deg == float(r["reference_angle_deg"])
+        rows = {r.fastener.key: r for r in ws.store.inspection_rows("inspection-2")}
+        n_rel = 0
+        for k, row in rows.items():
+            e = row.estimate
+            if not e.ok:
+                continue
+            assert e.angle_deg is not None  # the absolute estimate is always there
+            if k in refs:
+                n_rel += 1
+                assert e.reference_scan_id == refs[k].scan_id and e.relative_method == f"rel-gap v{rel_version}"
+                assert abs(e.relative_angle_deg - float(second[k]["true_angle_deg"])) < 22.5
+            else:
+                assert e.relative_angle_deg is None
+            pred = ws.store.get_prediction(row.scan_id, rel_version)  # the app shows the active (relative) one
+            assert (pred is None) == (e.relative_angle_deg is None)
+        assert n_rel >= 9
+        st = {s.row.fastener.key: s for s in fastener_statuses(ws.store, "inspection-2")}
+        for k, s in st.items():
+            if k in refs and rows[k].estimate.ok:  # the state shown is the relative estimate's
+                assert s.state == int(second[k]["true_state"]) and s.change_states == -int(second[k]["loosened_states"])
+    finally:
+        ws.close()

@@ -17,13 +17,15 @@ def _write(path: Path, text: str) -> Path:
 
 
 def test_manifest_positions_identity_and_metadata(tmp_path):
-    m = _write(tmp_path / "m.csv", "scan,inspection,line,track,km,sleeper,side,position,fastener_id,reference,truth\n"
-               "a.ply,i1,L1,1,12.0006,1,left,field,,1,7\n"
-               "sub/b.ply,,L1,1,12.0012,2,left,gauge,F-9,0,5\n"
-               "c.ply,,,,,,,,,,\n")
+    m = _write(tmp_path / "m.csv", "scan,inspection,line,track,km,sleeper,side,position,fastener_id,reference,"
+               "reference_angle_deg,truth\n"
+               "a.ply,i1,L1,1,12.0006,1,left,field,,1,270,7\n"
+               "sub/b.ply,,L1,1,12.0012,2,left,gauge,F-9,0,,5\n"
+               "c.ply,,,,,,,,,,,\n")
     items = read_items([m], inspection="fallback", inspected_at="2026-01-01")
     assert [i.inspection for i in items] == ["i1", "fallback", "fallback"]
     assert items[0].fastener_key == "L1/1/12.000600/1/left/field" and items[0].reference is True
+    assert items[0].reference_angle_deg == 270.0 and items[1].reference_angle_deg is None
     assert items[0].position == LinePosition("L1", "1", 12.0006, 1, "left", "field") and items[0].meta == {"truth": 7}
     assert items[1].fastener_key == "F-9" and items[1].path == str((tmp_path / "sub" / "b.ply").resolve())
     assert items[2].fastener_key == "c" and not items[2].position.known  # no id, no position: the file
@@ -44,6 +46,8 @@ def test_bad_manifest_rows_are_one_line_errors_naming_the_line(tmp_path, row, pr
 def test_bad_reference_value_and_missing_columns(tmp_path):
     with pytest.raises(BatchInputError, match="reference must be 1/0"):
         read_items([_write(tmp_path / "m.csv", "scan,reference\na.ply,maybe\n")])
+    with pytest.raises(BatchInputError, match=r"m2.csv:2: a reference scan needs its known state: reference_angle_deg"):
+        read_items([_write(tmp_path / "m2.csv", "scan,reference\na.ply,1\n")])
     with pytest.raises(BatchInputError, match="lists no scans"):
         read_items([_write(tmp_path / "e.csv", "scan,km\n")])
     with pytest.raises(BatchInputError, match="no such file or directory"):
@@ -81,9 +85,8 @@ def test_workspace_items_rerun_recorded_inspections(tmp_path):
         fid = store.put_line_fasteners([("k", LinePosition(km=1.0))])["k"]
         store.put_inspection("i1")
         store.put_inspection_scans("i1", [(fid, ids[1], None)])
-        store.set_reference_scans([(fid, ids[1])])
         (item,) = workspace_items(store)
-        assert (item.fastener_key, item.inspection, item.reference, item.path) == ("k", "i1", True, "/abs/b.ply")
+        assert (item.fastener_key, item.inspection, item.reference, item.path) == ("k", "i1", False, "/abs/b.ply")
         with pytest.raises(BatchInputError, match="no inspection 'i9' \\(recorded: i1\\)"):
             workspace_items(store, "i9")
     finally:

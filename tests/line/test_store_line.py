@@ -95,12 +95,13 @@ def test_inspections_scans_estimates_and_history(store):
         store.put_scan_estimates([ScanEstimate(scans[0], mv, "k", True)])
 
 
-def test_reference_scans_and_relative_estimates_beside_the_absolute(store):
+def test_references_and_relative_estimates_beside_the_absolute(store):
     mv = store.get_active_model().version
     fid = store.put_line_fasteners([("f0", LinePosition(km=1.0))])["f0"]
-    ref, cur = store.add_scans([dict(path="ref.ply", sha256=_sha(1)), dict(path="cur.ply", sha256=_sha(2))])
-    store.set_reference_scans([(fid, ref)])
-    assert store.line_fastener("f0").reference_scan_id == ref
+    ref, cur = store.add_scans([dict(path="ref.ply", sha256=_sha(1), fastener_id="f0"),
+                                dict(path="cur.ply", sha256=_sha(2), fastener_id="f0")])
+    store.set_reference(ref, 270.0, annotator="t")  # the store's one record of references
+    assert store.line_fastener("f0").reference_scan_id == ref and store.line_fastener(fid).key == "f0"
     store.put_scan_estimates([ScanEstimate(cur, mv, "k", True, angle_deg=200.0, std_deg=5.0)])
     assert store.put_relative_estimates(mv, "k", "rel-gap", [(cur, ref, 180.0, 2.0)]) == 1
     e = store.scan_estimates(mv, "k")[cur]
@@ -108,11 +109,12 @@ def test_reference_scans_and_relative_estimates_beside_the_absolute(store):
         200.0, 180.0, 2.0, "rel-gap", ref)
     store.put_scan_estimates([ScanEstimate(cur, mv, "k", True, angle_deg=201.0, std_deg=5.0)])  # a re-run
     assert store.scan_estimates(mv, "k")[cur].relative_angle_deg == 180.0  # keeps the relative estimate
+    store.put_scan_estimates([ScanEstimate(cur, mv, "k", True, angle_deg=201.0, std_deg=5.0, reference_scan_id=ref,
+                                           relative_angle_deg=175.0, relative_std_deg=1.0, relative_method="m")])
+    assert store.scan_estimates(mv, "k")[cur].relative_angle_deg == 175.0
     with pytest.raises(StoreError, match="has no estimate"):
         store.put_relative_estimates(mv, "k", "rel-gap", [(ref, ref, 0.0, None)])
-    with pytest.raises(StoreError, match="no line fastener"):
-        store.set_reference_scans([(fid + 100, ref)])
-    store.set_reference_scans([(fid, None)])
+    store.clear_reference("f0")
     assert store.line_fastener("f0").reference_scan_id is None
 
 

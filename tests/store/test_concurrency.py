@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from cpd_viewer.errors import StoreError
-from cpd_viewer.store import ANGLES_DEG, SCHEMA_VERSION, FeatureCache, LabelStore
+from cpd_viewer.store.schema import SCHEMA_VERSION
+from cpd_viewer.store import ANGLES_DEG, FeatureCache, LabelStore
 
 from ._util import CFG, sha
 
