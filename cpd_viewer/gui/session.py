@@ -6,7 +6,7 @@ callbacks get ``event.client is None``). Callbacks never use ``event.client``: t
 belong to is bound when they are registered.
 
 The panels live in ``cpd_viewer.gui.tabs`` (scan browser, labelling, layers, pipeline, model,
-tools), each with its own small state. The session holds what they share (the scan shown, the
+tools, line), each with its own small state. The session holds what they share (the scan shown, the
 pipeline result, the config, the draw context), runs the pipeline in its latest-request-wins
 worker, and talks to the rest of the app only through its ``AppContext``: writes go to the
 workspace, announcements to the event bus, retrains to the shared training job.
@@ -32,6 +32,7 @@ from cpd_viewer.gui.draw import LAYERS, DrawContext, clear, clear_layer, draw, d
 from cpd_viewer.gui.events import Event, EventKind
 from cpd_viewer.gui.tabs.label import ANNOTATOR_KEY, HOTKEYS, LabelPanel
 from cpd_viewer.gui.tabs.layers import CAMERA_LOOK_AT, CAMERA_POSITION, COLOR_MODES, LayersTab
+from cpd_viewer.gui.tabs.line import LineTab
 from cpd_viewer.gui.tabs.model import ModelTab
 from cpd_viewer.gui.tabs.pipeline import PipelineTab
 from cpd_viewer.gui.tabs.scans import FILTERS, MAX_OPTIONS, STATE_OPTIONS, ScanBrowser
@@ -100,6 +101,8 @@ class Session:
             self.model = ModelTab(self)
         with self.side.add_tab("Tools", viser.Icon.TOOL):
             self.tools = ToolsTab(self)
+        with self.side.add_tab("Line", viser.Icon.ROUTE):
+            self.line = LineTab(self)
         with contextlib.suppress(Exception):  # placement is cosmetic
             self.gui.main_panel.dock_right()
             self.gui.main_panel.set_width(400)

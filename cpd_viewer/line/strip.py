@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import html
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from .status import FastenerStatus
@@ -101,23 +101,36 @@ def _nice_step(span: float, n: int = 8) -> float:
     return next(m * mag for m in (1, 2, 5, 10) if m * mag >= raw)
 
 
-def strip_svg(statuses: Sequence[FastenerStatus], *, width: int = 1100, lane_h: int = 22) -> str:
+def strip_svg(statuses: Sequence[FastenerStatus], *, width: int = 1100, lane_h: int = 22,
+              km_window: tuple[float, float] | None = None, click_js: Callable[[Mark], str] | None = None,
+              left: int = 110, show: Callable[[Mark], bool] | None = None) -> str:
     """The line strip (module docstring) as an ``<svg>`` element; ``id="strip"``, marks
-    ``class="mark"`` with ``data-loose/changed/uncertain/failed/index`` attributes."""
+    ``class="mark"`` with ``data-loose/changed/uncertain/failed/index`` attributes.
+
+    Args:
+        km_window: Draw only this stretch (km, km): the zoom of the app's Line tab.
+        click_js: Script of a mark's ``onclick`` (the app's Line tab opens its scan).
+        left: Width of the lane names (px).
+        show: Draw only the marks it accepts (the app's filters).
+    """
     marks, lanes = strip_marks(statuses)
-    left, top, bottom = 110, 18, 34
+    top, bottom = 18, 34
     h = top + lane_h * len(lanes) + bottom
     if not marks:
         return f'<svg id="strip" width="{width}" height="{h}"><text x="10" y="20">no fasteners</text></svg>'
     k0, k1 = min(m.km for m in marks), max(m.km for m in marks)
     pad = max((k1 - k0) * 0.02, 0.0003)
     k0, k1 = k0 - pad, k1 + pad
+    if km_window is not None and km_window[1] > km_window[0]:
+        k0, k1 = float(km_window[0]), float(km_window[1])
+    marks = [m for m in marks if k0 <= m.km <= k1 and (show is None or show(m))]
     plot_w = width - left - 10
 
     def x(km: float) -> float:
         return left + (km - k0) / (k1 - k0) * plot_w
 
-    w = max(2.0, min(12.0, plot_w / max(len(marks) / max(len(lanes), 1), 1) * 0.7))
+    per_lane = max(len(marks) / max(len(lanes), 1), 1)
+    w = max(2.0, min(12.0, plot_w / per_lane * 0.7))
     out = [f'<svg id="strip" xmlns="http://www.w3.org/2000/svg" width="{width}" height="{h}" '
            f'data-k0="{k0:.6f}" data-k1="{k1:.6f}" data-left="{left}" data-plotw="{plot_w}">']
     for j, name in enumerate(lanes):
@@ -142,6 +155,8 @@ def strip_svg(statuses: Sequence[FastenerStatus], *, width: int = 1100, lane_h: 
         attrs = (f'class="mark" data-index="{m.index}" data-scan="{m.scan_id}" data-km="{m.km:.6f}" '
                  f'data-loose="{int(m.loose)}" data-changed="{int(m.changed)}" data-uncertain="{int(m.uncertain)}" '
                  f'data-failed="{int(m.failed)}" data-flagged="{int(m.flagged)}"')
+        if click_js is not None:
+            attrs += f' onclick="{html.escape(click_js(m), quote=True)}" style="cursor:pointer"'
         g = [f'<g {attrs}><title>{html.escape(m.title)}</title>',
              f'<rect x="{cx - w / 2:.2f}" y="{y}" width="{w:.2f}" height="{mh}" fill="{m.color}"{dash}/>']
         if m.failed:
