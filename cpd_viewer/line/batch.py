@@ -2,10 +2,12 @@
 
 ::
 
-    parent (this process: the one writer)                  dask workers (LocalCluster or a scheduler)
-    items -> put fasteners / inspections --------------->  hash_scan(path)      -> sha256
-             sha256 cached under both keys? yes: no work    compute_scan(path)   -> outcome + cache entries
-             no: submit compute_scan  ------------------>   (read, pipeline, feature set; nothing written)
+    parent (this process: the one writer)                   dask workers (LocalCluster or a scheduler)
+    items -> put fasteners / inspections
+             the cache's contents (both keys) -> every worker, once
+             one task per scan  ------------------------>   scan_task(path): hash; in the cache? stop;
+                                                            else read, pipeline, feature set -> entries
+             a hash only: entries from the cache             (nothing written by workers)
              every ~0.5 s: cache.put_many (one transaction), predict, store rows (one transaction)
 
 * **Scheduler**: dask.distributed: a ``LocalCluster`` of ``workers`` single-threaded processes by
@@ -272,7 +274,7 @@ def run_batch(
     with _client_of(client, scheduler, workers) as cl:
         from distributed import as_completed
 
-        from .jobs import LineWorkerPlugin, compute_scan, hash_scan
+        from .jobs import ComputeResult, LineWorkerPlugin, compute_scan, scan_task
 
         cl.register_plugin(LineWorkerPlugin(ws.template_dir, json.dumps(config_to_dict(ws.cfg)), fs),
                            name=LineWorkerPlugin.name)
@@ -291,10 +293,15 @@ def run_batch(
         window = max(4, 3 * max(rep.threads, 1))
         last_flush = time.monotonic()
 
+        # What the cache holds under both keys now: a worker does not compute those (one task
+        # per scan; the set goes to every worker once).
+        known = frozenset({e[0] for e in cache.index(h)} & {e[0] for e in cache.index(fk)})
+        known_f = cl.scatter([known], broadcast=True, hash=False)[0]  # a list: the set is one object
+
         def top_up() -> None:
             while todo and len(inflight) < window and not (cancel is not None and cancel.is_set()):
                 i = todo.popleft()
-                fut = cl.submit(hash_scan, items[i].path, pure=False, priority=0)
+                fut = cl.submit(scan_task, items[i].path, items[i].units, known_f, pure=False, priority=0)
                 inflight[fut] = ("hash", i)
                 ac.add(fut)
 
@@ -306,6 +313,10 @@ def run_batch(
                     rep.cancelled += 1
                 elif fut.status == "error":
                     writer.fail(i, "worker", f"{type(fut.exception()).__name__}: {one_line(fut.exception())}")
+                elif kind == "hash" and isinstance(fut.result(), ComputeResult):  # hashed and computed
+                    cr = fut.result()
+                    rep.worker_seconds["compute"] = rep.worker_seconds.get("compute", 0.0) + cr.seconds
+                    writer.add(_Done(i, cr.sha256, cr.entries, computed=True))
                 elif kind == "hash":
                     hr = fut.result()
                     rep.worker_seconds["hash"] = rep.worker_seconds.get("hash", 0.0) + hr.seconds

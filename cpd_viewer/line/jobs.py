@@ -124,4 +124,16 @@ def compute_scan(path: str, sha256: str, units: str) -> ComputeResult:
     return ComputeResult(path, sha256, slim, time.perf_counter() - t0, os.getpid())
 
 
-__all__ = ["ComputeResult", "HashResult", "LineWorkerPlugin", "compute_scan", "hash_scan", "init_line_worker"]
+def scan_task(path: str, units: str, known: frozenset[str] | set[str]) -> HashResult | ComputeResult:
+    """One task per scan: hash it; a content in ``known`` (cached under both keys when the batch
+    started) is not computed (the parent takes its entries from the cache), any other is
+    (``compute_scan``). An unreadable file returns the ``HashResult`` with its error."""
+    h = hash_scan(path)
+    if h.sha256 is None or h.sha256 in known:
+        return h
+    c = compute_scan(path, h.sha256, units)
+    return ComputeResult(c.path, c.sha256, c.entries, c.seconds + h.seconds, c.worker_pid)
+
+
+__all__ = ["ComputeResult", "HashResult", "LineWorkerPlugin", "compute_scan", "hash_scan", "init_line_worker",
+           "scan_task"]
