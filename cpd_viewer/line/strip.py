@@ -138,13 +138,13 @@ def strip_svg(statuses: Sequence[FastenerStatus], *, width: int = 1100, lane_h: 
         out.append(f'<rect x="{left}" y="{y}" width="{plot_w}" height="{lane_h - 2}" fill="#f7f7f7"/>'
                    f'<text x="{left - 6}" y="{y + lane_h * 0.65:.1f}" text-anchor="end" font-size="12">'
                    f'{html.escape(name)}</text>')
-    step = _nice_step(k1 - k0)
+    step = _nice_step(k1 - k0, max(2, int(plot_w // 90)))  # a label every ~90 px at least
     t = math.ceil(k0 / step) * step
     axis_y = top + lane_h * len(lanes) + 4
-    out.append('<g class="axis">')
+    out.append(f'<g class="axis"><text x="{left - 6}" y="{axis_y + 14}" text-anchor="end" font-size="11">km</text>')
     while t <= k1:
         out.append(f'<line x1="{x(t):.1f}" x2="{x(t):.1f}" y1="{top}" y2="{axis_y}" stroke="#ccc"/>'
-                   f'<text x="{x(t):.1f}" y="{axis_y + 14}" text-anchor="middle" font-size="11">km {t:.4f}</text>')
+                   f'<text x="{x(t):.1f}" y="{axis_y + 14}" text-anchor="middle" font-size="11">{t:.4f}</text>')
         t += step
     out.append("</g><g class=\"marks\">")
     for m in marks:
