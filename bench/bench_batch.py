@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from _common import git_commit, machine, peak_rss_mib, versions, write_result  # noqa: E402
+from _common import git_commit, machine, peak_rss_mib, versions, write_result
 
 
 def load() -> list[float]:
@@ -45,13 +45,16 @@ def load() -> list[float]:
 
 def make_data(data: Path, n_scans: int, scale: float, seed: int) -> list[Path]:
     """A line of ceil(n / 4) sleepers at full resolution (first inspection), generated once."""
+    import json
+
     from cpd_viewer.synth import ScannerConfig
-    from cpd_viewer.synth.line import LineSpec, generate_line
+    from cpd_viewer.synth.line import LINE_FORMAT, LineSpec, generate_line
 
     sleepers = -(-n_scans // 4)
     tag = data / f"line-{sleepers}-{scale}-{seed}"
     manifest = tag / "inspection-1" / "manifest.csv"
-    if not manifest.is_file():
+    info = tag / "line.json"
+    if not manifest.is_file() or not info.is_file() or json.loads(info.read_text()).get("format") != LINE_FORMAT:
         print(f"bench: generating {4 * sleepers} full-resolution scans into {tag} (once)", file=sys.stderr)
         generate_line(tag, LineSpec(sleepers=sleepers, failure_fraction=0.0, inspections=1), seed=seed,
                       scanner_cfg=ScannerConfig(scale=scale), workers=2, force=True, progress=True)
@@ -78,13 +81,13 @@ def fresh_copy(model_ws: Path, dest: Path) -> Path:
 
 def split(ws_dir: Path, items) -> dict:
     """Per-scan times of every step in this process (single-threaded), median over the scans."""
-    from cpd_viewer.extraction import start_worker
-    from cpd_viewer.line.batch import _Done, _Writer, BatchReport
-    from cpd_viewer.line.jobs import compute_scan, hash_scan, init_line_worker
-    from cpd_viewer.workspace import Workspace
     import json
 
     from cpd_viewer.config import config_to_dict
+    from cpd_viewer.extraction import start_worker
+    from cpd_viewer.line.batch import BatchReport, _Done, _Writer
+    from cpd_viewer.line.jobs import compute_scan, hash_scan, init_line_worker
+    from cpd_viewer.workspace import Workspace
 
     ws = Workspace.open(ws_dir)
     try:
@@ -153,7 +156,7 @@ def batch_run(model_ws: Path, items, workers: int, tmp: Path) -> dict:
 def writer_rate(ws_dir: Path, n: int = 2000, group: int = 64) -> dict:
     """The one writer alone: fake results (real vector sizes) flushed in groups, rows/s."""
     from cpd_viewer.extraction import vector_entry
-    from cpd_viewer.line.batch import _Done, _Writer, BatchReport
+    from cpd_viewer.line.batch import BatchReport, _Done, _Writer
     from cpd_viewer.line.items import LineItem
     from cpd_viewer.store import LinePosition
     from cpd_viewer.workspace import Workspace

@@ -421,13 +421,13 @@ class _Writer:
         fs_entry = {d.index: next(e for e in d.entries if e.config_hash == fk) for d in pending}
         store = ws.store
         with store.transaction():
-            ids = store.add_scans([dict(
-                path=self._scan_path(self.items[d.index].path), sha256=d.sha256,
-                fastener_id=self.items[d.index].fastener_key, fastener_type=self.ftype,
-                units=None if self.items[d.index].units == "auto" else self.items[d.index].units,
-                n_points=(fs_entry[d.index].diagnostics or {}).get("n_points"),
-                source=f"inspection {self.items[d.index].inspection}" if self.items[d.index].inspection else "batch",
-                meta=self.items[d.index].meta) for d in pending])  # fmt: skip
+            ids = store.add_scans([{
+                "path": self._scan_path(self.items[d.index].path), "sha256": d.sha256,
+                "fastener_id": self.items[d.index].fastener_key, "fastener_type": self.ftype,
+                "units": None if self.items[d.index].units == "auto" else self.items[d.index].units,
+                "n_points": (fs_entry[d.index].diagnostics or {}).get("n_points"),
+                "source": f"inspection {self.items[d.index].inspection}" if self.items[d.index].inspection else "batch",
+                "meta": self.items[d.index].meta} for d in pending])  # fmt: skip
             sid = {d.index: s for d, s in zip(pending, ids)}
             by_ins: dict[str, list[tuple[int, int, str | None]]] = {}
             for d in pending:
@@ -445,7 +445,8 @@ class _Writer:
                         self.models.refs[ref.fastener_id] = (ref, np.asarray(e.features, np.float64))
             # predictions of the feature-set vectors, in one call per model
             n_in = self.models.n_features
-            ok = [d.index for d in pending if fs_entry[d.index].ok and len(fs_entry[d.index].features) == n_in]
+            ok = [d.index for d in pending if fs_entry[d.index].features is not None
+                  and len(fs_entry[d.index].features) == n_in]  # type: ignore[arg-type]
             X = np.stack([np.asarray(fs_entry[i].features, np.float64) for i in ok]) if ok else np.zeros((0, n_in))
             absolute, relative = self.models.predict(X, [fids.get(sid[i]) for i in ok])
             pred = {i: (a, r) for i, a, r in zip(ok, absolute, relative)}
@@ -494,8 +495,9 @@ class _Writer:
         if not e.ok:
             return ScanEstimate(scan_id, v, fk, False, e.failed_stage, e.message, flags=flags)
         if pred is None:
+            n = 0 if e.features is None else len(e.features)
             return ScanEstimate(scan_id, v, fk, False, "model", f"model v{v} takes {self.models.n_features} "
-                                f"features, the scan has {len(e.features)}", flags=flags)
+                                f"features, the scan has {n}", flags=flags)
         absolute, relative = pred
         rel = {} if relative is None else {
             "reference_scan_id": relative[2], "relative_angle_deg": relative[0], "relative_std_deg": relative[1],
@@ -529,5 +531,14 @@ def _status_flags(diag: dict[str, Any] | None) -> list[str]:
     return [f"{stage}: warn" for stage, s in status.items() if s == "warn"]
 
 
-__all__ = ["FLUSH_ROWS", "FLUSH_SECONDS", "BatchError", "BatchReport", "BatchRow", "dask_client",
-           "dashboard_available", "run_batch", "state_of"]
+__all__ = [
+    "FLUSH_ROWS",
+    "FLUSH_SECONDS",
+    "BatchError",
+    "BatchReport",
+    "BatchRow",
+    "dashboard_available",
+    "dask_client",
+    "run_batch",
+    "state_of",
+]

@@ -40,14 +40,15 @@ def batch_records(rows: Iterable[BatchRow]) -> list[dict[str, Any]]:
     out = []
     for r in rows:
         it, e = r.item, r.estimate
-        ok = e is not None and e.ok
+        good = e if e is not None and e.ok else None
         out.append({
             "inspection": it.inspection, "inspected_at": it.inspected_at, "fastener": it.fastener_key,
             **_position(it.position), "scan_id": r.scan_id, "scan": it.path, "sha256": r.sha256,
-            "status": "ok" if ok else "failed", "failed_stage": r.failed_stage, "message": r.message,
+            "status": "ok" if good is not None else "failed", "failed_stage": r.failed_stage, "message": r.message,
             "model_version": None if e is None else e.model_version, "feature_key": None if e is None else e.feature_key,
-            "angle_deg": e.angle_deg if ok else None, "std_deg": e.std_deg if ok else None,
-            "state": state_of(shown_angle(e)) if ok else None, "flags": "; ".join(e.flags) if e is not None else None,
+            "angle_deg": None if good is None else good.angle_deg, "std_deg": None if good is None else good.std_deg,
+            "state": None if good is None else state_of(shown_angle(good)),
+            "flags": "; ".join(e.flags) if e is not None else None,
             "reference_scan_id": None if e is None else e.reference_scan_id,
             "relative_angle_deg": None if e is None else e.relative_angle_deg,
             "relative_std_deg": None if e is None else e.relative_std_deg,
@@ -61,14 +62,15 @@ def status_records(statuses: Iterable[FastenerStatus], inspected_at: str | None 
     out = []
     for s in statuses:
         r, e = s.row, s.row.estimate
-        ok = e is not None and e.ok
+        good = e if e is not None and e.ok else None
         out.append({
             "inspection": r.inspection_id, "inspected_at": inspected_at, "fastener": r.fastener.key,
             **_position(r.fastener.position), "scan_id": r.scan_id, "scan": r.scan_path, "sha256": r.sha256,
-            "status": "ok" if ok else ("failed" if e is not None else "pending"),
+            "status": "ok" if good is not None else ("failed" if e is not None else "pending"),
             "failed_stage": None if e is None else e.failed_stage, "message": None if e is None else e.message,
             "model_version": None if e is None else e.model_version, "feature_key": None if e is None else e.feature_key,
-            "angle_deg": e.angle_deg if ok else None, "std_deg": e.std_deg if ok else None, "state": s.state,
+            "angle_deg": None if good is None else good.angle_deg, "std_deg": None if good is None else good.std_deg,
+            "state": s.state,
             "flags": "; ".join(e.flags) if e is not None else None, "previous_state": s.previous_state,
             "change_states": s.change_states, "change_deg": s.change_deg, "alerts": "; ".join(s.alerts),
             "action": s.action, "reference_scan_id": r.fastener.reference_scan_id,

@@ -102,10 +102,10 @@ def batch_models(ws: Workspace) -> BatchModels:
     out = BatchModels(rec.version, fs)
     if is_relative(fs):
         out.relative = (rec.version, model, fs)
-        want = lambda name: name == base_feature_set(fs)  # noqa: E731
+        want = lambda name: name == base_feature_set(fs)
     else:
         out.absolute = (rec.version, model)
-        want = lambda name: is_relative(name) and base_feature_set(name) == fs  # noqa: E731
+        want = lambda name: is_relative(name) and base_feature_set(name) == fs
     for r in reversed(ws.store.list_models()):  # the newest partner whose files are whole
         name = model_feature_set(r)
         if r.config_hash != h or not want(name) or r.path is None:

@@ -131,8 +131,8 @@ def strip_svg(statuses: Sequence[FastenerStatus], *, width: int = 1100, lane_h: 
 
     per_lane = max(len(marks) / max(len(lanes), 1), 1)
     w = max(2.0, min(12.0, plot_w / per_lane * 0.7))
-    out = [f'<svg id="strip" xmlns="http://www.w3.org/2000/svg" width="{width}" height="{h}" '
-           f'data-k0="{k0:.6f}" data-k1="{k1:.6f}" data-left="{left}" data-plotw="{plot_w}">']
+    out = [(f'<svg id="strip" xmlns="http://www.w3.org/2000/svg" width="{width}" height="{h}" '
+           f'data-k0="{k0:.6f}" data-k1="{k1:.6f}" data-left="{left}" data-plotw="{plot_w}">')]
     for j, name in enumerate(lanes):
         y = top + j * lane_h
         out.append(f'<rect x="{left}" y="{y}" width="{plot_w}" height="{lane_h - 2}" fill="#f7f7f7"/>'
@@ -179,10 +179,10 @@ def km_distribution_svg(statuses: Sequence[FastenerStatus], *, width: int = 540,
     k0, k1 = min(m.km for m in marks), max(m.km for m in marks)
     step = _nice_step(k1 - k0, 10) if k1 > k0 else 0.001
     b0 = math.floor(k0 / step)
-    nb = int(math.floor(k1 / step)) - b0 + 1
+    nb = math.floor(k1 / step) - b0 + 1
     counts = [[0] * 8 for _ in range(nb)]  # states 1..7, then failed/pending
     for m in marks:
-        b = min(nb - 1, int(math.floor(m.km / step)) - b0)
+        b = min(nb - 1, math.floor(m.km / step) - b0)
         counts[b][7 if m.state is None else m.state - 1] += 1
     left, bottom, top = 36, 40, 10
     pw, ph = width - left - 10, height - top - bottom
@@ -190,7 +190,7 @@ def km_distribution_svg(statuses: Sequence[FastenerStatus], *, width: int = 540,
     bw = pw / nb
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" class="plot">']
     for b, c in enumerate(counts):
-        y = top + ph
+        y = float(top + ph)
         for s in range(8):
             if not c[s]:
                 continue

@@ -41,7 +41,8 @@ from cpd_viewer.atomic import write_bytes, write_text
 from cpd_viewer.errors import CpdError
 from cpd_viewer.synth.config import FastenerConfig, ScannerConfig
 
-LINE_FORMAT = "cpd_viewer.synth.line/1"
+LINE_FORMAT = "cpd_viewer.synth.line/2"
+"""Version of line.json and the manifests (2: reference_angle_deg)."""
 SEATS: tuple[tuple[str, str], ...] = (("left", "field"), ("left", "gauge"), ("right", "gauge"), ("right", "field"))
 """The 4 fasteners of a sleeper: (side, position), in line order."""
 FAILURES: tuple[str, ...] = ("missing-clip", "truncated")
@@ -112,7 +113,7 @@ class LineScanJob:
 
 
 def _count(frac: float, n: int, at_least: int = 1) -> int:
-    return 0 if frac <= 0 else min(n, max(at_least, int(round(frac * n))))
+    return 0 if frac <= 0 else min(n, max(at_least, round(frac * n)))
 
 
 def plan(spec: LineSpec, seed: int) -> dict[int, list[dict[str, Any]]]:
@@ -147,7 +148,7 @@ def plan(spec: LineSpec, seed: int) -> dict[int, list[dict[str, Any]]]:
     for i, states in out.items():
         frng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7002, i)))
         n_fail = min(len(free), _count(spec.failure_fraction, n))
-        failing = frng.choice(free, size=n_fail, replace=False) if n_fail else []
+        failing: list[int] = [int(x) for x in frng.choice(free, size=n_fail, replace=False)] if n_fail else []
         for j, f in enumerate(sorted(int(x) for x in failing)):
             states[f]["failure"] = FAILURES[(j + i - 1) % len(FAILURES)]
         for s in states:
@@ -189,7 +190,12 @@ def _render(job: LineScanJob) -> tuple[int, int, int]:
     from cpd_viewer.io import write_npy, write_pcd, write_ply
     from cpd_viewer.scan import Scan
     from cpd_viewer.synth.camera import render
-    from cpd_viewer.synth.scanner import fastener_rng, make_fastener, nominal_T_scan_template, pose_jitter
+    from cpd_viewer.synth.scanner import (
+        fastener_rng,
+        make_fastener,
+        nominal_T_scan_template,
+        pose_jitter,
+    )
 
     seed, fcfg, scfg, fmt = _W["seed"], _W["fcfg"], _W["scfg"], _W["fmt"]
     fa = make_fastener(fastener_rng(seed, job.fastener), fcfg, fastener_id=job.fastener)

@@ -7,7 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cpd_viewer.line.items import BatchInputError, is_manifest, read_items, workspace_items
+from cpd_viewer.line.items import (
+    BatchInputError,
+    is_manifest,
+    read_items,
+    workspace_items,
+)
 from cpd_viewer.store import LabelStore, LinePosition
 
 
@@ -77,8 +82,8 @@ def test_folders_files_and_csv_point_clouds(tmp_path):
 def test_workspace_items_rerun_recorded_inspections(tmp_path):
     store = LabelStore(tmp_path / "cpd_viewer.sqlite")
     try:
-        ids = store.add_scans([dict(path="scans/a.ply", sha256="a" * 64, fastener_id="f0"),
-                               dict(path="/abs/b.ply", sha256="b" * 64, units="m")])
+        ids = store.add_scans([{"path": "scans/a.ply", "sha256": "a" * 64, "fastener_id": "f0"},
+                               {"path": "/abs/b.ply", "sha256": "b" * 64, "units": "m"}])
         items = workspace_items(store)
         assert [(i.fastener_key, i.inspection, i.units) for i in items] == [("f0", None, "auto"), ("b", None, "m")]
         assert items[0].path == str(tmp_path / "scans" / "a.ply")

@@ -55,7 +55,7 @@ def test_inspections_scans_estimates_and_history(store):
     mv = store.get_active_model().version
     fid = store.put_line_fasteners([(k, LinePosition("L1", "1", 12 + i * 0.0006, i, "left", "field"))
                                     for i, k in enumerate(("f0", "f1"))])
-    scans = store.add_scans([dict(path=f"s{i}.ply", sha256=_sha(i)) for i in range(4)])
+    scans = store.add_scans([{"path": f"s{i}.ply", "sha256": _sha(i)} for i in range(4)])
     i2 = store.put_inspection("i2", inspected_at="2026-06-01T08:00:00Z")
     store.put_inspection("i1", inspected_at="2026-03-01T08:00:00Z", source="m.csv")
     assert store.put_inspection("i1", source="other.csv").source == "m.csv"  # the first source stays
@@ -98,8 +98,8 @@ def test_inspections_scans_estimates_and_history(store):
 def test_references_and_relative_estimates_beside_the_absolute(store):
     mv = store.get_active_model().version
     fid = store.put_line_fasteners([("f0", LinePosition(km=1.0))])["f0"]
-    ref, cur = store.add_scans([dict(path="ref.ply", sha256=_sha(1), fastener_id="f0"),
-                                dict(path="cur.ply", sha256=_sha(2), fastener_id="f0")])
+    ref, cur = store.add_scans([{"path": "ref.ply", "sha256": _sha(1), "fastener_id": "f0"},
+                                {"path": "cur.ply", "sha256": _sha(2), "fastener_id": "f0"}])
     store.set_reference(ref, 270.0, annotator="t")  # the store's one record of references
     assert store.line_fastener("f0").reference_scan_id == ref and store.line_fastener(fid).key == "f0"
     store.put_scan_estimates([ScanEstimate(cur, mv, "k", True, angle_deg=200.0, std_deg=5.0)])

@@ -6,7 +6,14 @@ import json
 
 import pytest
 
-from cpd_viewer.synth.line import FAILURES, MANIFEST_COLUMNS, LineSpec, plan, position_of, scan_name
+from cpd_viewer.synth.line import (
+    FAILURES,
+    MANIFEST_COLUMNS,
+    LineSpec,
+    plan,
+    position_of,
+    scan_name,
+)
 
 from .conftest import manifest_rows
 
@@ -30,7 +37,7 @@ def test_plan_is_deterministic_and_has_the_promised_mix():
     for states in (first, second):
         fails = [s["failure"] for s in states if s["failure"]]
         assert len(fails) == 4 and set(fails) <= set(FAILURES)
-    assert set(s["failure"] for s in first + second if s["failure"]) == set(FAILURES)
+    assert {s["failure"] for s in first + second if s["failure"]} == set(FAILURES)
 
 
 def test_positions_and_names():
