@@ -92,15 +92,17 @@ def split(ws_dir: Path, items) -> dict:
     ws = Workspace.open(ws_dir)
     try:
         start_worker(init_line_worker, (ws.template_dir, json.dumps(config_to_dict(ws.cfg)), ws.model_features))
-        model = ws.load_model()
-        rec = ws.active_model()
+        from cpd_viewer.line.models import batch_models
+
+        models = batch_models(ws)
         fid = ws.store.put_line_fasteners([(it.fastener_key, it.position) for it in items])
         for iid in {it.inspection for it in items if it.inspection}:
             ws.store.put_inspection(iid)
         rep = BatchReport()
-        writer = _Writer(ws, items, fid, rep, model, rec.version)
+        writer = _Writer(ws, items, fid, rep, models)
         compute_scan(items[0].path, hash_scan(items[0].path).sha256, "auto")  # warm-up: kernels, template
         t: dict[str, list[float]] = {}
+        c_start = time.process_time()
         for i, it in enumerate(items):
             t0 = time.perf_counter()
             h = hash_scan(it.path)
@@ -117,7 +119,9 @@ def split(ws_dir: Path, items) -> dict:
             t.setdefault("compute (task)", []).append((t2 - t1) * 1e3)
             t.setdefault("write + predict (parent, 1 scan per flush)", []).append((t3 - t2) * 1e3)
             t.setdefault("total", []).append((t3 - t0) * 1e3)
-        return {k: round(float(np.median(v)), 2) for k, v in t.items()}
+        out = {k: round(float(np.median(v)), 2) for k, v in t.items()}
+        out["cpu per scan (this process, mean)"] = round((time.process_time() - c_start) / len(items) * 1e3, 2)
+        return out
     finally:
         ws.close()
 
@@ -146,6 +150,9 @@ def batch_run(model_ws: Path, items, workers: int, tmp: Path) -> dict:
         "scans_per_s": round(rep.scans_per_s, 3), "stage_ms_median": rep.stage_ms,
         "worker_seconds": {k: round(v, 3) for k, v in rep.worker_seconds.items()},
         "parent_write_seconds": round(rep.write_seconds, 3), "flushes": rep.flushes,
+        "parent_cpu_seconds": round(rep.parent_cpu_seconds, 3),
+        "cpu_ms_per_scan": {"workers": round(rep.worker_seconds.get("compute_cpu", 0.0) / max(rep.computed, 1) * 1e3, 1),
+                            "parent": round(rep.parent_cpu_seconds / max(rep.done, 1) * 1e3, 1)},
         "cached_rerun": {"seconds": round(again.seconds, 3), "scans_per_s": round(again.scans_per_s, 2),
                          "computed": again.computed},
         "loadavg_end": load(),
@@ -169,8 +176,9 @@ def writer_rate(ws_dir: Path, n: int = 2000, group: int = 64) -> dict:
                           "writer-bench") for i in range(n)]
         fid = ws.store.put_line_fasteners([(it.fastener_key, it.position) for it in items])
         ws.store.put_inspection("writer-bench")
-        model, rec = ws.load_model(), ws.active_model()
-        writer = _Writer(ws, items, fid, BatchReport(), model, rec.version)
+        from cpd_viewer.line.models import batch_models
+
+        writer = _Writer(ws, items, fid, BatchReport(), batch_models(ws))
         t0 = time.perf_counter()
         for i in range(n):
             sha = f"{i:064x}"
@@ -228,7 +236,8 @@ def main(argv: list[str] | None = None) -> int:
     for b in res["batch"]:
         print(f"  batch {b['workers']} worker(s): {b['scans_per_s']:.2f} scans/s ({b['seconds']:.1f} s for "
               f"{b['scans']}; cluster start {b['cluster_start_s']:.1f} s; load {b['loadavg_start']} -> "
-              f"{b['loadavg_end']}); cached re-run {b['cached_rerun']['scans_per_s']:.1f} scans/s")
+              f"{b['loadavg_end']}); CPU per scan: workers {b['cpu_ms_per_scan']['workers']:.0f} ms, parent "
+              f"{b['cpu_ms_per_scan']['parent']:.0f} ms; cached re-run {b['cached_rerun']['scans_per_s']:.1f} scans/s")
     w = res["writer"]
     print(f"  writer alone: {w['rows_per_s']:.0f} rows/s (groups of {w['group']}, p = {w['p']})")
     if not args.no_write:

@@ -122,11 +122,13 @@ class BatchReport:
     startup_seconds: float = 0.0
     """Starting the cluster (or connecting) and setting up the workers."""
     worker_seconds: dict[str, float] = field(default_factory=dict)
-    """Task time summed over workers: ``hash``, ``compute``."""
+    """Task time summed over workers: ``hash`` (cached scans), ``compute`` (wall), ``compute_cpu``."""
     stage_ms: dict[str, float] = field(default_factory=dict)
     """Median per computed scan: load, each pipeline stage, the feature set."""
     write_seconds: float = 0.0
     """Parent time in cache and store writes (incl. prediction)."""
+    parent_cpu_seconds: float = 0.0
+    """CPU time of this process during the run (writer, client, a LocalCluster's scheduler)."""
     flushes: int = 0
     rows: list[BatchRow] = field(default_factory=list, repr=False)
 
@@ -286,6 +288,7 @@ def run_batch(
         if on_start is not None:
             on_start(rep)
         t0 = time.perf_counter()
+        cpu0 = time.process_time()  # this process: the writer, the client and (LocalCluster) the scheduler
         writer = _Writer(ws, items, fid, rep, models)
         todo = deque(range(len(items)))
         inflight: dict[Any, tuple[str, int]] = {}
@@ -302,7 +305,7 @@ def run_batch(
             while todo and len(inflight) < window and not (cancel is not None and cancel.is_set()):
                 i = todo.popleft()
                 fut = cl.submit(scan_task, items[i].path, items[i].units, known_f, pure=False, priority=0)
-                inflight[fut] = ("hash", i)
+                inflight[fut] = ("scan", i)
                 ac.add(fut)
 
         top_up()
@@ -313,11 +316,12 @@ def run_batch(
                     rep.cancelled += 1
                 elif fut.status == "error":
                     writer.fail(i, "worker", f"{type(fut.exception()).__name__}: {one_line(fut.exception())}")
-                elif kind == "hash" and isinstance(fut.result(), ComputeResult):  # hashed and computed
+                elif kind == "scan" and isinstance(fut.result(), ComputeResult):  # hashed and computed
                     cr = fut.result()
                     rep.worker_seconds["compute"] = rep.worker_seconds.get("compute", 0.0) + cr.seconds
+                    rep.worker_seconds["compute_cpu"] = rep.worker_seconds.get("compute_cpu", 0.0) + cr.cpu_seconds
                     writer.add(_Done(i, cr.sha256, cr.entries, computed=True))
-                elif kind == "hash":
+                elif kind == "scan":  # hashed only: the content is in the cache (or unreadable)
                     hr = fut.result()
                     rep.worker_seconds["hash"] = rep.worker_seconds.get("hash", 0.0) + hr.seconds
                     if hr.sha256 is None:
@@ -350,6 +354,7 @@ def run_batch(
             if progress is not None:
                 progress(rep.done, rep.total)
         rep.seconds = time.perf_counter() - t0
+        rep.parent_cpu_seconds = time.process_time() - cpu0
     if not rep.cancelled:
         for iid in inspections:
             store.set_inspection_batch(iid, model_version=models.version, config_hash=h, feature_key=fk, finished=True)

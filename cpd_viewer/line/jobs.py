@@ -76,6 +76,8 @@ class HashResult:
     error: str | None
     seconds: float
     worker_pid: int
+    cpu_seconds: float = 0.0
+    """CPU time of the task in the worker (its process; independent of other load)."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,8 @@ class ComputeResult:
     seconds: float
     """Wall time of the task in the worker."""
     worker_pid: int
+    cpu_seconds: float = 0.0
+    """CPU time of the task in the worker (its process; independent of other load)."""
 
 
 def hash_scan(path: str) -> HashResult:
@@ -98,12 +102,12 @@ def hash_scan(path: str) -> HashResult:
     from cpd_viewer.errors import StoreError
     from cpd_viewer.store import sha256_file
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         sha, err = sha256_file(path), None
     except StoreError as e:
         sha, err = None, str(e)
-    return HashResult(path, sha, err, time.perf_counter() - t0, os.getpid())
+    return HashResult(path, sha, err, time.perf_counter() - t0, os.getpid(), time.process_time() - c0)
 
 
 def compute_scan(path: str, sha256: str, units: str) -> ComputeResult:
@@ -118,10 +122,10 @@ def compute_scan(path: str, sha256: str, units: str) -> ComputeResult:
 
     if "template" not in worker_state():
         raise ExtractionError("this dask worker was not set up for a cpd_viewer batch (LineWorkerPlugin)")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     _, entries = scan_outcome(ScanJob(-1, sha256, path, units))
     slim = [e if e.features is None else replace(e, features=np.asarray(e.features, np.float32)) for e in entries]
-    return ComputeResult(path, sha256, slim, time.perf_counter() - t0, os.getpid())
+    return ComputeResult(path, sha256, slim, time.perf_counter() - t0, os.getpid(), time.process_time() - c0)
 
 
 def scan_task(path: str, units: str, known: frozenset[str] | set[str]) -> HashResult | ComputeResult:
@@ -132,7 +136,8 @@ def scan_task(path: str, units: str, known: frozenset[str] | set[str]) -> HashRe
     if h.sha256 is None or h.sha256 in known:
         return h
     c = compute_scan(path, h.sha256, units)
-    return ComputeResult(c.path, c.sha256, c.entries, c.seconds + h.seconds, c.worker_pid)
+    return ComputeResult(c.path, c.sha256, c.entries, c.seconds + h.seconds, c.worker_pid,
+                         c.cpu_seconds + h.cpu_seconds)
 
 
 __all__ = ["ComputeResult", "HashResult", "LineWorkerPlugin", "compute_scan", "hash_scan", "init_line_worker",

@@ -102,16 +102,18 @@ def _nice_step(span: float, n: int = 8) -> float:
 
 
 def strip_svg(statuses: Sequence[FastenerStatus], *, width: int = 1100, lane_h: int = 22,
-              km_window: tuple[float, float] | None = None, click_js: Callable[[Mark], str] | None = None,
-              left: int = 110, show: Callable[[Mark], bool] | None = None) -> str:
+              km_window: tuple[float, float] | None = None, click_js: str | None = None,
+              left: int = 110, show: Callable[[Mark], bool] | None = None, titles: bool = True) -> str:
     """The line strip (module docstring) as an ``<svg>`` element; ``id="strip"``, marks
     ``class="mark"`` with ``data-loose/changed/uncertain/failed/index`` attributes.
 
     Args:
         km_window: Draw only this stretch (km, km): the zoom of the app's Line tab.
-        click_js: Script of a mark's ``onclick`` (the app's Line tab opens its scan).
+        click_js: ``onclick`` script of the whole strip (one handler for every mark: it reads
+            ``event.target.closest('.mark').dataset.scan``); the app's Line tab opens the scan.
         left: Width of the lane names (px).
         show: Draw only the marks it accepts (the app's filters).
+        titles: A tooltip per mark (leave out for very many marks: the page stays small).
     """
     marks, lanes = strip_marks(statuses)
     top, bottom = 18, 34
@@ -131,8 +133,9 @@ def strip_svg(statuses: Sequence[FastenerStatus], *, width: int = 1100, lane_h: 
 
     per_lane = max(len(marks) / max(len(lanes), 1), 1)
     w = max(2.0, min(12.0, plot_w / per_lane * 0.7))
+    click = "" if click_js is None else f' onclick="{html.escape(click_js, quote=True)}" style="cursor:pointer"'
     out = [(f'<svg id="strip" xmlns="http://www.w3.org/2000/svg" width="{width}" height="{h}" '
-           f'data-k0="{k0:.6f}" data-k1="{k1:.6f}" data-left="{left}" data-plotw="{plot_w}">')]
+            f'data-k0="{k0:.6f}" data-k1="{k1:.6f}" data-left="{left}" data-plotw="{plot_w}"{click}>')]
     for j, name in enumerate(lanes):
         y = top + j * lane_h
         out.append(f'<rect x="{left}" y="{y}" width="{plot_w}" height="{lane_h - 2}" fill="#f7f7f7"/>'
@@ -155,9 +158,8 @@ def strip_svg(statuses: Sequence[FastenerStatus], *, width: int = 1100, lane_h: 
         attrs = (f'class="mark" data-index="{m.index}" data-scan="{m.scan_id}" data-km="{m.km:.6f}" '
                  f'data-loose="{int(m.loose)}" data-changed="{int(m.changed)}" data-uncertain="{int(m.uncertain)}" '
                  f'data-failed="{int(m.failed)}" data-flagged="{int(m.flagged)}"')
-        if click_js is not None:
-            attrs += f' onclick="{html.escape(click_js(m), quote=True)}" style="cursor:pointer"'
-        g = [f'<g {attrs}><title>{html.escape(m.title)}</title>',
+        tip = f"<title>{html.escape(m.title)}</title>" if titles else ""
+        g = [f'<g {attrs}>{tip}',
              f'<rect x="{cx - w / 2:.2f}" y="{y}" width="{w:.2f}" height="{mh}" fill="{m.color}"{dash}/>']
         if m.failed:
             g.append(f'<path d="M{cx - w / 2:.2f},{y} l{w:.2f},{mh} M{cx + w / 2:.2f},{y} l{-w:.2f},{mh}" '

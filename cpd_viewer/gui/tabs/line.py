@@ -4,8 +4,9 @@ The line as a strip (``line.strip``: one mark per fastener, coloured by its esti
 failed crossed, uncertain dashed, flagged dotted, changed since the last inspection marked),
 filters (loose, changed, uncertain, failed, flagged), zoom along the kilometres, the state per
 km and the change between inspections, and the maintenance counts. Clicking a mark opens its
-scan in this browser with its layers (``Session.go_to``): the mark's script writes the scan id
-into the tab's "Open scan" box, whose update the server receives like any other input.
+scan in this browser with its layers (``Session.go_to``): the strip's one click handler writes
+the mark's scan id into the tab's "Open scan" box, whose update the server receives like any
+other input.
 
 Data: ``line.status.fastener_statuses`` of the chosen inspection (the store's batch results;
 ``cpd-viewer batch`` writes them). Drawing only: the tab reads the store and sends intents.
@@ -35,14 +36,18 @@ FILTERS: tuple[tuple[str, str], ...] = (("loose", "Loose"), ("changed", "Changed
 STRIP_WIDTH = 380
 
 
-def open_scan_js(scan_id: int) -> str:
-    """The script of a mark: put ``<id>#<time>`` into the "Open scan" box (a new value each
-    click) and fire its input event, so the server's callback opens the scan."""
-    return ("(function(){var l=[].slice.call(document.querySelectorAll('label')).find(function(x){"
-            f"return x.textContent.trim()=={json.dumps(OPEN_LABEL)};}});if(!l)return;"
-            "var r=l.closest('.mantine-Flex-root');var i=r&&r.querySelector('input');if(!i)return;"
-            "var s=Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set;"
-            f"s.call(i,'{int(scan_id)}#'+Date.now());i.dispatchEvent(new Event('input',{{bubbles:true}}));}})()")
+OPEN_SCAN_JS = (
+    "var m=event.target.closest('.mark');if(!m)return;"
+    "var l=[].slice.call(document.querySelectorAll('label')).find(function(x){"
+    f"return x.textContent.trim()=={json.dumps(OPEN_LABEL)};}});if(!l)return;"
+    "var r=l.closest('.mantine-Flex-root');var i=r&&r.querySelector('input');if(!i)return;"
+    "var s=Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set;"
+    "s.call(i,m.dataset.scan+'#'+Date.now());i.dispatchEvent(new Event('input',{bubbles:true}));"
+)
+"""The strip's one click handler: the clicked mark's scan id (and the time, so a second click on
+the same mark is a new value) goes into the "Open scan" box, whose input event the server gets."""
+MAX_TITLES = 1500
+"""Above this many marks in the window the strip has no per-mark tooltips (the page stays small)."""
 
 
 class LineTab:
@@ -140,9 +145,10 @@ class LineTab:
             f"**{self.inspection_dd.value}**: {c['fasteners']} fasteners: {c['tight']} tight, **{c['loose']} loose**, "
             f"{c['failed']} failed, {c['uncertain']} uncertain, {c['changed']} changed ({c['loosened']} loosened, "
             f"{c['turned-back']} turned back). **{len(todo)} to act on** (`cpd-viewer report` writes the list).")
-        win = tuple(float(v) for v in self.zoom.value)
-        self.strip_html.content = strip_svg(sts, width=STRIP_WIDTH, lane_h=20, left=78, km_window=win,  # type: ignore[arg-type]
-                                            click_js=lambda m: open_scan_js(m.scan_id), show=self.wanted)
+        w0, w1 = (float(v) for v in self.zoom.value)
+        n_win = sum(1 for st in sts if st.row.fastener.position.km is None or w0 <= st.row.fastener.position.km <= w1)
+        self.strip_html.content = strip_svg(sts, width=STRIP_WIDTH, lane_h=20, left=78, km_window=(w0, w1),
+                                            click_js=OPEN_SCAN_JS, show=self.wanted, titles=n_win <= MAX_TITLES)
         self.plots_html.content = (km_distribution_svg(sts, width=STRIP_WIDTH, height=170)
                                    + change_svg(sts, width=STRIP_WIDTH, height=170))
 
@@ -168,4 +174,4 @@ class LineTab:
         self.s.go_to(scan_id)
 
 
-__all__ = ["FILTERS", "OPEN_LABEL", "LineTab", "open_scan_js"]
+__all__ = ["FILTERS", "MAX_TITLES", "OPEN_LABEL", "OPEN_SCAN_JS", "LineTab"]
