@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from .browser import browser, open_page, wait_until  # noqa: F401
+from .browser import open_page, wait_until
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ def test_line_tab_strip_filters_zoom_and_open(server, line_ws):
 
 
 @pytest.mark.browser
-def test_a_click_on_a_mark_opens_its_scan_in_the_browser(browser, server, line_ws):  # noqa: F811
+def test_a_click_on_a_mark_opens_its_scan_in_the_browser(browser, server, line_ws):
     from cpd_viewer.gui.app import ViewerApp
 
     app = ViewerApp(server, line_ws, per_client=True, annotator="tester", budget=30_000)
