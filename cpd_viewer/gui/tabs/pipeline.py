@@ -138,7 +138,8 @@ class PipelineTab:
         """The first widget value outside its range, as a message; None when all are in range.
         viser does not clamp what is typed into a number box."""
         for key, h, label in self._ranged():
-            lo, hi, _step = PARAM_RANGES[key]
+            r = _rng(key)  # the widget's span with the config field's bounds (PARAM_RANGES may say None)
+            lo, hi = r["min"], r["max"]
             try:
                 v = float(h.value)  # type: ignore[attr-defined]
             except (TypeError, ValueError):
