@@ -43,7 +43,7 @@ def test_the_shipped_v1_migration_was_not_edited(tmp_path: Path) -> None:
 
 def test_v1_database_upgrades_keeping_its_data(v1_copy: Path) -> None:
     with LabelStore(v1_copy) as store:
-        assert store.schema_version == SCHEMA_VERSION == 3
+        assert store.schema_version == SCHEMA_VERSION == 4
         assert store.integrity_check() == "ok"
         scans = [store.get_scan(i) for i in (1, 2, 3, 4)]
         assert [s.path for s in scans] == ["scans/f01_000.pcd", "scans/f01_090.pcd", "scans/f02_270.pcd",

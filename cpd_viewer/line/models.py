@@ -1,0 +1,131 @@
+"""The models a batch predicts with: the absolute estimate and the reference-relative one.
+
+The workspace's active model serves its feature set (``Workspace.model_features``); its
+partner under the same pipeline config, when one is registered, gives the other estimate:
+
+- active model absolute (e.g. ``gap-plus``): the absolute estimate; the newest model of a
+  reference-relative set on that base (``rel-gap``) gives the relative one;
+- active model relative (``rel-gap``): the relative estimate; the newest model of its base set
+  (``gap-plus``) gives the absolute one.
+
+Both read the same cached base vector (``featuresets.base_feature_set``). A relative estimate
+is the fastener's reference angle plus the predicted change since its reference scan
+(``workspace.relative``); a scan whose fastener has no reference (or whose reference has no
+features yet) has none. When the workspace has only a relative model, a scan without a usable
+reference has no estimate at all (stage ``reference``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cpd_viewer.errors import CpdError, ModelError
+
+if TYPE_CHECKING:
+    from cpd_viewer.store import Reference
+    from cpd_viewer.workspace import Workspace
+
+
+@dataclass
+class BatchModels:
+    """The batch's models (see the module docstring)."""
+
+    version: int
+    """The active model's version: the key of the batch's estimates."""
+    feature_set: str
+    absolute: tuple[int, Any] | None = None
+    """(version, model) of the absolute estimate."""
+    relative: tuple[int, Any, str] | None = None
+    """(version, model, feature set) of the relative estimate."""
+    refs: dict[str, tuple[Reference, np.ndarray]] = field(default_factory=dict)
+    """Fastener id -> (its reference, the reference scan's cached base vector)."""
+
+    def describe(self) -> str:
+        """``model v3 (gap-plus); relative: v4 (rel-gap)``."""
+        parts = []
+        if self.absolute is not None:
+            parts.append(f"absolute v{self.absolute[0]}")
+        if self.relative is not None:
+            parts.append(f"relative v{self.relative[0]} ({self.relative[2]})")
+        return f"model v{self.version} ({self.feature_set}): " + ", ".join(parts)
+
+    @property
+    def n_features(self) -> int:
+        """Inputs the models take."""
+        m = self.absolute[1] if self.absolute is not None else self.relative[1]  # type: ignore[index]
+        return int(m.n_features_in_)
+
+    def predict(self, X: np.ndarray, fastener_ids: list[str | None]
+                ) -> tuple[list[tuple[float, float] | None], list[tuple[float, float, int] | None]]:
+        """Per row of ``X`` (cached base vectors): the absolute (angle, std) and the relative
+        (angle, std, reference scan id) estimates, None where there is none."""
+        n = len(X)
+        absolute: list[tuple[float, float] | None] = [None] * n
+        relative: list[tuple[float, float, int] | None] = [None] * n
+        if n == 0:
+            return absolute, relative
+        if self.absolute is not None:
+            mean, std = self.absolute[1].predict_with_uncertainty(X)
+            absolute = [(float(a), float(s)) for a, s in zip(np.atleast_1d(mean), np.atleast_1d(std))]
+        if self.relative is not None:
+            rows = [i for i, f in enumerate(fastener_ids) if f is not None and f in self.refs]
+            if rows:
+                Xr = np.stack([X[i] - self.refs[fastener_ids[i]][1] for i in rows])  # type: ignore[index]
+                mean, std = self.relative[1].predict_with_uncertainty(Xr)
+                for i, a, s in zip(rows, np.atleast_1d(mean), np.atleast_1d(std)):
+                    ref = self.refs[fastener_ids[i]][0]  # type: ignore[index]
+                    relative[i] = (float(ref.angle_deg + a), float(s), int(ref.scan_id))
+        return absolute, relative
+
+
+def batch_models(ws: Workspace) -> BatchModels:
+    """The active model and its partner (module docstring).
+
+    Raises:
+        CpdError: No model serves the workspace's feature set and config (one line, what to do).
+        ModelError: A model's files are missing or corrupt.
+    """
+    from cpd_viewer.featuresets import base_feature_set, is_relative
+    from cpd_viewer.workspace.models import model_feature_set, read_model
+
+    rec = ws.active_model()
+    if rec is None:
+        raise CpdError(f"{ws.root}: no model for feature set {ws.model_features!r} under config {ws.config_hash}: "
+                       "label and retrain first (cpd-viewer serve), then run the batch")
+    model = ws.load_model(rec.version)
+    if model is None:
+        raise ModelError(f"{ws.root}: model v{rec.version} has no file")
+    fs, h = ws.model_features, ws.config_hash
+    out = BatchModels(rec.version, fs)
+    if is_relative(fs):
+        out.relative = (rec.version, model, fs)
+        want = lambda name: name == base_feature_set(fs)
+    else:
+        out.absolute = (rec.version, model)
+        want = lambda name: is_relative(name) and base_feature_set(name) == fs
+    for r in reversed(ws.store.list_models()):  # the newest partner whose files are whole
+        name = model_feature_set(r)
+        if r.config_hash != h or not want(name) or r.path is None:
+            continue
+        try:
+            m = read_model(ws.root, r, feature_set=name, config_hash=h)
+        except ModelError:
+            continue
+        if m is None or m.n_features_in_ != model.n_features_in_:
+            continue
+        if is_relative(name):
+            out.relative = (r.version, m, name)
+        else:
+            out.absolute = (r.version, m)
+        break
+    if out.relative is not None:
+        from cpd_viewer.workspace.relative import reference_vectors
+
+        out.refs = reference_vectors(ws.store, ws.cache, ws.feature_key)
+    return out
+
+
+__all__ = ["BatchModels", "batch_models"]
