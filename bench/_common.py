@@ -49,7 +49,12 @@ def timeit(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
         t0 = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
-    return {"median_s": float(np.median(ts)), "min_s": float(np.min(ts)), "max_s": float(np.max(ts)), "repeats": repeats}
+    return {
+        "median_s": float(np.median(ts)),
+        "min_s": float(np.min(ts)),
+        "max_s": float(np.max(ts)),
+        "repeats": repeats,
+    }
 
 
 def write_result(name: str, data: dict[str, Any]) -> Path:

@@ -56,8 +56,15 @@ def make_data(data: Path, n_scans: int, scale: float, seed: int) -> list[Path]:
     info = tag / "line.json"
     if not manifest.is_file() or not info.is_file() or json.loads(info.read_text()).get("format") != LINE_FORMAT:
         print(f"bench: generating {4 * sleepers} full-resolution scans into {tag} (once)", file=sys.stderr)
-        generate_line(tag, LineSpec(sleepers=sleepers, failure_fraction=0.0, inspections=1), seed=seed,
-                      scanner_cfg=ScannerConfig(scale=scale), workers=2, force=True, progress=True)
+        generate_line(
+            tag,
+            LineSpec(sleepers=sleepers, failure_fraction=0.0, inspections=1),
+            seed=seed,
+            scanner_cfg=ScannerConfig(scale=scale),
+            workers=2,
+            force=True,
+            progress=True,
+        )
     return [manifest]
 
 
@@ -67,8 +74,17 @@ def make_workspace(root: Path) -> Path:
 
     if not (root / "demo.json").is_file():
         print(f"bench: training a small gap-plus model workspace in {root} (once)", file=sys.stderr)
-        build_demo(root, fasteners=3, labelled=3, repeats=1, scale=0.25, seed=0,
-                   training=TrainingSettings(n_members=5, cv_folds=3), log=lambda m: None, progress=False)
+        build_demo(
+            root,
+            fasteners=3,
+            labelled=3,
+            repeats=1,
+            scale=0.25,
+            seed=0,
+            training=TrainingSettings(n_members=5, cv_folds=3),
+            log=lambda m: None,
+            progress=False,
+        )
     return root
 
 
@@ -172,8 +188,10 @@ def writer_rate(ws_dir: Path, n: int = 2000, group: int = 64) -> dict:
     try:
         p = ws.cfg.features.p
         rng = np.random.default_rng(0)
-        items = [LineItem(str(ws_dir / f"fake{i}.ply"), f"fake-{i}", LinePosition("L", "1", 1 + i * 6e-4, i),
-                          "writer-bench") for i in range(n)]
+        items = [
+            LineItem(str(ws_dir / f"fake{i}.ply"), f"fake-{i}", LinePosition("L", "1", 1 + i * 6e-4, i), "writer-bench")
+            for i in range(n)
+        ]
         fid = ws.store.put_line_fasteners([(it.fastener_key, it.position) for it in items])
         ws.store.put_inspection("writer-bench")
         from cpd_viewer.line.models import batch_models
@@ -183,8 +201,17 @@ def writer_rate(ws_dir: Path, n: int = 2000, group: int = 64) -> dict:
         for i in range(n):
             sha = f"{i:064x}"
             diag = {"n_points": 1_220_000, "flags": [], "status": {}}
-            writer.add(_Done(i, sha, [vector_entry(sha, ws.config_hash, rng.normal(size=p).astype(np.float32), diag),
-                                     vector_entry(sha, ws.feature_key, np.array([0.5], np.float32), diag)], True))
+            writer.add(
+                _Done(
+                    i,
+                    sha,
+                    [
+                        vector_entry(sha, ws.config_hash, rng.normal(size=p).astype(np.float32), diag),
+                        vector_entry(sha, ws.feature_key, np.array([0.5], np.float32), diag),
+                    ],
+                    True,
+                )
+            )
             if len(writer.pending) >= group:
                 writer.flush()
         writer.flush()
@@ -207,9 +234,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from cpd_viewer.line.items import read_items
 
-    res: dict = {"command": "python bench/bench_batch.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-                 "commit": git_commit(), "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                 "machine": machine()}
+    res: dict = {
+        "command": "python bench/bench_batch.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "commit": git_commit(),
+        "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": machine(),
+    }
     args.data.mkdir(parents=True, exist_ok=True)
     manifests = make_data(args.data, args.scans, args.scale, args.seed)
     items = read_items(manifests)[: args.scans]
@@ -229,15 +259,19 @@ def main(argv: list[str] | None = None) -> int:
         res["writer"] = writer_rate(fresh_copy(model_ws, tmp / "writer"))
     res["versions"] = versions("numpy", "dask", "distributed", "pyarrow", "open3d", "numba")
     res["peak_rss_mib_parent"] = round(peak_rss_mib(), 1)
-    print(f"{len(items)} scans ({res['inputs']['points_median']:,} points median), load at start "
-          f"{res['machine']['loadavg_at_start']}")
+    print(
+        f"{len(items)} scans ({res['inputs']['points_median']:,} points median), load at start "
+        f"{res['machine']['loadavg_at_start']}"
+    )
     for k, v in (res.get("split_ms_median") or {}).items():
         print(f"  split {k:<45} {v:9.2f} ms")
     for b in res["batch"]:
-        print(f"  batch {b['workers']} worker(s): {b['scans_per_s']:.2f} scans/s ({b['seconds']:.1f} s for "
-              f"{b['scans']}; cluster start {b['cluster_start_s']:.1f} s; load {b['loadavg_start']} -> "
-              f"{b['loadavg_end']}); CPU per scan: workers {b['cpu_ms_per_scan']['workers']:.0f} ms, parent "
-              f"{b['cpu_ms_per_scan']['parent']:.0f} ms; cached re-run {b['cached_rerun']['scans_per_s']:.1f} scans/s")
+        print(
+            f"  batch {b['workers']} worker(s): {b['scans_per_s']:.2f} scans/s ({b['seconds']:.1f} s for "
+            f"{b['scans']}; cluster start {b['cluster_start_s']:.1f} s; load {b['loadavg_start']} -> "
+            f"{b['loadavg_end']}); CPU per scan: workers {b['cpu_ms_per_scan']['workers']:.0f} ms, parent "
+            f"{b['cpu_ms_per_scan']['parent']:.0f} ms; cached re-run {b['cached_rerun']['scans_per_s']:.1f} scans/s"
+        )
     w = res["writer"]
     print(f"  writer alone: {w['rows_per_s']:.0f} rows/s (groups of {w['group']}, p = {w['p']})")
     if not args.no_write:

@@ -30,8 +30,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, git_commit, machine, write_result  # noqa: E402
 
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 CANVAS = "canvas[data-engine^='three.js']"
 JS_ARM = """([n, header]) => {
   const m = window.__viserMutable;
@@ -94,6 +102,7 @@ def main() -> int:
     app = ViewerApp(server, ws, per_client=True, annotator="bench")
     received: list[int] = []
     out: dict = {}
+
     def say(msg: str) -> None:
         print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
@@ -101,7 +110,10 @@ def main() -> int:
         say("browser")
         browser = p.chromium.launch(executable_path=chromium, args=ARGS)
         page = browser.new_context(viewport={"width": 1400, "height": 900}).new_page()
-        page.on("websocket", lambda w: w.on("framereceived", lambda f: received.append(len(f) if isinstance(f, (bytes, str)) else 0)))
+        page.on(
+            "websocket",
+            lambda w: w.on("framereceived", lambda f: received.append(len(f) if isinstance(f, (bytes, str)) else 0)),
+        )
         page.goto(f"http://127.0.0.1:{server.get_port()}/")
         page.wait_for_selector(CANVAS, timeout=60_000)
         t0 = time.monotonic()
@@ -110,7 +122,9 @@ def main() -> int:
         s = next(iter(app.sessions.values()))
         assert s.wait_idle(120)
         say(f"session on scan #{s.scan_id}")
-        page.wait_for_function("(n) => !!(window.__viserMutable.nodeRefFromName[n])", arg="/scan/raw/points", timeout=60_000)
+        page.wait_for_function(
+            "(n) => !!(window.__viserMutable.nodeRefFromName[n])", arg="/scan/raw/points", timeout=60_000
+        )
         say("scene on the page")
         page.get_by_role("combobox", name="Filter").click()
         page.get_by_role("option", name="Unlabelled", exact=True).click()
@@ -143,15 +157,20 @@ def main() -> int:
             drawn_ms.append(t_drawn)
             mbytes.append(sum(received[n0:]) / 1e6)
         out["label_to_next_scan"] = {
-            "header_ms_median": med(header_ms), "drawn_ms_median": med(drawn_ms), "drawn_ms_max": round(max(drawn_ms), 1),
-            "mb_per_scan_median": round(float(statistics.median(mbytes)), 3), "labels": len(drawn_ms),
-            "prefetch_hits": s.prefetch_hits - hits0, "display_budget": s.ctx.budget,
+            "header_ms_median": med(header_ms),
+            "drawn_ms_median": med(drawn_ms),
+            "drawn_ms_max": round(max(drawn_ms), 1),
+            "mb_per_scan_median": round(float(statistics.median(mbytes)), 3),
+            "labels": len(drawn_ms),
+            "prefetch_hits": s.prefetch_hits - hits0,
+            "display_budget": s.ctx.budget,
             "points_shown_raw": s.ctx.counts.get("raw", (0, 0))[0],
         }
         # Slider bursts: ten quick presses on the focused k slider.
         page.get_by_role("tab", name="Pipeline").click()
-        slider = page.locator("xpath=//label[normalize-space()='k (normals)']/ancestor::div[contains(@class,'mantine-Flex-root')][1]"
-                              ).locator("[role=slider]")
+        slider = page.locator(
+            "xpath=//label[normalize-space()='k (normals)']/ancestor::div[contains(@class,'mantine-Flex-root')][1]"
+        ).locator("[role=slider]")
         settle_ms, runs = [], []
         for b in range(args.bursts):
             assert s.wait_idle(120)
@@ -167,8 +186,11 @@ def main() -> int:
                 time.sleep(0.005)
             settle_ms.append((time.perf_counter() - t) * 1e3)
             runs.append(s.updates - u0)
-        out["k_slider_burst_of_10"] = {"settle_ms_median": med(settle_ms), "pipeline_runs_median": statistics.median(runs),
-                                       "bursts": len(settle_ms)}
+        out["k_slider_burst_of_10"] = {
+            "settle_ms_median": med(settle_ms),
+            "pipeline_runs_median": statistics.median(runs),
+            "bursts": len(settle_ms),
+        }
         browser.close()
     cyc = out["label_to_next_scan"]["drawn_ms_median"] / 1e3
     out["labels_per_hour"] = {"machine_bound": round(3600 / cyc), "with_2s_per_decision": round(3600 / (cyc + 2.0))}

@@ -50,8 +50,11 @@ def make_scan(scale: float, seed: int, angle: int):
 
 def _stats(xs: list[float]) -> dict[str, float]:
     a = np.asarray(xs, dtype=float)
-    return {"median_ms": round(float(np.median(a)), 3), "min_ms": round(float(a.min()), 3),
-            "max_ms": round(float(a.max()), 3)}
+    return {
+        "median_ms": round(float(np.median(a)), 3),
+        "min_ms": round(float(a.min()), 3),
+        "max_ms": round(float(a.max()), 3),
+    }
 
 
 # --- the Open3D-defaults baseline ------------------------------------------------------------
@@ -75,8 +78,9 @@ def open3d_baseline(points: np.ndarray, template, k: int = 16, p: int = 4000) ->
 
     t0 = tic()
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template.registration_points))
-    res = reg.registration_icp(src, clean, 2.0, template.nominal_T_scan_template,
-                               reg.TransformationEstimationPointToPoint())
+    res = reg.registration_icp(
+        src, clean, 2.0, template.nominal_T_scan_template, reg.TransformationEstimationPointToPoint()
+    )
     T = np.asarray(res.transformation)
     t["registration"] = (tic() - t0) * 1e3
 
@@ -127,11 +131,19 @@ def open3d_baseline(points: np.ndarray, template, k: int = 16, p: int = 4000) ->
 def numba_compile_from_scratch() -> float:
     """Seconds to compile every kernel in a fresh process with an empty cache."""
     with tempfile.TemporaryDirectory() as d:
-        code = ("import time; t = time.perf_counter(); from cpd_viewer.core import kernels; kernels.warm_up(); "
-                "print(time.perf_counter() - t)")
+        code = (
+            "import time; t = time.perf_counter(); from cpd_viewer.core import kernels; kernels.warm_up(); "
+            "print(time.perf_counter() - t)"
+        )
         env = {**os.environ, "NUMBA_CACHE_DIR": d}
-        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
-                             cwd=Path(__file__).resolve().parent.parent)
+        out = subprocess.run(
+            [sys.executable, "-c", code],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).resolve().parent.parent,
+        )
         return float(out.stdout.strip().splitlines()[-1])
 
 
@@ -142,8 +154,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--angle", type=int, default=135)
-    ap.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
-                    help="also time a from-scratch numba compile in a subprocess (~20 s)")
+    ap.add_argument(
+        "--compile",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also time a from-scratch numba compile in a subprocess (~20 s)",
+    )
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args(argv)
     if args.repeats < 5:
@@ -220,22 +236,39 @@ def main(argv: list[str] | None = None) -> int:
         "loadavg_start": load_start,
         "loadavg_end": load_end,
         "versions": versions("numpy", "scipy", "open3d", "numba"),
-        "input": {"synth_seed": args.seed, "angle_deg": args.angle, "scale": args.scale,
-                  "scan_points": int(scan.n_points), "organized_shape": list(scan.organized_shape or ()),
-                  "roi_points": int(base.preprocess.n_roi), "registration_scan_points": int(base.registration.n_scan_points),
-                  "rod_points": int(len(base.crop.rod_points)), "centerline_points": int(len(base.centerline.points)),
-                  "bolt_top_points": int(len(base.crop.bolt_top_points)), "k": cfg.normals.k, "p": cfg.features.p},
+        "input": {
+            "synth_seed": args.seed,
+            "angle_deg": args.angle,
+            "scale": args.scale,
+            "scan_points": int(scan.n_points),
+            "organized_shape": list(scan.organized_shape or ()),
+            "roi_points": int(base.preprocess.n_roi),
+            "registration_scan_points": int(base.registration.n_scan_points),
+            "rod_points": int(len(base.crop.rod_points)),
+            "centerline_points": int(len(base.centerline.points)),
+            "bolt_top_points": int(len(base.crop.bolt_top_points)),
+            "k": cfg.normals.k,
+            "p": cfg.features.p,
+        },
         "repeats": args.repeats,
         "baseline_repeats": args.baseline_repeats,
-        "ours": {"stages": {k: _stats(v) for k, v in stage_ms.items()}, "end_to_end": _stats(e2e),
-                 "end_to_end_cpu": _stats(e2e_cpu)},
+        "ours": {
+            "stages": {k: _stats(v) for k, v in stage_ms.items()},
+            "end_to_end": _stats(e2e),
+            "end_to_end_cpu": _stats(e2e_cpu),
+        },
         "rerun": {**rerun, "features_identical_to_fresh_run": same},
         "baseline_open3d": {"stages": {k: _stats(v) for k, v in b_stage.items()}, "end_to_end": _stats(b_e2e)},
         "ratio_baseline_over_ours": round(base_med / ours_med, 2),
-        "numba": {"load_from_cache_s": round(numba_load_s, 3),
-                  "compile_from_scratch_s": None if compile_s is None else round(compile_s, 2)},
-        "registration": {"fitness": base.registration.fitness, "rmse_mm": base.registration.rmse,
-                         "iterations": base.registration.iterations},
+        "numba": {
+            "load_from_cache_s": round(numba_load_s, 3),
+            "compile_from_scratch_s": None if compile_s is None else round(compile_s, 2),
+        },
+        "registration": {
+            "fitness": base.registration.fitness,
+            "rmse_mm": base.registration.rmse,
+            "iterations": base.registration.iterations,
+        },
         "peak_rss_mib": round(peak_rss_mib(), 1),
         "targets_ms": {"end_to_end": 150, "end_to_end_aim": 100, "rerun": 20, "ratio_min": 8},
     }
@@ -249,12 +282,16 @@ def main(argv: list[str] | None = None) -> int:
                 history = old.get("history", [])
             except (OSError, json.JSONDecodeError):
                 history = []
-        history.append({k: result[k] for k in ("time_utc", "commit", "loadavg_start", "loadavg_end")}
-                       | {"ours_e2e_median_ms": result["ours"]["end_to_end"]["median_ms"],
-                          "rerun_k_median_ms": rerun["k_16_to_20"]["median_ms"],
-                          "rerun_p_median_ms": rerun["p_4000_to_7000"]["median_ms"],
-                          "baseline_e2e_median_ms": result["baseline_open3d"]["end_to_end"]["median_ms"],
-                          "ratio": result["ratio_baseline_over_ours"]})
+        history.append(
+            {k: result[k] for k in ("time_utc", "commit", "loadavg_start", "loadavg_end")}
+            | {
+                "ours_e2e_median_ms": result["ours"]["end_to_end"]["median_ms"],
+                "rerun_k_median_ms": rerun["k_16_to_20"]["median_ms"],
+                "rerun_p_median_ms": rerun["p_4000_to_7000"]["median_ms"],
+                "baseline_e2e_median_ms": result["baseline_open3d"]["end_to_end"]["median_ms"],
+                "ratio": result["ratio_baseline_over_ours"],
+            }
+        )
         result["history"] = history[-20:]
         print(f"wrote {write_result('pipeline', result)}")
     return 0
@@ -262,8 +299,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _print_table(r: dict) -> None:
     o, b = r["ours"]["stages"], r["baseline_open3d"]["stages"]
-    print(f"{r['input']['scan_points']} points ({r['input']['scale']}x), k={r['input']['k']}, p={r['input']['p']}; "
-          f"load {r['loadavg_start']} -> {r['loadavg_end']}; {r['machine']['cores']} cores")
+    print(
+        f"{r['input']['scan_points']} points ({r['input']['scale']}x), k={r['input']['k']}, p={r['input']['p']}; "
+        f"load {r['loadavg_start']} -> {r['loadavg_end']}; {r['machine']['cores']} cores"
+    )
     print(f"{'stage':<14}{'ours median':>12}{'ours min':>10}{'open3d median':>15}")
     for k in STAGES:
         print(f"{k:<14}{o[k]['median_ms']:>12.1f}{o[k]['min_ms']:>10.1f}{b[k]['median_ms']:>15.1f}")
@@ -272,8 +311,10 @@ def _print_table(r: dict) -> None:
     for name, v in r["rerun"].items():
         if isinstance(v, dict):
             print(f"re-run {name:<18}{v['median_ms']:>8.1f} ms (min {v['min_ms']:.1f})")
-    print(f"ratio open3d / ours: {r['ratio_baseline_over_ours']}x; numba cache load {r['numba']['load_from_cache_s']} s, "
-          f"compile from scratch {r['numba']['compile_from_scratch_s']} s; peak RSS {r['peak_rss_mib']} MiB")
+    print(
+        f"ratio open3d / ours: {r['ratio_baseline_over_ours']}x; numba cache load {r['numba']['load_from_cache_s']} s, "
+        f"compile from scratch {r['numba']['compile_from_scratch_s']} s; peak RSS {r['peak_rss_mib']} MiB"
+    )
 
 
 if __name__ == "__main__":

@@ -101,7 +101,11 @@ def time_predict(fn, x: np.ndarray, repeats: int = 2000) -> dict[str, float]:
         t0 = time.perf_counter()
         fn(x)
         times.append(time.perf_counter() - t0)
-    return {"median_ms": statistics.median(times) * 1e3, "min_ms": min(times) * 1e3, "p99_ms": float(np.percentile(times, 99)) * 1e3}
+    return {
+        "median_ms": statistics.median(times) * 1e3,
+        "min_ms": min(times) * 1e3,
+        "p99_ms": float(np.percentile(times, 99)) * 1e3,
+    }
 
 
 def min_time(fn, repeats: int = 7) -> float:
@@ -167,8 +171,12 @@ def main() -> int:
     ap.add_argument("--n-hidden", type=int, default=10)
     ap.add_argument("--trainers", default="lm,lbfgs,adam")
     ap.add_argument("--ensemble", action="store_true", help="also time a 5-member LM ensemble")
-    ap.add_argument("--no-torch-threads-variant", dest="torch_threads_variant", action="store_false",
-                    help="skip the runs with num_threads=None (torch's --threads for training)")
+    ap.add_argument(
+        "--no-torch-threads-variant",
+        dest="torch_threads_variant",
+        action="store_false",
+        help="skip the runs with num_threads=None (torch's --threads for training)",
+    )
     ap.add_argument("--repeats-torch-threads", type=int, default=1, help="fits per trainer in that variant")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "train.json")
     args = ap.parse_args()
@@ -238,7 +246,9 @@ def main() -> int:
     ensemble_result = None
     if args.ensemble:
         t = time.perf_counter()
-        ens = EnsembleRegressor(AngleRegressor(n_hidden=args.n_hidden, trainer="lm"), n_members=5).fit(X, y, groups=groups)
+        ens = EnsembleRegressor(AngleRegressor(n_hidden=args.n_hidden, trainer="lm"), n_members=5).fit(
+            X, y, groups=groups
+        )
         t_ens = time.perf_counter() - t
         mean, std = ens.predict_with_uncertainty(Xte)
         ensemble_result = {

@@ -36,8 +36,13 @@ from _common import git_commit, machine  # noqa: E402
 
 def _stats(ms: list[float]) -> dict:
     a = np.asarray(ms)
-    return {"median_ms": round(float(np.median(a)), 2), "min_ms": round(float(a.min()), 2),
-            "p90_ms": round(float(np.percentile(a, 90)), 2), "max_ms": round(float(a.max()), 2), "n": len(ms)}
+    return {
+        "median_ms": round(float(np.median(a)), 2),
+        "min_ms": round(float(a.min()), 2),
+        "p90_ms": round(float(np.percentile(a, 90)), 2),
+        "max_ms": round(float(a.max()), 2),
+        "n": len(ms),
+    }
 
 
 def make_scan_file(out: Path, scale: float, seed: int) -> tuple[Path, dict]:
@@ -49,14 +54,21 @@ def make_scan_file(out: Path, scale: float, seed: int) -> tuple[Path, dict]:
     fastener = make_fastener(fastener_rng(seed, 0), fastener_id=0)
     s = scan_fastener(fastener, 135, "tighten", np.random.default_rng(seed), ScannerConfig(scale=scale))
     write_ply(out, s.scan.points.astype(np.float32))
-    return out, {"n_points": int(s.scan.n_points), "grid": list(s.scan.organized_shape or ()), "scale": scale,
-                 "angle_deg": 135, "seed": seed}
+    return out, {
+        "n_points": int(s.scan.n_points),
+        "grid": list(s.scan.organized_shape or ()),
+        "scale": scale,
+        "angle_deg": 135,
+        "seed": seed,
+    }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=15)
-    ap.add_argument("--scale", type=float, default=1.0, help="synthetic camera scale (1 = 1280 x 1024, full resolution)")
+    ap.add_argument(
+        "--scale", type=float, default=1.0, help="synthetic camera scale (1 = 1280 x 1024, full resolution)"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-client", action="store_true", help="skip the websocket cross-check")
     ap.add_argument("--out", default=str(RESULTS / "viewer.json"))
@@ -134,9 +146,15 @@ def main() -> int:
             "rerun_stages_median_ms": {st: round(float(np.median(v)), 2) for st, v in stage_ms.items()},
             "reused_stages": list(s.result.reused),
         }
-        print(f"{name}: server {results[name]['server_update']['median_ms']:.1f} ms median "
-              f"(pipeline {results[name]['pipeline_rerun']['median_ms']:.1f}, draw {results[name]['scene_update']['median_ms']:.1f})"
-              + (f", at a websocket client {results[name]['to_websocket_client']['median_ms']:.1f} ms" if client_ms else ""))
+        print(
+            f"{name}: server {results[name]['server_update']['median_ms']:.1f} ms median "
+            f"(pipeline {results[name]['pipeline_rerun']['median_ms']:.1f}, draw {results[name]['scene_update']['median_ms']:.1f})"
+            + (
+                f", at a websocket client {results[name]['to_websocket_client']['median_ms']:.1f} ms"
+                if client_ms
+                else ""
+            )
+        )
     r = s.result
     data = {
         "bench": "viewer",
@@ -144,8 +162,13 @@ def main() -> int:
         "commit": git_commit(),
         "machine": machine(),
         "versions": {"numpy": np.__version__, "viser": viser.__version__},
-        "input": {**scan_info, "rod_points": int(len(r.crop.rod_points)), "centerline_points": int(len(r.centerline.points)),
-                  "display_budget": s.ctx.budget, "normals_drawn": s.ctx.counts.get("normals", (0, 0))[0]},
+        "input": {
+            **scan_info,
+            "rod_points": int(len(r.crop.rod_points)),
+            "centerline_points": int(len(r.centerline.points)),
+            "display_budget": s.ctx.budget,
+            "normals_drawn": s.ctx.counts.get("normals", (0, 0))[0],
+        },
         "target_ms": 100,
         "first_load": {k: round(v, 1) for k, v in first_load.items()},
         "results": results,

@@ -250,8 +250,9 @@ def config_with(cfg: PipelineConfig, assignments: list[str] | tuple[str, ...]) -
     return override(cfg, assignments)
 
 
-def config_from_dict(data: Mapping[str, Any], base: PipelineConfig | None = None, *,
-                     where: str = "config") -> PipelineConfig:
+def config_from_dict(
+    data: Mapping[str, Any], base: PipelineConfig | None = None, *, where: str = "config"
+) -> PipelineConfig:
     """A ``PipelineConfig`` from a (possibly partial) nested dict over ``base`` (:func:`override`).
 
     Raises:

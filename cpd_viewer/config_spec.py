@@ -80,8 +80,12 @@ class Range:
         Raises:
             TypeError: ``value`` does not compare with numbers.
         """
-        return ((self.ge is None or value >= self.ge) and (self.gt is None or value > self.gt)
-                and (self.le is None or value <= self.le) and (self.lt is None or value < self.lt))
+        return (
+            (self.ge is None or value >= self.ge)
+            and (self.gt is None or value > self.gt)
+            and (self.le is None or value <= self.le)
+            and (self.lt is None or value < self.lt)
+        )
 
     def __str__(self) -> str:
         lo, hi = self.min, self.max
@@ -136,8 +140,13 @@ def _field_docs(cls: type) -> dict[str, str]:
             continue
         body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
         for stmt, nxt in itertools.pairwise(body):
-            if (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name) and isinstance(nxt, ast.Expr)
-                    and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+            if (
+                isinstance(stmt, ast.AnnAssign)
+                and isinstance(stmt.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
                 docs[stmt.target.id] = " ".join(nxt.value.value.split())
     return docs
 
@@ -450,10 +459,15 @@ def field_spec(cfg: Any, path: str) -> FieldSpec:
             raise ValueError(f"{path} is a section; its fields are {path}.{{{_known(_fields(tp))}}}")
         rng: Range | None = f.metadata.get("range")
         return FieldSpec(
-            name=path, type=tp, default=None if value is MISSING else value,
-            min=rng.min if rng else None, max=rng.max if rng else None, choices=_choices(tp),
+            name=path,
+            type=tp,
+            default=None if value is MISSING else value,
+            min=rng.min if rng else None,
+            max=rng.max if rng else None,
+            choices=_choices(tp),
             doc=_field_docs(cls).get(part, ""),
-            min_exclusive=bool(rng and rng.gt is not None), max_exclusive=bool(rng and rng.lt is not None),
+            min_exclusive=bool(rng and rng.gt is not None),
+            max_exclusive=bool(rng and rng.lt is not None),
         )
     raise ValueError(f"{path}: a section, not a field")
 
@@ -480,6 +494,7 @@ def config_fields(cfg: Any) -> tuple[FieldSpec, ...]:
 
 
 # --- overrides: the one parser of --set, --synth-set, config files and workspace.json ------------
+
 
 @dataclass(frozen=True)
 class _Item:
@@ -536,7 +551,11 @@ def _apply(node: Any, items: list[_Item], depth: int) -> Any:
     for key, group in groups.items():
         name = ".".join((*items[0].path[:depth], key))
         if key not in flds:
-            what = f"{here} has no field" if here else f"unknown {'section' if len(group[0].path) > depth + 1 else 'field'}"
+            what = (
+                f"{here} has no field"
+                if here
+                else f"unknown {'section' if len(group[0].path) > depth + 1 else 'field'}"
+            )
             raise ValueError(f"{group[0].label}: {what} {key!r}; known: {_known(flds)}")
         current = getattr(node, key)
         if is_dataclass(current):

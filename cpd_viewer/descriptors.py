@@ -184,14 +184,32 @@ def measure_arch_gap(
         if m >= pred - tol:  # only a bin far *below* its course can take the minimum
             good.append((m, s0, e0))
     if not good:
-        return ArchGap(nan, nan, nan, radius_mm, int(len(arch)), int(len(block_points_t)), n_bins=len(bins),
-                       n_outlier_bins=len(bins), block_spread_mm=spread)
+        return ArchGap(
+            nan,
+            nan,
+            nan,
+            radius_mm,
+            int(len(arch)),
+            int(len(block_points_t)),
+            n_bins=len(bins),
+            n_outlier_bins=len(bins),
+            block_spread_mm=spread,
+        )
     z_axis, s0, e0 = min(good)
     at = np.median(xy[s0:e0], axis=0)
     z_block = float(zb)
-    return ArchGap(z_axis - radius_mm - z_block, z_axis, z_block, radius_mm, int(len(arch)), int(len(block_points_t)),
-                   (float(at[0]), float(at[1])), n_bins=len(bins), n_outlier_bins=len(bins) - len(good),
-                   block_spread_mm=spread)
+    return ArchGap(
+        z_axis - radius_mm - z_block,
+        z_axis,
+        z_block,
+        radius_mm,
+        int(len(arch)),
+        int(len(block_points_t)),
+        (float(at[0]), float(at[1])),
+        n_bins=len(bins),
+        n_outlier_bins=len(bins) - len(good),
+        block_spread_mm=spread,
+    )
 
 
 def clip_profile(
@@ -300,33 +318,54 @@ def descriptor_limits(template) -> DescriptorLimits:
     return lim
 
 
-def check_descriptors(gap: ArchGap, radius: RodRadiusEstimate, profile: npt.NDArray[np.float64],
-                      n_leaked_excluded: int, limits: DescriptorLimits) -> Diagnostics:
+def check_descriptors(
+    gap: ArchGap,
+    radius: RodRadiusEstimate,
+    profile: npt.NDArray[np.float64],
+    n_leaked_excluded: int,
+    limits: DescriptorLimits,
+) -> Diagnostics:
     """Plausibility of one scan's descriptors against the template (pass / warn / fail, reasons)."""
     diag = DiagnosticsBuilder("descriptors")
     cov = float(np.isfinite(profile).mean()) if len(profile) else 0.0
-    diag.metric(gap_mm=gap.gap_mm, free_gap_mm=limits.free_gap_mm, radius_mm=radius.radius_mm,
-                outlier_bins=gap.n_outlier_bins, profile_coverage=cov, leaked_excluded=n_leaked_excluded)
+    diag.metric(
+        gap_mm=gap.gap_mm,
+        free_gap_mm=limits.free_gap_mm,
+        radius_mm=radius.radius_mm,
+        outlier_bins=gap.n_outlier_bins,
+        profile_coverage=cov,
+        leaked_excluded=n_leaked_excluded,
+    )
     if np.isfinite(gap.gap_mm):
         if gap.gap_mm < -GAP_BELOW_FAIL_MM:
-            diag.fail(f"the arch's underside is {-gap.gap_mm:.2f} mm below the insulation block's top: impossible "
-                      "(block points in the rod set, or a wrong bar radius)")
+            diag.fail(
+                f"the arch's underside is {-gap.gap_mm:.2f} mm below the insulation block's top: impossible "
+                "(block points in the rod set, or a wrong bar radius)"
+            )
         elif limits.free_gap_mm is not None and gap.gap_mm > limits.free_gap_mm + GAP_ABOVE_FAIL_MM:
-            diag.fail(f"the arch is {gap.gap_mm:.2f} mm above the block, {gap.gap_mm - limits.free_gap_mm:.1f} mm "
-                      "more than this clip at 0 degrees: clip missing, lifted or not seated")
+            diag.fail(
+                f"the arch is {gap.gap_mm:.2f} mm above the block, {gap.gap_mm - limits.free_gap_mm:.1f} mm "
+                "more than this clip at 0 degrees: clip missing, lifted or not seated"
+            )
         elif limits.free_gap_mm is not None and gap.gap_mm > limits.free_gap_mm + GAP_ABOVE_WARN_MM:
-            diag.warn(f"arch gap {gap.gap_mm:.2f} mm is beyond the template clip's free gap "
-                      f"({limits.free_gap_mm:.2f} mm): looser than 0 degrees, outside the calibrated range")
+            diag.warn(
+                f"arch gap {gap.gap_mm:.2f} mm is beyond the template clip's free gap "
+                f"({limits.free_gap_mm:.2f} mm): looser than 0 degrees, outside the calibrated range"
+            )
     if gap.n_outlier_bins:
-        diag.warn(f"{gap.n_outlier_bins} bin{'s' if gap.n_outlier_bins > 1 else ''} of the arch over the block "
-                  "left out: off the arch's course (stray points)")
+        diag.warn(
+            f"{gap.n_outlier_bins} bin{'s' if gap.n_outlier_bins > 1 else ''} of the arch over the block "
+            "left out: off the arch's course (stray points)"
+        )
     if n_leaked_excluded:
         diag.warn(f"{n_leaked_excluded} centerline points left out: their rod points lie on template parts")
     if np.isfinite(radius.radius_mm):
         dr = radius.radius_mm - limits.rod_radius_mm
         if abs(dr) > RADIUS_FAIL_MM:
-            diag.fail(f"measured bar radius {radius.radius_mm:.2f} mm is {dr:+.2f} mm off the template's "
-                      f"{limits.rod_radius_mm:.2f} mm: not this clip, or the rod set is not a bar")
+            diag.fail(
+                f"measured bar radius {radius.radius_mm:.2f} mm is {dr:+.2f} mm off the template's "
+                f"{limits.rod_radius_mm:.2f} mm: not this clip, or the rod set is not a bar"
+            )
         elif abs(dr) > RADIUS_WARN_MM:
             diag.warn(f"measured bar radius {radius.radius_mm:.2f} mm is {dr:+.2f} mm off the template's")
     else:
@@ -391,8 +430,14 @@ def _compute_descriptors(result, template, n_bins: int) -> Descriptors:
         lo, hi = np.asarray(box["min"], float), np.asarray(box["max"], float)
         # Only the points in the box, transformed in one pass (not the whole cloud: ~1 M points).
         pre = result.preprocess
-        block = kernels.to_frame_in_box_at(np.ascontiguousarray(pre.source, np.float64), pre.index,
-                                           np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), lo, hi)
+        block = kernels.to_frame_in_box_at(
+            np.ascontiguousarray(pre.source, np.float64),
+            pre.index,
+            np.ascontiguousarray(T[:3, :3]),
+            np.ascontiguousarray(T[:3, 3]),
+            lo,
+            hi,
+        )
         # The block's footprint: the top box grown back by its inset (it stays clear of the edges).
         foot_lo, foot_hi = (lo[0] - 2.0, lo[1] - 2.0), (hi[0] + 2.0, hi[1] + 2.0)
     else:
@@ -408,5 +453,13 @@ def _compute_descriptors(result, template, n_bins: int) -> Descriptors:
 
     top = bolt_top_height(T, result.plane)  # at the bolt axis, template frame
     diag = check_descriptors(gap, rad, prof, n_leak, descriptor_limits(template))
-    return Descriptors(prof, cnt, rad, gap, float(top), resample_sorted(distances, 64) if len(distances) > 1 else
-                       np.full(64, np.nan), diag, n_leak)
+    return Descriptors(
+        prof,
+        cnt,
+        rad,
+        gap,
+        float(top),
+        resample_sorted(distances, 64) if len(distances) > 1 else np.full(64, np.nan),
+        diag,
+        n_leak,
+    )

@@ -39,8 +39,14 @@ from cpd_viewer.errors import CpdError
 J = TypeVar("J")
 R = TypeVar("R")
 
-THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
-              "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+THREAD_ENV = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "NUMBA_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+)
 """Thread-count variables set to 1 for the worker processes."""
 MESSAGE_CHARS = 500
 """Failure messages stored in the cache are cut to this length."""
@@ -235,9 +241,12 @@ def run_jobs(
             on_progress(int(k))
             block = False
 
-    with single_threaded_children(), ProcessPoolExecutor(
-        max_workers=n_proc, mp_context=ctx, initializer=_start, initargs=(init, initargs, progress_q)
-    ) as pool:
+    with (
+        single_threaded_children(),
+        ProcessPoolExecutor(
+            max_workers=n_proc, mp_context=ctx, initializer=_start, initargs=(init, initargs, progress_q)
+        ) as pool,
+    ):
         pending: dict[Future[Any], J] = {pool.submit(_call, fn, job): job for job in todo}
         while pending:
             done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
@@ -276,8 +285,9 @@ def vector_entry(sha256: str, key: str, vector: Any, diagnostics: Mapping[str, A
     return CacheEntry(sha256, key, np.asarray(vector, np.float64), dict(diagnostics or {}))
 
 
-def failure_entry(sha256: str, key: str, stage: str, message: str = "",
-                  diagnostics: Mapping[str, Any] | None = None) -> Any:
+def failure_entry(
+    sha256: str, key: str, stage: str, message: str = "", diagnostics: Mapping[str, Any] | None = None
+) -> Any:
     """A feature-cache failure record: the stage (a pipeline stage, ``load``, a method or feature
     set name) and one line why, cut to ``MESSAGE_CHARS``."""
     from cpd_viewer.store.features import CacheEntry

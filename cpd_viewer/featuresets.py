@@ -100,34 +100,44 @@ def cpd_vector(result, template) -> npt.NDArray[np.float64]:
     return np.asarray(_checked(result).feature_vector, dtype=np.float64)
 
 
-_describe(FeatureSetInfo("cpd", "the paper's sorted centerline-to-bolt-top distances (p values), the reference",
-                         hidden_units=10))
+_describe(
+    FeatureSetInfo(
+        "cpd", "the paper's sorted centerline-to-bolt-top distances (p values), the reference", hidden_units=10
+    )
+)
 
 
 def gap_plus_vector(result, template) -> npt.NDArray[np.float64]:
     d = _descriptors(result, template)
     if not np.isfinite(d.gap.gap_mm):
         raise FeatureSetError(
-            f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
+            f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)"
+        )
     return np.array([d.gap.gap_mm])
 
 
-_describe(FeatureSetInfo(
-    "gap-plus", "the middle arch's gap to the insulation block (mm), bar radius measured from the scan",
-    hidden_units=3))
+_describe(
+    FeatureSetInfo(
+        "gap-plus",
+        "the middle arch's gap to the insulation block (mm), bar radius measured from the scan",
+        hidden_units=3,
+    )
+)
 
 
 def cpd_plus_vector(result, template) -> npt.NDArray[np.float64]:
     d = _descriptors(result, template)
     if not np.isfinite(d.gap.gap_mm):
         raise FeatureSetError(
-            f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)")
+            f"arch gap not measurable ({d.gap.n_arch_points} arch, {d.gap.n_block_points} block points)"
+        )
     radius = d.radius.radius_mm if np.isfinite(d.radius.radius_mm) else template.rod_radius_mm
     return np.r_[d.cpd_quantiles, fill_along(d.profile), d.gap.gap_mm, d.bolt_top_z_mm, radius]
 
 
-_describe(FeatureSetInfo("cpd-plus", "CPD quantiles + clip height profile + arch gap + bolt top + bar radius",
-                         hidden_units=3))
+_describe(
+    FeatureSetInfo("cpd-plus", "CPD quantiles + clip height profile + arch gap + bolt top + bar radius", hidden_units=3)
+)
 
 
 def profile_vector(result, template) -> npt.NDArray[np.float64]:
@@ -135,8 +145,14 @@ def profile_vector(result, template) -> npt.NDArray[np.float64]:
     return fill_along(d.profile)
 
 
-_describe(FeatureSetInfo("profile", "the clip's centerline height profile (64 bins along its nominal centerline)",
-                         hidden_units=10, workspace=False))
+_describe(
+    FeatureSetInfo(
+        "profile",
+        "the clip's centerline height profile (64 bins along its nominal centerline)",
+        hidden_units=10,
+        workspace=False,
+    )
+)
 
 
 def top_vector(result, template) -> npt.NDArray[np.float64]:
@@ -155,10 +171,21 @@ RELATIVE_BASE: dict[str, str] = {"rel-top": "top", "rel-gap": "gap-plus"}
 """Reference-relative feature set -> the absolute set it subtracts (the fastener's reference
 scan's value from the scan's). The cache holds the absolute vectors; the workspace subtracts."""
 
-_describe(FeatureSetInfo("rel-top", "the bolt top's height change since the fastener's reference scan (mm): "
-                         "the bolt travel; needs a reference scan per fastener", hidden_units=3))
-_describe(FeatureSetInfo("rel-gap", "the arch gap's change since the fastener's reference scan (mm); "
-                         "needs a reference scan per fastener", hidden_units=3))
+_describe(
+    FeatureSetInfo(
+        "rel-top",
+        "the bolt top's height change since the fastener's reference scan (mm): "
+        "the bolt travel; needs a reference scan per fastener",
+        hidden_units=3,
+    )
+)
+_describe(
+    FeatureSetInfo(
+        "rel-gap",
+        "the arch gap's change since the fastener's reference scan (mm); needs a reference scan per fastener",
+        hidden_units=3,
+    )
+)
 
 
 def base_feature_set(name: str) -> str:

@@ -142,9 +142,14 @@ def registration_model(template: Template, cfg: RegistrationConfig) -> Registrat
     axis = template.axis_part or ("bolt" if "bolt" in parts else None)
     plane = template.plane_part or ("base_plate" if "base_plate" in parts else None)
     model = prepare_model(
-        parts, template.registration_parts, axis_part=axis, plane_part=plane,
+        parts,
+        template.registration_parts,
+        axis_part=axis,
+        plane_part=plane,
         axis_travel_mm=template.thread_pitch_mm * template.max_angle_deg / 360.0,
-        template_points=cfg.template_points, bolt_top_box=(template.bolt_top_box.min, template.bolt_top_box.max))
+        template_points=cfg.template_points,
+        bolt_top_box=(template.bolt_top_box.min, template.bolt_top_box.max),
+    )
     if len(_MODELS) > 8:
         _MODELS.clear()
     _MODELS[key] = (template, model)
@@ -180,8 +185,14 @@ def plausibility_limits(template: Template) -> Limits:
             above = float((nominal[:, 2] > top).mean())
     else:
         nominal = None
-    lim = Limits(part_points=fixed, travel_mm=travel, bolt_top_z_mm=top, nominal_centerline=nominal,
-                 expected_coverage=expected_cov, expected_above_top=above)
+    lim = Limits(
+        part_points=fixed,
+        travel_mm=travel,
+        bolt_top_z_mm=top,
+        nominal_centerline=nominal,
+        expected_coverage=expected_cov,
+        expected_above_top=above,
+    )
     if len(_LIMITS) > 8:
         _LIMITS.clear()
     _LIMITS[id(template)] = (template, lim)
@@ -228,8 +239,11 @@ def run_pipeline(
     reusable = previous is not None and previous.scan_fingerprint == fp and previous.template_name == template.name
 
     def same(stage: str) -> bool:
-        return bool(reusable) and all(getattr(previous.config, s) == getattr(cfg, s) for s in _DEPENDS[stage]) \
+        return (
+            bool(reusable)
+            and all(getattr(previous.config, s) == getattr(cfg, s) for s in _DEPENDS[stage])
             and getattr(previous, stage) is not None
+        )
 
     out: dict[str, object] = {}
     timings: dict[str, float] = {}
@@ -237,8 +251,16 @@ def run_pipeline(
     roi, boxes, top = _boxes(template)
 
     def finish(failed: str | None = None, error: str | None = None) -> PipelineResult:
-        return PipelineResult(config=cfg, template_name=template.name, scan_fingerprint=fp, failed_stage=failed,
-                              error=error, timings_ms=timings, reused=tuple(reused), **out)  # type: ignore[arg-type]
+        return PipelineResult(
+            config=cfg,
+            template_name=template.name,
+            scan_fingerprint=fp,
+            failed_stage=failed,
+            error=error,
+            timings_ms=timings,
+            reused=tuple(reused),
+            **out,
+        )  # type: ignore[arg-type]
 
     for stage in STAGES:
         if same(stage):
@@ -248,16 +270,35 @@ def run_pipeline(
         else:
             t0 = time.perf_counter()
             if stage == "preprocess":
-                res = preprocess(pts, roi.min, roi.max, template.nominal_T_scan_template, cfg.preprocess,
-                                 organized_shape=shape, pixel_index=pix, sample_points=cfg.registration.scan_points)
+                res = preprocess(
+                    pts,
+                    roi.min,
+                    roi.max,
+                    template.nominal_T_scan_template,
+                    cfg.preprocess,
+                    organized_shape=shape,
+                    pixel_index=pix,
+                    sample_points=cfg.registration.scan_points,
+                )
             elif stage == "registration":
                 pre = out["preprocess"]  # type: ignore[assignment]
-                res = register(pre.thinned(cfg.registration.scan_points), registration_model(template, cfg.registration),
-                               template.nominal_T_scan_template, cfg.registration)
+                res = register(
+                    pre.thinned(cfg.registration.scan_points),
+                    registration_model(template, cfg.registration),
+                    template.nominal_T_scan_template,
+                    cfg.registration,
+                )
             elif stage == "crop":
                 pre: PreprocessResult = out["preprocess"]  # type: ignore[assignment]
-                res = crop(pre.source, out["registration"].T_scan_template,  # type: ignore[union-attr]
-                           roi, boxes, top, cfg.crop, index=pre.index)
+                res = crop(
+                    pre.source,
+                    out["registration"].T_scan_template,  # type: ignore[union-attr]
+                    roi,
+                    boxes,
+                    top,
+                    cfg.crop,
+                    index=pre.index,
+                )
             elif stage == "normals":
                 rod = out["crop"].rod_points  # type: ignore[union-attr]
                 cache = None
@@ -266,8 +307,14 @@ def run_pipeline(
                 res = estimate_normals(rod, cfg.normals, neighbors=cache)
             elif stage == "centerline":
                 nres: NormalsResult = out["normals"]  # type: ignore[assignment]
-                res = extract_centerline(out["crop"].rod_points, nres.normals,  # type: ignore[union-attr]
-                                         template.rod_radius_mm, cfg.centerline, neighbors=nres.neighbors, k=nres.k)
+                res = extract_centerline(
+                    out["crop"].rod_points,
+                    nres.normals,  # type: ignore[union-attr]
+                    template.rod_radius_mm,
+                    cfg.centerline,
+                    neighbors=nres.neighbors,
+                    k=nres.k,
+                )
             elif stage == "plane":
                 T = out["registration"].T_scan_template  # type: ignore[union-attr]
                 res = fit_plane_msac(out["crop"].bolt_top_points, cfg.plane, up=T[:3, 2])  # type: ignore[union-attr]
@@ -277,10 +324,14 @@ def run_pipeline(
                 T = out["registration"].T_scan_template  # type: ignore[union-attr]
                 feats: FeaturesResult = out["features"]  # type: ignore[assignment]
                 res = check_plausibility(
-                    out["crop"].rod_points, out["centerline"].points, T,  # type: ignore[union-attr]
+                    out["crop"].rod_points,
+                    out["centerline"].points,
+                    T,  # type: ignore[union-attr]
                     bolt_top_height(T, out["plane"]),  # type: ignore[arg-type]
                     float((feats.distances < 0).mean()) if len(feats.distances) else 0.0,
-                    out["crop"].removed, plausibility_limits(template))  # type: ignore[union-attr]
+                    out["crop"].removed,
+                    plausibility_limits(template),
+                )  # type: ignore[union-attr]
             timings[stage] = (time.perf_counter() - t0) * 1e3
             out[stage] = res
         d: Diagnostics = out[stage].diagnostics  # type: ignore[union-attr]

@@ -34,8 +34,14 @@ def machine_info(versions_of: tuple[str, ...] = ()) -> dict[str, Any]:
     except (ValueError, OSError, AttributeError):
         ram = None
     load = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
-    out: dict[str, Any] = {"cpu": cpu_model(), "cores": os.cpu_count(), "ram_gib": ram,
-                           "python": sys.version.split()[0], "platform": platform.platform(), "loadavg": load}
+    out: dict[str, Any] = {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "ram_gib": ram,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "loadavg": load,
+    }
     if versions_of:
         out["versions"] = {n: getattr(sys.modules[n], "__version__", "?") for n in versions_of if n in sys.modules}
     return out
@@ -52,10 +58,17 @@ def git_info(path: str | os.PathLike[str] | None = None, *, paths: tuple[str, ..
         return {"commit": os.environ["CPD_VIEWER_COMMIT"], "dirty": False, "snapshot": True}
     where = Path(path) if path is not None else Path(__file__).resolve().parent
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=where,
-                                check=True, timeout=10).stdout.strip()
-        st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *paths],
-                            capture_output=True, text=True, cwd=where, check=True, timeout=30).stdout
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=where, check=True, timeout=10
+        ).stdout.strip()
+        st = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", *paths],
+            capture_output=True,
+            text=True,
+            cwd=where,
+            check=True,
+            timeout=30,
+        ).stdout
         return {"commit": commit, "dirty": bool(st.strip())}
     except (OSError, subprocess.SubprocessError):
         return {"commit": "unknown (not a git checkout)", "dirty": None}
@@ -86,8 +99,13 @@ def source_fingerprint(*modules: str) -> str:
     return h.hexdigest()[:16]
 
 
-FEATURE_CODE_MODULES = ("cpd_viewer.descriptors", "cpd_viewer.featuresets", "cpd_viewer.core", "cpd_viewer.pipeline",
-                        "cpd_viewer.config")
+FEATURE_CODE_MODULES = (
+    "cpd_viewer.descriptors",
+    "cpd_viewer.featuresets",
+    "cpd_viewer.core",
+    "cpd_viewer.pipeline",
+    "cpd_viewer.config",
+)
 """The sources every cached feature vector depends on (the pipeline stages, their config, and the
 descriptors and feature sets computed from a result): in the keys of the workspace's and the
 evaluation's feature caches."""
@@ -98,4 +116,11 @@ def feature_code_fingerprint() -> str:
     return source_fingerprint(*FEATURE_CODE_MODULES)
 
 
-__all__ = ["FEATURE_CODE_MODULES", "cpu_model", "feature_code_fingerprint", "git_info", "machine_info", "source_fingerprint"]
+__all__ = [
+    "FEATURE_CODE_MODULES",
+    "cpu_model",
+    "feature_code_fingerprint",
+    "git_info",
+    "machine_info",
+    "source_fingerprint",
+]

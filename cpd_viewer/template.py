@@ -115,7 +115,9 @@ def load_template(path: str | os.PathLike[str] | None = None) -> Template:
     root = Path(path) if path is not None else DEFAULT_TEMPLATE_DIR
     jpath = root if root.suffix == ".json" else root / "template.json"
     if not jpath.is_file():
-        raise TemplateError(f"{jpath}: no template.json (a template is a directory with template.json and part PLY files)")
+        raise TemplateError(
+            f"{jpath}: no template.json (a template is a directory with template.json and part PLY files)"
+        )
     try:
         spec = json.loads(jpath.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as err:
@@ -148,8 +150,10 @@ def load_template(path: str | os.PathLike[str] | None = None) -> Template:
             parts=parts,
             registration_parts=reg,
             roi=_box(spec["roi"], "roi", str(jpath)),
-            crop_boxes=tuple(_region(b, b.get("name", f"box{i}") if isinstance(b, dict) else f"box{i}", str(jpath),
-                                     parts) for i, b in enumerate(spec["crop_boxes"])),
+            crop_boxes=tuple(
+                _region(b, b.get("name", f"box{i}") if isinstance(b, dict) else f"box{i}", str(jpath), parts)
+                for i, b in enumerate(spec["crop_boxes"])
+            ),
             bolt_top_box=_region(spec["bolt_top_box"], "bolt_top_box", str(jpath), parts),
             midpoint_gap=dict(spec.get("midpoint_gap", {})),
             path=jpath.parent,

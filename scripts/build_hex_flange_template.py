@@ -78,8 +78,11 @@ def main(argv: list[str] | None = None) -> int:
         files = {p.stem: p for p in sorted(CAD.iterdir()) if p.suffix in (".stl", ".ply")}
     else:
         files = export("hex-flange")
-    cad = [x for name in ("bolt", "base_plate", "insulation_block", "rail", "clip")
-           for x in ("--cad", f"{name}={files[name]}")]
+    cad = [
+        x
+        for name in ("bolt", "base_plate", "insulation_block", "rail", "clip")
+        for x in ("--cad", f"{name}={files[name]}")
+    ]
     code = cli(["template", "--out", str(OUT), "--name", "hex-flange", *cad, "--frame", "x,-z,y"])
     if code:
         return code
@@ -88,14 +91,35 @@ def main(argv: list[str] | None = None) -> int:
 
     w = world("hex-flange", scale=args.scale)
     with tempfile.TemporaryDirectory() as tmp:
-        generate(tmp, n_fasteners=args.fasteners, repeats=1, seed=9, scanner_cfg=w.scanner, fastener_cfg=w.fastener,
-                 fmt="npy", workers=2, progress=False)
+        generate(
+            tmp,
+            n_fasteners=args.fasteners,
+            repeats=1,
+            seed=9,
+            scanner_cfg=w.scanner,
+            fastener_cfg=w.fastener,
+            fmt="npy",
+            workers=2,
+            progress=False,
+        )
         scans = sorted(p.name for p in Path(tmp).glob("*.npy"))
         report = (REPO / OUT / "check").resolve()
         os.chdir(tmp)  # the report names the scans by their file name
         try:
-            code = cli(["template", "check", str(REPO / OUT), *scans, "--manifest", "manifest.csv", "--report",
-                        str(report), "--images", "problems"])
+            code = cli(
+                [
+                    "template",
+                    "check",
+                    str(REPO / OUT),
+                    *scans,
+                    "--manifest",
+                    "manifest.csv",
+                    "--report",
+                    str(report),
+                    "--images",
+                    "problems",
+                ]
+            )
         finally:
             os.chdir(REPO)
     return code

@@ -54,8 +54,13 @@ def dataset(cfg: FastenerConfig, n_fasteners: int, seed: int) -> dict[str, np.nd
                 gap.append([st.arch_gap_mm])
                 y.append(a)
                 g.append(fid)
-    return {"y": np.array(y, float), "g": np.array(g), "cpd": np.array(cpd), "profile": np.array(prof),
-            "gap": np.array(gap)}
+    return {
+        "y": np.array(y, float),
+        "g": np.array(g),
+        "cpd": np.array(cpd),
+        "profile": np.array(prof),
+        "gap": np.array(gap),
+    }
 
 
 def ridge_lofo(F: np.ndarray, y: np.ndarray, g: np.ndarray, alphas=(1e-4, 1e-3, 1e-2, 1e-1)) -> float:
@@ -103,12 +108,27 @@ def main() -> int:
             "profile+gap": ridge_lofo(np.c_[d["profile"], gap_rep], d["y"], d["g"]),
         }
         rows.append(r)
-        print(f"{label:<34} " + "  ".join(f"{k} {r[k]:.3f}" for k in ("cpd", "profile", "gap", "cpd+gap", "profile+gap"))
-              + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(
+            f"{label:<34} "
+            + "  ".join(f"{k} {r[k]:.3f}" for k in ("cpd", "profile", "gap", "cpd+gap", "profile+gap"))
+            + f"  ({time.perf_counter() - t0:.0f} s)",
+            flush=True,
+        )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"command": " ".join(sys.argv), "fasteners": args.fasteners, "seed": args.seed,
-                               "base": dataclasses.asdict(base), "rows": rows}, indent=1) + "\n")
+    out.write_text(
+        json.dumps(
+            {
+                "command": " ".join(sys.argv),
+                "fasteners": args.fasteners,
+                "seed": args.seed,
+                "base": dataclasses.asdict(base),
+                "rows": rows,
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     print(f"wrote {out}")
     return 0
 

@@ -36,5 +36,7 @@ def family_template(world_name: str, scale: float = 0.5):
     w = world(world_name)
     key = f"{w.family}|{w.scanner.standoff_mm}|{w.scanner.projector_baseline_mm}|{scale}"
     if key not in _FAMILY_TEMPLATES:
-        _FAMILY_TEMPLATES[key] = synth_template(w.fastener, name=w.family, scale=scale, **scanner_for_template(w.scanner))
+        _FAMILY_TEMPLATES[key] = synth_template(
+            w.fastener, name=w.family, scale=scale, **scanner_for_template(w.scanner)
+        )
     return _FAMILY_TEMPLATES[key]

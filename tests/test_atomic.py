@@ -109,10 +109,24 @@ def test_jsonable_cleans_numpy_nan_paths_and_dataclasses() -> None:
         a: float
         b: tuple[int, ...]
 
-    value = {1: np.float32(1.5), "nan": float("nan"), "arr": np.array([1.0, np.inf]), "p": Path("/x"),
-             "d": D(np.nan, (1, 2)), "i": np.int64(3), "s": {2, 1}}
-    assert jsonable(value) == {"1": 1.5, "nan": None, "arr": [1.0, None], "p": "/x", "d": {"a": None, "b": [1, 2]},
-                               "i": 3, "s": [1, 2]}
+    value = {
+        1: np.float32(1.5),
+        "nan": float("nan"),
+        "arr": np.array([1.0, np.inf]),
+        "p": Path("/x"),
+        "d": D(np.nan, (1, 2)),
+        "i": np.int64(3),
+        "s": {2, 1},
+    }
+    assert jsonable(value) == {
+        "1": 1.5,
+        "nan": None,
+        "arr": [1.0, None],
+        "p": "/x",
+        "d": {"a": None, "b": [1, 2]},
+        "i": 3,
+        "s": [1, 2],
+    }
     assert dumps({"b": 1, "a": np.float64(0.5)}) == '{"a": 0.5, "b": 1}'
     with pytest.raises(TypeError, match="object"):
         jsonable(object())

@@ -71,6 +71,7 @@ def synth_root() -> dict:
 
 # --- a config of every field type, nested three deep (the override is generic) -------------------
 
+
 @dataclass(frozen=True)
 class Leaf:
     flag: bool = False
@@ -103,6 +104,7 @@ class Root:
 
 # --- the default config and the ranges -------------------------------------------------------------
 
+
 def test_default_config_hash_is_unchanged():
     assert config_hash(PipelineConfig()) == DEFAULT_HASH
     assert config_hash(config_from_dict({})) == DEFAULT_HASH
@@ -124,7 +126,9 @@ def _stage(path: str, value):
     return cls(**{name: value})
 
 
-@pytest.mark.parametrize("spec", [s for s in config_fields(PipelineConfig) if s.range is not None], ids=lambda s: s.name)
+@pytest.mark.parametrize(
+    "spec", [s for s in config_fields(PipelineConfig) if s.range is not None], ids=lambda s: s.name
+)
 def test_post_init_and_field_spec_read_the_same_bounds(spec: FieldSpec):
     """At each bound and one step past it, the stage config accepts exactly what the spec says."""
     step = 1 if spec.type is int else 1e-6
@@ -165,10 +169,18 @@ def test_range_describes_itself():
 
 # --- field specs -----------------------------------------------------------------------------------
 
+
 def test_field_spec_of_k():
     spec = field_spec(PipelineConfig, "normals.k")
-    assert spec == FieldSpec(name="normals.k", type=int, default=16, min=3, max=64, choices=None,
-                             doc="Neighbours per point (the paper's k; the point itself counts as one of them).")
+    assert spec == FieldSpec(
+        name="normals.k",
+        type=int,
+        default=16,
+        min=3,
+        max=64,
+        choices=None,
+        doc="Neighbours per point (the paper's k; the point itself counts as one of them).",
+    )
     assert spec.describe() == "int, 3..64, default 16" and not spec.optional
     assert spec.coerce("20") == 20
     with pytest.raises(ValueError, match=r"^normals.k must be in 3..64, got 65$"):
@@ -198,17 +210,22 @@ def test_every_field_has_a_doc_and_a_default():
         specs = config_fields(root)
         assert specs and all(s.doc for s in specs), [s.name for s in specs if not s.doc]
     names = [s.name for s in config_fields(PipelineConfig)]
-    expected = [f"{sec.name}.{f.name}" for sec in fields(PipelineConfig) for f in fields(getattr(PipelineConfig(), sec.name))]
+    expected = [
+        f"{sec.name}.{f.name}" for sec in fields(PipelineConfig) for f in fields(getattr(PipelineConfig(), sec.name))
+    ]
     assert names == expected and len(names) == 32
     assert field_spec(Root, "mid.leaf.ratio").doc == "Strictly between 0 and 1, or none."
 
 
-@pytest.mark.parametrize("path, message", [
-    ("normals.kk", "normals.kk: normals has no field 'kk'; known: k, orientation, viewpoint"),
-    ("normal.k", "normal.k: PipelineConfig has no field 'normal'; known: preprocess, registration, crop"),
-    ("normals", "normals is a section; its fields are normals.{k, orientation, viewpoint}"),
-    ("normals.k.x", "normals.k.x: normals.k is a value, not a section"),
-])
+@pytest.mark.parametrize(
+    "path, message",
+    [
+        ("normals.kk", "normals.kk: normals has no field 'kk'; known: k, orientation, viewpoint"),
+        ("normal.k", "normal.k: PipelineConfig has no field 'normal'; known: preprocess, registration, crop"),
+        ("normals", "normals is a section; its fields are normals.{k, orientation, viewpoint}"),
+        ("normals.k.x", "normals.k.x: normals.k is a value, not a section"),
+    ],
+)
 def test_field_spec_of_an_unknown_path(path, message):
     with pytest.raises(ValueError) as err:
         field_spec(PipelineConfig, path)
@@ -217,21 +234,25 @@ def test_field_spec_of_an_unknown_path(path, message):
 
 # --- override: conversion by declared type --------------------------------------------------------
 
-@pytest.mark.parametrize("assignment, path, expected", [
-    ("normals.k=20", "normals.k", 20),
-    ("normals.k= 20 ", "normals.k", 20),
-    ("registration.scan_points=1e4", "registration.scan_points", 10000),
-    ("plane.threshold_mm=1", "plane.threshold_mm", 1.0),
-    ("crop.box_margin_mm=-0.5", "crop.box_margin_mm", -0.5),
-    ("centerline.rod_radius_mm=6.5", "centerline.rod_radius_mm", 6.5),
-    ("centerline.rod_radius_mm=none", "centerline.rod_radius_mm", None),
-    ("centerline.rod_radius_mm=NULL", "centerline.rod_radius_mm", None),
-    ("centerline.rod_radius_mm=", "centerline.rod_radius_mm", None),
-    ("registration.method=icp", "registration.method", "icp"),
-    ("normals.viewpoint=1,2,3", "normals.viewpoint", (1.0, 2.0, 3.0)),
-    ("normals.viewpoint=(1, 2, 3.5)", "normals.viewpoint", (1.0, 2.0, 3.5)),
-    ("normals.viewpoint=[0,0,-1]", "normals.viewpoint", (0.0, 0.0, -1.0)),
-])
+
+@pytest.mark.parametrize(
+    "assignment, path, expected",
+    [
+        ("normals.k=20", "normals.k", 20),
+        ("normals.k= 20 ", "normals.k", 20),
+        ("registration.scan_points=1e4", "registration.scan_points", 10000),
+        ("plane.threshold_mm=1", "plane.threshold_mm", 1.0),
+        ("crop.box_margin_mm=-0.5", "crop.box_margin_mm", -0.5),
+        ("centerline.rod_radius_mm=6.5", "centerline.rod_radius_mm", 6.5),
+        ("centerline.rod_radius_mm=none", "centerline.rod_radius_mm", None),
+        ("centerline.rod_radius_mm=NULL", "centerline.rod_radius_mm", None),
+        ("centerline.rod_radius_mm=", "centerline.rod_radius_mm", None),
+        ("registration.method=icp", "registration.method", "icp"),
+        ("normals.viewpoint=1,2,3", "normals.viewpoint", (1.0, 2.0, 3.0)),
+        ("normals.viewpoint=(1, 2, 3.5)", "normals.viewpoint", (1.0, 2.0, 3.5)),
+        ("normals.viewpoint=[0,0,-1]", "normals.viewpoint", (0.0, 0.0, -1.0)),
+    ],
+)
 def test_override_converts_text_by_field_type(assignment, path, expected):
     cfg = override(PipelineConfig(), [assignment])
     section, name = path.split(".")
@@ -241,17 +262,20 @@ def test_override_converts_text_by_field_type(assignment, path, expected):
         assert all(type(v) is float for v in value)
 
 
-@pytest.mark.parametrize("assignment, expected", [
-    ("mid.leaf.flag=yes", {"flag": True}),
-    ("mid.leaf.flag=False", {"flag": False}),
-    ("mid.leaf.flag=1", {"flag": True}),
-    ("mid.leaf.name= b c ", {"name": "b c"}),
-    ("mid.leaf.sizes=1,2,3", {"sizes": (1, 2, 3)}),
-    ("mid.leaf.sizes=", {"sizes": ()}),
-    ("mid.leaf.mode=2", {"mode": 2}),
-    ("mid.leaf.ratio=0.25", {"ratio": 0.25}),
-    ("mid.leaf.ratio=none", {"ratio": None}),
-])
+@pytest.mark.parametrize(
+    "assignment, expected",
+    [
+        ("mid.leaf.flag=yes", {"flag": True}),
+        ("mid.leaf.flag=False", {"flag": False}),
+        ("mid.leaf.flag=1", {"flag": True}),
+        ("mid.leaf.name= b c ", {"name": "b c"}),
+        ("mid.leaf.sizes=1,2,3", {"sizes": (1, 2, 3)}),
+        ("mid.leaf.sizes=", {"sizes": ()}),
+        ("mid.leaf.mode=2", {"mode": 2}),
+        ("mid.leaf.ratio=0.25", {"ratio": 0.25}),
+        ("mid.leaf.ratio=none", {"ratio": None}),
+    ],
+)
 def test_override_any_nested_dataclass(assignment, expected):
     cfg = override(Root(), [assignment])
     for name, value in expected.items():
@@ -260,27 +284,47 @@ def test_override_any_nested_dataclass(assignment, expected):
     assert override(Root(), ["top=5", "mid.n=2"]) == Root(mid=Mid(n=2), top=5)  # a root-level field has no dot
 
 
-@pytest.mark.parametrize("assignment, message", [
-    ("normals.k=abc", "--set normals.k=abc: expected an integer, got 'abc'"),
-    ("normals.k=16.5", "--set normals.k=16.5: expected an integer, got '16.5'"),
-    ("normals.k=2", "--set normals.k=2: normals.k must be in 3..64, got 2"),
-    ("features.p=100001", "--set features.p=100001: features.p must be in 2..100000, got 100001"),
-    ("plane.threshold_mm=nan", "--set plane.threshold_mm=nan: expected a finite number, got 'nan'"),
-    ("plane.threshold_mm=0", "--set plane.threshold_mm=0: plane.threshold_mm must be > 0, got 0.0"),
-    ("registration.min_fitness=1.5", "--set registration.min_fitness=1.5: registration.min_fitness must be in (0, 1]"),
-    ("centerline.rod_radius_mm=-1", "--set centerline.rod_radius_mm=-1: centerline.rod_radius_mm must be > 0"),
-    ("centerline.rod_radius_mm=big", "--set centerline.rod_radius_mm=big: expected a finite number or none, got 'big'"),
-    ("registration.method=ransac", "--set registration.method=ransac: expected one of 'features', 'icp', got 'ransac'"),
-    ("normals.viewpoint=1,2", "--set normals.viewpoint=1,2: expected 3 comma-separated values (tuple[float, float, float])"),
-    ("normals.viewpoint=1,x,2", "--set normals.viewpoint=1,x,2: expected 3 comma-separated values"),
-    ("normals.kk=3", "--set normals.kk=3: normals has no field 'kk'; known: k, orientation, viewpoint"),
-    ("normal.k=3", ("--set normal.k=3: unknown section 'normal'; known: preprocess, registration, crop, normals, "
-                    "centerline, plane, features")),
-    ("normals=3", "--set normals=3: normals is a section; its fields are k, orientation, viewpoint"),
-    ("normals.k.x=3", "--set normals.k.x=3: normals.k is a value, not a section"),
-    ("normals.k", "--set 'normals.k': expected SECTION.FIELD=VALUE"),
-    (".k=3", "--set '.k=3': expected SECTION.FIELD=VALUE"),
-])
+@pytest.mark.parametrize(
+    "assignment, message",
+    [
+        ("normals.k=abc", "--set normals.k=abc: expected an integer, got 'abc'"),
+        ("normals.k=16.5", "--set normals.k=16.5: expected an integer, got '16.5'"),
+        ("normals.k=2", "--set normals.k=2: normals.k must be in 3..64, got 2"),
+        ("features.p=100001", "--set features.p=100001: features.p must be in 2..100000, got 100001"),
+        ("plane.threshold_mm=nan", "--set plane.threshold_mm=nan: expected a finite number, got 'nan'"),
+        ("plane.threshold_mm=0", "--set plane.threshold_mm=0: plane.threshold_mm must be > 0, got 0.0"),
+        (
+            "registration.min_fitness=1.5",
+            "--set registration.min_fitness=1.5: registration.min_fitness must be in (0, 1]",
+        ),
+        ("centerline.rod_radius_mm=-1", "--set centerline.rod_radius_mm=-1: centerline.rod_radius_mm must be > 0"),
+        (
+            "centerline.rod_radius_mm=big",
+            "--set centerline.rod_radius_mm=big: expected a finite number or none, got 'big'",
+        ),
+        (
+            "registration.method=ransac",
+            "--set registration.method=ransac: expected one of 'features', 'icp', got 'ransac'",
+        ),
+        (
+            "normals.viewpoint=1,2",
+            "--set normals.viewpoint=1,2: expected 3 comma-separated values (tuple[float, float, float])",
+        ),
+        ("normals.viewpoint=1,x,2", "--set normals.viewpoint=1,x,2: expected 3 comma-separated values"),
+        ("normals.kk=3", "--set normals.kk=3: normals has no field 'kk'; known: k, orientation, viewpoint"),
+        (
+            "normal.k=3",
+            (
+                "--set normal.k=3: unknown section 'normal'; known: preprocess, registration, crop, normals, "
+                "centerline, plane, features"
+            ),
+        ),
+        ("normals=3", "--set normals=3: normals is a section; its fields are k, orientation, viewpoint"),
+        ("normals.k.x=3", "--set normals.k.x=3: normals.k is a value, not a section"),
+        ("normals.k", "--set 'normals.k': expected SECTION.FIELD=VALUE"),
+        (".k=3", "--set '.k=3': expected SECTION.FIELD=VALUE"),
+    ],
+)
 def test_override_errors_are_one_line_naming_the_option(assignment, message):
     with pytest.raises(ValueError) as err:
         override(PipelineConfig(), ["features.p=200", assignment])
@@ -289,15 +333,18 @@ def test_override_errors_are_one_line_naming_the_option(assignment, message):
     assert "\n" not in text
 
 
-@pytest.mark.parametrize("assignment, message", [
-    ("mid.leaf.flag=maybe", "expected true or false, got 'maybe'"),
-    ("mid.leaf.mode=3", "expected one of 1, 2, got '3'"),
-    ("mid.leaf.ratio=1", "mid.leaf.ratio must be in (0, 1), got 1.0"),
-    ("mid.leaf.sizes=1,a", "expected comma-separated values (tuple[int, ...]), got '1,a'"),
-    ("mid.nope=1", "mid has no field 'nope'; known: leaf, n"),
-    ("nope.x=1", "unknown section 'nope'; known: mid, top"),
-    ("nope=1", "unknown field 'nope'; known: mid, top"),
-])
+@pytest.mark.parametrize(
+    "assignment, message",
+    [
+        ("mid.leaf.flag=maybe", "expected true or false, got 'maybe'"),
+        ("mid.leaf.mode=3", "expected one of 1, 2, got '3'"),
+        ("mid.leaf.ratio=1", "mid.leaf.ratio must be in (0, 1), got 1.0"),
+        ("mid.leaf.sizes=1,a", "expected comma-separated values (tuple[int, ...]), got '1,a'"),
+        ("mid.nope=1", "mid has no field 'nope'; known: leaf, n"),
+        ("nope.x=1", "unknown section 'nope'; known: mid, top"),
+        ("nope=1", "unknown field 'nope'; known: mid, top"),
+    ],
+)
 def test_override_errors_of_other_types(assignment, message):
     with pytest.raises(ValueError) as err:
         override(Root(), [assignment], option="--opt")
@@ -316,8 +363,11 @@ def test_override_keeps_the_last_value_and_never_mutates():
 
 def test_override_of_the_synthetic_scanner_configs():
     root = synth_root()
-    out = override(root, ["scanner.projector_baseline_mm=0", "fastener.arch_lambda_range=[1.0, 1.05]",
-                          "fastener.tube_segments=32"], option="--synth-set")
+    out = override(
+        root,
+        ["scanner.projector_baseline_mm=0", "fastener.arch_lambda_range=[1.0, 1.05]", "fastener.tube_segments=32"],
+        option="--synth-set",
+    )
     assert set(out) == {"scanner", "fastener"} and root == synth_root()
     assert out["scanner"] == ScannerConfig(scale=0.5, projector_baseline_mm=0.0)
     assert type(out["scanner"].projector_baseline_mm) is float  # JSON-style 0 -> the declared float
@@ -338,6 +388,7 @@ def test_override_of_the_synthetic_scanner_configs():
 
 # --- the dict form: config files and workspace.json ------------------------------------------------
 
+
 def test_config_from_dict_canonicalises_json_values():
     cfg = config_from_dict({"normals": {"k": 20.0, "viewpoint": [0, 0, 0]}, "centerline": {"rod_radius_mm": 6}})
     typed = override(PipelineConfig(), ["normals.k=20", "centerline.rod_radius_mm=6"])
@@ -349,15 +400,18 @@ def test_config_from_dict_canonicalises_json_values():
     assert config_from_dict({"plane": {"seed": 3}}, base=custom).plane == PlaneConfig(threshold_mm=0.2, seed=3)
 
 
-@pytest.mark.parametrize("data, message", [
-    ({"normals": {"k": True}}, "config: normals.k: expected an integer, got True"),
-    ({"normals": {"k": 16.5}}, "config: normals.k: expected an integer, got 16.5"),
-    ({"normals": {"k": None}}, "config: normals.k: expected an integer, got None"),
-    ({"plane": {"threshold_mm": "thin"}}, "config: plane.threshold_mm: expected a finite number, got 'thin'"),
-    ({"normals": {"viewpoint": [0, 0]}}, "config: normals.viewpoint: expected 3 comma-separated values"),
-    ({"normals": 3}, "config: normals: normals is a section; its fields are k, orientation, viewpoint"),
-    ({"colour": {"k": 3}}, "config: colour.k: unknown section 'colour'; known: preprocess"),
-])
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"normals": {"k": True}}, "config: normals.k: expected an integer, got True"),
+        ({"normals": {"k": 16.5}}, "config: normals.k: expected an integer, got 16.5"),
+        ({"normals": {"k": None}}, "config: normals.k: expected an integer, got None"),
+        ({"plane": {"threshold_mm": "thin"}}, "config: plane.threshold_mm: expected a finite number, got 'thin'"),
+        ({"normals": {"viewpoint": [0, 0]}}, "config: normals.viewpoint: expected 3 comma-separated values"),
+        ({"normals": 3}, "config: normals: normals is a section; its fields are k, orientation, viewpoint"),
+        ({"colour": {"k": 3}}, "config: colour.k: unknown section 'colour'; known: preprocess"),
+    ],
+)
 def test_config_from_dict_errors(data, message):
     with pytest.raises(ValueError) as err:
         config_from_dict(data)
@@ -370,11 +424,18 @@ def test_load_config_file(tmp_path):
     bare.write_text(json.dumps(config_to_dict(custom)))
     wrapped.write_text(json.dumps({"scan": "x.ply", "ok": True, "pipeline": config_to_dict(custom)}))
     assert load_config_file(str(bare)) == custom == load_config_file(str(wrapped))
-    cases = {"missing.json": None, "bad.json": "{not json", "list.json": "[1, 2]",
-             "field.json": '{"normals": {"k": 99}}'}
-    messages = {"missing.json": "cannot read (No such file or directory)", "bad.json": "not valid JSON",
-                "list.json": "expected a JSON object of config sections",
-                "field.json": "normals.k: normals.k must be in 3..64, got 99"}
+    cases = {
+        "missing.json": None,
+        "bad.json": "{not json",
+        "list.json": "[1, 2]",
+        "field.json": '{"normals": {"k": 99}}',
+    }
+    messages = {
+        "missing.json": "cannot read (No such file or directory)",
+        "bad.json": "not valid JSON",
+        "list.json": "expected a JSON object of config sections",
+        "field.json": "normals.k: normals.k must be in 3..64, got 99",
+    }
     for name, text in cases.items():
         path = tmp_path / name
         if text is not None:

@@ -13,9 +13,17 @@ from cpd_viewer.extraction import ExtractionError, run_jobs
 
 def _run(workers: int, items: list[int], **kw):
     results, errors, progress = {}, {}, []
-    stats = run_jobs(jobs.square, items, workers=workers, init=jobs.init, initargs=kw.pop("initargs", (100,)),
-                     on_result=lambda j, r: results.__setitem__(j, r), on_error=lambda j, e: errors.__setitem__(j, e),
-                     on_progress=progress.append, **kw)
+    stats = run_jobs(
+        jobs.square,
+        items,
+        workers=workers,
+        init=jobs.init,
+        initargs=kw.pop("initargs", (100,)),
+        on_result=lambda j, r: results.__setitem__(j, r),
+        on_error=lambda j, e: errors.__setitem__(j, e),
+        on_progress=progress.append,
+        **kw,
+    )
     return stats, results, errors, progress
 
 
@@ -24,7 +32,11 @@ def test_in_process_and_two_workers_give_the_same_results() -> None:
     s1, r1, _, p1 = _run(1, list(range(6)))
     s2, r2, _, p2 = _run(2, list(range(6)))
     assert (s1.workers, s2.workers) == (1, 2) and s1.done == s2.done == 6
-    assert {j: v[:2] for j, v in r1.items()} == {j: v[:2] for j, v in r2.items()} == {j: (j, j * j + 100) for j in range(6)}
+    assert (
+        {j: v[:2] for j, v in r1.items()}
+        == {j: v[:2] for j, v in r2.items()}
+        == {j: (j, j * j + 100) for j in range(6)}
+    )
     assert sum(p1) == sum(p2) == 12  # every job reported 2
     assert {v[3] for v in r1.values()} == {False} and {v[3] for v in r2.values()} == {True}
     assert {v[2] for v in r2.values()} == {"1"}  # workers are single-threaded ...

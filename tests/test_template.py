@@ -143,8 +143,11 @@ def test_registration_parts_match_what_the_camera_sees(template, synthetic_scans
     t = s.truth
     p_t = transform_points(invert_transform(t.T_scan_template), s.scan.points)
     lab = t.point_labels(s.scan)
-    for part, labels in {"bolt": ("bolt", "washer"), "base_plate": ("base_plate",),
-                         "insulation_block": ("insulation_block",)}.items():
+    for part, labels in {
+        "bolt": ("bolt", "washer"),
+        "base_plate": ("base_plate",),
+        "insulation_block": ("insulation_block",),
+    }.items():
         q = p_t[np.isin(lab, [PART_ID[n] for n in labels]) & ~t.point_outliers(s.scan)]
         d, _ = cKDTree(q).query(template.parts[part])
         assert np.median(d) < 2.0, part  # at 0.94 mm pixels; the fastener differs from nominal by ~1 mm
@@ -156,13 +159,18 @@ def test_template_registers_without_bias_on_the_nominal_scan(template):
     such a scan holds (projector shadows included; a template without them slid ~1.4 mm)."""
     import open3d as o3d
 
-    s = scan_fastener(make_fastener(None), 0, "tighten", np.random.default_rng(0), ScannerConfig.ideal(0.5),
-                      true_angle_deg=0.0)
+    s = scan_fastener(
+        make_fastener(None), 0, "tighten", np.random.default_rng(0), ScannerConfig.ideal(0.5), true_angle_deg=0.0
+    )
     T_true = s.truth.T_scan_template
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template.registration_points))
     dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(s.scan.points))
     res = o3d.pipelines.registration.registration_icp(
-        src, dst, 2.0, T_true, o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+        src,
+        dst,
+        2.0,
+        T_true,
+        o3d.pipelines.registration.TransformationEstimationPointToPoint(),
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=200, relative_fitness=1e-9, relative_rmse=1e-9),
     )
     d = invert_transform(T_true) @ res.transformation

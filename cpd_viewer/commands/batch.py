@@ -26,15 +26,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
     )
     p.add_argument("workspace", metavar="WORKSPACE", help="workspace directory (its model, config and store)")
-    p.add_argument("scans", nargs="*", metavar="SCANS", help="scan files, folders or manifest CSVs (default: the "
-                   "workspace's recorded inspections)")
+    p.add_argument(
+        "scans",
+        nargs="*",
+        metavar="SCANS",
+        help="scan files, folders or manifest CSVs (default: the workspace's recorded inspections)",
+    )
     p.add_argument("--inspection", metavar="ID", help="inspection id of scans without one (with no SCANS: run only it)")
     p.add_argument("--inspected-at", metavar="TIME", help="inspection time (ISO 8601) of scans without one")
     p.add_argument("--units", default="auto", help="units of scans without a units column (default auto)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="LocalCluster worker processes (default: one per core)")
-    p.add_argument("--out", metavar="DIR", help="where the CSV and Parquet results go (default WORKSPACE/exports/batch)")
+    p.add_argument(
+        "--workers", type=int, default=None, metavar="N", help="LocalCluster worker processes (default: one per core)"
+    )
+    p.add_argument(
+        "--out", metavar="DIR", help="where the CSV and Parquet results go (default WORKSPACE/exports/batch)"
+    )
     p.add_argument("--no-export", action="store_true", help="store results only, no CSV/Parquet files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -66,16 +73,20 @@ def run(args: argparse.Namespace) -> int:
         def started(rep) -> None:
             where = args.scheduler or f"LocalCluster of {rep.workers} worker(s)"
             link = rep.dashboard or "unavailable (the dask dashboard needs bokeh >= 3.1)"
-            bar.write(f"batch: {len(items)} scans on {where}; model v{rep.model_version} ({rep.feature_set}); "
-                      f"dashboard: {link}", file=sys.stderr)
+            bar.write(
+                f"batch: {len(items)} scans on {where}; model v{rep.model_version} ({rep.feature_set}); "
+                f"dashboard: {link}",
+                file=sys.stderr,
+            )
 
         def progress(done: int, total: int) -> None:
             bar.n = done
             bar.refresh()
 
         try:
-            rep = run_batch(ws, items, scheduler=args.scheduler, workers=args.workers, progress=progress,
-                            on_start=started)
+            rep = run_batch(
+                ws, items, scheduler=args.scheduler, workers=args.workers, progress=progress, on_start=started
+            )
         finally:
             bar.close()
         print(f"batch: {rep.summary()}")
@@ -83,7 +94,9 @@ def run(args: argparse.Namespace) -> int:
             shown = [r for r in rep.rows if r.failed_stage is not None][:5]
             for r in shown:
                 msg = r.message or ""
-                print(f"  failed at {r.failed_stage}: {msg if msg.startswith(r.item.path) else r.item.path + ': ' + msg}")
+                print(
+                    f"  failed at {r.failed_stage}: {msg if msg.startswith(r.item.path) else r.item.path + ': ' + msg}"
+                )
             if rep.failed > len(shown):
                 print(f"  ... {rep.failed - len(shown)} more (see the exported tables)")
         if not args.no_export and rep.rows:

@@ -44,11 +44,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=1, help="scans per state and direction (default 1)")
     p.add_argument("--scale", type=float, default=0.5, help="camera resolution factor (default 0.5: 640 x 512)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--features", default="gap-plus", metavar="NAME",
-                   help="the model's feature set: gap-plus (default), cpd (the paper's) or cpd-plus")
-    p.add_argument("--line", type=int, default=8, metavar="SLEEPERS",
-                   help="also a short synthetic line of SLEEPERS x 4 fasteners in two inspections, run through the "
-                   "model by cpd-viewer batch (the Line tab and the report; default 8, 0: none)")
+    p.add_argument(
+        "--features",
+        default="gap-plus",
+        metavar="NAME",
+        help="the model's feature set: gap-plus (default), cpd (the paper's) or cpd-plus",
+    )
+    p.add_argument(
+        "--line",
+        type=int,
+        default=8,
+        metavar="SLEEPERS",
+        help="also a short synthetic line of SLEEPERS x 4 fasteners in two inspections, run through the "
+        "model by cpd-viewer batch (the Line tab and the report; default 8, 0: none)",
+    )
     p.add_argument("--rebuild", action="store_true", help="delete a previous demo in the directory and build again")
     p.add_argument("--no-serve", action="store_true", help="only build the workspace")
     p.set_defaults(func=run)
@@ -108,8 +117,15 @@ def build_demo(
     n = fasteners * 14 * repeats
     log(f"scanning {fasteners} synthetic fasteners x 14 states x {repeats} (scale {scale}): {n} scans")
     synth_dir = ws.scans_dir / "synthetic"
-    manifest = generate(synth_dir, n_fasteners=fasteners, repeats=repeats, seed=seed,
-                        scanner_cfg=ScannerConfig(scale=scale), workers=workers, progress=progress)
+    manifest = generate(
+        synth_dir,
+        n_fasteners=fasteners,
+        repeats=repeats,
+        seed=seed,
+        scanner_cfg=ScannerConfig(scale=scale),
+        workers=workers,
+        progress=progress,
+    )
     labelled_ids = {str(f) for f in range(min(labelled, fasteners))}
     res = ws.import_manifest(manifest, copy=False, label=lambda row: str(row.get("fastener_id")) in labelled_ids)
     log(f"imported: {res.summary()}")
@@ -123,7 +139,10 @@ def build_demo(
 
     rep = ws.compute_features(progress=bar, workers=workers)
     stages = ", ".join(f"{n} at {st}" for st, n in sorted(rep.failed_stages.items()))
-    log(f"features ({ws.model_features}): {rep.computed} computed, {rep.failed} failed" + (f" ({stages})" if stages else ""))
+    log(
+        f"features ({ws.model_features}): {rep.computed} computed, {rep.failed} failed"
+        + (f" ({stages})" if stages else "")
+    )
     last = [0.0]
 
     def prog(p) -> None:
@@ -131,28 +150,45 @@ def build_demo(
             return
         if time.monotonic() - last[0] > 2.0 or p.phase == "done":
             last[0] = time.monotonic()
-            print(f"\rdemo: training {100 * p.fraction:3.0f}% {p.message:<48}", end="" if p.phase != "done" else "\n",
-                  file=sys.stderr, flush=True)
+            print(
+                f"\rdemo: training {100 * p.fraction:3.0f}% {p.message:<48}",
+                end="" if p.phase != "done" else "\n",
+                file=sys.stderr,
+                flush=True,
+            )
 
     cv_info = None
     try:
         rr = ws.retrain(progress=prog)
-        cv = (rr.metrics.get("cv") or {})
+        cv = rr.metrics.get("cv") or {}
         cv_info = {k: cv.get(k) for k in ("rmse_deg", "rmse_states", "rmse_mm")}
-        log(f"model v{rr.version} ({ws.model_features}): fastener-grouped CV RMSE {cv.get('rmse_deg', float('nan')):.1f} deg "
+        log(
+            f"model v{rr.version} ({ws.model_features}): fastener-grouped CV RMSE {cv.get('rmse_deg', float('nan')):.1f} deg "
             f"({cv.get('rmse_states', float('nan')):.3f} states, {cv.get('rmse_mm', float('nan')):.3f} mm) on "
-            f"{rr.n_labels} labels, {rr.metrics.get('n_fasteners')} fasteners, {rr.metrics.get('cv_folds')} folds")
+            f"{rr.n_labels} labels, {rr.metrics.get('n_fasteners')} fasteners, {rr.metrics.get('cv_folds')} folds"
+        )
     except CpdError as err:
         log(f"no model trained ({err}); retrain in the app once scans are labelled")
     line_info = None
     if line_sleepers > 0 and cv_info is not None:
-        line_info = _build_line(ws, sleepers=line_sleepers, scale=scale, seed=seed, workers=workers, log=log,
-                                progress=progress)
+        line_info = _build_line(
+            ws, sleepers=line_sleepers, scale=scale, seed=seed, workers=workers, log=log, progress=progress
+        )
     c = ws.store.counts()
-    info = {"fasteners": fasteners, "labelled_fasteners": sorted(labelled_ids), "repeats": repeats, "scale": scale,
-            "seed": seed, "scans": c.total, "labelled": c.labelled, "feature_set": ws.model_features,
-            "feature_failures": rep.failed, "cv": cv_info, "line": line_info,
-            "build_seconds": round(time.perf_counter() - t0, 1)}
+    info = {
+        "fasteners": fasteners,
+        "labelled_fasteners": sorted(labelled_ids),
+        "repeats": repeats,
+        "scale": scale,
+        "seed": seed,
+        "scans": c.total,
+        "labelled": c.labelled,
+        "feature_set": ws.model_features,
+        "feature_failures": rep.failed,
+        "cv": cv_info,
+        "line": line_info,
+        "build_seconds": round(time.perf_counter() - t0, 1),
+    }
     write_json(rootp / MARKER, info, indent=2)
     (rootp / BUILDING).unlink(missing_ok=True)
     ws.close()
@@ -169,8 +205,14 @@ def _build_line(ws, *, sleepers: int, scale: float, seed: int, workers: int, log
     from cpd_viewer.synth.line import LineSpec, generate_line
 
     log(f"scanning a line of {sleepers} sleepers x 4 fasteners in two inspections (scale {scale})")
-    manifests = generate_line(ws.scans_dir / "line", LineSpec(sleepers=sleepers), seed=seed,
-                              scanner_cfg=ScannerConfig(scale=scale), workers=workers, progress=progress)
+    manifests = generate_line(
+        ws.scans_dir / "line",
+        LineSpec(sleepers=sleepers),
+        seed=seed,
+        scanner_cfg=ScannerConfig(scale=scale),
+        workers=workers,
+        progress=progress,
+    )
     out: dict = {"sleepers": sleepers, "inspections": []}
     for m in manifests:
         rep = run_batch(ws, read_items([m]), workers=workers)
@@ -186,8 +228,16 @@ def _build_line(ws, *, sleepers: int, scale: float, seed: int, workers: int, log
 def run(args: argparse.Namespace) -> int:
     root = Path(args.workspace)
     if args.rebuild or not is_demo(root):
-        build_demo(root, fasteners=args.fasteners, labelled=args.labelled, repeats=args.repeats, scale=args.scale,
-                   seed=args.seed, features=args.features, line_sleepers=getattr(args, "line", 0) or 0)
+        build_demo(
+            root,
+            fasteners=args.fasteners,
+            labelled=args.labelled,
+            repeats=args.repeats,
+            scale=args.scale,
+            seed=args.seed,
+            features=args.features,
+            line_sleepers=getattr(args, "line", 0) or 0,
+        )
     else:
         _log(f"using the demo in {root} (--rebuild to make a new one)")
     if args.no_serve:

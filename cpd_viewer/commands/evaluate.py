@@ -39,28 +39,50 @@ SYNTH_SET = synth_section("--synth-set")
 def add_dataset_options(p: argparse.ArgumentParser) -> None:
     """DATASET | --synth, the synthetic generator's options, the cache and workers."""
     p.add_argument("dataset", nargs="?", help="a `cpd-viewer synth` directory or a manifest CSV of labelled scans")
-    p.add_argument("--synth", metavar="N[xR]", help="virtual synthetic dataset: N fasteners x R repeats (default R=5), "
-                   "generated on the fly (e.g. 50x5 = the paper's 3,500 scans)")
+    p.add_argument(
+        "--synth",
+        metavar="N[xR]",
+        help="virtual synthetic dataset: N fasteners x R repeats (default R=5), "
+        "generated on the fly (e.g. 50x5 = the paper's 3,500 scans)",
+    )
     p.add_argument("--seed", type=int, default=0, help="synthetic dataset seed (default 0)")
-    p.add_argument("--world", default="default", help="synthetic world of --synth (cpd_viewer.synth.worlds: "
-                   "family[/tolerances[/camera]], e.g. wide, hex-flange/wide; default: default)")
-    p.add_argument("--scale", type=float, default=1.0, help="synthetic camera resolution factor (1 = 1280x1024; default 1)")
+    p.add_argument(
+        "--world",
+        default="default",
+        help="synthetic world of --synth (cpd_viewer.synth.worlds: "
+        "family[/tolerances[/camera]], e.g. wide, hex-flange/wide; default: default)",
+    )
+    p.add_argument(
+        "--scale", type=float, default=1.0, help="synthetic camera resolution factor (1 = 1280x1024; default 1)"
+    )
     add_set_option(p, SYNTH_SET, "scanner.projector_baseline_mm=0")
     p.add_argument("--template", help="template directory (default: the shipped WJ-8)")
-    p.add_argument("--cache", metavar="DIR", help="feature cache directory (default DATASET/.cache; "
-                   "~/.cache/cpd_viewer/eval for --synth)")
+    p.add_argument(
+        "--cache",
+        metavar="DIR",
+        help="feature cache directory (default DATASET/.cache; ~/.cache/cpd_viewer/eval for --synth)",
+    )
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="extraction processes (default 2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
-                   help="import a module that registers extra methods (repeatable)")
+    p.add_argument(
+        "--plugin",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="import a module that registers extra methods (repeatable)",
+    )
 
 
 def add_protocol_options(p: argparse.ArgumentParser, *, split: bool = True) -> None:
     """The split protocol and the regression settings."""
     if split:
-        p.add_argument("--split", default="holdout", choices=("holdout", "lofo", "kfold"),
-                       help="holdout: the paper's random 45/5 fasteners x repetitions; lofo: leave one fastener out; "
-                       "kfold: grouped k-fold (default holdout)")
+        p.add_argument(
+            "--split",
+            default="holdout",
+            choices=("holdout", "lofo", "kfold"),
+            help="holdout: the paper's random 45/5 fasteners x repetitions; lofo: leave one fastener out; "
+            "kfold: grouped k-fold (default holdout)",
+        )
         p.add_argument("--folds", type=int, default=5, help="kfold: number of folds (default 5)")
     p.add_argument("--test-fasteners", type=int, default=5, help="holdout: test fasteners per repetition (default 5)")
     p.add_argument("--repetitions", type=int, default=10, help="holdout: repetitions (default 10)")
@@ -71,26 +93,50 @@ def add_protocol_options(p: argparse.ArgumentParser, *, split: bool = True) -> N
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="compare CPD with the paper's baselines on fastener-grouped splits",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "evaluate",
+        help="compare CPD with the paper's baselines on fastener-grouped splits",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_dataset_options(p)
     p.add_argument("--methods", default=DEFAULT_METHODS, help=f"comma-separated methods (default {DEFAULT_METHODS})")
     add_protocol_options(p)
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write every figure and prediction as JSON")
     p.add_argument("--report", metavar="DIR", help="write report.md and PNG figures to DIR")
-    p.add_argument("--from-json", metavar="JSON",
-                   help="no computation: print the table and (with --report) redraw the report from a saved --json")
-    p.add_argument("--prefetch-k", default="", metavar="K,K",
-                   help="also cache CPD profiles for these k in the same pass (for a later `sweep`)")
+    p.add_argument(
+        "--from-json",
+        metavar="JSON",
+        help="no computation: print the table and (with --report) redraw the report from a saved --json",
+    )
+    p.add_argument(
+        "--prefetch-k",
+        default="",
+        metavar="K,K",
+        help="also cache CPD profiles for these k in the same pass (for a later `sweep`)",
+    )
     g = p.add_argument_group("robustness across synthetic worlds (with --synth NxR)")
-    g.add_argument("--worlds", metavar="W,W", help="evaluate on each of these worlds (with their templates) and print "
-                   "method x world next to each method's floor, e.g. default,wide,hex-flange/wide")
-    g.add_argument("--cross", default="", metavar="A:B,C:D",
-                   help="also fit on all fasteners of world A and test on all of world B")
-    g.add_argument("--learning-curve", default="", metavar="M,M",
-                   help="learning curves (held-out RMSE vs labelled fasteners, 2-sigma coverage) of these methods")
-    g.add_argument("--learning-sizes", default="1,2,3,5,10,20,45", metavar="N,N",
-                   help="labelled fasteners of the learning curves (default 1,2,3,5,10,20,45)")
+    g.add_argument(
+        "--worlds",
+        metavar="W,W",
+        help="evaluate on each of these worlds (with their templates) and print "
+        "method x world next to each method's floor, e.g. default,wide,hex-flange/wide",
+    )
+    g.add_argument(
+        "--cross", default="", metavar="A:B,C:D", help="also fit on all fasteners of world A and test on all of world B"
+    )
+    g.add_argument(
+        "--learning-curve",
+        default="",
+        metavar="M,M",
+        help="learning curves (held-out RMSE vs labelled fasteners, 2-sigma coverage) of these methods",
+    )
+    g.add_argument(
+        "--learning-sizes",
+        default="1,2,3,5,10,20,45",
+        metavar="N,N",
+        help="labelled fasteners of the learning curves (default 1,2,3,5,10,20,45)",
+    )
     g.add_argument("--learning-repetitions", type=int, default=5, help="learning-curve repetitions (default 5)")
     add_pipeline_options(p, extra_sections=(SYNTH_SET,))
     p.set_defaults(func=run)
@@ -104,8 +150,14 @@ def open_from_args(args: argparse.Namespace):
     from cpd_viewer.template import load_template
 
     load_plugins(args.plugin)
-    ds = open_dataset(args.dataset, synth=args.synth, seed=args.seed, scale=args.scale, sets=args.synth_set,
-                      world=getattr(args, "world", "default"))
+    ds = open_dataset(
+        args.dataset,
+        synth=args.synth,
+        seed=args.seed,
+        scale=args.scale,
+        sets=args.synth_set,
+        world=getattr(args, "world", "default"),
+    )
     if args.cache:
         root = Path(args.cache)
     elif args.synth:
@@ -127,8 +179,13 @@ def settings_from_args(args: argparse.Namespace):
     from cpd_viewer.evaluation.evaluate import Protocol
     from cpd_viewer.evaluation.methods import RegressionSettings
 
-    proto = Protocol(split=getattr(args, "split", "holdout"), n_test_fasteners=args.test_fasteners,
-                     repetitions=args.repetitions, k_folds=getattr(args, "folds", 5), seed=args.split_seed)
+    proto = Protocol(
+        split=getattr(args, "split", "holdout"),
+        n_test_fasteners=args.test_fasteners,
+        repetitions=args.repetitions,
+        k_folds=getattr(args, "folds", 5),
+        seed=args.split_seed,
+    )
     return proto, RegressionSettings(trainer=args.trainer, hidden=args.hidden, members=args.members)
 
 
@@ -145,26 +202,36 @@ def format_table(result: dict) -> str:
     def f(x, nd=4):
         return "   n/a" if x is None else f"{x:.{nd}f}"
 
-    L = [f"{'method':<15} {'RMSE states':>17} {'best':>7} {'worst':>7} {'RMSE deg':>15} {'RMSE mm':>17} "
-         f"{'paper':>7} {'used/failed':>12}"]
+    L = [
+        f"{'method':<15} {'RMSE states':>17} {'best':>7} {'worst':>7} {'RMSE deg':>15} {'RMSE mm':>17} "
+        f"{'paper':>7} {'used/failed':>12}"
+    ]
     for name, m in ms.items():
         s = m["summary"]
         rr = {r["rep"]: r["metrics"]["rmse_states"] for r in m["repetitions"]}
-        L.append(f"{name:<15} {f(s['rmse_states']['mean'])} +- {f(s['rmse_states']['std'])} "
-                 f"{f(rr.get(s['best_repetition'])):>7} {f(rr.get(s['worst_repetition'])):>7} "
-                 f"{f(s['rmse_deg']['mean'], 2):>6} +- {f(s['rmse_deg']['std'], 2):>5} "
-                 f"{f(s['rmse_mm']['mean'])} +- {f(s['rmse_mm']['std'])} "
-                 f"{f(m.get('paper_rmse_states')):>7} {m['n_scans_valid']:>6}/{m['n_scans_failed']:<5}")
+        L.append(
+            f"{name:<15} {f(s['rmse_states']['mean'])} +- {f(s['rmse_states']['std'])} "
+            f"{f(rr.get(s['best_repetition'])):>7} {f(rr.get(s['worst_repetition'])):>7} "
+            f"{f(s['rmse_deg']['mean'], 2):>6} +- {f(s['rmse_deg']['std'], 2):>5} "
+            f"{f(s['rmse_mm']['mean'])} +- {f(s['rmse_mm']['std'])} "
+            f"{f(m.get('paper_rmse_states')):>7} {m['n_scans_valid']:>6}/{m['n_scans_failed']:<5}"
+        )
     L.append(f"(mean +- std over {reps} repetitions; best/worst repetition RMSE in states; paper = Table 4)")
     L.append("")
     L.append("per-state RMSE (states, pooled over repetitions):")
     L.append(f"{'state':<12}" + "".join(f"{n:>16}" for n in ms))
     for j in range(7):
-        L.append(f"{j + 1} ({45 * j:>3} deg)" + "".join(f"{f(m['per_state'][j]['rmse_states_pooled']):>16}" for m in ms.values()))
+        L.append(
+            f"{j + 1} ({45 * j:>3} deg)"
+            + "".join(f"{f(m['per_state'][j]['rmse_states_pooled']):>16}" for m in ms.values())
+        )
     L.append("")
     L.append("tightening vs loosening (states, pooled):")
     for d in ("tighten", "loosen"):
-        L.append(f"{d:<12}" + "".join(f"{f(m['per_direction'].get(d, {}).get('rmse_states_pooled')):>16}" for m in ms.values()))
+        L.append(
+            f"{d:<12}"
+            + "".join(f"{f(m['per_direction'].get(d, {}).get('rmse_states_pooled')):>16}" for m in ms.values())
+        )
     fails = [(n, m["failures"]) for n, m in ms.items() if m["failures"]["count"]]
     if fails:
         L.append("")
@@ -223,16 +290,35 @@ def _run_worlds(args: argparse.Namespace) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     learning = [m.strip() for m in args.learning_curve.split(",") if m.strip()]
     sizes = [int(v) for v in args.learning_sizes.split(",") if v.strip()]
-    root = Path(args.cache) if args.cache else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cpd_viewer" / "eval"
+    root = (
+        Path(args.cache)
+        if args.cache
+        else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cpd_viewer" / "eval"
+    )
     cache = FeatureCache(root)
     print(f"worlds    {', '.join(worlds)}: {n} fasteners x {r} repeats each, scale {args.scale}, seed {args.seed}")
     print(f"cache     {cache.root}")
     sys.stdout.flush()
-    result = evaluate_worlds(worlds, methods, n_fasteners=n, repeats=r, cache=cache, seed=args.seed, scale=args.scale,
-                             cfg=cfg, protocol=proto, settings=settings, cross=cross, learning=learning,
-                             learning_sizes=sizes, learning_repetitions=args.learning_repetitions,
-                             workers=args.workers, progress=not args.no_progress, command=command_line(),
-                             log=lambda m: print(f"          {m}", flush=True))
+    result = evaluate_worlds(
+        worlds,
+        methods,
+        n_fasteners=n,
+        repeats=r,
+        cache=cache,
+        seed=args.seed,
+        scale=args.scale,
+        cfg=cfg,
+        protocol=proto,
+        settings=settings,
+        cross=cross,
+        learning=learning,
+        learning_sizes=sizes,
+        learning_repetitions=args.learning_repetitions,
+        workers=args.workers,
+        progress=not args.no_progress,
+        command=command_line(),
+        log=lambda m: print(f"          {m}", flush=True),
+    )
     print()
     print(format_robustness(result))
     if args.json_out:
@@ -259,17 +345,31 @@ def run(args: argparse.Namespace) -> int:
     if not methods:
         raise ValueError("--methods is empty")
     desc = ds.describe()
-    print(f"dataset   {desc['kind']}: {desc['n_scans']} scans of {desc['n_fasteners']} fasteners"
-          + (f" ({desc['synth']}, seed {desc['seed']}, scale {desc['scale']})" if desc["kind"] == "synth-virtual" else ""))
+    print(
+        f"dataset   {desc['kind']}: {desc['n_scans']} scans of {desc['n_fasteners']} fasteners"
+        + (f" ({desc['synth']}, seed {desc['seed']}, scale {desc['scale']})" if desc["kind"] == "synth-virtual" else "")
+    )
     print(f"cache     {cache.root}")
     print(f"config    k={cfg.normals.k} p={cfg.features.p}; methods {', '.join(methods)}; split {proto.split}")
     sys.stdout.flush()
-    result = evaluate_dataset(ds, methods, cache=cache, cfg=cfg, protocol=proto, settings=settings,
-                              template=template, workers=args.workers, progress=not args.no_progress,
-                              command=command_line(), prefetch_k=prefetch_k)
+    result = evaluate_dataset(
+        ds,
+        methods,
+        cache=cache,
+        cfg=cfg,
+        protocol=proto,
+        settings=settings,
+        template=template,
+        workers=args.workers,
+        progress=not args.no_progress,
+        command=command_line(),
+        prefetch_k=prefetch_k,
+    )
     ex = result["extraction"]
-    print(f"features  {ex['cached']} cached, {ex['computed']} computed, {ex['failed_now']} failures recorded, "
-          f"{ex['scans_loaded']} scans loaded in {ex['seconds']:.1f} s; regression {ex['regression_seconds']:.1f} s")
+    print(
+        f"features  {ex['cached']} cached, {ex['computed']} computed, {ex['failed_now']} failures recorded, "
+        f"{ex['scans_loaded']} scans loaded in {ex['seconds']:.1f} s; regression {ex['regression_seconds']:.1f} s"
+    )
     for e in ex["errors"][:5]:
         print(f"error     {e}", file=sys.stderr)
     print()

@@ -18,8 +18,12 @@ EXIT_STAGE_FAILED = 3
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("extract", help="run the CPD pipeline on a scan and write its features",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "extract",
+        help="run the CPD pipeline on a scan and write its features",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("scan", help="scan file (PLY, PCD, XYZ/TXT/CSV, NPY/NPZ, LAS/LAZ)")
     p.add_argument("--template", help="template directory (default: the shipped WJ-8)")
     p.add_argument("--units", default="auto", help="units of the scan file: auto (from the extent), mm, m, ...")
@@ -77,9 +81,11 @@ def run(args: argparse.Namespace) -> int:
     template = load_template(args.template)
     scan = load_scan(args.scan, units=args.units)
     result = run_pipeline(scan, template, cfg)
-    print(f"scan      {args.scan}: {scan.format}, {scan.n_points} points"
-          + (f" ({scan.organized_shape[0]}x{scan.organized_shape[1]} grid)" if scan.organized_shape else "")
-          + f", {scan.n_nonfinite} NaN/inf dropped, units {scan.units_reason}")
+    print(
+        f"scan      {args.scan}: {scan.format}, {scan.n_points} points"
+        + (f" ({scan.organized_shape[0]}x{scan.organized_shape[1]} grid)" if scan.organized_shape else "")
+        + f", {scan.n_nonfinite} NaN/inf dropped, units {scan.units_reason}"
+    )
     print(f"template  {template.name} ({template.path})")
     print(f"config    {result.config_hash} (k={cfg.normals.k}, p={cfg.features.p})")
     print(format_stage_table(result))

@@ -39,8 +39,11 @@ def run(args: argparse.Namespace) -> int:
 
         rep = ws.compute_features(workers=args.workers, progress=bar)
         stages = ", ".join(f"{n} at {st}" for st, n in sorted(rep.failed_stages.items()))
-        print(f"features ({ws.model_features}, config {ws.config_hash}): {rep.computed} computed, {rep.failed} failed"
-              + (f" ({stages})" if stages else "") + f", {rep.cached} already cached")
+        print(
+            f"features ({ws.model_features}, config {ws.config_hash}): {rep.computed} computed, {rep.failed} failed"
+            + (f" ({stages})" if stages else "")
+            + f", {rep.cached} already cached"
+        )
         if args.predict:
             rec = ws.active_model()
             if rec is None:

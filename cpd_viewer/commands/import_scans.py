@@ -41,8 +41,9 @@ def run(args: argparse.Namespace) -> int:
         added += r.added + r.existing
         errors += r.errors
     for m in args.manifest:
-        r = ws.import_manifest(m, copy=not args.link, label=not args.no_labels,
-                               annotator=args.annotator or SYNTHETIC_ANNOTATOR)
+        r = ws.import_manifest(
+            m, copy=not args.link, label=not args.no_labels, annotator=args.annotator or SYNTHETIC_ANNOTATOR
+        )
         print(f"{m}: {r.summary()}")
         added += r.added + r.existing
         errors += r.errors
@@ -51,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     if len(errors) > 20:
         print(f"  ... and {len(errors) - 20} more", file=sys.stderr)
     if args.features and added:
+
         def bar(done: int, total: int) -> None:
             print(f"\rfeatures {done}/{total}", end="", file=sys.stderr, flush=True)
 

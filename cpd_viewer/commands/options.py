@@ -75,8 +75,9 @@ class _FieldOption(argparse.Action):
     the help (the field's docstring, type, range, default) is built only when help is printed.
     """
 
-    def __init__(self, option_strings: Sequence[str], dest: str, *, section: ConfigSection, path: str,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self, option_strings: Sequence[str], dest: str, *, section: ConfigSection, path: str, **kwargs: Any
+    ) -> None:
         self.section, self.path = section, path
         super().__init__(option_strings, dest, **kwargs)
 
@@ -89,8 +90,13 @@ class _FieldOption(argparse.Action):
     def help(self, value: str | None) -> None:  # pyright: ignore[reportIncompatibleVariableOverride]
         pass  # argparse assigns it in __init__; ours is derived
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
-                 option_string: str | None = None) -> None:
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
         setattr(namespace, self.dest, values)
 
 
@@ -104,39 +110,61 @@ def format_config_help(sections: Sequence[ConfigSection], width: int = 100) -> s
             if spec.doc:
                 lines.extend(textwrap.wrap(spec.doc, width, initial_indent=" " * 6, subsequent_indent=" " * 6))
         lines.append("")
-    lines.append("Values: numbers as typed, none for an optional field, tuples as 1,2,3; ranges are inclusive "
-                 "unless written (a, b] or > a.")
+    lines.append(
+        "Values: numbers as typed, none for an optional field, tuples as 1,2,3; ranges are inclusive "
+        "unless written (a, b] or > a."
+    )
     return "\n".join(lines) + "\n"
 
 
 class _ConfigHelp(argparse.Action):
-    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS, *,
-                 sections: Sequence[ConfigSection], **kwargs: Any) -> None:
+    def __init__(
+        self,
+        option_strings: Sequence[str],
+        dest: str = argparse.SUPPRESS,
+        *,
+        sections: Sequence[ConfigSection],
+        **kwargs: Any,
+    ) -> None:
         self.sections = tuple(sections)
         super().__init__(option_strings, dest, default=argparse.SUPPRESS, nargs=0, **kwargs)
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
-                 option_string: str | None = None) -> None:
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
         sys.stdout.write(format_config_help(self.sections))
         parser.exit()
 
 
 def add_config_help(parser: argparse.ArgumentParser, sections: Sequence[ConfigSection]) -> None:
     """``--help-config``: print every field of ``sections`` (type, default, range, doc) and exit."""
-    parser.add_argument("--help-config", action=_ConfigHelp, sections=sections,
-                        help="list every config field (SECTION.FIELD, type, default, range, description) and exit")
+    parser.add_argument(
+        "--help-config",
+        action=_ConfigHelp,
+        sections=sections,
+        help="list every config field (SECTION.FIELD, type, default, range, description) and exit",
+    )
 
 
 def add_set_option(parser: argparse.ArgumentParser, section: ConfigSection, example: str) -> None:
     """A repeatable ``section.option SECTION.FIELD=VALUE`` override option."""
-    parser.add_argument(section.option, action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                        dest=section.option.lstrip("-").replace("-", "_"),
-                        help=f"override a config field, e.g. {section.option} {example} (repeatable; "
-                        "--help-config lists the fields)")
+    parser.add_argument(
+        section.option,
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        dest=section.option.lstrip("-").replace("-", "_"),
+        help=f"override a config field, e.g. {section.option} {example} (repeatable; --help-config lists the fields)",
+    )
 
 
-def add_pipeline_options(parser: argparse.ArgumentParser, *, shortcuts: bool = True,
-                         extra_sections: Sequence[ConfigSection] = ()) -> None:
+def add_pipeline_options(
+    parser: argparse.ArgumentParser, *, shortcuts: bool = True, extra_sections: Sequence[ConfigSection] = ()
+) -> None:
     """``--config``, ``--set``, ``--k``/``--p`` (unless ``shortcuts`` is False) and ``--help-config``.
 
     Args:
@@ -144,13 +172,20 @@ def add_pipeline_options(parser: argparse.ArgumentParser, *, shortcuts: bool = T
         shortcuts: Add ``PIPELINE_SHORTCUTS`` (a command with its own ``--k`` leaves them out).
         extra_sections: More configs for ``--help-config`` (their options are added by the caller).
     """
-    parser.add_argument("--config", metavar="FILE", help="pipeline config JSON (as written beside outputs, "
-                        "or a workspace.json)")
+    parser.add_argument(
+        "--config", metavar="FILE", help="pipeline config JSON (as written beside outputs, or a workspace.json)"
+    )
     add_set_option(parser, PIPELINE, "plane.threshold_mm=0.2")
     if shortcuts:
         for flag, path in PIPELINE_SHORTCUTS:
-            parser.add_argument(flag, action=_FieldOption, section=PIPELINE, path=path, dest=path,
-                                metavar=path.rpartition(".")[2].upper())
+            parser.add_argument(
+                flag,
+                action=_FieldOption,
+                section=PIPELINE,
+                path=path,
+                dest=path,
+                metavar=path.rpartition(".")[2].upper(),
+            )
     add_config_help(parser, (PIPELINE, *extra_sections))
 
 

@@ -22,12 +22,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("workspace", metavar="WORKSPACE", help="workspace directory")
     p.add_argument("--inspection", metavar="ID", help="the inspection (default: the latest)")
     p.add_argument("--out", metavar="DIR", help="output directory (default WORKSPACE/reports/ID)")
-    p.add_argument("--tight-state", type=int, default=7, metavar="Q",
-                   help="states below Q are loose and listed for re-tightening (default 7: fully tight)")
-    p.add_argument("--uncertain-deg", type=float, default=22.5, metavar="DEG",
-                   help="an ensemble spread above DEG degrees is uncertain (default 22.5: half a state)")
-    p.add_argument("--loosened-states", type=int, default=1, metavar="N",
-                   help="a drop of more than N states since the last inspection is the 'loosened' alert (default 1)")
+    p.add_argument(
+        "--tight-state",
+        type=int,
+        default=7,
+        metavar="Q",
+        help="states below Q are loose and listed for re-tightening (default 7: fully tight)",
+    )
+    p.add_argument(
+        "--uncertain-deg",
+        type=float,
+        default=22.5,
+        metavar="DEG",
+        help="an ensemble spread above DEG degrees is uncertain (default 22.5: half a state)",
+    )
+    p.add_argument(
+        "--loosened-states",
+        type=int,
+        default=1,
+        metavar="N",
+        help="a drop of more than N states since the last inspection is the 'loosened' alert (default 1)",
+    )
     p.set_defaults(func=run)
 
 
@@ -39,8 +54,9 @@ def run(args: argparse.Namespace) -> int:
     from cpd_viewer.line.status import Thresholds
     from cpd_viewer.workspace import Workspace
 
-    th = Thresholds(tight_state=args.tight_state, uncertain_std_deg=args.uncertain_deg,
-                    loosened_states=args.loosened_states)
+    th = Thresholds(
+        tight_state=args.tight_state, uncertain_std_deg=args.uncertain_deg, loosened_states=args.loosened_states
+    )
     ws = Workspace.open(args.workspace)
     try:
         ins = ws.store.list_inspections()
@@ -53,9 +69,11 @@ def run(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else ws.root / "reports" / safe
         rep = write_report(ws.store, iid, out, thresholds=th, title=f"{ws.settings.name}: inspection {iid}")
         c = rep.counts
-        print(f"report {iid}: {c['fasteners']} fasteners: {c['tight']} tight, {c['loose']} loose, {c['failed']} failed, "
-              f"{c['uncertain']} uncertain, {c['changed']} changed ({c['loosened']} loosened, "
-              f"{c['turned-back']} turned back); {rep.maintenance} to act on")
+        print(
+            f"report {iid}: {c['fasteners']} fasteners: {c['tight']} tight, {c['loose']} loose, {c['failed']} failed, "
+            f"{c['uncertain']} uncertain, {c['changed']} changed ({c['loosened']} loosened, "
+            f"{c['turned-back']} turned back); {rep.maintenance} to act on"
+        )
         for f in rep.files:
             print(f"  {f}")
     finally:

@@ -20,18 +20,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def add_server_options(p: argparse.ArgumentParser) -> None:
     """The options ``serve`` and ``demo`` share."""
-    p.add_argument("--host", default="127.0.0.1",
-                   help="address to listen on (default 127.0.0.1; another address, e.g. 0.0.0.0, needs an access token)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1; another address, e.g. 0.0.0.0, needs an access token)",
+    )
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if busy)")
-    p.add_argument("--shared", action="store_true",
-                   help="one view shared by every browser (a demo screen) instead of one per tab; loopback only")
+    p.add_argument(
+        "--shared",
+        action="store_true",
+        help="one view shared by every browser (a demo screen) instead of one per tab; loopback only",
+    )
     p.add_argument("--annotator", help="the annotator name of every browser (default: each browser is asked for one)")
-    p.add_argument("--token", action="append", default=[], metavar="[NAME=]TOKEN",
-                   help="an access token browsers must give (repeat for several; NAME= binds it to an annotator). "
-                   "Default for a non-loopback --host: one random token, printed in the URL")
-    p.add_argument("--max-upload-mb", type=float, default=512.0, help="largest scan a browser may upload (MB, default 512)")
-    p.add_argument("--max-scans", type=int, default=20_000,
-                   help="uploads are refused once the workspace holds this many scans (default 20000)")
+    p.add_argument(
+        "--token",
+        action="append",
+        default=[],
+        metavar="[NAME=]TOKEN",
+        help="an access token browsers must give (repeat for several; NAME= binds it to an annotator). "
+        "Default for a non-loopback --host: one random token, printed in the URL",
+    )
+    p.add_argument(
+        "--max-upload-mb", type=float, default=512.0, help="largest scan a browser may upload (MB, default 512)"
+    )
+    p.add_argument(
+        "--max-scans",
+        type=int,
+        default=20_000,
+        help="uploads are refused once the workspace holds this many scans (default 20000)",
+    )
 
 
 def serve_from_args(workspace: str, args: argparse.Namespace) -> None:
@@ -44,8 +61,15 @@ def serve_from_args(workspace: str, args: argparse.Namespace) -> None:
         limits = UploadLimits(max_bytes=max(1, int(args.max_upload_mb * MiB)), max_scans=args.max_scans)
     except ValueError as err:
         raise CpdError(f"serve: {err}") from err
-    serve(workspace, host=args.host, port=args.port, shared=args.shared, annotator=args.annotator,
-          tokens=args.token, limits=limits)
+    serve(
+        workspace,
+        host=args.host,
+        port=args.port,
+        shared=args.shared,
+        annotator=args.annotator,
+        tokens=args.token,
+        limits=limits,
+    )
 
 
 def run(args: argparse.Namespace) -> int:

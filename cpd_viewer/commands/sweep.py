@@ -28,8 +28,12 @@ from cpd_viewer.commands.options import (
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sweep", help="CPD RMSE over a (p, k) grid (the paper's Table 3), table + heat map",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "sweep",
+        help="CPD RMSE over a (p, k) grid (the paper's Table 3), table + heat map",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_dataset_options(p)
     p.add_argument("--p", default="2000,4000,7000", help="feature lengths, features.p (default 2000,4000,7000)")
     p.add_argument("--k", default="6,16,32", help="normals neighbours, normals.k (default 6,16,32)")
@@ -46,8 +50,10 @@ def format_grid(result: dict) -> str:
     ps, ks = result["grid"]["p"], result["grid"]["k"]
     paper = result.get("paper_table3_rmse_states", {})
     corner = "k \\ p"
-    L = ["CPD RMSE (states), mean +- std over repetitions [paper Table 3]:",
-         f"{corner:<8}" + "".join(f"{p:>26}" for p in ps)]
+    L = [
+        "CPD RMSE (states), mean +- std over repetitions [paper Table 3]:",
+        f"{corner:<8}" + "".join(f"{p:>26}" for p in ps),
+    ]
     for k in ks:
         row = f"{k:<8}"
         for p in ps:
@@ -88,15 +94,29 @@ def run(args: argparse.Namespace) -> int:
     desc = ds.describe()
     print(f"dataset   {desc['kind']}: {desc['n_scans']} scans of {desc['n_fasteners']} fasteners")
     print(f"cache     {cache.root}")
-    print(f"grid      p {args.p_list} x k {args.k_list}; holdout {proto.n_test_fasteners} test fasteners x "
-          f"{proto.repetitions}")
+    print(
+        f"grid      p {args.p_list} x k {args.k_list}; holdout {proto.n_test_fasteners} test fasteners x "
+        f"{proto.repetitions}"
+    )
     sys.stdout.flush()
-    result = sweep_dataset(ds, cache=cache, ps=args.p_list, ks=args.k_list, cfg=cfg, protocol=proto, settings=settings,
-                           template=template, workers=args.workers, progress=not args.no_progress,
-                           command=command_line())
+    result = sweep_dataset(
+        ds,
+        cache=cache,
+        ps=args.p_list,
+        ks=args.k_list,
+        cfg=cfg,
+        protocol=proto,
+        settings=settings,
+        template=template,
+        workers=args.workers,
+        progress=not args.no_progress,
+        command=command_line(),
+    )
     ex = result["extraction"]
-    print(f"features  {ex['cached']} cached, {ex['computed']} computed, {ex['scans_loaded']} scans loaded in "
-          f"{ex['seconds']:.1f} s; regression {ex['regression_seconds']:.1f} s")
+    print(
+        f"features  {ex['cached']} cached, {ex['computed']} computed, {ex['scans_loaded']} scans loaded in "
+        f"{ex['seconds']:.1f} s; regression {ex['regression_seconds']:.1f} s"
+    )
     print()
     print(format_grid(result))
     for k, f in result["failures"].items():

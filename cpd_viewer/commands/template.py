@@ -57,53 +57,104 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--out", metavar="DIR", help="template directory to write (replaced atomically; other files in it stay)")
-    p.add_argument("--mesh-from-synth", action="store_true",
-                   help="part points from the synthetic WJ-8 (nominal fastener at 0 degrees, as the camera sees it)")
-    p.add_argument("--scan", metavar="REF_SCAN", help="a reference scan (any format load_scan reads) of a fastener at 0 degrees")
-    p.add_argument("--cad", action="append", default=[], metavar="NAME=FILE",
-                   help="a CAD part mesh (repeatable): bolt, washer, base_plate, insulation_block, rail, clip, other")
+    p.add_argument(
+        "--out", metavar="DIR", help="template directory to write (replaced atomically; other files in it stay)"
+    )
+    p.add_argument(
+        "--mesh-from-synth",
+        action="store_true",
+        help="part points from the synthetic WJ-8 (nominal fastener at 0 degrees, as the camera sees it)",
+    )
+    p.add_argument(
+        "--scan", metavar="REF_SCAN", help="a reference scan (any format load_scan reads) of a fastener at 0 degrees"
+    )
+    p.add_argument(
+        "--cad",
+        action="append",
+        default=[],
+        metavar="NAME=FILE",
+        help="a CAD part mesh (repeatable): bolt, washer, base_plate, insulation_block, rail, clip, other",
+    )
     p.add_argument("--like", metavar="TEMPLATE_DIR", help="--scan: register against this template and use its regions")
     p.add_argument("--boxes", metavar="BOXES.json", help="ROI, removal regions, bolt-top region (template frame, mm)")
-    p.add_argument("--name", help="template name (default: WJ-8 for --mesh-from-synth and --scan, the --out folder's for --cad)")
+    p.add_argument(
+        "--name", help="template name (default: WJ-8 for --mesh-from-synth and --scan, the --out folder's for --cad)"
+    )
     p.add_argument("--units", default="mm", help="units of --scan (mm, m, ... or auto; default mm)")
-    p.add_argument("--T-scan-template", dest="T_scan_template", type=float, nargs=16, metavar="T",
-                   help="--scan: approximate pose of the template frame in the scan, 16 numbers row-major "
-                   "(default: the nominal pose); refined from the scan")
+    p.add_argument(
+        "--T-scan-template",
+        dest="T_scan_template",
+        type=float,
+        nargs=16,
+        metavar="T",
+        help="--scan: approximate pose of the template frame in the scan, 16 numbers row-major "
+        "(default: the nominal pose); refined from the scan",
+    )
     p.add_argument("--scale", type=float, default=1.0, help="--mesh-from-synth render resolution (default 1)")
     cad = p.add_argument_group("CAD (--cad)")
-    cad.add_argument("--cad-units", default="auto", help="units of the mesh files: mm, cm, m, in, ... or auto "
-                     "(default: the file's own, glTF is metres; else from the extent)")
-    cad.add_argument("--frame", help="CAD axes -> template axes: an axis mapping 'x,-z,y' (the CAD axes that become "
-                     "template x, y, z), 16 numbers of T_template_cad (row-major, translation in mm; write "
-                     "--frame=-0.5,... when the first is negative) or a file holding either (.txt / .json)")
-    cad.add_argument("--origin", help="auto (the bolt axis at the base plate's top; default with an axis mapping), "
-                     "keep (the frame's translation; default with a matrix) or X,Y,Z (CAD coordinates)")
-    cad.add_argument("--centerline", metavar="FILE", help="the nominal clip centerline as an ordered point file "
-                     "(CAD frame and units) instead of the clip mesh's tube fit")
+    cad.add_argument(
+        "--cad-units",
+        default="auto",
+        help="units of the mesh files: mm, cm, m, in, ... or auto "
+        "(default: the file's own, glTF is metres; else from the extent)",
+    )
+    cad.add_argument(
+        "--frame",
+        help="CAD axes -> template axes: an axis mapping 'x,-z,y' (the CAD axes that become "
+        "template x, y, z), 16 numbers of T_template_cad (row-major, translation in mm; write "
+        "--frame=-0.5,... when the first is negative) or a file holding either (.txt / .json)",
+    )
+    cad.add_argument(
+        "--origin",
+        help="auto (the bolt axis at the base plate's top; default with an axis mapping), "
+        "keep (the frame's translation; default with a matrix) or X,Y,Z (CAD coordinates)",
+    )
+    cad.add_argument(
+        "--centerline",
+        metavar="FILE",
+        help="the nominal clip centerline as an ordered point file "
+        "(CAD frame and units) instead of the clip mesh's tube fit",
+    )
     cad.add_argument("--rod-radius-mm", type=float, help="the clip's bar radius (default: fitted to the clip mesh)")
     cad.add_argument("--thread-pitch-mm", type=float, help="bolt thread pitch (default 3)")
     cad.add_argument("--max-angle-deg", type=float, help="bolt angle at full tightness (default 270)")
-    cad.add_argument("--standoff-mm", type=float, default=600.0,
-                     help="nominal camera height above the base plate (default 600)")
-    cad.add_argument("--projector-baseline-mm", type=float, default=120.0,
-                     help="projector offset from the camera along scan +x (default 120; 0 = none)")
-    cad.add_argument("--margin", action="append", default=[], metavar="NAME=MM",
-                     help="a region tolerance (repeatable): registration_error_mm, placement_tol_mm, "
-                     "placement_tol_deg, height_tol_mm, block_height_tol_mm, washer_clearance_mm, roi_mm, "
-                     "roi_growth_mm")
+    cad.add_argument(
+        "--standoff-mm", type=float, default=600.0, help="nominal camera height above the base plate (default 600)"
+    )
+    cad.add_argument(
+        "--projector-baseline-mm",
+        type=float,
+        default=120.0,
+        help="projector offset from the camera along scan +x (default 120; 0 = none)",
+    )
+    cad.add_argument(
+        "--margin",
+        action="append",
+        default=[],
+        metavar="NAME=MM",
+        help="a region tolerance (repeatable): registration_error_mm, placement_tol_mm, "
+        "placement_tol_deg, height_tol_mm, block_height_tol_mm, washer_clearance_mm, roi_mm, "
+        "roi_growth_mm",
+    )
     sub = p.add_subparsers(dest="template_action", metavar="{check}")
-    c = sub.add_parser("check", help="check a template on scans: pass / warn / fail per scan, report and crop images",
-                       description="Run the pipeline with the template on each scan and report, per scan: "
-                       "registration fitness and RMSE against the template's visible points, points each removal "
-                       "region removed, rod points kept, part points leaking into the rod set, clip coverage along "
-                       "the nominal centerline, bolt-top plane inliers; pass / warn / fail with the reasons. Exit "
-                       "status 3 when a scan fails.")
+    c = sub.add_parser(
+        "check",
+        help="check a template on scans: pass / warn / fail per scan, report and crop images",
+        description="Run the pipeline with the template on each scan and report, per scan: "
+        "registration fitness and RMSE against the template's visible points, points each removal "
+        "region removed, rod points kept, part points leaking into the rod set, clip coverage along "
+        "the nominal centerline, bolt-top plane inliers; pass / warn / fail with the reasons. Exit "
+        "status 3 when a scan fails.",
+    )
     c.add_argument("template_dir", metavar="DIR", help="template directory")
     c.add_argument("scans", nargs="+", metavar="SCAN", help="scan files")
     c.add_argument("--report", metavar="OUT", help="write report.json, report.md and crop images (PNG) here")
-    c.add_argument("--images", choices=("all", "problems", "none"), default="all",
-                   help="crop images for every scan (default), for those that warn or fail (and the first), or none")
+    c.add_argument(
+        "--images",
+        choices=("all", "problems", "none"),
+        default="all",
+        help="crop images for every scan (default), for those that warn or fail (and the first), or none",
+    )
     c.add_argument("--units", default="auto", help="units of the scan files (default auto)")
     c.add_argument("--manifest", metavar="CSV", help="a synthetic manifest: registration errors against the true pose")
     add_pipeline_options(c)
@@ -162,8 +213,10 @@ def check_spec(spec: dict[str, Any], where: str):
     if not isinstance(spec.get("crop_boxes"), list) or not spec["crop_boxes"]:
         raise TemplateError(f"{where}: 'crop_boxes' must be a non-empty list of regions")
     roi = _box(spec["roi"], "roi", where)
-    crop = tuple(_region(b, b.get("name", f"box{i}") if isinstance(b, dict) else f"box{i}", where)
-                 for i, b in enumerate(spec["crop_boxes"]))
+    crop = tuple(
+        _region(b, b.get("name", f"box{i}") if isinstance(b, dict) else f"box{i}", where)
+        for i, b in enumerate(spec["crop_boxes"])
+    )
     top = _region(spec["bolt_top_box"], "bolt_top_box", where)
     mg = spec.get("midpoint_gap", {})
     if "block_top_box" in mg:
@@ -217,8 +270,9 @@ def part_regions(spec: dict[str, Any], where: str) -> dict[str, list]:
     part_boxes = spec.get("part_boxes")
     if part_boxes is None:
         part_boxes = {n: [b for b in spec["crop_boxes"] if isinstance(b, dict) and b.get("name") == n] for n in PARTS}
-    return {name: [_region(b, f"{name}[{i}]", where) for i, b in enumerate(boxes)]
-            for name, boxes in part_boxes.items()}
+    return {
+        name: [_region(b, f"{name}[{i}]", where) for i, b in enumerate(boxes)] for name, boxes in part_boxes.items()
+    }
 
 
 def parts_from_scan(points_scan, T_scan_template, spec: dict[str, Any], where: str) -> dict[str, Any]:
@@ -240,8 +294,10 @@ def apply_spec(tpl, spec: dict[str, Any], where: str):
     if "roi" in spec:
         changes["roi"] = _box(spec["roi"], "roi", where)
     if "crop_boxes" in spec:
-        changes["crop_boxes"] = tuple(_region(b, b.get("name", f"box{i}") if isinstance(b, dict) else f"box{i}",
-                                              where, tpl.parts) for i, b in enumerate(spec["crop_boxes"]))
+        changes["crop_boxes"] = tuple(
+            _region(b, b.get("name", f"box{i}") if isinstance(b, dict) else f"box{i}", where, tpl.parts)
+            for i, b in enumerate(spec["crop_boxes"])
+        )
     if "bolt_top_box" in spec:
         changes["bolt_top_box"] = _region(spec["bolt_top_box"], "bolt_top_box", where, tpl.parts)
     if "midpoint_gap" in spec:
@@ -368,8 +424,11 @@ def run(args: argparse.Namespace) -> int:
         from cpd_viewer.templates.scan_route import template_from_scan
 
         name = args.name or "WJ-8"
-        T_guess = None if args.T_scan_template is None else as_transform(
-            np.asarray(args.T_scan_template, float).reshape(4, 4), "--T-scan-template")
+        T_guess = (
+            None
+            if args.T_scan_template is None
+            else as_transform(np.asarray(args.T_scan_template, float).reshape(4, 4), "--T-scan-template")
+        )
         reference = regions = None
         if args.cad:
             reference = cad_template(args, f"{name} (CAD)", {})
@@ -382,19 +441,33 @@ def run(args: argparse.Namespace) -> int:
         elif args.boxes:
             _require(spec, args.boxes)
             roi, crop, top = check_spec(spec, str(args.boxes))
-            regions = {"roi": roi, "crop": crop, "bolt_top": top, "midpoint_gap": dict(spec.get("midpoint_gap", {})),
-                       "part_regions": part_regions(spec, str(args.boxes)),
-                       "constants": {k: spec[k] for k in ("rod_radius_mm", "thread_pitch_mm", "max_angle_deg")
-                                     if k in spec},
-                       "nominal_T_scan_template": spec.get("nominal_T_scan_template", NOMINAL_T_SCAN_TEMPLATE)}
+            regions = {
+                "roi": roi,
+                "crop": crop,
+                "bolt_top": top,
+                "midpoint_gap": dict(spec.get("midpoint_gap", {})),
+                "part_regions": part_regions(spec, str(args.boxes)),
+                "constants": {k: spec[k] for k in ("rod_radius_mm", "thread_pitch_mm", "max_angle_deg") if k in spec},
+                "nominal_T_scan_template": spec.get("nominal_T_scan_template", NOMINAL_T_SCAN_TEMPLATE),
+            }
         else:
-            raise TemplateError("template --scan: give --cad (coarse registration against the CAD), --like "
-                                "TEMPLATE_DIR or --boxes BOXES.json (with the approximate pose)")
+            raise TemplateError(
+                "template --scan: give --cad (coarse registration against the CAD), --like "
+                "TEMPLATE_DIR or --boxes BOXES.json (with the approximate pose)"
+            )
         scan = load_scan(args.scan, units=args.units)
         meta["source"] = f"reference scan {args.scan}"
         try:
-            tpl, info = template_from_scan(scan, name=name, cfg=PipelineConfig(), reference=reference, regions=regions,
-                                           T_guess=T_guess, voxel_mm=spec.get("voxel_mm"), meta=meta)
+            tpl, info = template_from_scan(
+                scan,
+                name=name,
+                cfg=PipelineConfig(),
+                reference=reference,
+                regions=regions,
+                T_guess=T_guess,
+                voxel_mm=spec.get("voxel_mm"),
+                meta=meta,
+            )
         except ValueError as err:
             raise TemplateError(f"{Path(args.scan)}: {err}") from err
         if spec and reference is not None:
@@ -425,8 +498,14 @@ def run_check(args: argparse.Namespace) -> int:
     cfg = pipeline_config_from_args(args)
     tpl = load_template(args.template_dir)
     truth = truth_poses_from_manifest(args.manifest) if args.manifest else {}
-    report = check_template(tpl, [Path(s) for s in args.scans], cfg, units=args.units, truth=truth,
-                            keep_view=bool(args.report) and args.images != "none")
+    report = check_template(
+        tpl,
+        [Path(s) for s in args.scans],
+        cfg,
+        units=args.units,
+        truth=truth,
+        keep_view=bool(args.report) and args.images != "none",
+    )
     for line in report.lines():
         print(line, file=sys.stdout)
     if args.report:

@@ -34,8 +34,9 @@ class CenterlineResult:
     diagnostics: Diagnostics
 
 
-def refine_reference(rod_points: Points, normals: Points, neighbors: npt.NDArray[np.int32], r: float,
-                     iterations: int) -> tuple[Points, Points]:
+def refine_reference(
+    rod_points: Points, normals: Points, neighbors: npt.NDArray[np.int32], r: float, iterations: int
+) -> tuple[Points, Points]:
     """numpy reference of ``kernels.refine_centerline``: (shifted points, refined normals)."""
     shifted = rod_points - r * normals
     n_ref = normals
@@ -77,8 +78,13 @@ def extract_centerline(
     kk = 0 if neighbors is None else (neighbors.shape[1] if k is None else min(int(k), neighbors.shape[1]))
     if cfg.refine_iterations and neighbors is not None and kk >= 2:
         shifted, n_ref = kernels.refine_centerline(
-            np.ascontiguousarray(rod_points, dtype=np.float64), np.ascontiguousarray(normals, dtype=np.float64),
-            np.ascontiguousarray(neighbors), kk, float(r), int(cfg.refine_iterations))
+            np.ascontiguousarray(rod_points, dtype=np.float64),
+            np.ascontiguousarray(normals, dtype=np.float64),
+            np.ascontiguousarray(neighbors),
+            kk,
+            float(r),
+            int(cfg.refine_iterations),
+        )
         cosang = np.einsum("ij,ij->i", n_ref, normals)
         diag.metric(refine_median_change_deg=float(np.degrees(np.arccos(np.clip(np.median(cosang), -1, 1)))))
     occ = voxel_occupancy(shifted, cfg.outlier_voxel_mm)

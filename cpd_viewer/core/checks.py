@@ -166,33 +166,58 @@ def check_plausibility(
     frac = len(idx) / max(len(rod_points), 1)
     cov_raw = centerline_coverage(to_frame(T_scan_template, centerline_points), limits)
     cov = cov_raw / max(limits.expected_coverage, 1e-6)
-    diag.metric(leaked_points=int(len(idx)), leaked_by_part=by_part, leak_fraction=frac, coverage=cov_raw,
-                coverage_vs_template=cov, bolt_top_z_mm=bolt_top_z_mm, above_top_fraction=above_top_fraction)
+    diag.metric(
+        leaked_points=int(len(idx)),
+        leaked_by_part=by_part,
+        leak_fraction=frac,
+        coverage=cov_raw,
+        coverage_vs_template=cov,
+        bolt_top_z_mm=bolt_top_z_mm,
+        above_top_fraction=above_top_fraction,
+    )
     if frac > LEAK_FAIL:
         worst = max(by_part, key=by_part.get)  # type: ignore[arg-type]
-        diag.fail(f"{len(idx)} rod points ({frac:.1%}) lie on template parts (mostly {worst}): they leaked past "
-                  "the crop regions; the gap and distances would measure them")
+        diag.fail(
+            f"{len(idx)} rod points ({frac:.1%}) lie on template parts (mostly {worst}): they leaked past "
+            "the crop regions; the gap and distances would measure them"
+        )
     elif frac > LEAK_WARN:
-        diag.warn(f"{len(idx)} rod points ({frac:.2%}) lie within {LEAK_MM} mm of template parts "
-                  f"({', '.join(f'{k} {v}' for k, v in by_part.items() if v)})")
+        diag.warn(
+            f"{len(idx)} rod points ({frac:.2%}) lie within {LEAK_MM} mm of template parts "
+            f"({', '.join(f'{k} {v}' for k, v in by_part.items() if v)})"
+        )
     empty = [k for k, v in removed.items() if v == 0]
     if empty:
         diag.warn(f"removal region{'s' if len(empty) > 1 else ''} {', '.join(empty)} removed no points (misplaced?)")
     if cov < COVERAGE_FAIL:
-        diag.fail(f"only {cov_raw:.0%} of the clip's centerline was measured ({cov:.0%} of what the template "
-                  "sees): clip out of view, occluded or missing")
+        diag.fail(
+            f"only {cov_raw:.0%} of the clip's centerline was measured ({cov:.0%} of what the template "
+            "sees): clip out of view, occluded or missing"
+        )
     elif cov < COVERAGE_WARN:
         diag.warn(f"only {cov_raw:.0%} of the clip's centerline was measured ({cov:.0%} of what the template sees)")
     if limits.bolt_top_z_mm is not None and np.isfinite(bolt_top_z_mm):
         lo = limits.bolt_top_z_mm - limits.travel_mm - TOP_TOL_MM
         hi = limits.bolt_top_z_mm + TOP_TOL_MM
         if not lo <= bolt_top_z_mm <= hi:
-            diag.fail(f"the bolt top is {bolt_top_z_mm:.2f} mm above the plate; this fastener's lies between "
-                      f"{lo:.2f} and {hi:.2f} mm (plane fitted to another surface?)")
+            diag.fail(
+                f"the bolt top is {bolt_top_z_mm:.2f} mm above the plate; this fastener's lies between "
+                f"{lo:.2f} and {hi:.2f} mm (plane fitted to another surface?)"
+            )
     elif limits.bolt_top_z_mm is not None:
         diag.fail("the bolt top's height is not measurable")
     if above_top_fraction > limits.expected_above_top + 0.05:
-        diag.warn(f"{above_top_fraction:.1%} of the centerline lies above the bolt top (the template's clip: "
-                  f"{limits.expected_above_top:.1%})")
-    return ChecksResult(int(len(idx)), by_part, float(frac), float(cov_raw), float(bolt_top_z_mm),
-                        float(above_top_fraction), idx.astype(np.int64), diag.build())
+        diag.warn(
+            f"{above_top_fraction:.1%} of the centerline lies above the bolt top (the template's clip: "
+            f"{limits.expected_above_top:.1%})"
+        )
+    return ChecksResult(
+        int(len(idx)),
+        by_part,
+        float(frac),
+        float(cov_raw),
+        float(bolt_top_z_mm),
+        float(above_top_fraction),
+        idx.astype(np.int64),
+        diag.build(),
+    )

@@ -71,7 +71,10 @@ def _box_grid(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.nda
 
 
 def classify_reference(
-    points: Points, T_scan_template: Transform, roi: Box, boxes: tuple[Region, ...] | list[Region],
+    points: Points,
+    T_scan_template: Transform,
+    roi: Box,
+    boxes: tuple[Region, ...] | list[Region],
     bolt_top: Region,
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], dict[str, int], int]:
     """numpy reference of the crop's classification: (rod indices, bolt-top indices, removed per
@@ -131,8 +134,21 @@ def crop(
     grid = _box_grid(box_lo, box_hi, roi_lo, roi_hi)
     top_lo, top_hi = np.asarray(bolt_top.min, float), np.asarray(bolt_top.max, float)
     rod_idx, top_idx, removed_sorted, n_roi = kernels.crop_pass(
-        pts, sel, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), roi_lo, roi_hi, box_lo, box_hi,
-        top_lo, top_hi, grid[0], grid[1], _GRID_CELL_MM, *grid[2:])
+        pts,
+        sel,
+        np.ascontiguousarray(T[:3, :3]),
+        np.ascontiguousarray(T[:3, 3]),
+        roi_lo,
+        roi_hi,
+        box_lo,
+        box_hi,
+        top_lo,
+        top_hi,
+        grid[0],
+        grid[1],
+        _GRID_CELL_MM,
+        *grid[2:],
+    )
     removed: dict[str, int] = {b.name: 0 for b in used}
     for j, i in enumerate(order):
         removed[box_list[i].name] += int(removed_sorted[j])
@@ -157,11 +173,19 @@ def crop(
     n_isolated = n_candidates - len(rod_idx)
     n_full = len(rod_idx)
 
-    diag.metric(n_roi=n_roi, rod_points_full=n_full, rod_points=len(rod), bolt_top_points=len(bolt_top_points),
-                removed=dict(removed), n_isolated=n_isolated)
+    diag.metric(
+        n_roi=n_roi,
+        rod_points_full=n_full,
+        rod_points=len(rod),
+        bolt_top_points=len(bolt_top_points),
+        removed=dict(removed),
+        n_isolated=n_isolated,
+    )
     if len(rod) < cfg.min_rod_points:
-        diag.fail(f"only {len(rod)} rod points left after the crops (need {cfg.min_rod_points}): "
-                  "registration off, clip missing, or boxes too large")
+        diag.fail(
+            f"only {len(rod)} rod points left after the crops (need {cfg.min_rod_points}): "
+            "registration off, clip missing, or boxes too large"
+        )
     elif n_roi and n_full < 0.02 * n_roi:
         diag.warn(f"the rod is only {n_full / n_roi:.1%} of the ROI points")
     if len(bolt_top_points) < 30:

@@ -54,8 +54,13 @@ def cpd_features(centerline: Points, plane: PlaneResult, cfg: FeaturesConfig) ->
         return FeaturesResult(np.zeros(0), np.zeros(0), len(centerline), cfg.p, diag.build())
     dist = -plane.signed_distance(centerline)  # the normal points up the bolt axis: depth below the top
     feats = resample_sorted(dist, cfg.p)
-    diag.metric(n_centerline=len(centerline), p=cfg.p, min_mm=float(feats[0]), median_mm=float(np.median(feats)),
-                max_mm=float(feats[-1]))
+    diag.metric(
+        n_centerline=len(centerline),
+        p=cfg.p,
+        min_mm=float(feats[0]),
+        median_mm=float(np.median(feats)),
+        max_mm=float(feats[-1]),
+    )
     if len(centerline) < cfg.p // 4:
         diag.warn(f"{len(centerline)} centerline points resampled up to p={cfg.p}")
     above = float((dist < 0).mean())

@@ -70,8 +70,25 @@ def lattice_step_for(n, budget):
 
 
 @nb.njit(**_JIT)
-def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, smax, exact, threshold,
-                      min_neighbors, lattice_budget, depth, roi, q):
+def roi_flying_pixels(
+    points,
+    pixel_index,
+    height,
+    width,
+    R,
+    t,
+    lo,
+    hi,
+    smin,
+    smax,
+    exact,
+    threshold,
+    min_neighbors,
+    lattice_budget,
+    depth,
+    roi,
+    q,
+):
     """ROI test and flying-pixel filter of an organized scan in two passes.
 
     Pass 1 puts the depth of every point inside the ROI (``roi_indices``' test) into a padded
@@ -126,8 +143,15 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
     nk = 0
     lattice_step = lattice_step_for(m, lattice_budget) if lattice_budget > 0 else 0
     # At most the lattice's pixels of the whole image.
-    n_lat = min(m, ((height + lattice_step - 1) // lattice_step) * width
-                + ((width + lattice_step - 1) // lattice_step) * height) if lattice_step > 0 else 0
+    n_lat = (
+        min(
+            m,
+            ((height + lattice_step - 1) // lattice_step) * width
+            + ((width + lattice_step - 1) // lattice_step) * height,
+        )
+        if lattice_step > 0
+        else 0
+    )
     lat = np.empty((n_lat, 3))
     nl = 0
     row_start = -1
@@ -137,10 +161,16 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
     for j in range(m):
         qq = q[j]
         d = depth[qq]
-        cnt = ((abs(depth[qq - w - 1] - d) < thr) + (abs(depth[qq - w] - d) < thr)  # NaN compares False
-               + (abs(depth[qq - w + 1] - d) < thr) + (abs(depth[qq - 1] - d) < thr)
-               + (abs(depth[qq + 1] - d) < thr) + (abs(depth[qq + w - 1] - d) < thr)
-               + (abs(depth[qq + w] - d) < thr) + (abs(depth[qq + w + 1] - d) < thr))
+        cnt = (
+            (abs(depth[qq - w - 1] - d) < thr)
+            + (abs(depth[qq - w] - d) < thr)  # NaN compares False
+            + (abs(depth[qq - w + 1] - d) < thr)
+            + (abs(depth[qq - 1] - d) < thr)
+            + (abs(depth[qq + 1] - d) < thr)
+            + (abs(depth[qq + w - 1] - d) < thr)
+            + (abs(depth[qq + w] - d) < thr)
+            + (abs(depth[qq + w + 1] - d) < thr)
+        )
         if cnt >= min_neighbors:
             i = roi[j]
             keep[nk] = i
@@ -170,8 +200,9 @@ def roi_flying_pixels(points, pixel_index, height, width, R, t, lo, hi, smin, sm
 
 
 @nb.njit(**_JIT)
-def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_hi, x0, y0, cell, nx, ny,
-              cell_start, cell_boxes):
+def crop_pass(
+    points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_hi, x0, y0, cell, nx, ny, cell_start, cell_boxes
+):
     """Classify the scan points ``points[index]`` by template-frame boxes placed by
     T_scan_template = (R, t).
 
@@ -199,7 +230,7 @@ def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_h
         x = dx * R[0, 0] + dy * R[1, 0] + dz * R[2, 0]
         y = dx * R[0, 1] + dy * R[1, 1] + dz * R[2, 1]
         z = dx * R[0, 2] + dy * R[1, 2] + dz * R[2, 2]
-        if ((x >= tx0) & (x <= tx1) & (y >= ty0) & (y <= ty1) & (z >= tz0) & (z <= tz1)):
+        if (x >= tx0) & (x <= tx1) & (y >= ty0) & (y <= ty1) & (z >= tz0) & (z <= tz1):
             top[nt] = i
             nt += 1
         if not ((x >= rx0) & (x <= rx1) & (y >= ry0) & (y <= ry1) & (z >= rz0) & (z <= rz1)):
@@ -211,8 +242,14 @@ def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_h
         hit = -1
         for e in range(cell_start[c], cell_start[c + 1]):
             b = cell_boxes[e]
-            if ((x >= box_lo[b, 0]) & (x <= box_hi[b, 0]) & (y >= box_lo[b, 1]) & (y <= box_hi[b, 1])
-                    & (z >= box_lo[b, 2]) & (z <= box_hi[b, 2])):
+            if (
+                (x >= box_lo[b, 0])
+                & (x <= box_hi[b, 0])
+                & (y >= box_lo[b, 1])
+                & (y <= box_hi[b, 1])
+                & (z >= box_lo[b, 2])
+                & (z <= box_hi[b, 2])
+            ):
                 hit = b
                 break
         if hit >= 0:
@@ -223,8 +260,9 @@ def crop_pass(points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_h
     return rod[:nr].copy(), top[:nt].copy(), removed, n_roi
 
 
-def box_lists(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-              cell: float) -> tuple[float, float, int, int, np.ndarray, np.ndarray]:
+def box_lists(
+    box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray, cell: float
+) -> tuple[float, float, int, int, np.ndarray, np.ndarray]:
     """A 2D grid over [lo, hi] (x, y) and, per cell, the boxes (numbers, ascending) whose x-y
     extent touches the cell: the lookup ``crop_pass`` uses. Returns (x0, y0, nx, ny, start, boxes)."""
     x0, y0 = float(lo[0]), float(lo[1])
@@ -262,7 +300,7 @@ def _voxel_ids(points, index, voxel):
     ids = np.empty(n, np.int64)
     nv = 0
     la = np.int64(-(1 << 62))  # the previous point's voxel: scans come in pixel order, so
-    lb = la                    # neighbours share voxels and most points skip the table
+    lb = la  # neighbours share voxels and most points skip the table
     lc = la
     lid = -1
     for j in range(n):
@@ -789,8 +827,14 @@ def pca_normals(points, neighbors, k):
         mx = sx / k
         my = sy / k
         mz = sz / k
-        l1, l2, l3, vx, vy, vz = _eig_sym3(sxx / k - mx * mx, syy / k - my * my, szz / k - mz * mz,
-                                           sxy / k - mx * my, sxz / k - mx * mz, syz / k - my * mz)
+        l1, l2, l3, vx, vy, vz = _eig_sym3(
+            sxx / k - mx * mx,
+            syy / k - my * my,
+            szz / k - mz * mz,
+            sxy / k - mx * my,
+            sxz / k - mx * mz,
+            syz / k - my * mz,
+        )
         normals[i, 0] = vx
         normals[i, 1] = vy
         normals[i, 2] = vz
@@ -822,7 +866,11 @@ def orient_to_viewpoint(raw, points, view):
     out = np.empty((n, 3))
     flip = np.empty(n, np.bool_)
     for i in range(n):
-        f = raw[i, 0] * (view[0] - points[i, 0]) + raw[i, 1] * (view[1] - points[i, 1]) + raw[i, 2] * (view[2] - points[i, 2])
+        f = (
+            raw[i, 0] * (view[0] - points[i, 0])
+            + raw[i, 1] * (view[1] - points[i, 1])
+            + raw[i, 2] * (view[2] - points[i, 2])
+        )
         fl = f < 0.0
         flip[i] = fl
         sgn = -1.0 if fl else 1.0
@@ -1012,7 +1060,6 @@ def outline_scores(points2, segs, yaws_rad, tol):
     return out
 
 
-
 @nb.njit(**_JIT)
 def cylinder_select(points, R, t, cx, cy, r_lo, r_hi, z_lo, z_hi, stride):
     """Every ``stride``-th point (in the frame of T_scan_frame = (R, t)) with r_lo <= |xy - c| < r_hi
@@ -1076,7 +1123,6 @@ def plate_grid(points, R, t, x0, y0, cell, nx, ny, band, high):
         elif z > high:
             g_high[c] = 1
     return g_plate, g_high, xy[:m], cells[:m]
-
 
 
 @nb.njit(**_JIT)
@@ -1238,8 +1284,25 @@ def warm_up() -> None:
     msac_best(p, np.array([[0, 1, 2]], np.int64), 0.01)
     to_frame_in_box(p, R, t, lo, hi, 1)
     to_frame_in_box_at(p, np.arange(64, dtype=np.int64), R, t, lo, hi)
-    roi_flying_pixels(p, np.arange(64, dtype=np.int64), 8, 8, R, t, lo, hi, lo, hi, True, 1.0, 3, 2,
-                      np.empty(100, np.float32), np.empty(64, np.int32), np.empty(64, np.int32))
+    roi_flying_pixels(
+        p,
+        np.arange(64, dtype=np.int64),
+        8,
+        8,
+        R,
+        t,
+        lo,
+        hi,
+        lo,
+        hi,
+        True,
+        1.0,
+        3,
+        2,
+        np.empty(100, np.float32),
+        np.empty(64, np.int32),
+        np.empty(64, np.int32),
+    )
     outline_scores(p[:, :2].copy(), np.array([[0.0, 0.0, 1.0, 0.0]]), np.zeros(2), 0.5)
     cylinder_select(p, R, t, 0.0, 0.0, 0.0, 1.0, -1.0, 1.0, 1)
     plate_grid(p, R, t, -2.0, -2.0, 0.5, 8, 8, 0.5, 1.0)

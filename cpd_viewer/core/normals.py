@@ -59,9 +59,12 @@ def covariances(points: Points, neighbors: npt.NDArray[np.int32]) -> npt.NDArray
     d = nb - mean[:, None, :]
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
     k = neighbors.shape[1]
-    return np.stack(
-        [(x * x).sum(1), (y * y).sum(1), (z * z).sum(1), (x * y).sum(1), (x * z).sum(1), (y * z).sum(1)], axis=1
-    ) / k
+    return (
+        np.stack(
+            [(x * x).sum(1), (y * y).sum(1), (z * z).sum(1), (x * y).sum(1), (x * z).sum(1), (y * z).sum(1)], axis=1
+        )
+        / k
+    )
 
 
 def smallest_eigvec_sym3(cov6: npt.NDArray[np.float64]) -> tuple[Points, npt.NDArray[np.float64]]:
@@ -105,7 +108,9 @@ def smallest_eigvec_sym3(cov6: npt.NDArray[np.float64]) -> tuple[Points, npt.NDA
     return vec, np.stack([l1, l2, l3], axis=1)
 
 
-def _propagate_signs(normals: Points, neighbors: npt.NDArray[np.int32], facing: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+def _propagate_signs(
+    normals: Points, neighbors: npt.NDArray[np.int32], facing: npt.NDArray[np.float64]
+) -> npt.NDArray[np.bool_]:
     """Paper's orientation: per connected component, seed at the most camera-facing normal and
     carry the sign along a minimum spanning tree of the kNN graph (weights 1 - |n_i . n_j|)."""
     n, k = neighbors.shape
@@ -150,8 +155,9 @@ def estimate_normals(
     if n < k + 1:
         diag.fail(f"{n} points are too few for k={k} neighbours")
         empty = np.zeros((n, 3))
-        return NormalsResult(empty, empty, np.zeros((n, 3)), np.zeros(n), 0.0, 0.0,
-                             np.zeros((n, 0), np.int32), k, diag.build())
+        return NormalsResult(
+            empty, empty, np.zeros((n, 3)), np.zeros(n), 0.0, 0.0, np.zeros((n, 0), np.int32), k, diag.build()
+        )
     if neighbors is None or neighbors.shape[0] != n or neighbors.shape[1] < k:
         neighbors = knn(points, max(k, K_CACHE))
     nb = neighbors[:, :k]
@@ -176,11 +182,20 @@ def estimate_normals(
     v_s = variation[sample]
     med_var, p95_var = (float(x) for x in np.percentile(v_s, [50, 95]))
     ratio = eig[sample, 1] / np.maximum(eig[sample, 0], 1e-300)
-    diag.metric(k=k, n_points=n, median_surface_variation=med_var, p95_surface_variation=p95_var,
-                flipped_fraction=float(flip.mean()), consistency=consistency, facing_camera=facing_fraction,
-                median_eig_ratio_l2_l1=float(np.median(ratio)))
+    diag.metric(
+        k=k,
+        n_points=n,
+        median_surface_variation=med_var,
+        p95_surface_variation=p95_var,
+        flipped_fraction=float(flip.mean()),
+        consistency=consistency,
+        facing_camera=facing_fraction,
+        median_eig_ratio_l2_l1=float(np.median(ratio)),
+    )
     if med_var > 0.05:
-        diag.warn(f"median surface variation {med_var:.3f} > 0.05: neighbourhoods are not surface-like (noise, k too small?)")
+        diag.warn(
+            f"median surface variation {med_var:.3f} > 0.05: neighbourhoods are not surface-like (noise, k too small?)"
+        )
     if consistency < 0.9:
         diag.warn(f"only {consistency:.0%} of neighbouring normals agree in sign after orientation")
     if facing_fraction < 0.9:

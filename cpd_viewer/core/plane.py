@@ -77,7 +77,9 @@ def msac_reference(points: Points, tri: npt.NDArray[np.int64], t2: float) -> tup
     return nrm[j], float(d[j]), float(cost[j])
 
 
-def fit_plane_msac(points: Points, cfg: PlaneConfig, *, up: npt.ArrayLike = (0.0, 0.0, -1.0), max_points: int = 5000) -> PlaneResult:
+def fit_plane_msac(
+    points: Points, cfg: PlaneConfig, *, up: npt.ArrayLike = (0.0, 0.0, -1.0), max_points: int = 5000
+) -> PlaneResult:
     """Fit the dominant plane of ``points`` with MSAC and a least-squares refinement.
 
     Args:
@@ -94,8 +96,7 @@ def fit_plane_msac(points: Points, cfg: PlaneConfig, *, up: npt.ArrayLike = (0.0
         return PlaneResult(up_v, 0.0, np.zeros(3), np.zeros(0, np.int64), float("inf"), n_pts, 0.0, diag.build())
     sub = points if n_pts <= max_points else points[np.linspace(0, n_pts - 1, max_points).astype(np.int64)]
     tri = sample_triples(len(sub), cfg.iterations, cfg.seed)
-    best_n, best_d, best_cost = kernels.msac_best(np.ascontiguousarray(sub, dtype=np.float64), tri,
-                                                  cfg.threshold_mm**2)
+    best_n, best_d, best_cost = kernels.msac_best(np.ascontiguousarray(sub, dtype=np.float64), tri, cfg.threshold_mm**2)
     if not np.isfinite(best_cost):  # every hypothesis degenerate (collinear points)
         best_n, best_d = up_v, 0.0
     inl = np.flatnonzero(np.abs(points @ best_n + best_d) < cfg.threshold_mm)

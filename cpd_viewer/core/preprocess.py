@@ -63,8 +63,9 @@ class PreprocessResult:
         if self.sample is not None and self.sample_points == max_points:
             return self.sample
         if self.pixel_index is not None and self.width > 0:
-            return kernels.lattice_points(self.source, self.index, self.pixel_index, self.width,
-                                          kernels.lattice_step_for(self.n_roi, max_points))
+            return kernels.lattice_points(
+                self.source, self.index, self.pixel_index, self.width, kernels.lattice_step_for(self.n_roi, max_points)
+            )
         sel = np.ascontiguousarray(self.index[:: -(-n // max(1, max_points))])
         return kernels.take_rows(self.source, sel)
 
@@ -83,9 +84,7 @@ def _scratch(name: str, size: int, dtype: type) -> np.ndarray:
     return buf
 
 
-def flying_pixel_mask(
-    depth: npt.NDArray[np.float64], threshold_mm: float, min_neighbors: int
-) -> npt.NDArray[np.bool_]:
+def flying_pixel_mask(depth: npt.NDArray[np.float64], threshold_mm: float, min_neighbors: int) -> npt.NDArray[np.bool_]:
     """(H, W) True where a valid pixel has >= ``min_neighbors`` 8-neighbours within ``threshold_mm``.
 
     Depths and their differences are float32 (as in ``kernels.roi_flying_pixels``: the image is
@@ -111,8 +110,13 @@ def flying_pixel_mask(
 
 
 def preprocess_reference(
-    points: Points, lo: npt.NDArray[np.float64], hi: npt.NDArray[np.float64], T: Transform, cfg: PreprocessConfig,
-    organized_shape: tuple[int, int] | None, pixel_index: npt.NDArray[np.int64] | None,
+    points: Points,
+    lo: npt.NDArray[np.float64],
+    hi: npt.NDArray[np.float64],
+    T: Transform,
+    cfg: PreprocessConfig,
+    organized_shape: tuple[int, int] | None,
+    pixel_index: npt.NDArray[np.int64] | None,
 ) -> npt.NDArray[np.int64]:
     """numpy reference of the kernels ``preprocess`` uses: indices kept (box already grown)."""
     p_t = to_frame(T, points)
@@ -169,10 +173,24 @@ def preprocess(
     if organized_shape is not None and pixel_index is not None:
         h, w = int(organized_shape[0]), int(organized_shape[1])
         idx, n_roi, sample = kernels.roi_flying_pixels(
-            pts, np.ascontiguousarray(pixel_index, dtype=np.int64), h, w, Rc, tc, lo, hi, smin, smax, exact,
-            float(cfg.flying_pixel_threshold_mm), int(cfg.flying_pixel_min_neighbors), int(sample_points),
-            _scratch("depth", (h + 2) * (w + 2), np.float32), _scratch("roi", len(pts), np.int32),
-            _scratch("q", len(pts), np.int32))
+            pts,
+            np.ascontiguousarray(pixel_index, dtype=np.int64),
+            h,
+            w,
+            Rc,
+            tc,
+            lo,
+            hi,
+            smin,
+            smax,
+            exact,
+            float(cfg.flying_pixel_threshold_mm),
+            int(cfg.flying_pixel_min_neighbors),
+            int(sample_points),
+            _scratch("depth", (h + 2) * (w + 2), np.float32),
+            _scratch("roi", len(pts), np.int32),
+            _scratch("q", len(pts), np.int32),
+        )
         n_roi = int(n_roi)
         n_flying = n_roi - len(idx)
         if len(idx) <= sample_points:

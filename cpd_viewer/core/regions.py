@@ -179,8 +179,13 @@ class OrientedBox(Region):
         return _cuboid_edges(self._corners())
 
     def to_json(self) -> dict[str, Any]:
-        return {"type": "obox", "name": self.name, "center": self.center.tolist(),
-                "half_extents": self.half_extents.tolist(), "rotation": self.rotation.tolist()}
+        return {
+            "type": "obox",
+            "name": self.name,
+            "center": self.center.tolist(),
+            "half_extents": self.half_extents.tolist(),
+            "rotation": self.rotation.tolist(),
+        }
 
 
 @dataclass(frozen=True)
@@ -243,13 +248,17 @@ class Cylinder(Region):
         return (h >= self.z0) & (h <= self.z1) & (r2 <= self.radius * self.radius)
 
     def grown(self, margin_mm: float) -> Cylinder:
-        return Cylinder(self.name, self.center, self.radius + margin_mm, self.z0 - margin_mm, self.z1 + margin_mm,
-                        self.axis)
+        return Cylinder(
+            self.name, self.center, self.radius + margin_mm, self.z0 - margin_mm, self.z1 + margin_mm, self.axis
+        )
 
     def edges(self) -> Segments:
         lo, hi = self._rim(48)
-        segs = [np.stack([lo, np.roll(lo, -1, axis=0)], 1), np.stack([hi, np.roll(hi, -1, axis=0)], 1),
-                np.stack([lo[::6], hi[::6]], 1)]
+        segs = [
+            np.stack([lo, np.roll(lo, -1, axis=0)], 1),
+            np.stack([hi, np.roll(hi, -1, axis=0)], 1),
+            np.stack([lo[::6], hi[::6]], 1),
+        ]
         return np.concatenate(segs)
 
     def to_json(self) -> dict[str, Any]:
@@ -306,8 +315,12 @@ class HalfSpace(Region):
         return inside
 
     def grown(self, margin_mm: float) -> HalfSpace:
-        return HalfSpace(self.name, self.normal, self.offset + margin_mm,
-                         None if self.within is None else self.within.grown(margin_mm))
+        return HalfSpace(
+            self.name,
+            self.normal,
+            self.offset + margin_mm,
+            None if self.within is None else self.within.grown(margin_mm),
+        )
 
     def edges(self) -> Segments:
         """The plane's outline clipped to ``within`` (its 4 corners over the box's x-y footprint
@@ -330,8 +343,12 @@ class HalfSpace(Region):
         return np.array(segs)
 
     def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"type": "halfspace", "name": self.name, "normal": self.normal.tolist(),
-                               "offset": self.offset}
+        out: dict[str, Any] = {
+            "type": "halfspace",
+            "name": self.name,
+            "normal": self.normal.tolist(),
+            "offset": self.offset,
+        }
         if self.within is not None:
             out["within"] = {"min": self.within.min.tolist(), "max": self.within.max.tolist()}
         return out
@@ -437,12 +454,23 @@ def region_from_json(d: Any, default_name: str = "region") -> Region:
             z = d["z"]
             if not isinstance(z, (list, tuple)) or len(z) != 2:
                 raise ValueError(f"cylinder {name!r}: z must be [z0, z1]")
-            return Cylinder(name, np.asarray(d["center"], float), float(d["radius"]), float(z[0]), float(z[1]),
-                            np.asarray(d.get("axis", [0.0, 0.0, 1.0]), float))
+            return Cylinder(
+                name,
+                np.asarray(d["center"], float),
+                float(d["radius"]),
+                float(z[0]),
+                float(z[1]),
+                np.asarray(d.get("axis", [0.0, 0.0, 1.0]), float),
+            )
         if kind == "halfspace":
             w = d.get("within")
-            within = None if w is None else Box(f"{name}.within", _vec(w["min"], 3, f"{name} within.min"),
-                                                 _vec(w["max"], 3, f"{name} within.max"))
+            within = (
+                None
+                if w is None
+                else Box(
+                    f"{name}.within", _vec(w["min"], 3, f"{name} within.min"), _vec(w["max"], 3, f"{name} within.max")
+                )
+            )
             return HalfSpace(name, d["normal"], float(d["offset"]), within)
         if kind == "near_part":
             return NearPart(name, str(d["part"]), float(d["distance_mm"]))

@@ -281,8 +281,9 @@ def _bolt_top_seed(
     return np.array([xy[0] - tpl_xy[0], xy[1] - tpl_xy[1], float(np.median(top[:, 2])) - tpl_z])
 
 
-def _register_icp(src: Points, T_nom: Transform, model: RegistrationModel, cfg: RegistrationConfig,
-                  diag: DiagnosticsBuilder) -> tuple[Transform, Transform, int, bool] | None:
+def _register_icp(
+    src: Points, T_nom: Transform, model: RegistrationModel, cfg: RegistrationConfig, diag: DiagnosticsBuilder
+) -> tuple[Transform, Transform, int, bool] | None:
     tpl = model.icp_points
     margin = cfg.coarse_translation_range_mm + 4 * cfg.max_correspondence_mm
     lo = tpl.min(axis=0) - margin
@@ -309,8 +310,9 @@ def _register_icp(src: Points, T_nom: Transform, model: RegistrationModel, cfg: 
     best: tuple[float, IcpResult] | None = None
     for yaw in yaws:
         T0 = yaw_about_z(yaw, axis_xy) @ T_seed
-        res = icp_point_to_point(tpl_coarse, tree, T0, max_correspondence=d_coarse, max_iterations=12,
-                                 target_points=scan_t)
+        res = icp_point_to_point(
+            tpl_coarse, tree, T0, max_correspondence=d_coarse, max_iterations=12, target_points=scan_t
+        )
         score = res.fitness - 0.02 * res.rmse / d_coarse
         if best is None or score > best[0]:
             best = (score, res)
@@ -320,8 +322,14 @@ def _register_icp(src: Points, T_nom: Transform, model: RegistrationModel, cfg: 
     iterations = 0
     converged = False
     for factor in (2.0, 1.0):
-        res = icp_point_to_point(tpl_fine, tree, T, max_correspondence=factor * cfg.max_correspondence_mm,
-                                 max_iterations=cfg.max_iterations, target_points=scan_t)
+        res = icp_point_to_point(
+            tpl_fine,
+            tree,
+            T,
+            max_correspondence=factor * cfg.max_correspondence_mm,
+            max_iterations=cfg.max_iterations,
+            target_points=scan_t,
+        )
         T = res.T_target_source
         iterations += res.iterations
         converged = res.converged
@@ -354,9 +362,13 @@ def register(
     T_nom = np.asarray(T_scan_template_nominal, dtype=np.float64)
     if not isinstance(model, RegistrationModel):
         pts = np.asarray(model, dtype=np.float64)
-        model = RegistrationModel(fit_points=pts[stride_subsample(len(pts), cfg.template_points)], icp_points=pts,
-                                  bolt_top_box=None if bolt_top_box is None else
-                                  (np.asarray(bolt_top_box[0], float), np.asarray(bolt_top_box[1], float)))
+        model = RegistrationModel(
+            fit_points=pts[stride_subsample(len(pts), cfg.template_points)],
+            icp_points=pts,
+            bolt_top_box=None
+            if bolt_top_box is None
+            else (np.asarray(bolt_top_box[0], float), np.asarray(bolt_top_box[1], float)),
+        )
     method = cfg.method
     if method == "features" and not model.has_features:
         diag.warn("the template has no axis and plane parts for the 'features' method; used 'icp'")
@@ -384,8 +396,17 @@ def register(
     yaw = float(np.degrees(np.arctan2(T_nt[1, 0], T_nt[0, 0])))
     coarse_yaw = float(np.degrees(np.arctan2(T_nt_coarse[1, 0], T_nt_coarse[0, 0])))
     tilt = float(np.degrees(np.arccos(np.clip(T_nt[2, 2], -1.0, 1.0))))
-    diag.metric(fitness=fitness, rmse_mm=rmse, iterations=iterations, converged=converged, yaw_deg=yaw,
-                tilt_deg=tilt, coarse_yaw_deg=coarse_yaw, correction_deg=corr_deg, correction_mm=corr_mm)
+    diag.metric(
+        fitness=fitness,
+        rmse_mm=rmse,
+        iterations=iterations,
+        converged=converged,
+        yaw_deg=yaw,
+        tilt_deg=tilt,
+        coarse_yaw_deg=coarse_yaw,
+        correction_deg=corr_deg,
+        correction_mm=corr_mm,
+    )
     xy_off = float(np.linalg.norm(T_nt[:2, 3]))
     if fitness < cfg.min_fitness:
         diag.fail(
@@ -425,8 +446,18 @@ def register(
 
 def _failed(T: Transform, tpl: Points, n_scan: int, diag: DiagnosticsBuilder, method: str) -> RegistrationResult:
     return RegistrationResult(
-        T_scan_template=T, converged=False, iterations=0, rmse=float("inf"), fitness=0.0,
-        coarse_yaw_deg=0.0, coarse_offset_mm=np.zeros(3), correction_from_nominal_deg=0.0,
-        correction_from_nominal_mm=0.0, aligned=transform_points(T, tpl), n_scan_points=n_scan,
-        diagnostics=diag.build(), T_coarse=None, method=method,
+        T_scan_template=T,
+        converged=False,
+        iterations=0,
+        rmse=float("inf"),
+        fitness=0.0,
+        coarse_yaw_deg=0.0,
+        coarse_offset_mm=np.zeros(3),
+        correction_from_nominal_deg=0.0,
+        correction_from_nominal_mm=0.0,
+        aligned=transform_points(T, tpl),
+        n_scan_points=n_scan,
+        diagnostics=diag.build(),
+        T_coarse=None,
+        method=method,
     )

@@ -20,8 +20,6 @@ if TYPE_CHECKING:
     from cpd_viewer.core.registration import RegistrationModel
 
 
-
-
 def _rot_z_to(n: np.ndarray) -> np.ndarray:
     """The smallest rotation taking +z to the unit vector ``n``."""
     z = np.array([0.0, 0.0, 1.0])
@@ -36,9 +34,15 @@ def _frame(T: Transform) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
 
 
-def _find_axis(src: Points, T_frame: Transform, model: "RegistrationModel", search_mm: float,
-               centre: tuple[float, float] = (0.0, 0.0), window_mm: float = 0.75,
-               max_tilt_deg: float | None = None) -> tuple[np.ndarray, float, int, float] | str:
+def _find_axis(
+    src: Points,
+    T_frame: Transform,
+    model: "RegistrationModel",
+    search_mm: float,
+    centre: tuple[float, float] = (0.0, 0.0),
+    window_mm: float = 0.75,
+    max_tilt_deg: float | None = None,
+) -> tuple[np.ndarray, float, int, float] | str:
     """Centre (x, y) and height of the axis part's flat top in the frame ``T_frame`` (scan <-
     frame), its point count and the RMS radius of those points relative to a full disk's; or
     why it was not found.
@@ -52,16 +56,29 @@ def _find_axis(src: Points, T_frame: Transform, model: "RegistrationModel", sear
     R = model.axis_top_radius_mm
     zt = model.axis_top_z
     Rn, tn = _frame(T_frame)
-    cand = kernels.cylinder_select(src, Rn, tn, float(centre[0]), float(centre[1]), 0.0, R + search_mm,
-                                   zt - model.axis_travel_mm - 8.0, zt + 8.0, 1)
+    cand = kernels.cylinder_select(
+        src,
+        Rn,
+        tn,
+        float(centre[0]),
+        float(centre[1]),
+        0.0,
+        R + search_mm,
+        zt - model.axis_travel_mm - 8.0,
+        zt + 8.0,
+        1,
+    )
     if len(cand) < 30:
         return f"no points at the bolt top's height within {search_mm + R:.0f} mm of the expected bolt axis"
     lo = float(cand[:, 2].min())
     hist = np.bincount(((cand[:, 2] - lo) / 0.5).astype(np.int64))
     smooth = hist + np.r_[hist[1:], 0] + np.r_[0, hist[:-1]]
     pad = np.r_[-1, smooth, -1]
-    peaks = [b for b in range(len(smooth)) if smooth[b] >= 0.25 * smooth.max()
-             and smooth[b] >= pad[b] and smooth[b] > pad[b + 2]]
+    peaks = [
+        b
+        for b in range(len(smooth))
+        if smooth[b] >= 0.25 * smooth.max() and smooth[b] >= pad[b] and smooth[b] > pad[b + 2]
+    ]
     reason = "no flat plateau at the bolt top's height"
     for b in sorted(peaks, reverse=True)[:4]:
         found = _disk_at(cand, lo + 0.5 * (b + 0.5), R, window_mm, max_tilt_deg)
@@ -74,8 +91,9 @@ def _find_axis(src: Points, T_frame: Transform, model: "RegistrationModel", sear
     return reason
 
 
-def _disk_at(cand: Points, z_level: float, R: float, window_mm: float = 0.75,
-             max_tilt_deg: float | None = None) -> tuple[np.ndarray, float, int, float] | str:
+def _disk_at(
+    cand: Points, z_level: float, R: float, window_mm: float = 0.75, max_tilt_deg: float | None = None
+) -> tuple[np.ndarray, float, int, float] | str:
     """The disk of radius R at height ~z_level in ``cand``: centre, height, points, radial fill."""
     top = cand[np.abs(cand[:, 2] - z_level) < 1.0]
     if len(top) < 30:
@@ -154,8 +172,9 @@ def _rim_centre(sel: Points, c: np.ndarray, R: float, n_bins: int = 90) -> np.nd
     return cc
 
 
-def _fit_plate(src: Points, T_nom: Transform, c: np.ndarray, z_top: float,
-               model: "RegistrationModel") -> tuple[np.ndarray, int, float] | str:
+def _fit_plate(
+    src: Points, T_nom: Transform, c: np.ndarray, z_top: float, model: "RegistrationModel"
+) -> tuple[np.ndarray, int, float] | str:
     """Plane z = a x + b y + d (nominal frame) of the base-plate top around the axis: (a, b, d),
     inliers, RMS residual."""
     assert model.axis_top_z is not None
@@ -188,8 +207,15 @@ def _fit_plate(src: Points, T_nom: Transform, c: np.ndarray, z_top: float,
     return coef, len(p), rms
 
 
-def _outline_points(src: Points, T_scan_plate: Transform, half_extent: float, cell: float, band: float,
-                    high_mm: float = 2.0, clear_mm: float = 5.0) -> Points:
+def _outline_points(
+    src: Points,
+    T_scan_plate: Transform,
+    half_extent: float,
+    cell: float,
+    band: float,
+    high_mm: float = 2.0,
+    clear_mm: float = 5.0,
+) -> Points:
     """2D plate-top points (|z| < band in the plate frame) on the outer outline: in a grid cell at
     the border of the plate region, with no point higher than ``high_mm`` within ``clear_mm``
     (so the borders of taller parts and of their shadows do not count)."""
@@ -198,8 +224,9 @@ def _outline_points(src: Points, T_scan_plate: Transform, half_extent: float, ce
     g_plate, g_high, xy, cells = kernels.plate_grid(src, Rp, tp, -half_extent, -half_extent, cell, n, n, band, high_mm)
     # Closing (5 x 5) fills the gaps of a thinned sample (and narrow shadows) inside the plate
     # region; square filters are separable: max/min filters instead of generic morphology.
-    g_p = ndimage.minimum_filter(ndimage.maximum_filter(g_plate.reshape(n, n), size=5, mode="constant", cval=0),
-                                 size=5, mode="constant", cval=1)
+    g_p = ndimage.minimum_filter(
+        ndimage.maximum_filter(g_plate.reshape(n, n), size=5, mode="constant", cval=0), size=5, mode="constant", cval=1
+    )
     r = int(np.ceil(clear_mm / cell))
     g_h = ndimage.maximum_filter(g_high.reshape(n, n), size=2 * r + 1, mode="constant", cval=0)
     inner = ndimage.minimum_filter(g_p, size=3, mode="constant", cval=1)
@@ -222,8 +249,9 @@ def _rot2(yaw_deg: float) -> np.ndarray:
     return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
 
 
-def _edge_angles(p: Points, segs: np.ndarray, yaw_deg: float, strip: float = 3.0, bin_mm: float = 1.0,
-                 min_bins: int = 15) -> tuple[list[float], list[float]]:
+def _edge_angles(
+    p: Points, segs: np.ndarray, yaw_deg: float, strip: float = 3.0, bin_mm: float = 1.0, min_bins: int = 15
+) -> tuple[list[float], list[float]]:
     """Per outline edge: the angle (degrees) of a robust line through the outermost points of
     the points assigned to it (after rotating them by -yaw), and a weight (points x length^2)."""
     q = p @ _rot2(-yaw_deg).T
@@ -267,8 +295,9 @@ def _edge_angles(p: Points, segs: np.ndarray, yaw_deg: float, strip: float = 3.0
     return angles, weights
 
 
-def _plate_planes(src: Points, T_nom: Transform, model: "RegistrationModel", cfg: RegistrationConfig,
-                  max_planes: int = 3) -> list[tuple[np.ndarray, float, int]] | str:
+def _plate_planes(
+    src: Points, T_nom: Transform, model: "RegistrationModel", cfg: RegistrationConfig, max_planes: int = 3
+) -> list[tuple[np.ndarray, float, int]] | str:
     """Candidates for the base plate's top plane, found before anything else: (unit normal,
     offset ``d`` of ``n . p = d``, inliers) in the nominal frame, most supported first.
 
@@ -348,8 +377,9 @@ def _plate_frame(n: np.ndarray, d: float, at_xy: tuple[float, float] = (0.0, 0.0
     return T
 
 
-def _axis_in_plate_frame(src: Points, T_nom: Transform, T_np: Transform, model: "RegistrationModel",
-                         cfg: RegistrationConfig) -> tuple[Transform, int, float, int, float, int, float] | str:
+def _axis_in_plate_frame(
+    src: Points, T_nom: Transform, T_np: Transform, model: "RegistrationModel", cfg: RegistrationConfig
+) -> tuple[Transform, int, float, int, float, int, float] | str:
     """From a plate-plane frame ``T_np`` (nominal frame <- plate frame): find the bolt head's
     top in it (level there), refit the plate around that axis, and repeat in the corrected
     frame until the axis stops moving. Returns (T_np with its origin on the axis, top points,
@@ -359,8 +389,9 @@ def _axis_in_plate_frame(src: Points, T_nom: Transform, T_np: Transform, model: 
     moved = np.inf
     it = 0
     for it in range(4):
-        found = _find_axis(src, T_nom @ T_np, model, search, (0.0, 0.0), window_mm=0.4 if it else 0.75,
-                           max_tilt_deg=1.5)
+        found = _find_axis(
+            src, T_nom @ T_np, model, search, (0.0, 0.0), window_mm=0.4 if it else 0.75, max_tilt_deg=1.5
+        )
         if isinstance(found, str):
             return f"bolt axis: {found}"
         c, z_top, n_top, fill = found
@@ -384,8 +415,9 @@ def _axis_in_plate_frame(src: Points, T_nom: Transform, T_np: Transform, model: 
     return T_np, n_top, fill, n_plate, rms_plate, it + 1, moved
 
 
-def register_features(src: Points, T_nom: Transform, model: "RegistrationModel", cfg: RegistrationConfig,
-                       diag: DiagnosticsBuilder) -> tuple[Transform, Transform, int, bool] | None:
+def register_features(
+    src: Points, T_nom: Transform, model: "RegistrationModel", cfg: RegistrationConfig, diag: DiagnosticsBuilder
+) -> tuple[Transform, Transform, int, bool] | None:
     """T_nominal_template (fine and coarse), iterations, converged; None after ``diag.fail``.
 
     Every step works in the frame of what was measured before it: the plate plane first (in the
@@ -405,9 +437,17 @@ def register_features(src: Points, T_nom: Transform, model: "RegistrationModel",
         diag.fail(found_axis)
         return None
     T_np, n_top, fill, n_plate, rms_plate, iters, moved = found_axis
-    diag.metric(plate_plane_points=n_plane, plate_plane_candidate=k, axis_xy_mm=[round(float(v), 3) for v in T_np[:2, 3]],
-                axis_top_points=n_top, axis_top_fill=round(fill, 3), plate_points=n_plate, plate_rms_mm=rms_plate,
-                axis_iterations=iters, axis_last_move_mm=round(moved, 4))
+    diag.metric(
+        plate_plane_points=n_plane,
+        plate_plane_candidate=k,
+        axis_xy_mm=[round(float(v), 3) for v in T_np[:2, 3]],
+        axis_top_points=n_top,
+        axis_top_fill=round(fill, 3),
+        plate_points=n_plate,
+        plate_rms_mm=rms_plate,
+        axis_iterations=iters,
+        axis_last_move_mm=round(moved, 4),
+    )
     Rc = T_np[:3, :3]
     origin = T_np[:3, 3]
     T_np = np.eye(4)  # nominal frame <- plate frame at yaw 0

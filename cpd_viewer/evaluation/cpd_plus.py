@@ -39,24 +39,43 @@ profile_features = _feature("profile")
 gap_plus_feature = _feature("gap-plus")
 
 
-register_method(Method(
-    name="cpd-plus", feature=cpd_plus_features, regressor=ridge_regressor, needs="features", version="3",
-    uses_descriptors=True,
-    description="CPD quantiles + clip height profile + arch gap (measured bar radius) + bolt top; grouped-CV ridge",
-))
+register_method(
+    Method(
+        name="cpd-plus",
+        feature=cpd_plus_features,
+        regressor=ridge_regressor,
+        needs="features",
+        version="3",
+        uses_descriptors=True,
+        description="CPD quantiles + clip height profile + arch gap (measured bar radius) + bolt top; grouped-CV ridge",
+    )
+)
 
 
-register_method(Method(
-    name="gap-plus", feature=gap_plus_feature, regressor=scalar_regressor, needs="features", version="1",
-    uses_descriptors=True, prior_travel_per_unit=GAP_TRAVEL_PER_MM,
-    description="midpoint gap with the bar radius measured from the scan (circle fits) and the centerline "
-                "re-extracted with it; the smallest binned underside over the block; same scalar regression as gap",
-))
+register_method(
+    Method(
+        name="gap-plus",
+        feature=gap_plus_feature,
+        regressor=scalar_regressor,
+        needs="features",
+        version="1",
+        uses_descriptors=True,
+        prior_travel_per_unit=GAP_TRAVEL_PER_MM,
+        description="midpoint gap with the bar radius measured from the scan (circle fits) and the centerline "
+        "re-extracted with it; the smallest binned underside over the block; same scalar regression as gap",
+    )
+)
 
 
-register_method(Method(
-    name="profile", feature=profile_features, regressor=ridge_regressor, needs="features", version="1",
-    uses_descriptors=True,
-    description="the clip's centerline height profile (64 bins along its nominal centerline, measured radius); "
-                "grouped-CV ridge",
-))
+register_method(
+    Method(
+        name="profile",
+        feature=profile_features,
+        regressor=ridge_regressor,
+        needs="features",
+        version="1",
+        uses_descriptors=True,
+        description="the clip's centerline height profile (64 bins along its nominal centerline, measured radius); "
+        "grouped-CV ridge",
+    )
+)

@@ -126,8 +126,12 @@ class Dataset:
 
     def describe(self) -> dict[str, Any]:
         """JSON-able summary (kind, size, where it came from)."""
-        return {"kind": self.kind, "n_scans": len(self.items), "n_fasteners": len(self.fastener_ids()),
-                "pitch_mm": self.pitch_mm}
+        return {
+            "kind": self.kind,
+            "n_scans": len(self.items),
+            "n_fasteners": len(self.fastener_ids()),
+            "pitch_mm": self.pitch_mm,
+        }
 
     def index_key(self, item: ScanItem) -> str | None:
         """64-hex key under which the cache index remembers this scan's sha256 (None: no index)."""
@@ -164,8 +168,18 @@ class FileDataset(Dataset):
     """
 
     kind = "manifest"
-    _TRUTH_SKIP = {"scan", "path", "fastener_id", "fastener", "angle_deg", "direction", "repeat", "units", "index",
-                   "state"}
+    _TRUTH_SKIP = {
+        "scan",
+        "path",
+        "fastener_id",
+        "fastener",
+        "angle_deg",
+        "direction",
+        "repeat",
+        "units",
+        "index",
+        "state",
+    }
 
     def __init__(self, path: str | os.PathLike[str], *, pitch_mm: float | None = None) -> None:
         p = Path(path)
@@ -196,8 +210,15 @@ class FileDataset(Dataset):
         cols = set(rows[0])
         path_col = next((c for c in ("scan", "path") if c in cols), None)
         fast_col = next((c for c in ("fastener_id", "fastener") if c in cols), None)
-        missing = [n for n, c in (("scan or path", path_col), ("fastener_id or fastener", fast_col),
-                                  ("angle_deg", "angle_deg" if "angle_deg" in cols else None)) if c is None]
+        missing = [
+            n
+            for n, c in (
+                ("scan or path", path_col),
+                ("fastener_id or fastener", fast_col),
+                ("angle_deg", "angle_deg" if "angle_deg" in cols else None),
+            )
+            if c is None
+        ]
         if missing:
             raise DatasetError(f"{self.manifest}: missing column(s) {', '.join(missing)}")
         items: list[ScanItem] = []
@@ -206,7 +227,8 @@ class FileDataset(Dataset):
             a = _float(row.get("angle_deg"))
             if a is None or not any(abs(a - s) < 1e-6 for s in ANGLES_DEG):
                 raise DatasetError(
-                    f"{self.manifest}:{line}: angle_deg {row.get('angle_deg')!r} is not one of {ANGLES_DEG}")
+                    f"{self.manifest}:{line}: angle_deg {row.get('angle_deg')!r} is not one of {ANGLES_DEG}"
+                )
             direction = (row.get("direction") or "").strip().lower()
             if direction not in ("", *DIRECTIONS):
                 raise DatasetError(f"{self.manifest}:{line}: direction {direction!r} is not tighten or loosen")
@@ -220,13 +242,22 @@ class FileDataset(Dataset):
             rep = _float(row.get("repeat"))
             order = counters.get(fid, 0)
             counters[fid] = order + 1
-            truth = {k: v for k, v in ((k, _float(x)) for k, x in row.items() if k not in self._TRUTH_SKIP)
-                     if v is not None}
-            items.append(ScanItem(
-                scan_id=rel, fastener=fid, angle_deg=float(round(a)), direction=direction,
-                repeat=int(rep) if rep is not None else 0, order=order, truth=truth, path=str(fpath),
-                units=(row.get("units") or "auto").strip() or "auto",
-            ))
+            truth = {
+                k: v for k, v in ((k, _float(x)) for k, x in row.items() if k not in self._TRUTH_SKIP) if v is not None
+            }
+            items.append(
+                ScanItem(
+                    scan_id=rel,
+                    fastener=fid,
+                    angle_deg=float(round(a)),
+                    direction=direction,
+                    repeat=int(rep) if rep is not None else 0,
+                    order=order,
+                    truth=truth,
+                    path=str(fpath),
+                    units=(row.get("units") or "auto").strip() or "auto",
+                )
+            )
         self.items = items
 
     def describe(self) -> dict[str, Any]:
@@ -303,8 +334,16 @@ class SynthDataset(Dataset):
 
     kind = "synth-virtual"
 
-    def __init__(self, n_fasteners: int, repeats: int = 5, *, seed: int = 0, scale: float = 1.0,
-                 sets: list[str] | tuple[str, ...] = (), world: str = "default") -> None:
+    def __init__(
+        self,
+        n_fasteners: int,
+        repeats: int = 5,
+        *,
+        seed: int = 0,
+        scale: float = 1.0,
+        sets: list[str] | tuple[str, ...] = (),
+        world: str = "default",
+    ) -> None:
         from cpd_viewer.synth.scanner import protocol, true_angle
 
         if n_fasteners < 1 or repeats < 1:
@@ -329,18 +368,28 @@ class SynthDataset(Dataset):
         self._steps = {}
         for st in protocol(n_fasteners, repeats):
             item = ScanItem(
-                scan_id=st.name, fastener=f"f{st.fastener_id:03d}", angle_deg=float(st.angle_deg),
-                direction=st.direction, repeat=st.repeat, order=st.index,
+                scan_id=st.name,
+                fastener=f"f{st.fastener_id:03d}",
+                angle_deg=float(st.angle_deg),
+                direction=st.direction,
+                repeat=st.repeat,
+                order=st.index,
                 truth={"true_angle_deg": true_angle(self.seed, st, self.fastener_cfg)},
             )
             self.items.append(item)
             self._steps[st.name] = st
 
     def describe(self) -> dict[str, Any]:
-        return {**super().describe(), "synth": f"{self.n_fasteners}x{self.repeats}", "seed": self.seed,
-                "world": self.world,
-                "scale": self.scale, "image_px": list(self.scanner_cfg.image_shape), "sets": list(self.sets),
-                "spec_hash": self.spec_hash}
+        return {
+            **super().describe(),
+            "synth": f"{self.n_fasteners}x{self.repeats}",
+            "seed": self.seed,
+            "world": self.world,
+            "scale": self.scale,
+            "image_px": list(self.scanner_cfg.image_shape),
+            "sets": list(self.sets),
+            "spec_hash": self.spec_hash,
+        }
 
     def index_key(self, item: ScanItem) -> str | None:
         return hashlib.sha256(f"synth|{self.spec_hash}|{item.scan_id}".encode()).hexdigest()
@@ -357,15 +406,28 @@ class SynthDataset(Dataset):
             _FASTENER_CACHE[key] = fa
         s = scan_step(fa, st, self.seed, self.scanner_cfg)
         t = s.truth
-        truth = {"true_angle_deg": t.true_angle_deg, "arch_gap_mm": t.arch_gap_mm, "bolt_travel_mm": t.bolt_travel_mm,
-                 "rod_radius_mm": t.rod_radius_mm, "noise_sigma_mm": t.noise_sigma_mm,
-                 "bolt_top_z_mm": t.bolt_top_z_template, "n_points": float(s.scan.n_points),
-                 SYNTH_TRUTH_KEY: t}
+        truth = {
+            "true_angle_deg": t.true_angle_deg,
+            "arch_gap_mm": t.arch_gap_mm,
+            "bolt_travel_mm": t.bolt_travel_mm,
+            "rod_radius_mm": t.rod_radius_mm,
+            "noise_sigma_mm": t.noise_sigma_mm,
+            "bolt_top_z_mm": t.bolt_top_z_template,
+            "n_points": float(s.scan.n_points),
+            SYNTH_TRUTH_KEY: t,
+        }
         return s.scan, array_sha256(s.grid), truth
 
 
-def open_dataset(path: str | None = None, *, synth: str | None = None, seed: int = 0, scale: float = 1.0,
-                 sets: list[str] | tuple[str, ...] = (), world: str = "default") -> Dataset:
+def open_dataset(
+    path: str | None = None,
+    *,
+    synth: str | None = None,
+    seed: int = 0,
+    scale: float = 1.0,
+    sets: list[str] | tuple[str, ...] = (),
+    world: str = "default",
+) -> Dataset:
     """The dataset a command line names: a path, or ``--synth NxR``.
 
     Raises:
@@ -382,5 +444,14 @@ def open_dataset(path: str | None = None, *, synth: str | None = None, seed: int
     return FileDataset(path)  # type: ignore[arg-type]
 
 
-__all__ = ["Dataset", "DatasetError", "FileDataset", "SYNTH_TRUTH_KEY", "ScanItem", "SynthDataset", "array_sha256",
-           "open_dataset", "parse_synth_spec"]
+__all__ = [
+    "Dataset",
+    "DatasetError",
+    "FileDataset",
+    "SYNTH_TRUTH_KEY",
+    "ScanItem",
+    "SynthDataset",
+    "array_sha256",
+    "open_dataset",
+    "parse_synth_spec",
+]

@@ -79,8 +79,6 @@ class FeatureSpec:
         return self.method if self.cfg.normals.k == 16 else f"{self.method}[k={self.cfg.normals.k}]"
 
 
-
-
 def template_fingerprint(template: Any) -> str:
     """16 hex digits over a template's files (its definition and part points)."""
     h = hashlib.sha256(template.name.encode())
@@ -103,12 +101,17 @@ def code_fingerprint() -> str:
 def spec_key(spec: FeatureSpec, code: str, template_fp: str) -> str:
     """The cache ``config_hash`` of a spec (see the module docstring)."""
     m = get_method(spec.method)
-    blob = json.dumps({"method": m.name, "version": m.version, "pipeline": extraction_config(spec.cfg),
-                       "code": code, "template": template_fp}, sort_keys=True)
+    blob = json.dumps(
+        {
+            "method": m.name,
+            "version": m.version,
+            "pipeline": extraction_config(spec.cfg),
+            "code": code,
+            "template": template_fp,
+        },
+        sort_keys=True,
+    )
     return f"eval/{m.name}/v{m.version}/{hashlib.sha256(blob.encode()).hexdigest()[:16]}"
-
-
-
 
 
 # -- results --------------------------------------------------------------------------------------
@@ -154,11 +157,20 @@ class ExtractionReport:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form (the evaluation's ``extraction`` block)."""
-        return {"n_scans": self.n_scans, "n_entries": self.n_entries, "cached": self.cached, "computed": self.computed,
-                "failed_now": self.failed_now, "scans_loaded": self.scans_loaded, "errors": list(self.errors[:20]),
-                "n_errors": len(self.errors), "seconds": round(self.seconds, 3), "workers": self.workers,
-                "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
-                "failures": {k: v.to_dict() for k, v in self.failures.items()}}
+        return {
+            "n_scans": self.n_scans,
+            "n_entries": self.n_entries,
+            "cached": self.cached,
+            "computed": self.computed,
+            "failed_now": self.failed_now,
+            "scans_loaded": self.scans_loaded,
+            "errors": list(self.errors[:20]),
+            "n_errors": len(self.errors),
+            "seconds": round(self.seconds, 3),
+            "workers": self.workers,
+            "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
+            "failures": {k: v.to_dict() for k, v in self.failures.items()},
+        }
 
 
 @dataclass
@@ -224,8 +236,6 @@ def _lookup_index(dataset: Dataset, cache: Any) -> tuple[list[str | None], list[
         shas.append(None if e is None else e.diagnostics.get("sha256"))
         truths.append({**dict(it.truth), **({} if e is None else dict(e.diagnostics.get("truth") or {}))})
     return shas, truths
-
-
 
 
 def extract_features(
@@ -320,8 +330,9 @@ def extract_features(
     if tasks:
         from tqdm import tqdm
 
-        bar = tqdm(total=n_todo, desc="features", unit="scan", file=sys.stderr, disable=not progress,
-                   dynamic_ncols=True)
+        bar = tqdm(
+            total=n_todo, desc="features", unit="scan", file=sys.stderr, disable=not progress, dynamic_ncols=True
+        )
         try:
             stats = run_jobs(
                 run_fastener, tasks, workers=workers, init=init_worker,
@@ -383,5 +394,16 @@ def extract_features(
     return table, rep
 
 
-__all__ = ["ExtractionError", "ExtractionReport", "FailureSummary", "FeatureSpec", "FeatureTable", "INDEX_CONFIG",
-           "code_fingerprint", "extract_features", "pair_sha", "spec_key", "template_fingerprint"]
+__all__ = [
+    "ExtractionError",
+    "ExtractionReport",
+    "FailureSummary",
+    "FeatureSpec",
+    "FeatureTable",
+    "INDEX_CONFIG",
+    "code_fingerprint",
+    "extract_features",
+    "pair_sha",
+    "spec_key",
+    "template_fingerprint",
+]

@@ -79,8 +79,16 @@ class FastenerOutcome:
     timings: dict[str, list[float]] = field(default_factory=dict)
 
 
-def _put_entry(entries: list, sha: str, key: str, vec: Any = None, *, stage: str | None = None, message: str = "",
-               diagnostics: dict | None = None) -> None:
+def _put_entry(
+    entries: list,
+    sha: str,
+    key: str,
+    vec: Any = None,
+    *,
+    stage: str | None = None,
+    message: str = "",
+    diagnostics: dict | None = None,
+) -> None:
     if stage is None:
         entries.append(vector_entry(sha, key, vec, diagnostics))
     else:
@@ -185,10 +193,16 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
             for m, cfg, key in specs:
                 if m.needs_reference and ref_sha is None:
                     continue
-                _put_entry(entries, pair_sha(sha, ref_sha) if m.needs_reference else sha, key, stage="load",
-                           message=str(err))
-            _put_entry(entries, ds.index_key(item), INDEX_CONFIG, [1.0],  # type: ignore[arg-type]
-                       diagnostics={"sha256": sha, "truth": {}})
+                _put_entry(
+                    entries, pair_sha(sha, ref_sha) if m.needs_reference else sha, key, stage="load", message=str(err)
+                )
+            _put_entry(
+                entries,
+                ds.index_key(item),
+                INDEX_CONFIG,
+                [1.0],  # type: ignore[arg-type]
+                diagnostics={"sha256": sha, "truth": {}},
+            )
             cache.put_many(entries)
             out.failed += len(entries) - 1
             report_progress(1)
@@ -262,12 +276,24 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
                     _put_entry(entries, esha, key, vec, diagnostics={"flags": flags} if flags else None)
                     out.computed += 1
                 t0 = tick(m.name, t0)
-        _put_entry(entries, ds.index_key(item), INDEX_CONFIG, [1.0],  # type: ignore[arg-type]
-                   diagnostics={"sha256": sha, "truth": truth})
+        _put_entry(
+            entries,
+            ds.index_key(item),
+            INDEX_CONFIG,
+            [1.0],  # type: ignore[arg-type]
+            diagnostics={"sha256": sha, "truth": truth},
+        )
         cache.put_many(entries)
         report_progress(1)
     return out
 
 
-__all__ = ["INDEX_CONFIG", "FastenerOutcome", "FastenerTask", "extraction_config", "init_worker", "pair_sha",
-           "run_fastener"]
+__all__ = [
+    "INDEX_CONFIG",
+    "FastenerOutcome",
+    "FastenerTask",
+    "extraction_config",
+    "init_worker",
+    "pair_sha",
+    "run_fastener",
+]

@@ -36,9 +36,17 @@ from cpd_viewer.evaluation.methods import GAP_TRAVEL_PER_MM, FeatureError, Metho
 from cpd_viewer.evaluation.regressors import net_regressor, ridge_regressor, scalar_regressor
 
 FLOOR_OF: dict[str, str] = {
-    "gap": "truth-gap", "gap-plus": "truth-gap", "top": "truth-top", "cpd": "truth-cpd", "cpd-ridge": "truth-cpd",
-    "profile": "truth-profile", "cpd-plus": "truth-cpd-plus", "rel-top": "truth-rel-top",
-    "rel-gap": "truth-rel-gap", "rel-profile": "truth-rel-profile", "rel-plus": "truth-rel-profile",
+    "gap": "truth-gap",
+    "gap-plus": "truth-gap",
+    "top": "truth-top",
+    "cpd": "truth-cpd",
+    "cpd-ridge": "truth-cpd",
+    "profile": "truth-profile",
+    "cpd-plus": "truth-cpd-plus",
+    "rel-top": "truth-rel-top",
+    "rel-gap": "truth-rel-gap",
+    "rel-profile": "truth-rel-profile",
+    "rel-plus": "truth-rel-profile",
     "centerline-icp": "truth-centerline-icp",
 }
 """Measured method -> its floor method (``icp`` has none: a raw-cloud RMSE has no noise-free twin
@@ -108,13 +116,21 @@ def truth_cpd_plus(truth: Any, reference: Any, template: Any) -> np.ndarray:
     """``cpd-plus``'s vector from the truth: 64 depth quantiles, profile, gap, top, bar radius."""
     from cpd_viewer.core.features import resample_sorted
 
-    return np.r_[resample_sorted(_depths(truth, template), 64), _profile(truth, template), float(truth.arch_gap_mm),
-                 float(truth.bolt_top_z_template), float(truth.rod_radius_mm)]
+    return np.r_[
+        resample_sorted(_depths(truth, template), 64),
+        _profile(truth, template),
+        float(truth.arch_gap_mm),
+        float(truth.bolt_top_z_template),
+        float(truth.rod_radius_mm),
+    ]
 
 
 def _ref_numbers(truth: Any, template: Any) -> dict[str, Any]:
-    return {"top": float(truth.bolt_top_z_template), "gap": float(truth.arch_gap_mm),
-            "profile": _profile(truth, template)}
+    return {
+        "top": float(truth.bolt_top_z_template),
+        "gap": float(truth.arch_gap_mm),
+        "profile": _profile(truth, template),
+    }
 
 
 def truth_rel_top(truth: Any, reference: dict[str, Any], template: Any) -> np.ndarray:
@@ -129,8 +145,11 @@ def truth_rel_gap(truth: Any, reference: dict[str, Any], template: Any) -> np.nd
 
 def truth_rel_profile(truth: Any, reference: dict[str, Any], template: Any) -> np.ndarray:
     """True profile - the reference's, then the changes of top and gap."""
-    return np.r_[_profile(truth, template) - reference["profile"],
-                 float(truth.bolt_top_z_template) - reference["top"], float(truth.arch_gap_mm) - reference["gap"]]
+    return np.r_[
+        _profile(truth, template) - reference["profile"],
+        float(truth.bolt_top_z_template) - reference["top"],
+        float(truth.arch_gap_mm) - reference["gap"],
+    ]
 
 
 def truth_centerline_reference(truth: Any, template: Any) -> Any:
@@ -152,32 +171,98 @@ def _register() -> None:
     from cpd_viewer.evaluation.methods import cpd_resample
 
     common = {"truth": True, "needs": "preprocess", "version": "1"}
-    register_method(Method(name="truth-gap", feature=truth_gap, regressor=scalar_regressor,
-                           prior_travel_per_unit=GAP_TRAVEL_PER_MM,
-                           description="floor: the true arch gap", **common))
-    register_method(Method(name="truth-top", feature=truth_top, regressor=scalar_regressor,
-                           prior_travel_per_unit=-1.0, prior_spread=0.05,
-                           description="floor: the true bolt-top height above the plate", **common))
-    register_method(Method(name="truth-cpd", feature=truth_cpd, derive=cpd_resample, regressor=net_regressor,
-                           description="floor: sorted depths of the seen true centerline below the true bolt top",
-                           **common))
-    register_method(Method(name="truth-profile", feature=truth_profile, regressor=ridge_regressor,
-                           description="floor: the true centerline height profile", **common))
-    register_method(Method(name="truth-cpd-plus", feature=truth_cpd_plus, regressor=ridge_regressor,
-                           description="floor: cpd-plus from the truth", **common))
-    register_method(Method(name="truth-rel-top", feature=truth_rel_top, reference=_ref_numbers,
-                           prior_travel_per_unit=-1.0, prior_spread=0.05,
-                           regressor=scalar_regressor, description="floor: the true bolt travel since the reference",
-                           **common))
-    register_method(Method(name="truth-rel-gap", feature=truth_rel_gap, reference=_ref_numbers,
-                           prior_travel_per_unit=GAP_TRAVEL_PER_MM,
-                           regressor=scalar_regressor, description="floor: the true arch gap change", **common))
-    register_method(Method(name="truth-rel-profile", feature=truth_rel_profile, reference=_ref_numbers,
-                           regressor=ridge_regressor, description="floor: the true profile change (+ top, gap)",
-                           **common))
-    register_method(Method(name="truth-centerline-icp", feature=truth_centerline_icp,
-                           reference=truth_centerline_reference, regressor=scalar_regressor,
-                           description="floor: centerline ICP of the true centerlines", **common))
+    register_method(
+        Method(
+            name="truth-gap",
+            feature=truth_gap,
+            regressor=scalar_regressor,
+            prior_travel_per_unit=GAP_TRAVEL_PER_MM,
+            description="floor: the true arch gap",
+            **common,
+        )
+    )
+    register_method(
+        Method(
+            name="truth-top",
+            feature=truth_top,
+            regressor=scalar_regressor,
+            prior_travel_per_unit=-1.0,
+            prior_spread=0.05,
+            description="floor: the true bolt-top height above the plate",
+            **common,
+        )
+    )
+    register_method(
+        Method(
+            name="truth-cpd",
+            feature=truth_cpd,
+            derive=cpd_resample,
+            regressor=net_regressor,
+            description="floor: sorted depths of the seen true centerline below the true bolt top",
+            **common,
+        )
+    )
+    register_method(
+        Method(
+            name="truth-profile",
+            feature=truth_profile,
+            regressor=ridge_regressor,
+            description="floor: the true centerline height profile",
+            **common,
+        )
+    )
+    register_method(
+        Method(
+            name="truth-cpd-plus",
+            feature=truth_cpd_plus,
+            regressor=ridge_regressor,
+            description="floor: cpd-plus from the truth",
+            **common,
+        )
+    )
+    register_method(
+        Method(
+            name="truth-rel-top",
+            feature=truth_rel_top,
+            reference=_ref_numbers,
+            prior_travel_per_unit=-1.0,
+            prior_spread=0.05,
+            regressor=scalar_regressor,
+            description="floor: the true bolt travel since the reference",
+            **common,
+        )
+    )
+    register_method(
+        Method(
+            name="truth-rel-gap",
+            feature=truth_rel_gap,
+            reference=_ref_numbers,
+            prior_travel_per_unit=GAP_TRAVEL_PER_MM,
+            regressor=scalar_regressor,
+            description="floor: the true arch gap change",
+            **common,
+        )
+    )
+    register_method(
+        Method(
+            name="truth-rel-profile",
+            feature=truth_rel_profile,
+            reference=_ref_numbers,
+            regressor=ridge_regressor,
+            description="floor: the true profile change (+ top, gap)",
+            **common,
+        )
+    )
+    register_method(
+        Method(
+            name="truth-centerline-icp",
+            feature=truth_centerline_icp,
+            reference=truth_centerline_reference,
+            regressor=scalar_regressor,
+            description="floor: centerline ICP of the true centerlines",
+            **common,
+        )
+    )
 
 
 _register()

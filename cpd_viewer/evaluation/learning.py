@@ -84,11 +84,14 @@ def learning_curve_arrays(
         if not p["rmse"]:
             continue
         a = np.asarray(p["rmse"])
-        out[str(n)] = {"rmse_states_mean": float(a.mean()), "rmse_states_std": float(a.std(ddof=1)) if len(a) > 1 else 0.0,
-                       "rmse_states": [float(v) for v in a],
-                       "coverage_2sigma": float(np.mean(p["cov"])) if p["cov"] else None,
-                       "sigma_deg": float(np.mean(p["sigma"])) if p["sigma"] else None,
-                       "n_test_scans": int(np.mean(p["n"]))}
+        out[str(n)] = {
+            "rmse_states_mean": float(a.mean()),
+            "rmse_states_std": float(a.std(ddof=1)) if len(a) > 1 else 0.0,
+            "rmse_states": [float(v) for v in a],
+            "coverage_2sigma": float(np.mean(p["cov"])) if p["cov"] else None,
+            "sigma_deg": float(np.mean(p["sigma"])) if p["sigma"] else None,
+            "n_test_scans": int(np.mean(p["n"])),
+        }
     return {"sizes": [int(n) for n in out], "n_test_fasteners": n_test, "repetitions": repetitions, "points": out}
 
 
@@ -110,8 +113,16 @@ def learning_curve(
     y = np.array([items[i].angle_deg for i in idx], np.float64)
     g = np.array([items[i].fastener for i in idx])
     pitch = table.dataset.pitch_mm
-    return learning_curve_arrays(X, y, g, lambda sd: m.make_regressor(settings, sd, pitch), sizes=sizes,
-                                 n_test=n_test, repetitions=repetitions, seed=seed)
+    return learning_curve_arrays(
+        X,
+        y,
+        g,
+        lambda sd: m.make_regressor(settings, sd, pitch),
+        sizes=sizes,
+        n_test=n_test,
+        repetitions=repetitions,
+        seed=seed,
+    )
 
 
 def fasteners_for(curve: dict[str, Any], target_states: float) -> dict[str, Any]:

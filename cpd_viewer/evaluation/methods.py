@@ -90,8 +90,14 @@ def RegressionSettings(  # noqa: N802 - the former class name, kept for callers
     ``TrainingSettings.evaluation(trainer=, n_hidden=, n_members=, ...)``: the paper's single
     10-unit net per fit unless told otherwise. Every method shares one instance.
     """
-    return TrainingSettings.evaluation(trainer=trainer, n_hidden=hidden, n_members=members,
-                                       scalar_candidates=tuple(scalar_candidates), inner_folds=inner_folds, **more)
+    return TrainingSettings.evaluation(
+        trainer=trainer,
+        n_hidden=hidden,
+        n_members=members,
+        scalar_candidates=tuple(scalar_candidates),
+        inner_folds=inner_folds,
+        **more,
+    )
 
 
 RegressorFactory = Callable[[TrainingSettings, int], Regressor]
@@ -156,7 +162,8 @@ class Method:
     def __post_init__(self) -> None:
         if self.needs not in STAGE_ORDER:
             raise ValueError(
-                f"method {self.name}: needs must be a stage name ({', '.join(STAGE_ORDER)}), got {self.needs!r}")
+                f"method {self.name}: needs must be a stage name ({', '.join(STAGE_ORDER)}), got {self.needs!r}"
+            )
 
     @property
     def needs_reference(self) -> bool:
@@ -167,8 +174,9 @@ class Method:
         """Whether a pipeline failing at ``failed_stage`` leaves this method without input."""
         if self.truth:
             return False
-        return failed_stage is not None and (failed_stage not in STAGE_ORDER
-                                             or STAGE_ORDER.index(failed_stage) <= STAGE_ORDER.index(self.needs))
+        return failed_stage is not None and (
+            failed_stage not in STAGE_ORDER or STAGE_ORDER.index(failed_stage) <= STAGE_ORDER.index(self.needs)
+        )
 
     def inputs(self, cached: np.ndarray, cfg: Any) -> np.ndarray:
         """The regression input for one scan from its cached vector."""
@@ -284,8 +292,9 @@ def icp_target(points: np.ndarray) -> IcpTarget:
     return IcpTarget(points, cKDTree(points))
 
 
-def icp_rmse_fitness(source: np.ndarray, target: IcpTarget,
-                     schedule: tuple[tuple[float, int], ...] = ICP_SCHEDULE) -> np.ndarray:
+def icp_rmse_fitness(
+    source: np.ndarray, target: IcpTarget, schedule: tuple[tuple[float, int], ...] = ICP_SCHEDULE
+) -> np.ndarray:
     """[RMSE mm, fitness] of point-to-point ICP of ``source`` onto ``target`` from the identity.
 
     Both are in their own registered template frame, so only deformation (and noise) remains.
@@ -295,8 +304,9 @@ def icp_rmse_fitness(source: np.ndarray, target: IcpTarget,
     T = np.eye(4)
     res = None
     for dist, iters in schedule:
-        res = icp_point_to_point(source, target.tree, T, max_correspondence=dist, max_iterations=iters,
-                                 target_points=target.points)
+        res = icp_point_to_point(
+            source, target.tree, T, max_correspondence=dist, max_iterations=iters, target_points=target.points
+        )
         T = res.T_target_source
     if res is None or not np.isfinite(res.rmse):
         raise FeatureError("ICP found no correspondences")
@@ -376,8 +386,13 @@ def midpoint_gap(result: Any, template: Any) -> dict[str, float]:
         raise FeatureError(f"only {len(block)} scan points on the insulation block top")
     underside = float(np.median(slab[:, 2])) - float(result.centerline.rod_radius_mm)
     top = float(np.median(block[:, 2]))
-    return {"gap_mm": underside - top, "arch_underside_mm": underside, "block_top_mm": top,
-            "n_slab": float(len(slab)), "n_block": float(len(block))}
+    return {
+        "gap_mm": underside - top,
+        "arch_underside_mm": underside,
+        "block_top_mm": top,
+        "n_slab": float(len(slab)),
+        "n_block": float(len(block)),
+    }
 
 
 def gap_feature(result: Any, reference: Any, template: Any) -> np.ndarray:
@@ -386,26 +401,54 @@ def gap_feature(result: Any, reference: Any, template: Any) -> np.ndarray:
 
 
 def _builtins() -> None:
-    register_method(Method(
-        name="cpd", feature=cpd_profile, derive=cpd_resample, regressor=net_regressor, needs="features",
-        version="1", paper_rmse_states=0.2196,
-        description="CPD: sorted centerline-to-bolt-top distances (p), the paper's net",
-    ))
-    register_method(Method(
-        name="icp", feature=icp_feature, reference=icp_reference, regressor=scalar_regressor, needs="registration",
-        version="1", paper_rmse_states=1.4355,
-        description="raw-cloud ICP vs the fastener's fully-loose scan: [RMSE, fitness]",
-    ))
-    register_method(Method(
-        name="gap", feature=gap_feature, regressor=scalar_regressor, needs="centerline",
-        version="1", paper_rmse_states=0.8673, prior_travel_per_unit=GAP_TRAVEL_PER_MM,
-        description="midpoint gap: middle-arch underside above the insulation block (mm)",
-    ))
-    register_method(Method(
-        name="centerline-icp", feature=centerline_icp_feature, reference=centerline_reference,
-        regressor=scalar_regressor, needs="centerline", version="1", paper_rmse_states=0.9271,
-        description="centerline ICP vs the fastener's fully-loose centerline: [RMSE, fitness]",
-    ))
+    register_method(
+        Method(
+            name="cpd",
+            feature=cpd_profile,
+            derive=cpd_resample,
+            regressor=net_regressor,
+            needs="features",
+            version="1",
+            paper_rmse_states=0.2196,
+            description="CPD: sorted centerline-to-bolt-top distances (p), the paper's net",
+        )
+    )
+    register_method(
+        Method(
+            name="icp",
+            feature=icp_feature,
+            reference=icp_reference,
+            regressor=scalar_regressor,
+            needs="registration",
+            version="1",
+            paper_rmse_states=1.4355,
+            description="raw-cloud ICP vs the fastener's fully-loose scan: [RMSE, fitness]",
+        )
+    )
+    register_method(
+        Method(
+            name="gap",
+            feature=gap_feature,
+            regressor=scalar_regressor,
+            needs="centerline",
+            version="1",
+            paper_rmse_states=0.8673,
+            prior_travel_per_unit=GAP_TRAVEL_PER_MM,
+            description="midpoint gap: middle-arch underside above the insulation block (mm)",
+        )
+    )
+    register_method(
+        Method(
+            name="centerline-icp",
+            feature=centerline_icp_feature,
+            reference=centerline_reference,
+            regressor=scalar_regressor,
+            needs="centerline",
+            version="1",
+            paper_rmse_states=0.9271,
+            description="centerline ICP vs the fastener's fully-loose centerline: [RMSE, fitness]",
+        )
+    )
 
 
 _builtins()
@@ -413,7 +456,18 @@ _builtins()
 DEFAULT_METHODS = ("cpd", "icp", "gap", "centerline-icp")
 
 __all__ = [
-    "DEFAULT_METHODS", "FeatureError", "Method", "MethodError", "RegressionSettings", "Regressor",
-    "available_methods", "get_method", "load_plugins", "midpoint_gap", "net_regressor", "plugin_modules",
-    "register_method", "scalar_regressor",
+    "DEFAULT_METHODS",
+    "FeatureError",
+    "Method",
+    "MethodError",
+    "RegressionSettings",
+    "Regressor",
+    "available_methods",
+    "get_method",
+    "load_plugins",
+    "midpoint_gap",
+    "net_regressor",
+    "plugin_modules",
+    "register_method",
+    "scalar_regressor",
 ]

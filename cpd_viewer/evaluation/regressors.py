@@ -226,8 +226,9 @@ class RidgeCV:
     """Standardised ridge regression, penalty chosen by grouped inner CV; NaN imputed by column
     means of the training set. scikit-learn style (``fit`` returns self, attributes end in _)."""
 
-    def __init__(self, alphas: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0), inner_folds: int = 4,
-                 seed: int = 0) -> None:
+    def __init__(
+        self, alphas: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0), inner_folds: int = 4, seed: int = 0
+    ) -> None:
         self.alphas = alphas
         self.inner_folds = inner_folds
         self.seed = seed
@@ -309,6 +310,14 @@ def ridge_regressor(settings: TrainingSettings, seed: int) -> RidgeCV:
     return RidgeCV(inner_folds=max(2, settings.inner_folds + 1), seed=seed)
 
 
-__all__ = ["IsotonicRegressor", "LinearRegressor", "PriorLinearRegressor", "RidgeCV", "SelectedRegressor",
-           "net_regressor", "pava",
-           "ridge_regressor", "scalar_regressor"]
+__all__ = [
+    "IsotonicRegressor",
+    "LinearRegressor",
+    "PriorLinearRegressor",
+    "RidgeCV",
+    "SelectedRegressor",
+    "net_regressor",
+    "pava",
+    "ridge_regressor",
+    "scalar_regressor",
+]

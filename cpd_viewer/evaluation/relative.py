@@ -110,8 +110,11 @@ def rel_profile_feature(result: Any, reference: dict[str, Any], template: Any) -
 
 def rel_plus_feature(result: Any, reference: dict[str, Any], template: Any) -> np.ndarray:
     """Profile change, then top change and gap change (mm)."""
-    return np.r_[rel_profile_feature(result, reference, template), rel_top_feature(result, reference, template),
-                 rel_gap_feature(result, reference, template)]
+    return np.r_[
+        rel_profile_feature(result, reference, template),
+        rel_top_feature(result, reference, template),
+        rel_gap_feature(result, reference, template),
+    ]
 
 
 def cpd_quantiles(profile: np.ndarray, cfg: Any) -> np.ndarray:
@@ -122,28 +125,79 @@ def cpd_quantiles(profile: np.ndarray, cfg: Any) -> np.ndarray:
 
 
 def _register() -> None:
-    register_method(Method(
-        name="top", feature=top_feature, regressor=scalar_regressor, needs="plane", version="1",
-        prior_travel_per_unit=-1.0, prior_spread=0.05,
-        description="absolute: the bolt top's height above the base plate (mm)"))
-    register_method(Method(
-        name="rel-top", feature=rel_top_feature, reference=reference_numbers, regressor=scalar_regressor,
-        needs="plane", version="1", prior_travel_per_unit=-1.0, prior_spread=0.05, description="the bolt top's height change since the fastener's reference scan"))
-    register_method(Method(
-        name="rel-gap", feature=rel_gap_feature, reference=reference_numbers, regressor=scalar_regressor,
-        needs="features", version="1", uses_descriptors=True, prior_travel_per_unit=GAP_TRAVEL_PER_MM,
-        description="the arch gap's change since the reference (measured bar radius)"))
-    register_method(Method(
-        name="rel-profile", feature=rel_profile_feature, reference=reference_numbers, regressor=ridge_regressor,
-        needs="features", version="1", uses_descriptors=True,
-        description="the clip's height profile change since the reference (64 bins), ridge"))
-    register_method(Method(
-        name="rel-plus", feature=rel_plus_feature, reference=reference_numbers, regressor=ridge_regressor,
-        needs="features", version="1", uses_descriptors=True,
-        description="profile + top + gap changes since the reference, ridge"))
-    register_method(Method(
-        name="cpd-ridge", feature=cpd_profile, derive=cpd_quantiles, regressor=ridge_regressor, needs="features",
-        version="1", description=f"the paper's sorted distances ({CPD_RIDGE_QUANTILES} quantiles), plain grouped-CV ridge"))
+    register_method(
+        Method(
+            name="top",
+            feature=top_feature,
+            regressor=scalar_regressor,
+            needs="plane",
+            version="1",
+            prior_travel_per_unit=-1.0,
+            prior_spread=0.05,
+            description="absolute: the bolt top's height above the base plate (mm)",
+        )
+    )
+    register_method(
+        Method(
+            name="rel-top",
+            feature=rel_top_feature,
+            reference=reference_numbers,
+            regressor=scalar_regressor,
+            needs="plane",
+            version="1",
+            prior_travel_per_unit=-1.0,
+            prior_spread=0.05,
+            description="the bolt top's height change since the fastener's reference scan",
+        )
+    )
+    register_method(
+        Method(
+            name="rel-gap",
+            feature=rel_gap_feature,
+            reference=reference_numbers,
+            regressor=scalar_regressor,
+            needs="features",
+            version="1",
+            uses_descriptors=True,
+            prior_travel_per_unit=GAP_TRAVEL_PER_MM,
+            description="the arch gap's change since the reference (measured bar radius)",
+        )
+    )
+    register_method(
+        Method(
+            name="rel-profile",
+            feature=rel_profile_feature,
+            reference=reference_numbers,
+            regressor=ridge_regressor,
+            needs="features",
+            version="1",
+            uses_descriptors=True,
+            description="the clip's height profile change since the reference (64 bins), ridge",
+        )
+    )
+    register_method(
+        Method(
+            name="rel-plus",
+            feature=rel_plus_feature,
+            reference=reference_numbers,
+            regressor=ridge_regressor,
+            needs="features",
+            version="1",
+            uses_descriptors=True,
+            description="profile + top + gap changes since the reference, ridge",
+        )
+    )
+    register_method(
+        Method(
+            name="cpd-ridge",
+            feature=cpd_profile,
+            derive=cpd_quantiles,
+            regressor=ridge_regressor,
+            needs="features",
+            version="1",
+            description=f"the paper's sorted distances ({CPD_RIDGE_QUANTILES} quantiles), plain grouped-CV ridge",
+        )
+    )
 
 
 _register()

@@ -79,8 +79,13 @@ def fig_rmse_per_repetition(result: dict[str, Any], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7.5, 4))
     for i, (name, m) in enumerate(result["methods"].items()):
         reps = [r for r in m["repetitions"] if r["metrics"]["n"]]
-        ax.plot([r["rep"] + 1 for r in reps], [r["metrics"]["rmse_states"] for r in reps], "o-", label=name,
-                color=_color(name, i))
+        ax.plot(
+            [r["rep"] + 1 for r in reps],
+            [r["metrics"]["rmse_states"] for r in reps],
+            "o-",
+            label=name,
+            color=_color(name, i),
+        )
     ax.set_xlabel("repetition (train/test split)")
     ax.set_ylabel("RMSE (states)")
     ax.set_title("RMSE per repetition (held-out fasteners)")
@@ -127,8 +132,11 @@ def fig_best_worst(result: dict[str, Any], name: str, path: Path) -> Path:
         ax.plot(x, pred, ".", color=_color(name, 0), ms=4, label="predicted")
         rmse = float(np.sqrt(np.mean((pred - true) ** 2))) if len(sel) else float("nan")
         fs = ", ".join(next((r["test_fasteners"] for r in m["repetitions"] if r["rep"] == rep), []))
-        ax.set_title(f"{name}: {key.split('_')[0]} repetition {rep if rep is None else rep + 1} "
-                     f"(RMSE {rmse:.3f} states)\ntest fasteners {fs}", fontsize=9)
+        ax.set_title(
+            f"{name}: {key.split('_')[0]} repetition {rep if rep is None else rep + 1} "
+            f"(RMSE {rmse:.3f} states)\ntest fasteners {fs}",
+            fontsize=9,
+        )
         ax.set_xlabel("test scan (fastener by fastener, acquisition order)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("state")
@@ -147,8 +155,11 @@ def fig_residual_direction(result: dict[str, Any], path: Path) -> Path:
         data, pos, colors = [], [], []
         for j, a in enumerate(ANGLES):
             for k, (d, col) in enumerate((("tighten", "#4c72b0"), ("loosen", "#dd8452"))):
-                res = [(r[c["pred_deg"]] - r[c["angle_deg"]]) / 45 for r in rows
-                       if r[c["angle_deg"]] == a and r[c["direction"]] == d]
+                res = [
+                    (r[c["pred_deg"]] - r[c["angle_deg"]]) / 45
+                    for r in rows
+                    if r[c["angle_deg"]] == a and r[c["direction"]] == d
+                ]
                 data.append(res if res else [np.nan])
                 pos.append(j + (k - 0.5) * 0.35)
                 colors.append(col)
@@ -204,9 +215,12 @@ def _provenance_md(result: dict[str, Any]) -> list[str]:
         f"- command: `{result.get('command', '?')}`",
         f"- created: {result.get('created_at', '?')}; cpd_viewer {result.get('cpd_viewer_version', '?')}; commit {git}",
         f"- dataset: {ds.get('kind')} "
-        + (f"`{ds.get('synth')}` seed {ds.get('seed')} scale {ds.get('scale')} "
-           f"({'x'.join(map(str, ds.get('image_px', [])))} px)"
-           if ds.get("kind") == "synth-virtual" else f"`{ds.get('manifest', '')}`")
+        + (
+            f"`{ds.get('synth')}` seed {ds.get('seed')} scale {ds.get('scale')} "
+            f"({'x'.join(map(str, ds.get('image_px', [])))} px)"
+            if ds.get("kind") == "synth-virtual"
+            else f"`{ds.get('manifest', '')}`"
+        )
         + f": {ds.get('n_scans')} scans of {ds.get('n_fasteners')} fasteners",
         f"- pipeline config `{result.get('config_hash', '?')}` (full config in the JSON)",
         f"- machine: {mach.get('cpu', '?')}, {mach.get('cores', '?')} cores, {mach.get('ram_gib', '?')} GiB, "
@@ -219,21 +233,27 @@ def evaluation_markdown(result: dict[str, Any], figures: dict[str, str]) -> str:
     proto = result["protocol"]
     L = ["# CPD evaluation report", ""]
     L += _provenance_md(result)
-    split = {"holdout": f"fastener-grouped holdout: {proto['n_test_fasteners']} test fasteners x "
-                        f"{proto['repetitions']} repetitions",
-             "lofo": f"leave one fastener out ({proto['repetitions']} folds)",
-             "kfold": f"grouped {proto['k_folds']}-fold"}[proto["split"]]
+    split = {
+        "holdout": f"fastener-grouped holdout: {proto['n_test_fasteners']} test fasteners x "
+        f"{proto['repetitions']} repetitions",
+        "lofo": f"leave one fastener out ({proto['repetitions']} folds)",
+        "kfold": f"grouped {proto['k_folds']}-fold",
+    }[proto["split"]]
     reg = result.get("regression", {})
-    L += [f"- protocol: {split}, seed {proto['seed']}; every method uses the same splits; "
-          "labels are the nominal angles",
-          f"- regression: net n={reg.get('hidden')} sigmoid, trainer {reg.get('trainer')}"
-          f"{', ensemble of ' + str(reg.get('members')) if reg.get('members', 1) > 1 else ''}; "
-          "scalar baselines: best of "
-          f"{', '.join(reg.get('scalar_candidates', []))} by {reg.get('inner_folds')}-fold grouped CV on the training fasteners",
-          ""]
-    L += ["## RMSE per method (held-out fasteners)", "",
-          "| method | RMSE states (mean +- std) | best rep | worst rep | RMSE deg | RMSE mm (bolt travel) | pooled states | vs true angle (states) | paper Table 4 | scans used / failed |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
+    L += [
+        f"- protocol: {split}, seed {proto['seed']}; every method uses the same splits; labels are the nominal angles",
+        f"- regression: net n={reg.get('hidden')} sigmoid, trainer {reg.get('trainer')}"
+        f"{', ensemble of ' + str(reg.get('members')) if reg.get('members', 1) > 1 else ''}; "
+        "scalar baselines: best of "
+        f"{', '.join(reg.get('scalar_candidates', []))} by {reg.get('inner_folds')}-fold grouped CV on the training fasteners",
+        "",
+    ]
+    L += [
+        "## RMSE per method (held-out fasteners)",
+        "",
+        "| method | RMSE states (mean +- std) | best rep | worst rep | RMSE deg | RMSE mm (bolt travel) | pooled states | vs true angle (states) | paper Table 4 | scans used / failed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, m in result["methods"].items():
         s = m["summary"]
         reps = {r["rep"]: r for r in m["repetitions"]}
@@ -241,43 +261,70 @@ def evaluation_markdown(result: dict[str, Any], figures: dict[str, str]) -> str:
         worst = reps.get(s.get("worst_repetition"), {}).get("metrics", {}).get("rmse_states")
         pt = m.get("pooled_vs_true_angle") or {}
         paper = m.get("paper_rmse_states")
-        L.append(f"| {name} | {_pm(s['rmse_states'])} | {_f(best)} | {_f(worst)} | {_pm(s['rmse_deg'], 2)} | "
-                 f"{_pm(s['rmse_mm'], 4)} | {_f(m['pooled']['rmse_states'])} | {_f(pt.get('rmse_states'))} | "
-                 f"{_f(paper) if paper is not None else '-'} | {m['n_scans_valid']} / {m['n_scans_failed']} |")
-    L += ["", "States = degrees / 45 (the paper's unit); mm = thread pitch x degrees / 360. 'pooled' is the RMSE of "
-          "all test predictions of all repetitions together; 'vs true angle' scores the same predictions against the "
-          "synthetic truth (the label is the nominal angle, the bolt was set to within +-2.25 deg of it).",
-          "The paper's Table 4 prints its figures with 'mm', but its CPD value (0.2196) is Table 3's state RMSE at "
-          "p = 4000, k = 16 (0.2201): we read all four as states.", ""]
-    L += ["## RMSE per state (states, pooled over repetitions; mean +- std over repetitions in brackets)", "",
-          "| state (angle) | " + " | ".join(result["methods"]) + " |", "|---" * (len(result["methods"]) + 1) + "|"]
+        L.append(
+            f"| {name} | {_pm(s['rmse_states'])} | {_f(best)} | {_f(worst)} | {_pm(s['rmse_deg'], 2)} | "
+            f"{_pm(s['rmse_mm'], 4)} | {_f(m['pooled']['rmse_states'])} | {_f(pt.get('rmse_states'))} | "
+            f"{_f(paper) if paper is not None else '-'} | {m['n_scans_valid']} / {m['n_scans_failed']} |"
+        )
+    L += [
+        "",
+        "States = degrees / 45 (the paper's unit); mm = thread pitch x degrees / 360. 'pooled' is the RMSE of "
+        "all test predictions of all repetitions together; 'vs true angle' scores the same predictions against the "
+        "synthetic truth (the label is the nominal angle, the bolt was set to within +-2.25 deg of it).",
+        "The paper's Table 4 prints its figures with 'mm', but its CPD value (0.2196) is Table 3's state RMSE at "
+        "p = 4000, k = 16 (0.2201): we read all four as states.",
+        "",
+    ]
+    L += [
+        "## RMSE per state (states, pooled over repetitions; mean +- std over repetitions in brackets)",
+        "",
+        "| state (angle) | " + " | ".join(result["methods"]) + " |",
+        "|---" * (len(result["methods"]) + 1) + "|",
+    ]
     for j, a in enumerate(ANGLES):
         cells = []
         for m in result["methods"].values():
             ps = m["per_state"][j]
-            cells.append(f"{_f(ps['rmse_states_pooled'], 3)} ({_f(ps['rmse_states_mean'], 3)} +- {_f(ps['rmse_states_std'], 3)})")
+            cells.append(
+                f"{_f(ps['rmse_states_pooled'], 3)} ({_f(ps['rmse_states_mean'], 3)} +- {_f(ps['rmse_states_std'], 3)})"
+            )
         L.append(f"| {j + 1} ({a} deg) | " + " | ".join(cells) + " |")
-    L += ["", "## Tightening vs loosening (states, pooled; bias = mean(pred - true) in degrees)", "",
-          "| method | tighten RMSE | tighten bias deg | loosen RMSE | loosen bias deg |", "|---|---|---|---|---|"]
+    L += [
+        "",
+        "## Tightening vs loosening (states, pooled; bias = mean(pred - true) in degrees)",
+        "",
+        "| method | tighten RMSE | tighten bias deg | loosen RMSE | loosen bias deg |",
+        "|---|---|---|---|---|",
+    ]
     for name, m in result["methods"].items():
         t, lo = m["per_direction"].get("tighten", {}), m["per_direction"].get("loosen", {})
-        L.append(f"| {name} | {_f(t.get('rmse_states_pooled'))} | {_f(t.get('bias_deg_pooled'), 2)} | "
-                 f"{_f(lo.get('rmse_states_pooled'))} | {_f(lo.get('bias_deg_pooled'), 2)} |")
+        L.append(
+            f"| {name} | {_f(t.get('rmse_states_pooled'))} | {_f(t.get('bias_deg_pooled'), 2)} | "
+            f"{_f(lo.get('rmse_states_pooled'))} | {_f(lo.get('bias_deg_pooled'), 2)} |"
+        )
     L += ["", "## Regressors chosen for the scalar baselines (per repetition)", ""]
     for name, m in result["methods"].items():
-        chosen = Counter(r.get("regressor", {}).get("chosen") for r in m["repetitions"] if "chosen" in r.get("regressor", {}))
+        chosen = Counter(
+            r.get("regressor", {}).get("chosen") for r in m["repetitions"] if "chosen" in r.get("regressor", {})
+        )
         if chosen:
             L.append(f"- {name}: " + ", ".join(f"{k} x{v}" for k, v in chosen.most_common()))
         else:
             kinds = Counter(r.get("regressor", {}).get("model") for r in m["repetitions"])
             L.append(f"- {name}: " + ", ".join(f"{k} x{v}" for k, v in kinds.items()))
     ex = result.get("extraction", {})
-    L += ["", "## Feature extraction", "",
-          f"- {ex.get('n_scans')} scans, {ex.get('n_entries')} (scan, method) entries: {ex.get('cached')} from the cache, "
-          f"{ex.get('computed')} computed, {ex.get('failed_now')} failures recorded now, {ex.get('scans_loaded')} scans "
-          f"generated/read, {ex.get('n_errors', 0)} unexpected errors; {ex.get('seconds', 0):.1f} s on {ex.get('workers')} workers",
-          "- median seconds per scan: " + ", ".join(f"{k} {v:.3f}" for k, v in (ex.get("timings_s") or {}).items()),
-          "", "Excluded scans (pipeline or feature failures; never counted as zeros):", ""]
+    L += [
+        "",
+        "## Feature extraction",
+        "",
+        f"- {ex.get('n_scans')} scans, {ex.get('n_entries')} (scan, method) entries: {ex.get('cached')} from the cache, "
+        f"{ex.get('computed')} computed, {ex.get('failed_now')} failures recorded now, {ex.get('scans_loaded')} scans "
+        f"generated/read, {ex.get('n_errors', 0)} unexpected errors; {ex.get('seconds', 0):.1f} s on {ex.get('workers')} workers",
+        "- median seconds per scan: " + ", ".join(f"{k} {v:.3f}" for k, v in (ex.get("timings_s") or {}).items()),
+        "",
+        "Excluded scans (pipeline or feature failures; never counted as zeros):",
+        "",
+    ]
     for name, m in result["methods"].items():
         f = m["failures"]
         L.append(f"- {name}: {f['count']} excluded" + (f" by stage {f['by_stage']}" if f["count"] else ""))
@@ -292,17 +339,31 @@ def evaluation_markdown(result: dict[str, Any], figures: dict[str, str]) -> str:
             "residual_direction": "residual vs state, tightening vs loosening",
         }
         for key, fn in figures.items():
-            cap = captions.get(key, f"{key.replace('best_worst_', '')}: best and worst repetition (the paper's Fig. 18)")
+            cap = captions.get(
+                key, f"{key.replace('best_worst_', '')}: best and worst repetition (the paper's Fig. 18)"
+            )
             L += [f"**{cap}**", "", f"![{key}]({fn})", ""]
     ps, ks = sorted({p for p, _ in PAPER_TABLE3_STATES}), sorted({k for _, k in PAPER_TABLE3_STATES})
-    L += ["## The paper's Table 3 (CPD RMSE in states per p, k) for reference", "",
-          "| k \\ p | " + " | ".join(str(p) for p in ps) + " |", "|---" * (len(ps) + 1) + "|"]
+    L += [
+        "## The paper's Table 3 (CPD RMSE in states per p, k) for reference",
+        "",
+        "| k \\ p | " + " | ".join(str(p) for p in ps) + " |",
+        "|---" * (len(ps) + 1) + "|",
+    ]
     for k in ks:
         L.append(f"| {k} | " + " | ".join(f"{PAPER_TABLE3_STATES[(p, k)]:.4f}" for p in ps) + " |")
     L += ["", "Our grid on this dataset is in `sweep.md` when `cpd-viewer sweep` was run beside this report.", ""]
-    L += ["## Reproduce", "", f"    {result.get('command', '')}", "",
-          "The JSON written with `--json` holds every figure above and every prediction. Its schema "
-          "(also the docstring of `cpd_viewer/evaluation/evaluate.py`):", "", *_schema_lines(), ""]
+    L += [
+        "## Reproduce",
+        "",
+        f"    {result.get('command', '')}",
+        "",
+        "The JSON written with `--json` holds every figure above and every prediction. Its schema "
+        "(also the docstring of `cpd_viewer/evaluation/evaluate.py`):",
+        "",
+        *_schema_lines(),
+        "",
+    ]
     return "\n".join(L)
 
 
@@ -312,12 +373,13 @@ def _schema_lines() -> list[str]:
     doc = evaluate.__doc__ or ""
     start = doc.find("    {")
     end = doc.find("\n\n", start)
-    block = doc[start:end if end > 0 else None]
+    block = doc[start : end if end > 0 else None]
     return [line for line in block.splitlines()]
 
 
-def write_evaluation_report(result: dict[str, Any], out_dir: str | os.PathLike[str],
-                            progress: Callable[[str], None] | None = None) -> Path:
+def write_evaluation_report(
+    result: dict[str, Any], out_dir: str | os.PathLike[str], progress: Callable[[str], None] | None = None
+) -> Path:
     """Write ``report.md`` and its PNGs into ``out_dir``. Returns the report path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -364,10 +426,15 @@ def sweep_markdown(result: dict[str, Any], heatmap: str | None) -> str:
     proto = result["protocol"]
     L = ["# CPD parameter sweep (the paper's Table 3)", ""]
     L += _provenance_md(result)
-    L += [f"- protocol: fastener-grouped {proto['split']}, {proto['n_test_fasteners']} test fasteners x "
-          f"{proto['repetitions']} repetitions, seed {proto['seed']} (the same splits in every cell)", "",
-          "RMSE (states), mean +- std over repetitions; paper's Table 3 in brackets:", "",
-          "| k \\ p | " + " | ".join(str(p) for p in ps) + " |", "|---" * (len(ps) + 1) + "|"]
+    L += [
+        f"- protocol: fastener-grouped {proto['split']}, {proto['n_test_fasteners']} test fasteners x "
+        f"{proto['repetitions']} repetitions, seed {proto['seed']} (the same splits in every cell)",
+        "",
+        "RMSE (states), mean +- std over repetitions; paper's Table 3 in brackets:",
+        "",
+        "| k \\ p | " + " | ".join(str(p) for p in ps) + " |",
+        "|---" * (len(ps) + 1) + "|",
+    ]
     for k in ks:
         cells = []
         for p in ps:
@@ -375,15 +442,24 @@ def sweep_markdown(result: dict[str, Any], heatmap: str | None) -> str:
             paper = PAPER_TABLE3_STATES.get((p, k))
             cells.append(f"{_pm(c['rmse_states'])}" + (f" ({paper:.4f})" if paper is not None else ""))
         L.append(f"| {k} | " + " | ".join(cells) + " |")
-    best = min(result["cells"].items(), key=lambda kv: kv[1]["rmse_states"]["mean"] if kv[1]["rmse_states"]["mean"] is not None else np.inf)
+    best = min(
+        result["cells"].items(),
+        key=lambda kv: kv[1]["rmse_states"]["mean"] if kv[1]["rmse_states"]["mean"] is not None else np.inf,
+    )
     L += ["", f"Best cell: p, k = {best[0]} ({_pm(best[1]['rmse_states'])} states).", ""]
     ex = result.get("extraction", {})
-    L += [f"Extraction: {ex.get('cached')} entries from the cache, {ex.get('computed')} computed, "
-          f"{ex.get('scans_loaded')} scans generated/read, {ex.get('seconds', 0):.1f} s. The cached CPD vector is the "
-          "whole sorted distance profile, so every p is resampled from one pipeline run per k.", ""]
+    L += [
+        f"Extraction: {ex.get('cached')} entries from the cache, {ex.get('computed')} computed, "
+        f"{ex.get('scans_loaded')} scans generated/read, {ex.get('seconds', 0):.1f} s. The cached CPD vector is the "
+        "whole sorted distance profile, so every p is resampled from one pipeline run per k.",
+        "",
+    ]
     for k in ks:
         f = result["failures"].get(str(k), {})
-        L.append(f"- k = {k}: {f.get('count', 0)} scans excluded" + (f" by stage {f.get('by_stage')}" if f.get("count") else ""))
+        L.append(
+            f"- k = {k}: {f.get('count', 0)} scans excluded"
+            + (f" by stage {f.get('by_stage')}" if f.get("count") else "")
+        )
     if heatmap:
         L += ["", f"![heat map]({heatmap})", ""]
     L += ["## Reproduce", "", f"    {result.get('command', '')}", ""]
@@ -398,6 +474,17 @@ def write_sweep_report(result: dict[str, Any], out_dir: str | os.PathLike[str]) 
     return write_text_atomic(out / "sweep.md", sweep_markdown(result, hm))
 
 
-__all__ = ["evaluation_markdown", "fig_best_worst", "fig_per_state", "fig_residual_direction", "fig_rmse_per_repetition",
-           "fig_sweep_heatmap", "git_info", "machine_info", "sweep_markdown", "write_evaluation_report",
-           "write_sweep_report", "write_text_atomic"]
+__all__ = [
+    "evaluation_markdown",
+    "fig_best_worst",
+    "fig_per_state",
+    "fig_residual_direction",
+    "fig_rmse_per_repetition",
+    "fig_sweep_heatmap",
+    "git_info",
+    "machine_info",
+    "sweep_markdown",
+    "write_evaluation_report",
+    "write_sweep_report",
+    "write_text_atomic",
+]

@@ -31,8 +31,12 @@ def robustness_rows(result: dict[str, Any]) -> tuple[list[str], list[str], dict[
         for m, v in result["worlds"][w]["methods"].items():
             if not m.startswith("truth-") and m not in methods:
                 methods.append(m)
-    cells = {(m, w): result["worlds"][w]["methods"][m] for w in worlds for m in methods
-             if m in result["worlds"][w]["methods"]}
+    cells = {
+        (m, w): result["worlds"][w]["methods"][m]
+        for w in worlds
+        for m in methods
+        if m in result["worlds"][w]["methods"]
+    }
     return methods, worlds, cells
 
 
@@ -66,8 +70,10 @@ def cross_markdown_table(result: dict[str, Any]) -> str:
         for m in row["methods"]:
             if m not in methods:
                 methods.append(m)
-    rows = ["| method | " + " | ".join(f"{r['train']} -> {r['test']}" for r in result["cross"]) + " |",
-            "|---|" + "---:|" * len(result["cross"])]
+    rows = [
+        "| method | " + " | ".join(f"{r['train']} -> {r['test']}" for r in result["cross"]) + " |",
+        "|---|" + "---:|" * len(result["cross"]),
+    ]
     for m in methods:
         vals = []
         for r in result["cross"]:
@@ -87,7 +93,9 @@ def learning_markdown_table(result: dict[str, Any]) -> str:
             continue
         sizes = sorted({int(n) for c in curves.values() for n in c["points"]})
         lines.append(f"**{w}**\n")
-        lines.append("| method | " + " | ".join(f"{n}" for n in sizes) + " | 2-sigma coverage | fasteners for 0.2 / 0.1 states |")
+        lines.append(
+            "| method | " + " | ".join(f"{n}" for n in sizes) + " | 2-sigma coverage | fasteners for 0.2 / 0.1 states |"
+        )
         lines.append("|---|" + "---:|" * len(sizes) + "---:|---:|")
         for m, c in curves.items():
             pts = c["points"]
@@ -98,16 +106,21 @@ def learning_markdown_table(result: dict[str, Any]) -> str:
                 d = need.get(t) or {}
                 return "-" if d.get("n") is None else (f"{d['n']}" + ("*" if d.get("how") == "extrapolated" else ""))
 
-            lines.append(f"| {m} | " + " | ".join(_f(pts.get(str(n), {}).get("rmse_states_mean")) for n in sizes)
-                         + f" | {_f(cov, 2)} | {nf('0.2')} / {nf('0.1')} |")
+            lines.append(
+                f"| {m} | "
+                + " | ".join(_f(pts.get(str(n), {}).get("rmse_states_mean")) for n in sizes)
+                + f" | {_f(cov, 2)} | {nf('0.2')} / {nf('0.1')} |"
+            )
         lines.append("")
     return "\n".join(lines)
 
 
 def format_robustness(result: dict[str, Any]) -> str:
     """The terminal summary."""
-    parts = ["held-out RMSE in states [floor: the same regression on a perfect measurement of the feature]",
-             robustness_markdown_table(result)]
+    parts = [
+        "held-out RMSE in states [floor: the same regression on a perfect measurement of the feature]",
+        robustness_markdown_table(result),
+    ]
     if result.get("cross"):
         parts += ["", "trained on one world, tested on another (RMSE states):", cross_markdown_table(result)]
     lt = learning_markdown_table(result)
@@ -154,30 +167,57 @@ def write_robustness_report(result: dict[str, Any], out_dir: str | os.PathLike[s
     out.mkdir(parents=True, exist_ok=True)
     fig = _learning_figure(result, out / "learning_curves.png")
     ws = result["worlds"]
-    lines = ["# Robustness: every method on several synthetic worlds, next to its floor", "",
-             f"Command: `{result.get('command', '')}`  ", f"Commit: `{result.get('commit', '')}`"
-             + (" (dirty)" if result.get("dirty") else "") + f"; created {result.get('created_at', '')}  ",
-             f"Machine: {result.get('machine', {}).get('cpu', '?')}, {result.get('machine', {}).get('cores', '?')} cores", "",
-             "## Worlds", ""]
+    lines = [
+        "# Robustness: every method on several synthetic worlds, next to its floor",
+        "",
+        f"Command: `{result.get('command', '')}`  ",
+        f"Commit: `{result.get('commit', '')}`"
+        + (" (dirty)" if result.get("dirty") else "")
+        + f"; created {result.get('created_at', '')}  ",
+        f"Machine: {result.get('machine', {}).get('cpu', '?')}, {result.get('machine', {}).get('cores', '?')} cores",
+        "",
+        "## Worlds",
+        "",
+    ]
     for w, wr in ws.items():
         d = wr["world"]
-        lines.append(f"- **{w}** ({wr['dataset'].get('n_scans')} scans, {wr['dataset'].get('n_fasteners')} fasteners; "
-                     f"template {wr['template']}): fastener {d['fastener'] or 'defaults'}; scanner {d['scanner'] or 'defaults'}")
-    lines += ["", "## Held-out RMSE (states) [floor]", "",
-              "Fastener-grouped held-out splits; in brackets the floor: the same regression on a perfect "
-              "measurement of the method's feature (synthetic truth). 'unflagged > 2 states': predictions more "
-              "than two states off whose scan carried no plausibility flag.", "", robustness_markdown_table(result), ""]
+        lines.append(
+            f"- **{w}** ({wr['dataset'].get('n_scans')} scans, {wr['dataset'].get('n_fasteners')} fasteners; "
+            f"template {wr['template']}): fastener {d['fastener'] or 'defaults'}; scanner {d['scanner'] or 'defaults'}"
+        )
+    lines += [
+        "",
+        "## Held-out RMSE (states) [floor]",
+        "",
+        "Fastener-grouped held-out splits; in brackets the floor: the same regression on a perfect "
+        "measurement of the method's feature (synthetic truth). 'unflagged > 2 states': predictions more "
+        "than two states off whose scan carried no plausibility flag.",
+        "",
+        robustness_markdown_table(result),
+        "",
+    ]
     if result.get("cross"):
         lines += ["## Trained on one world, tested on another (RMSE states)", "", cross_markdown_table(result), ""]
     lt = learning_markdown_table(result)
     if lt:
-        lines += ["## Learning curves", "", "Held-out RMSE (states) against the number of labelled fasteners "
-                  "(mean over repetitions); 2-sigma coverage: share of held-out predictions within twice the "
-                  "regressor's stated uncertainty (its inner-CV RMSE); * extrapolated.", "", lt]
+        lines += [
+            "## Learning curves",
+            "",
+            "Held-out RMSE (states) against the number of labelled fasteners "
+            "(mean over repetitions); 2-sigma coverage: share of held-out predictions within twice the "
+            "regressor's stated uncertainty (its inner-CV RMSE); * extrapolated.",
+            "",
+            lt,
+        ]
         if fig is not None:
             lines += [f"![learning curves]({fig.name})", ""]
     return write_text(out / "robustness.md", "\n".join(lines) + "\n")
 
 
-__all__ = ["cross_markdown_table", "format_robustness", "learning_markdown_table", "robustness_markdown_table",
-           "write_robustness_report"]
+__all__ = [
+    "cross_markdown_table",
+    "format_robustness",
+    "learning_markdown_table",
+    "robustness_markdown_table",
+    "write_robustness_report",
+]

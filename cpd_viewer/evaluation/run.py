@@ -50,10 +50,17 @@ def write_json(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
 def provenance(dataset: Dataset, cfg: PipelineConfig, command: str) -> dict[str, Any]:
     """Command, time, commit, machine, dataset and config: the head of every result."""
     g = git_info()
-    return {"command": command, "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "commit": g["commit"], "dirty": g["dirty"], "cpd_viewer_version": __version__,
-            "machine": machine_info(), "dataset": dataset.describe(), "pipeline": config_to_dict(cfg),
-            "config_hash": config_hash(cfg)}
+    return {
+        "command": command,
+        "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "commit": g["commit"],
+        "dirty": g["dirty"],
+        "cpd_viewer_version": __version__,
+        "machine": machine_info(),
+        "dataset": dataset.describe(),
+        "pipeline": config_to_dict(cfg),
+        "config_hash": config_hash(cfg),
+    }
 
 
 def with_k(cfg: PipelineConfig, k: int) -> PipelineConfig:
@@ -114,9 +121,16 @@ def evaluate_dataset(
     ex = rep.to_dict()
     ex["regression_seconds"] = round(time.perf_counter() - t0, 3)
     ex["failures"] = {k: v for k, v in ex["failures"].items() if k in set(methods)}
-    return {"format": FORMAT, **head, **body, "extraction": ex,
-            "paper": {"table4_rmse_states": PAPER_TABLE4_STATES,
-                      "table3_rmse_states": {f"{p},{k}": v for (p, k), v in PAPER_TABLE3_STATES.items()}}}
+    return {
+        "format": FORMAT,
+        **head,
+        **body,
+        "extraction": ex,
+        "paper": {
+            "table4_rmse_states": PAPER_TABLE4_STATES,
+            "table3_rmse_states": {f"{p},{k}": v for (p, k), v in PAPER_TABLE3_STATES.items()},
+        },
+    }
 
 
 def sweep_dataset(
@@ -155,8 +169,9 @@ def sweep_dataset(
         with_p(cfg, p)  # validates
     specs = {k: FeatureSpec("cpd", with_k(cfg, k)) for k in ks}
     head = provenance(dataset, cfg, command)
-    table, rep = extract_features(dataset, list(specs.values()), cache, template=template, workers=workers,
-                                  progress=progress)
+    table, rep = extract_features(
+        dataset, list(specs.values()), cache, template=template, workers=workers, progress=progress
+    )
     splits = protocol.splits([it.fastener for it in table.items])
     cells: dict[str, Any] = {}
     t0 = time.perf_counter()
@@ -165,21 +180,29 @@ def sweep_dataset(
             entry = MethodEntry(f"cpd p={p} k={k}", specs[k], with_p(with_k(cfg, k), p))
             r = evaluate_method(table, entry, splits, settings, seed=protocol.seed, on_fit=on_fit)
             cells[f"{p},{k}"] = {
-                "rmse_states": r["summary"]["rmse_states"], "rmse_deg": r["summary"]["rmse_deg"],
+                "rmse_states": r["summary"]["rmse_states"],
+                "rmse_deg": r["summary"]["rmse_deg"],
                 "rmse_mm": r["summary"]["rmse_mm"],
                 "per_repetition_states": [x["metrics"]["rmse_states"] for x in r["repetitions"]],
-                "pooled": r["pooled"], "n_scans_valid": r["n_scans_valid"],
+                "pooled": r["pooled"],
+                "n_scans_valid": r["n_scans_valid"],
                 "fit_seconds": round(sum(x.get("fit_seconds", 0.0) for x in r["repetitions"]), 3),
             }
     ex = rep.to_dict()
     ex["regression_seconds"] = round(time.perf_counter() - t0, 3)
-    return jsonable({
-        "format": SWEEP_FORMAT, **head, "grid": {"p": ps, "k": ks},
-        "protocol": {**asdict(protocol), "repetitions": len(splits)},
-        "regression": settings.regression_json(), "extraction": ex, "cells": cells,
-        "failures": {str(k): table.failure_summary(s).to_dict() for k, s in specs.items()},
-        "paper_table3_rmse_states": {f"{p},{k}": v for (p, k), v in PAPER_TABLE3_STATES.items()},
-    })
+    return jsonable(
+        {
+            "format": SWEEP_FORMAT,
+            **head,
+            "grid": {"p": ps, "k": ks},
+            "protocol": {**asdict(protocol), "repetitions": len(splits)},
+            "regression": settings.regression_json(),
+            "extraction": ex,
+            "cells": cells,
+            "failures": {str(k): table.failure_summary(s).to_dict() for k, s in specs.items()},
+            "paper_table3_rmse_states": {f"{p},{k}": v for (p, k), v in PAPER_TABLE3_STATES.items()},
+        }
+    )
 
 
 __all__ = ["evaluate_dataset", "provenance", "sweep_dataset", "with_k", "with_p", "write_json"]

@@ -71,13 +71,20 @@ class ViewerApp:
         events = EventBus()
         notifier = Notifier(self._broadcast_targets)
         self.context = AppContext(
-            server=server, ws=workspace, events=events, notifier=notifier,
-            training=TrainingJob(workspace, events, notifier), access=access or AccessPolicy.open(),
-            limits=limits or UploadLimits(), budget=budget, annotator=annotator,
+            server=server,
+            ws=workspace,
+            events=events,
+            notifier=notifier,
+            training=TrainingJob(workspace, events, notifier),
+            access=access or AccessPolicy.open(),
+            limits=limits or UploadLimits(),
+            budget=budget,
+            annotator=annotator,
             template_changed=workspace.template_changed,
         )
-        self.uploads = UploadGuard(self.context.limits, lambda: self.ws.store.counts().total,
-                                   on_refused=self._upload_refused)
+        self.uploads = UploadGuard(
+            self.context.limits, lambda: self.ws.store.counts().total, on_refused=self._upload_refused
+        )
         self.context.upload_guard = self.uploads
         events.subscribe(self._on_event)
         server.gui.configure_theme(
@@ -97,8 +104,10 @@ class ViewerApp:
             server.on_client_disconnect(self._on_disconnect)
         else:
             if self.context.access.required:
-                raise ServeError("a shared view shows one GUI to every connection and cannot ask for an access token: "
-                                 "use --shared on a loopback host only")
+                raise ServeError(
+                    "a shared view shows one GUI to every connection and cannot ask for an access token: "
+                    "use --shared on a loopback host only"
+                )
             self.shared = self.open_session(None)
             self.uploads.attach(server.gui, server._websock_server, None)  # noqa: SLF001
 
@@ -143,10 +152,13 @@ class ViewerApp:
                 self.uploads.attach(client.gui, client._websock_connection, client)  # noqa: SLF001
             except Exception:  # noqa: BLE001 - one broken tab must not take the app down
                 log.exception("session for client %s failed", client.client_id)
-                client.add_notification("cpd_viewer error", "This tab could not be set up; see the server log.", color="red")
+                client.add_notification(
+                    "cpd_viewer error", "This tab could not be set up; see the server log.", color="red"
+                )
 
-        gate = SignIn(client, self.context.access, self.context.annotator, signed_in,
-                      storage_timeout_s=self.storage_timeout_s)
+        gate = SignIn(
+            client, self.context.access, self.context.annotator, signed_in, storage_timeout_s=self.storage_timeout_s
+        )
         with self._lock:
             self.signins[client.client_id] = gate
         gate.start()
@@ -271,12 +283,17 @@ def serve(
     print(f"cpd_viewer: workspace {ws.root} - {counts.total} scans, {counts.labelled} labelled", flush=True)
     if access.required:
         first = next(iter(access.tokens))
-        print(f"cpd_viewer: open http://{shown_host}:{real_port}/?token={first} in a browser{note}   (Ctrl+C to stop)",
-              flush=True)
+        print(
+            f"cpd_viewer: open http://{shown_host}:{real_port}/?token={first} in a browser{note}   (Ctrl+C to stop)",
+            flush=True,
+        )
         named = [n for n in access.tokens.values() if n]
-        print(f"cpd_viewer: access needs a token ({len(access.tokens)} accepted"
-              + (f"; {', '.join(sorted(named))} sign in under their own names" if named else "")
-              + "); a browser without it is asked for it", flush=True)
+        print(
+            f"cpd_viewer: access needs a token ({len(access.tokens)} accepted"
+            + (f"; {', '.join(sorted(named))} sign in under their own names" if named else "")
+            + "); a browser without it is asked for it",
+            flush=True,
+        )
     else:
         print(f"cpd_viewer: open http://{shown_host}:{real_port}/ in a browser{note}   (Ctrl+C to stop)", flush=True)
     if not block:

@@ -134,8 +134,15 @@ class SignIn:
         storage_timeout_s: How long to wait for the browser's localStorage answers.
     """
 
-    def __init__(self, client: viser.ClientHandle, policy: AccessPolicy, annotator: str | None,
-                 on_pass: Callable[[Identity], None], *, storage_timeout_s: float = 3.0) -> None:
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        policy: AccessPolicy,
+        annotator: str | None,
+        on_pass: Callable[[Identity], None],
+        *,
+        storage_timeout_s: float = 3.0,
+    ) -> None:
         self.client = client
         self.policy = policy
         self.annotator = annotator
@@ -177,9 +184,12 @@ class SignIn:
         g = self.client.gui
         with g.add_modal("Sign in to cpd_viewer") as modal:
             self._modal = modal
-            intro = ("This app is protected: enter the access token printed by `cpd-viewer serve`, "
-                     "and your name (stored with every label)." if need_token else
-                     "Who is labelling? Your name is stored with every label and flag.")
+            intro = (
+                "This app is protected: enter the access token printed by `cpd-viewer serve`, "
+                "and your name (stored with every label)."
+                if need_token
+                else "Who is labelling? Your name is stored with every label and flag."
+            )
             g.add_markdown(intro)
             token_text = g.add_text("Access token", "") if need_token else None
             name_text = g.add_text("Your name", name or "")
@@ -228,4 +238,13 @@ class SignIn:
         self.closed = True
 
 
-__all__ = ["AccessPolicy", "Identity", "MAX_ATTEMPTS", "SignIn", "TOKEN_KEY", "TOKEN_PARAM", "is_loopback", "parse_token"]
+__all__ = [
+    "AccessPolicy",
+    "Identity",
+    "MAX_ATTEMPTS",
+    "SignIn",
+    "TOKEN_KEY",
+    "TOKEN_PARAM",
+    "is_loopback",
+    "parse_token",
+]

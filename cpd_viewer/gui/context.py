@@ -40,8 +40,16 @@ class Notifier:
         self.log: list[tuple[str, str, str | None]] = []
         """Every notification shown (title, body, colour): what tests read."""
 
-    def notify(self, title: str, body: str, *, color: str | None = None, client: viser.ClientHandle | None = None,
-               broadcast: bool = False, auto_close: float | None = 6.0) -> None:
+    def notify(
+        self,
+        title: str,
+        body: str,
+        *,
+        color: str | None = None,
+        client: viser.ClientHandle | None = None,
+        broadcast: bool = False,
+        auto_close: float | None = 6.0,
+    ) -> None:
         """Show a notification.
 
         Args:

@@ -46,20 +46,47 @@ class Layer:
 
 LAYERS: tuple[Layer, ...] = (
     Layer("raw", "Raw scan", (175, 175, 175), True, "scan", "every point of the file"),
-    Layer("preprocessed", "Preprocessed (ROI)", (80, 80, 80), False, "preprocess", "ROI cut, flying pixels removed; ROI box"),
+    Layer(
+        "preprocessed",
+        "Preprocessed (ROI)",
+        (80, 80, 80),
+        False,
+        "preprocess",
+        "ROI cut, flying pixels removed; ROI box",
+    ),
     Layer("template", "Registered template", (255, 127, 14), True, "registration", "bolt template at T_scan_template"),
-    Layer("boxes", "Crop regions", (214, 39, 40), True, "crop",
-          "regions (template frame: boxes, cylinders, half-spaces) that remove bolt, plate, block, rail foot"),
+    Layer(
+        "boxes",
+        "Crop regions",
+        (214, 39, 40),
+        True,
+        "crop",
+        "regions (template frame: boxes, cylinders, half-spaces) that remove bolt, plate, block, rail foot",
+    ),
     Layer("rod", "Rod points", (44, 160, 44), True, "crop", "what the crops leave: the elastic rod"),
     Layer("normals", "Normals (oriented)", (23, 190, 207), False, "normals", "kNN PCA normals after orientation"),
     Layer("raw_normals", "Normals (raw PCA)", (227, 119, 194), False, "normals", "PCA normals before orientation"),
     Layer("centerline", "Centerline", (148, 40, 189), True, "centerline", "rod points shifted one radius inward"),
     Layer("plane", "Bolt-top plane", (31, 119, 180), True, "plane", "MSAC plane and its input points"),
-    Layer("projections", "Projection lines", (188, 160, 20), True, "features", "centerline points to the plane (sample)"),
-    Layer("leaks", "Leaked part points", (255, 0, 0), True, "checks",
-          "rod points that lie on template parts (the plausibility checks found them: the crops let them through)"),
-    Layer("gap", "Arch gap (gap-plus)", (230, 85, 13), False, "descriptors",
-          "the middle arch's underside above the insulation block, bar radius measured (the gap-plus feature)"),
+    Layer(
+        "projections", "Projection lines", (188, 160, 20), True, "features", "centerline points to the plane (sample)"
+    ),
+    Layer(
+        "leaks",
+        "Leaked part points",
+        (255, 0, 0),
+        True,
+        "checks",
+        "rod points that lie on template parts (the plausibility checks found them: the crops let them through)",
+    ),
+    Layer(
+        "gap",
+        "Arch gap (gap-plus)",
+        (230, 85, 13),
+        False,
+        "descriptors",
+        "the middle arch's underside above the insulation block, bar radius measured (the gap-plus feature)",
+    ),
     Layer("picks", "Measurements", (0, 0, 0), True, "tools", "picked points and distances"),
 )
 LAYER_BY_KEY = {layer.key: layer for layer in LAYERS}
@@ -159,8 +186,16 @@ def _hidden(ctx: DrawContext, key: str) -> bool:
     return False
 
 
-def _cloud(ctx: DrawContext, key: str, points: Points, *, name: str = "points", colors: Any = None,
-           size: float | None = None, budget: bool = False) -> None:
+def _cloud(
+    ctx: DrawContext,
+    key: str,
+    points: Points,
+    *,
+    name: str = "points",
+    colors: Any = None,
+    size: float | None = None,
+    budget: bool = False,
+) -> None:
     layer = LAYER_BY_KEY[key]
     if _hidden(ctx, key):
         try:
@@ -173,10 +208,21 @@ def _cloud(ctx: DrawContext, key: str, points: Points, *, name: str = "points", 
     sel = decimate(len(points), ctx.budget, ctx.exact) if budget else slice(None)
     exact = np.asarray(points[sel], dtype=np.float64)
     pts, offset, precision = compact_points(exact)
-    col = layer.color if colors is None else (colors[sel] if isinstance(colors, np.ndarray) and colors.ndim == 2 else colors)
+    col = (
+        layer.color
+        if colors is None
+        else (colors[sel] if isinstance(colors, np.ndarray) and colors.ndim == 2 else colors)
+    )
     node = f"{ctx.layer(key)}/{name}"
-    ctx.scene.add_point_cloud(node, pts, col, point_size=size or ctx.point_size_mm, precision=precision,  # type: ignore[arg-type]
-                              point_shape=ctx.point_shape, position=tuple(offset))  # type: ignore[arg-type]
+    ctx.scene.add_point_cloud(
+        node,
+        pts,
+        col,
+        point_size=size or ctx.point_size_mm,
+        precision=precision,  # type: ignore[arg-type]
+        point_shape=ctx.point_shape,
+        position=tuple(offset),
+    )  # type: ignore[arg-type]
     ctx.shown[key] = (exact, node)
     ctx.counts[key] = (len(pts), len(points))
 
@@ -254,8 +300,12 @@ def _(res: RegistrationResult, ctx: DrawContext) -> None:
     ctx.scene.add_frame(f"{ctx.layer(key)}/frame", axes_length=20.0, axes_radius=0.8, wxyz=wxyz, position=pos)
     top = res.T_scan_template[:3, :3] @ np.array([0, 0, 60.0]) + res.T_scan_template[:3, 3]
     rmse = f"{res.rmse:.3f} mm" if np.isfinite(res.rmse) else "n/a"
-    ctx.scene.add_label(f"{ctx.layer(key)}/label", f"{res.method} registration: fitness {res.fitness:.3f}, RMSE {rmse}", position=top,
-                        font_screen_scale=0.8)
+    ctx.scene.add_label(
+        f"{ctx.layer(key)}/label",
+        f"{res.method} registration: fitness {res.fitness:.3f}, RMSE {rmse}",
+        position=top,
+        font_screen_scale=0.8,
+    )
 
 
 @draw.register
@@ -265,20 +315,33 @@ def _(res: CropResult, ctx: DrawContext) -> None:
     base = f"{ctx.layer('boxes')}/pose"
     ctx.scene.add_frame(base, show_axes=False, wxyz=wxyz, position=pos)
     color = LAYER_BY_KEY["boxes"].color
-    ctx.scene.add_line_segments(f"{base}/removal", region_edges(res.boxes), color, thickness=0.8,
-                                thickness_units="screen")
+    ctx.scene.add_line_segments(
+        f"{base}/removal", region_edges(res.boxes), color, thickness=0.8, thickness_units="screen"
+    )
     _box(ctx, f"{base}/roi", res.roi.min, res.roi.max, (150, 150, 150))
     ctx.counts["boxes"] = (len(res.boxes), len(res.boxes))
     _draw_rod(res, ctx)
     pts, offset, precision = compact_points(res.bolt_top_points)
-    ctx.scene.add_point_cloud(f"{ctx.layer('plane')}/top", pts, (90, 150, 220), point_size=ctx.point_size_mm * 1.2,
-                              precision=precision, point_shape=ctx.point_shape, position=tuple(offset))  # type: ignore[arg-type]
+    ctx.scene.add_point_cloud(
+        f"{ctx.layer('plane')}/top",
+        pts,
+        (90, 150, 220),
+        point_size=ctx.point_size_mm * 1.2,
+        precision=precision,
+        point_shape=ctx.point_shape,
+        position=tuple(offset),
+    )  # type: ignore[arg-type]
 
 
 def _draw_rod(res: CropResult, ctx: DrawContext) -> None:
     colors = None
     p = ctx.pipeline
-    if ctx.color_mode == "variation" and p is not None and p.normals is not None and len(p.normals.surface_variation) == len(res.rod_points):
+    if (
+        ctx.color_mode == "variation"
+        and p is not None
+        and p.normals is not None
+        and len(p.normals.surface_variation) == len(res.rod_points)
+    ):
         colors = colormap(p.normals.surface_variation, 0.0, 0.05)
     _cloud(ctx, "rod", res.rod_points, colors=colors, size=ctx.point_size_mm * 1.4)
 
@@ -301,8 +364,13 @@ def _(res: NormalsResult, ctx: DrawContext) -> None:
         if _hidden(ctx, key):
             ctx.counts[key] = (0, len(pts))
             continue
-        ctx.scene.add_line_segments(f"{ctx.layer(key)}/lines", _segments(a, a + L * nrm[sel]), LAYER_BY_KEY[key].color,
-                                    thickness=1.5, thickness_units="screen")
+        ctx.scene.add_line_segments(
+            f"{ctx.layer(key)}/lines",
+            _segments(a, a + L * nrm[sel]),
+            LAYER_BY_KEY[key].color,
+            thickness=1.5,
+            thickness_units="screen",
+        )
         ctx.counts[key] = (len(a), len(pts))
     if ctx.color_mode == "variation":
         _draw_rod(p.crop, ctx)
@@ -312,7 +380,12 @@ def _(res: NormalsResult, ctx: DrawContext) -> None:
 def _(res: CenterlineResult, ctx: DrawContext) -> None:
     colors = None
     p = ctx.pipeline
-    if ctx.color_mode == "distance" and p is not None and p.features is not None and len(p.features.distances) == len(res.points):
+    if (
+        ctx.color_mode == "distance"
+        and p is not None
+        and p.features is not None
+        and len(p.features.distances) == len(res.points)
+    ):
         colors = colormap(p.features.distances)
     _cloud(ctx, "centerline", res.points, colors=colors, size=ctx.point_size_mm * 1.8)
 
@@ -328,8 +401,15 @@ def _(res: PlaneResult, ctx: DrawContext) -> None:
     y = np.cross(n, x)
     R = np.stack([x, y, n], axis=1)
     c = res.centroid - res.signed_distance(res.centroid[None])[0] * n
-    ctx.scene.add_box(f"{ctx.layer('plane')}/disk", color=LAYER_BY_KEY["plane"].color, dimensions=(60.0, 60.0, 0.08),
-                      wxyz=vtf.SO3.from_matrix(R).wxyz, position=c, opacity=0.35, side="double")
+    ctx.scene.add_box(
+        f"{ctx.layer('plane')}/disk",
+        color=LAYER_BY_KEY["plane"].color,
+        dimensions=(60.0, 60.0, 0.08),
+        wxyz=vtf.SO3.from_matrix(R).wxyz,
+        position=c,
+        opacity=0.35,
+        side="double",
+    )
     ctx.counts["plane"] = (int(len(res.inliers)), int(res.n_points))
 
 
@@ -343,8 +423,13 @@ def _(res: FeaturesResult, ctx: DrawContext) -> None:
     sel = decimate(len(pts), ctx.projections_budget, False)
     a = pts[sel]
     b = p.plane.project(a)
-    ctx.scene.add_line_segments(f"{ctx.layer('projections')}/lines", _segments(a, b), LAYER_BY_KEY["projections"].color,
-                                thickness=1.0, thickness_units="screen")
+    ctx.scene.add_line_segments(
+        f"{ctx.layer('projections')}/lines",
+        _segments(a, b),
+        LAYER_BY_KEY["projections"].color,
+        thickness=1.0,
+        thickness_units="screen",
+    )
     ctx.counts["projections"] = (len(a), len(pts))
     if ctx.color_mode == "distance":
         draw(p.centerline, ctx)
@@ -392,8 +477,12 @@ def draw_arch_gap(desc: Any, res: PipelineResult, block_top_box: dict | None, ct
     colors[1] = (120, 120, 120)  # the bar radius: grey
     ctx.scene.add_line_segments(f"{ctx.layer(key)}/lines", segs, colors, thickness=3.0, thickness_units="screen")
     top = transform_points(T, np.array([[x, y, z2 + 12.0]]))[0]
-    ctx.scene.add_label(f"{ctx.layer(key)}/label", f"arch gap {g.gap_mm:.3f} mm (bar r {g.radius_mm:.3f} mm)",
-                        position=top, font_screen_scale=0.8)
+    ctx.scene.add_label(
+        f"{ctx.layer(key)}/label",
+        f"arch gap {g.gap_mm:.3f} mm (bar r {g.radius_mm:.3f} mm)",
+        position=top,
+        font_screen_scale=0.8,
+    )
 
 
 _STAGE_LAYERS = {

@@ -70,8 +70,10 @@ def diagnostics_markdown(res: PipelineResult | None) -> str:
             msgs += [f"- **{stage}** ({r.diagnostics.status}): {_md_cell(msg)}" for msg in r.diagnostics.messages]
         lines.append(f"| {stage} | {STATUS_ICON[status[stage]]} | {ms} | {_md_cell(metrics)} |")
     total = res.timings_ms.get("total", sum(v for k, v in res.timings_ms.items() if k != "total"))
-    head = (f"**{'OK' if res.ok else 'FAILED at ' + str(res.failed_stage)}** · config `{res.config_hash}` · "
-            f"{total:.1f} ms (k={res.config.normals.k}, p={res.config.features.p})")
+    head = (
+        f"**{'OK' if res.ok else 'FAILED at ' + str(res.failed_stage)}** · config `{res.config_hash}` · "
+        f"{total:.1f} ms (k={res.config.normals.k}, p={res.config.features.p})"
+    )
     out = head + "\n\n" + "\n".join(lines)
     if res.error:
         out += f"\n\n**Error:** {_md_cell(res.error)}"
@@ -89,7 +91,9 @@ def stage_details_markdown(res: PipelineResult | None, stage: str) -> str:
     return f"**{stage}**: {STATUS_ICON[d.status]}\n\n| metric | value |\n|---|---|\n" + "\n".join(rows)
 
 
-def legend_html(visible: Mapping[str, bool], counts: Mapping[str, tuple[int, int]], layers: Sequence[Layer] = LAYERS) -> str:
+def legend_html(
+    visible: Mapping[str, bool], counts: Mapping[str, tuple[int, int]], layers: Sequence[Layer] = LAYERS
+) -> str:
     """Colour swatches with each layer's name and point count; hidden layers are dimmed."""
     rows = []
     for layer in layers:
@@ -160,8 +164,16 @@ def scan_info_markdown(row: ScanRow | None, n_points: int | None = None, units: 
     return out
 
 
-def suggestion_markdown(angle_deg: float | None, std_deg: float | None, version: int | None, *, hidden: bool,
-                        reason: str = "", relative_to: int | None = None, relative_model: bool = False) -> str:
+def suggestion_markdown(
+    angle_deg: float | None,
+    std_deg: float | None,
+    version: int | None,
+    *,
+    hidden: bool,
+    reason: str = "",
+    relative_to: int | None = None,
+    relative_model: bool = False,
+) -> str:
     """The model's estimate as an annotator reads it: the nearest state with its hotkey, the angle
     clipped to the 0-270 degree scale, the uncertainty in states (the ensemble spread / 45 deg),
     and whether it is relative to the fastener's reference scan or absolute."""
@@ -171,14 +183,20 @@ def suggestion_markdown(angle_deg: float | None, std_deg: float | None, version:
         return f"Model v{version}: suggestion hidden (blind mode) until you label."
     if angle_deg is None or not math.isfinite(angle_deg):
         return f"Model v{version}: no suggestion for this scan{(' (' + reason + ')') if reason else ''}."
-    kind = (f" · _relative to reference #{relative_to}_" if relative_to is not None
-            else (" · _absolute_" if not relative_model else ""))
+    kind = (
+        f" · _relative to reference #{relative_to}_"
+        if relative_to is not None
+        else (" · _absolute_" if not relative_model else "")
+    )
     lo, hi = ANGLES_DEG[0], ANGLES_DEG[-1]
     shown = min(max(float(angle_deg), lo), hi)
     key = min(range(len(ANGLES_DEG)), key=lambda i: abs(ANGLES_DEG[i] - shown))
     unc = f" ± {std_deg / 45.0:.2f} states" if std_deg is not None else ""
-    return (f"Model v{version} suggests **{ANGLES_DEG[key]}° (key {key})** · estimate {shown:.0f}°{unc}"
-            + (" (at the end of the scale)" if shown != float(angle_deg) else "") + kind)
+    return (
+        f"Model v{version} suggests **{ANGLES_DEG[key]}° (key {key})** · estimate {shown:.0f}°{unc}"
+        + (" (at the end of the scale)" if shown != float(angle_deg) else "")
+        + kind
+    )
 
 
 def reference_markdown(fastener_id: str | None, ref: Any, scan_id: int | None, relative_model: bool) -> str:
@@ -189,8 +207,10 @@ def reference_markdown(fastener_id: str | None, ref: Any, scan_id: int | None, r
         need = " **The model is reference-relative: mark one** (a scan of known state)." if relative_model else ""
         return f"Fastener **{html.escape(fastener_id)}** has no reference scan.{need}"
     this = " (this scan)" if ref.scan_id == scan_id else ""
-    return (f"Fastener **{html.escape(fastener_id)}**: reference scan #{ref.scan_id}{this} at {ref.angle_deg:.0f}° "
-            f"(set by {html.escape(ref.annotator)})")
+    return (
+        f"Fastener **{html.escape(fastener_id)}**: reference scan #{ref.scan_id}{this} at {ref.angle_deg:.0f}° "
+        f"(set by {html.escape(ref.annotator)})"
+    )
 
 
 def learning_markdown(curve: dict[str, Any] | None, text: str) -> str:
@@ -221,7 +241,11 @@ def history_markdown(labels: Iterable[LabelEvent], flags: Iterable[FlagEvent]) -
         events.append((e.created_at, f"| {when} | {html.escape(e.annotator)} | {what} |"))
     for f in flags:
         when = f.created_at.replace("T", " ")[:19]
-        what = f"flag **{f.flag}**" + (f" ({f.clears})" if f.clears else "") + (f": {_md_cell(f.reason)}" if f.reason else "")
+        what = (
+            f"flag **{f.flag}**"
+            + (f" ({f.clears})" if f.clears else "")
+            + (f": {_md_cell(f.reason)}" if f.reason else "")
+        )
         events.append((f.created_at, f"| {when} | {html.escape(f.annotator)} | {what} |"))
     if not events:
         return "_No label history._"
@@ -235,9 +259,11 @@ def model_markdown(rec: ModelRecord | None) -> str:
     m = rec.metrics or {}
     cv = m.get("cv") or {}
     excl = m.get("excluded") or 0
-    lines = [f"**Model v{rec.version}** · {rec.created_at.replace('T', ' ')[:19]} UTC · {rec.n_labels} labels"
-             + (f" ({excl} labelled scans left out: pipeline failed or no features)" if excl else "")
-             + f" · {m.get('n_fasteners', '?')} fasteners · trainer {rec.trainer}"]
+    lines = [
+        f"**Model v{rec.version}** · {rec.created_at.replace('T', ' ')[:19]} UTC · {rec.n_labels} labels"
+        + (f" ({excl} labelled scans left out: pipeline failed or no features)" if excl else "")
+        + f" · {m.get('n_fasteners', '?')} fasteners · trainer {rec.trainer}"
+    ]
     if cv:
         lines.append(
             f"\n| fastener-grouped CV ({m.get('cv_folds', '?')} folds) | value |\n|---|---:|\n"
@@ -253,8 +279,9 @@ def model_markdown(rec: ModelRecord | None) -> str:
 def model_option(rec: ModelRecord, feature_set: str) -> str:
     cv = (rec.metrics or {}).get("cv") or {}
     r = cv.get("rmse_deg")
-    return (f"v{rec.version} · {feature_set} · {rec.n_labels} labels"
-            + (f" · CV {r:.1f}°" if isinstance(r, (int, float)) else ""))
+    return f"v{rec.version} · {feature_set} · {rec.n_labels} labels" + (
+        f" · CV {r:.1f}°" if isinstance(r, (int, float)) else ""
+    )
 
 
 def feature_set_markdown(name: str) -> str:
@@ -268,5 +295,7 @@ def no_model_markdown(feature_set: str, n_registered: int) -> str:
     """The model panel when no registered model serves the workspace's feature set and config."""
     if not n_registered:
         return "_No model trained yet._"
-    return (f"_No model for feature set **{feature_set}** under this pipeline config yet "
-            f"({n_registered} other version(s) registered): press Retrain, or switch the feature set back._")
+    return (
+        f"_No model for feature set **{feature_set}** under this pipeline config yet "
+        f"({n_registered} other version(s) registered): press Retrain, or switch the feature set back._"
+    )

@@ -25,7 +25,9 @@ class Pick:
     """Which layer's points it came from."""
 
 
-def ray_to_frame(T_world_frame: Transform, origin_world: npt.ArrayLike, direction_world: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def ray_to_frame(
+    T_world_frame: Transform, origin_world: npt.ArrayLike, direction_world: npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Express a world-frame ray (origin, unit direction) in ``frame``."""
     R = T_world_frame[:3, :3]
     o = (np.asarray(origin_world, float) - T_world_frame[:3, 3]) @ R

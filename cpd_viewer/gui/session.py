@@ -70,8 +70,14 @@ class Session:
         annotator_fixed: The name comes from the access token and cannot be edited.
     """
 
-    def __init__(self, context: AppContext, client: viser.ClientHandle | None, *, annotator: str | None = None,
-                 annotator_fixed: bool = False) -> None:
+    def __init__(
+        self,
+        context: AppContext,
+        client: viser.ClientHandle | None,
+        *,
+        annotator: str | None = None,
+        annotator_fixed: bool = False,
+    ) -> None:
         self.context = context
         self.ws = context.ws
         self.client = client
@@ -106,8 +112,9 @@ class Session:
         self._build_scene()
         # Main panel (right): scan browser, labelling.
         self.browser = ScanBrowser(self)
-        self.labelling = LabelPanel(self, annotator if annotator is not None else context.annotator,
-                                    annotator_fixed=annotator_fixed)
+        self.labelling = LabelPanel(
+            self, annotator if annotator is not None else context.annotator, annotator_fixed=annotator_fixed
+        )
         # The stage inspector: a second panel, docked on the left.
         self.side = self.gui.add_panel()
         with self.side.add_tab("Layers", viser.Icon.STACK_2):
@@ -142,18 +149,30 @@ class Session:
         if first is not None:
             self.go_to(first)
         else:
-            self.browser.info_md.content = ("**No scans in this workspace yet.** Upload one (side panel, Tools tab) or run "
-                                            f"`cpd-viewer import {self.ws.root} SCANS...`.")
+            self.browser.info_md.content = (
+                "**No scans in this workspace yet.** Upload one (side panel, Tools tab) or run "
+                f"`cpd-viewer import {self.ws.root} SCANS...`."
+            )
 
     def _build_scene(self) -> None:
         se3 = vtf.SE3.from_matrix(self.T_world_scan)
         self.scene.set_up_direction("+z")
-        self.scene.add_grid("/grid", width=400.0, height=400.0, cell_size=10.0, section_size=50.0,
-                            position=(0.0, 0.0, -28.0), cell_color=(220, 220, 220), section_color=(170, 170, 170))
+        self.scene.add_grid(
+            "/grid",
+            width=400.0,
+            height=400.0,
+            cell_size=10.0,
+            section_size=50.0,
+            position=(0.0, 0.0, -28.0),
+            cell_color=(220, 220, 220),
+            section_color=(170, 170, 170),
+        )
         self.scene.add_frame("/scan", show_axes=False, wxyz=se3.rotation().wxyz, position=se3.translation())
         self.layer_nodes = {}
         for layer in LAYERS:
-            self.layer_nodes[layer.key] = self.scene.add_frame(f"/scan/{layer.key}", show_axes=False, visible=layer.visible)
+            self.layer_nodes[layer.key] = self.scene.add_frame(
+                f"/scan/{layer.key}", show_axes=False, visible=layer.visible
+            )
         self.scene.on_click()(lambda e: self.tools.on_scene_click(e))
         if self.client is not None:
             cam = self.client.camera
@@ -256,8 +275,11 @@ class Session:
             self.labelling.refresh_suggestion()
             self.browser.refresh()
         elif k is EventKind.CONFIG:
-            if self.scan_id is not None and self.template_used is not None \
-                    and self.ws.template_of(self.scan_id) is not self.template_used:
+            if (
+                self.scan_id is not None
+                and self.template_used is not None
+                and self.ws.template_of(self.scan_id) is not self.template_used
+            ):
                 self.result = None  # a new version of the template: nothing of the old run is reused
                 with self._prefetch_lock:
                     self._prefetched.clear()
@@ -436,8 +458,12 @@ class Session:
                 clear_layer(self.ctx, "gap")
         t_draw = time.perf_counter()
         self.last_update_ms = (t_draw - t_request) * 1e3
-        self.last_timing = {"load_ms": (t_load - t0) * 1e3, "pipeline_ms": (t_run - t_load) * 1e3,
-                            "draw_ms": (t_draw - t_run) * 1e3, "total_ms": self.last_update_ms}
+        self.last_timing = {
+            "load_ms": (t_load - t0) * 1e3,
+            "pipeline_ms": (t_run - t_load) * 1e3,
+            "draw_ms": (t_draw - t_run) * 1e3,
+            "total_ms": self.last_update_ms,
+        }
         self.updates += 1
         self.pipeline.show_result(res, self.last_timing, self.arch_gap_mm if gap_desc is not None else None)
         self.layers.refresh_legend()
@@ -469,8 +495,9 @@ class Session:
         from cpd_viewer.descriptors import compute_descriptors
 
         try:
-            desc = compute_descriptors(res, self.ws.template_of(self.scan_id) if self.scan_id is not None
-                                       else self.ws.template)
+            desc = compute_descriptors(
+                res, self.ws.template_of(self.scan_id) if self.scan_id is not None else self.ws.template
+            )
         except (ValueError, np.linalg.LinAlgError) as err:
             log.warning("arch gap: %s", err)
             desc = None
@@ -483,5 +510,15 @@ class Session:
         return self.worker.wait_idle(timeout)
 
 
-__all__ = ["ANNOTATOR_KEY", "CAMERA_LOOK_AT", "CAMERA_POSITION", "COLOR_MODES", "FILTERS", "HOTKEYS", "MAX_OPTIONS",
-           "PICK_MODES", "STATE_OPTIONS", "Session"]
+__all__ = [
+    "ANNOTATOR_KEY",
+    "CAMERA_LOOK_AT",
+    "CAMERA_POSITION",
+    "COLOR_MODES",
+    "FILTERS",
+    "HOTKEYS",
+    "MAX_OPTIONS",
+    "PICK_MODES",
+    "STATE_OPTIONS",
+    "Session",
+]

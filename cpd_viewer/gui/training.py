@@ -105,20 +105,32 @@ class TrainingJob:
                 cv = (res.metrics.get("cv") or {}).get("rmse_deg")
                 self.state.message = f"model v{res.version} ready" + (f": CV RMSE {cv:.1f}°" if cv is not None else "")
             self.events.emit(EventKind.MODEL)
-            self.notifier.notify(f"Model v{res.version} trained",
-                                 self.state.message + f" ({res.n_labels} labels, {time.monotonic() - t0:.1f} s)",
-                                 color="green", broadcast=True)
+            self.notifier.notify(
+                f"Model v{res.version} trained",
+                self.state.message + f" ({res.n_labels} labels, {time.monotonic() - t0:.1f} s)",
+                color="green",
+                broadcast=True,
+            )
         except Exception as err:  # noqa: BLE001 - any failure is a notification, never a crash
             from cpd_viewer.model import TrainingCancelled
 
-            msg = "cancelled" if isinstance(err, TrainingCancelled) else (str(err).splitlines()[0] if str(err) else type(err).__name__)
+            msg = (
+                "cancelled"
+                if isinstance(err, TrainingCancelled)
+                else (str(err).splitlines()[0] if str(err) else type(err).__name__)
+            )
             if not isinstance(err, TrainingCancelled):
                 log.exception("retrain failed")
             with self._lock:
                 self.state.error = msg
                 self.state.message = f"retrain failed: {msg}"
-            self.notifier.notify("Retrain failed" if msg != "cancelled" else "Retrain cancelled", msg, color="red",
-                                 client=starter, broadcast=starter is None)
+            self.notifier.notify(
+                "Retrain failed" if msg != "cancelled" else "Retrain cancelled",
+                msg,
+                color="red",
+                client=starter,
+                broadcast=starter is None,
+            )
         finally:
             with self._lock:
                 self.state.running = False

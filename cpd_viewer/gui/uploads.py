@@ -110,8 +110,9 @@ class UploadGuard:
         on_refused: Called with (client id, message) of each refusal: the app shows it.
     """
 
-    def __init__(self, limits: UploadLimits, n_scans: Callable[[], int],
-                 on_refused: Callable[[int, str], None] | None = None) -> None:
+    def __init__(
+        self, limits: UploadLimits, n_scans: Callable[[], int], on_refused: Callable[[int, str], None] | None = None
+    ) -> None:
         self.limits = limits
         self._n_scans = n_scans
         self._on_refused = on_refused
@@ -144,9 +145,14 @@ class UploadGuard:
             states = getattr(gui, "_current_file_upload_states", {})
             states.pop(msg.transfer_uuid, None)  # the parts that follow are dropped as they arrive
             # Let the browser's upload button go (it waits for the bytes to be acknowledged) ...
-            connection.queue_message(vm.FileTransferPartAck(
-                source_component_uuid=msg.source_component_uuid, transfer_uuid=msg.transfer_uuid,
-                transferred_bytes=int(msg.size_bytes), total_bytes=int(msg.size_bytes)))
+            connection.queue_message(
+                vm.FileTransferPartAck(
+                    source_component_uuid=msg.source_component_uuid,
+                    transfer_uuid=msg.transfer_uuid,
+                    transferred_bytes=int(msg.size_bytes),
+                    total_bytes=int(msg.size_bytes),
+                )
+            )
             # ... then close its toast (after the browser has drawn "done") and say why, once.
             hide_toast(connection, toast, delay_s=0.3)
             if self._on_refused is not None:
@@ -172,5 +178,13 @@ def hide_toast(connection: Any, toast: str, *, delay_s: float = 0.0) -> None:
     t.start()
 
 
-__all__ = ["MiB", "UploadGuard", "UploadLimits", "UploadRefused", "check_upload", "hide_toast", "safe_upload_name",
-           "user_message"]
+__all__ = [
+    "MiB",
+    "UploadGuard",
+    "UploadLimits",
+    "UploadRefused",
+    "check_upload",
+    "hide_toast",
+    "safe_upload_name",
+    "user_message",
+]

@@ -46,14 +46,19 @@ def check_header(path: Path, size: int) -> int | None:
         minor = head[25]
         header_size, data_offset, n_vlrs = struct.unpack_from("<HII", head, 94)
         if data_offset > size:
-            raise FormatError(f"truncated: the header puts the points at byte {data_offset:,} "
-                              f"but the file has {size:,} bytes")
+            raise FormatError(
+                f"truncated: the header puts the points at byte {data_offset:,} but the file has {size:,} bytes"
+            )
         if not HEADER_MIN <= header_size <= data_offset:
-            raise FormatError(f"garbled LAS header: header size {header_size:,} "
-                              f"(at least {HEADER_MIN}, at most the point offset {data_offset:,})")
+            raise FormatError(
+                f"garbled LAS header: header size {header_size:,} "
+                f"(at least {HEADER_MIN}, at most the point offset {data_offset:,})"
+            )
         if n_vlrs * VLR_HEADER > data_offset - header_size:
-            raise FormatError(f"garbled LAS header: {n_vlrs:,} VLRs cannot fit in the "
-                              f"{data_offset - header_size:,} bytes before the points")
+            raise FormatError(
+                f"garbled LAS header: {n_vlrs:,} VLRs cannot fit in the "
+                f"{data_offset - header_size:,} bytes before the points"
+            )
         chunk_size = None
         if head[104] & 0xC0:  # a compressed point format: the LASzip VLR must describe the record
             f.seek(header_size)
@@ -68,8 +73,7 @@ def _check_evlrs(f: IO[bytes], size: int, start: int, count: int) -> None:
     if count == 0:
         return
     if start > size or count * EVLR_HEADER > size - start:
-        raise FormatError(f"garbled LAS header: {count:,} EVLRs cannot start at byte {start:,} "
-                          f"of a {size:,}-byte file")
+        raise FormatError(f"garbled LAS header: {count:,} EVLRs cannot start at byte {start:,} of a {size:,}-byte file")
     pos = start
     for _ in range(count):  # bounded: count * 60 <= size
         f.seek(pos + 20)
@@ -102,8 +106,10 @@ def _check_laszip_vlr(vlrs: bytes, n_vlrs: int, record_length: int) -> int | Non
             raise FormatError(f"corrupt LAZ: the LASzip VLR lists {n_items} items in {len(data)} bytes")
         total = sum(struct.unpack_from("<H", data, 34 + 6 * k + 2)[0] for k in range(n_items))
         if total != record_length:
-            raise FormatError(f"corrupt LAZ: the LASzip items describe {total:,}-byte points "
-                              f"but the header's point records have {record_length:,} bytes")
+            raise FormatError(
+                f"corrupt LAZ: the LASzip items describe {total:,}-byte points "
+                f"but the header's point records have {record_length:,} bytes"
+            )
         if chunk_size == 0:
             raise FormatError("corrupt LAZ: the LASzip VLR gives a chunk size of 0 points")
         return chunk_size
@@ -137,10 +143,13 @@ def check_chunk_table(path: Path, size: int, data_offset: int, n_points: int, ch
         _, n_chunks = struct.unpack("<II", f.read(8))
     room = max(table - data_offset - 8, 0)
     if n_chunks > room + 1 or n_chunks > n_points + 1:  # +1: a writer may close with an empty chunk
-        raise FormatError(f"corrupt LAZ: the chunk table lists {n_chunks:,} chunks for {n_points:,} points "
-                          f"in {room:,} bytes")
+        raise FormatError(
+            f"corrupt LAZ: the chunk table lists {n_chunks:,} chunks for {n_points:,} points in {room:,} bytes"
+        )
     if chunk_size is not None and chunk_size != VARIABLE_CHUNKS:
         expected = -(-n_points // chunk_size)
         if n_chunks not in (expected, expected + 1):
-            raise FormatError(f"corrupt LAZ: {n_points:,} points in chunks of {chunk_size:,} make {expected:,} "
-                              f"chunks, but the chunk table lists {n_chunks:,}")
+            raise FormatError(
+                f"corrupt LAZ: {n_points:,} points in chunks of {chunk_size:,} make {expected:,} "
+                f"chunks, but the chunk table lists {n_chunks:,}"
+            )

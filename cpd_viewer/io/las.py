@@ -73,8 +73,13 @@ def read_las(path: Path) -> Raw:
         colors = channels_to_uint8([np.asarray(las.red), np.asarray(las.green), np.asarray(las.blue)])
     intensity = np.asarray(las.intensity, dtype=np.float32) if "intensity" in dims else None
     version = f"{hdr.version.major}.{hdr.version.minor}"
-    meta = {"las_version": version, "point_format": int(hdr.point_format.id),
-            "scales": [float(s) for s in hdr.scales], "offsets": [float(o) for o in hdr.offsets]}
+    meta = {
+        "las_version": version,
+        "point_format": int(hdr.point_format.id),
+        "scales": [float(s) for s in hdr.scales],
+        "offsets": [float(o) for o in hdr.offsets],
+    }
     kind = "laz" if compressed else "las"
-    return Raw(pts, f"{kind} {version} (point format {hdr.point_format.id})", colors=colors,
-                intensity=intensity, meta=meta)
+    return Raw(
+        pts, f"{kind} {version} (point format {hdr.point_format.id})", colors=colors, intensity=intensity, meta=meta
+    )

@@ -121,8 +121,9 @@ def _finish(path: Path, raw: Raw, units: str) -> Scan:
             with np.errstate(over="raise"):  # the FP flag check after the multiply: no extra pass
                 pts = np.multiply(pts, scale, out=pts) if pts.flags.writeable else pts * scale
         except FloatingPointError:
-            raise ScanLoadError(f"{path}: coordinates too large for millimetres ({unit} x {scale:g} "
-                                "overflows float64)") from None
+            raise ScanLoadError(
+                f"{path}: coordinates too large for millimetres ({unit} x {scale:g} overflows float64)"
+            ) from None
     pts = np.ascontiguousarray(pts)
     return Scan(
         points=pts,

@@ -62,4 +62,3 @@ def lzf_decompress(data: bytes, out_len: int) -> bytes:
     if op != out_len:
         raise ValueError(f"decompressed {op:,} bytes, expected {out_len:,}")
     return bytes(out)
-

@@ -155,8 +155,11 @@ def _parse_pcd_header(f: IO[bytes]) -> _PcdHeader:
     for i, nm in enumerate(lower):
         keys.append(nm if nm not in seen else f"{nm}#{i}")
         seen.add(keys[-1])
-    meta: dict[str, Any] = {"pcd_fields": names, "pcd_version": " ".join(hdr.get("VERSION", [])),
-                            "viewpoint": " ".join(hdr.get("VIEWPOINT", []))}
+    meta: dict[str, Any] = {
+        "pcd_fields": names,
+        "pcd_version": " ".join(hdr.get("VERSION", [])),
+        "viewpoint": " ".join(hdr.get("VIEWPOINT", [])),
+    }
     base = [_pcd_dtype(t, s) for t, s in zip(types, sizes)]
     return _PcdHeader(data, keys, base, counts, width, height, npts, len(lines), data_offset, meta)
 
@@ -176,8 +179,10 @@ def _decode_compressed(f: IO[bytes], size: int, h: _PcdHeader) -> Callable[[str]
     csize, usize = (int(v) for v in np.frombuffer(f.read(8), dtype="<u4"))
     check_bytes(size - h.data_offset - 8, csize, "a compressed block")
     if usize != need:
-        raise FormatError(f"corrupt compressed PCD: block decompresses to {usize:,} bytes, "
-                          f"the header needs {need:,} for {npts:,} points")
+        raise FormatError(
+            f"corrupt compressed PCD: block decompresses to {usize:,} bytes, "
+            f"the header needs {need:,} for {npts:,} points"
+        )
     if need > 100 * csize + 1024:  # LZF expands at most ~88x: the header count is impossible
         raise FormatError(f"corrupt compressed PCD: {npts:,} points cannot come from {csize:,} compressed bytes")
     try:
@@ -357,4 +362,3 @@ def write_pcd(
                 blocks.append(inten.astype(np.float64).reshape(-1, 1))
             np.savetxt(f, np.hstack(blocks), fmt=fmts, delimiter=" ")
     return Path(path)
-

@@ -121,8 +121,11 @@ def read_ply(path: Path) -> Raw:
         if None in xyz:
             raise FormatError("no x/y/z vertex properties in the PLY header")
         n = vert.count
-        meta: dict[str, Any] = {"ply_format": fmt, "vertex_properties": names + vert.lists,
-                                "elements": {e.name: e.count for e in elements}}
+        meta: dict[str, Any] = {
+            "ply_format": fmt,
+            "vertex_properties": names + vert.lists,
+            "elements": {e.name: e.count for e in elements},
+        }
 
         if fmt == "ascii":
             return _read_ply_ascii(f, path, lines, elements, vi, xyz, meta)  # type: ignore[arg-type]
@@ -277,4 +280,3 @@ def _write_text_columns(
         blocks.append(inten.astype(np.float64).reshape(-1, 1))
     table = np.hstack(blocks)
     np.savetxt(f, table, fmt=fmts, delimiter=sep)
-

@@ -60,4 +60,3 @@ def save_scan(path: str | os.PathLike, scan: Scan, *, binary: bool = True) -> Pa
         return write_npy(p, data)
     extra = {k: v for k, v in (("colors", colors), ("intensity", intensity)) if v is not None}
     return write_npz(p, points=data, **extra)
-

@@ -145,9 +145,11 @@ class BatchReport:
     def summary(self) -> str:
         """One line for the CLI."""
         stages = ", ".join(f"{n} at {st}" for st, n in sorted(self.failed_stages.items()))
-        s = (f"{self.done}/{self.total} scans ({self.computed} computed, {self.cached} from the cache, "
-             f"{self.failed} failed{' (' + stages + ')' if stages else ''}) in {self.seconds:.1f} s: "
-             f"{self.scans_per_s:.2f} scans/s on {self.workers} worker(s); {self.models or self.feature_set}")
+        s = (
+            f"{self.done}/{self.total} scans ({self.computed} computed, {self.cached} from the cache, "
+            f"{self.failed} failed{' (' + stages + ')' if stages else ''}) in {self.seconds:.1f} s: "
+            f"{self.scans_per_s:.2f} scans/s on {self.workers} worker(s); {self.models or self.feature_set}"
+        )
         if self.cancelled:
             s += f"; {self.cancelled} not started (cancelled)"
         return s
@@ -187,9 +189,13 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> 
     if n < 1:
         raise BatchError(f"--workers must be >= 1, got {n}")
     with single_threaded_children():  # spawned workers inherit one BLAS/OpenMP/numba thread each
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":0" if dashboard_available() else None,
-                               silence_logs=logging.ERROR)
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0" if dashboard_available() else None,
+            silence_logs=logging.ERROR,
+        )
     try:
         client = Client(cluster)
         try:
@@ -256,8 +262,14 @@ def run_batch(
         raise BatchError(str(err)) from err
     store, cache = ws.store, ws.cache
     h, fk, fs = ws.config_hash, ws.feature_key, ws.model_features
-    rep = BatchReport(total=len(items), model_version=models.version, feature_set=fs, config_hash=h, feature_key=fk,
-                      models=models.describe())
+    rep = BatchReport(
+        total=len(items),
+        model_version=models.version,
+        feature_set=fs,
+        config_hash=h,
+        feature_key=fk,
+        models=models.describe(),
+    )
     # Fasteners and inspections first (cheap, no file read): the identity of every item.
     inspections: dict[str, LineItem] = {}
     for it in items:
@@ -278,8 +290,9 @@ def run_batch(
 
         from .jobs import ComputeResult, LineWorkerPlugin, compute_scan, scan_task
 
-        cl.register_plugin(LineWorkerPlugin(ws.template_dir, json.dumps(config_to_dict(ws.cfg)), fs),
-                           name=LineWorkerPlugin.name)
+        cl.register_plugin(
+            LineWorkerPlugin(ws.template_dir, json.dumps(config_to_dict(ws.cfg)), fs), name=LineWorkerPlugin.name
+        )
         nthreads = cl.nthreads()
         rep.workers, rep.threads = len(nthreads), int(sum(nthreads.values()))
         rep.scheduler = str(cl.scheduler.address) if cl.scheduler is not None else ""
@@ -331,8 +344,9 @@ def run_batch(
                         if entries is not None:
                             writer.add(_Done(i, hr.sha256, entries, computed=False))
                         else:
-                            c = cl.submit(compute_scan, items[i].path, hr.sha256, items[i].units, pure=False,
-                                          priority=1)
+                            c = cl.submit(
+                                compute_scan, items[i].path, hr.sha256, items[i].units, pure=False, priority=1
+                            )
                             inflight[c] = ("compute", i)
                             ac.add(c)
                 else:
@@ -342,8 +356,9 @@ def run_batch(
                 if cancel is not None and cancel.is_set() and todo:
                     rep.cancelled += len(todo)
                     todo.clear()
-                if writer.waiting and (len(writer.pending) >= flush_rows or time.monotonic() - last_flush >= flush_seconds
-                                       or not inflight):
+                if writer.waiting and (
+                    len(writer.pending) >= flush_rows or time.monotonic() - last_flush >= flush_seconds or not inflight
+                ):
                     writer.flush()
                     last_flush = time.monotonic()
                     if progress is not None:
@@ -374,8 +389,9 @@ def _client_of(client: Client | None, scheduler: str | None, workers: int | None
 class _Writer:
     """The parent's side: collects results, writes the cache and the store in groups."""
 
-    def __init__(self, ws: Workspace, items: Sequence[LineItem], fid: dict[str, int], rep: BatchReport,
-                 models: BatchModels) -> None:
+    def __init__(
+        self, ws: Workspace, items: Sequence[LineItem], fid: dict[str, int], rep: BatchReport, models: BatchModels
+    ) -> None:
         self.ws, self.items, self.fid, self.rep, self.models = ws, items, fid, rep, models
         self.version = models.version
         self.keys = (ws.config_hash, ws.feature_key)
@@ -438,7 +454,9 @@ class _Writer:
             for d in pending:
                 it = self.items[d.index]
                 if it.inspection is not None:
-                    by_ins.setdefault(it.inspection, []).append((self.fid[it.fastener_key], sid[d.index], it.scanned_at))
+                    by_ins.setdefault(it.inspection, []).append(
+                        (self.fid[it.fastener_key], sid[d.index], it.scanned_at)
+                    )
             for iid, rows in by_ins.items():
                 store.put_inspection_scans(iid, rows)
             fids = self._fastener_ids(store, [sid[d.index] for d in pending])
@@ -450,8 +468,11 @@ class _Writer:
                         self.models.refs[ref.fastener_id] = (ref, np.asarray(e.features, np.float64))
             # predictions of the feature-set vectors, in one call per model
             n_in = self.models.n_features
-            ok = [d.index for d in pending if fs_entry[d.index].features is not None
-                  and len(fs_entry[d.index].features) == n_in]  # type: ignore[arg-type]
+            ok = [
+                d.index
+                for d in pending
+                if fs_entry[d.index].features is not None and len(fs_entry[d.index].features) == n_in
+            ]  # type: ignore[arg-type]
             X = np.stack([np.asarray(fs_entry[i].features, np.float64) for i in ok]) if ok else np.zeros((0, n_in))
             absolute, relative = self.models.predict(X, [fids.get(sid[i]) for i in ok])
             pred = {i: (a, r) for i, a, r in zip(ok, absolute, relative)}
@@ -462,7 +483,9 @@ class _Writer:
                 est = self._estimate(sid[d.index], e, pred.get(d.index), flags, fids.get(sid[d.index]))
                 ests.append(est)
                 served_relative = self.models.relative is not None and self.models.relative[0] == self.version
-                a, sd = (est.relative_angle_deg, est.relative_std_deg) if served_relative else (est.angle_deg, est.std_deg)
+                a, sd = (
+                    (est.relative_angle_deg, est.relative_std_deg) if served_relative else (est.angle_deg, est.std_deg)
+                )
                 if est.ok and a is not None:
                     served.append((sid[d.index], a, sd))
             store.put_scan_estimates(ests)
@@ -473,8 +496,9 @@ class _Writer:
         # 4. the report
         for d, est in zip(pending, ests):
             self._count("computed" if d.computed else "cached", est.failed_stage)
-            rep.rows.append(BatchRow(self.items[d.index], d.sha256, sid[d.index], est, d.computed,
-                                     est.failed_stage, est.message))
+            rep.rows.append(
+                BatchRow(self.items[d.index], d.sha256, sid[d.index], est, d.computed, est.failed_stage, est.message)
+            )
             if d.computed:
                 for k, v in ((fs_entry[d.index].diagnostics or {}).get("timings_ms") or {}).items():
                     self.timings.setdefault(k, []).append(float(v))
@@ -493,26 +517,45 @@ class _Writer:
             out[i] = None if s is None else s.fastener_id
         return out
 
-    def _estimate(self, scan_id: int, e: CacheEntry, pred: tuple[Any, Any] | None, flags: tuple[str, ...],
-                  fastener_id: str | None) -> ScanEstimate:
+    def _estimate(
+        self, scan_id: int, e: CacheEntry, pred: tuple[Any, Any] | None, flags: tuple[str, ...], fastener_id: str | None
+    ) -> ScanEstimate:
         """The row of one scan: the absolute estimate, the relative one beside it, or why none."""
         fk, v = self.keys[1], self.version
         if not e.ok:
             return ScanEstimate(scan_id, v, fk, False, e.failed_stage, e.message, flags=flags)
         if pred is None:
             n = 0 if e.features is None else len(e.features)
-            return ScanEstimate(scan_id, v, fk, False, "model", f"model v{v} takes {self.models.n_features} "
-                                f"features, the scan has {n}", flags=flags)
+            return ScanEstimate(
+                scan_id,
+                v,
+                fk,
+                False,
+                "model",
+                f"model v{v} takes {self.models.n_features} features, the scan has {n}",
+                flags=flags,
+            )
         absolute, relative = pred
-        rel = {} if relative is None else {
-            "reference_scan_id": relative[2], "relative_angle_deg": relative[0], "relative_std_deg": relative[1],
-            "relative_method": f"{self.models.relative[2]} v{self.models.relative[0]}"}  # type: ignore[index]
+        rel = (
+            {}
+            if relative is None
+            else {
+                "reference_scan_id": relative[2],
+                "relative_angle_deg": relative[0],
+                "relative_std_deg": relative[1],
+                "relative_method": f"{self.models.relative[2]} v{self.models.relative[0]}",
+            }
+        )  # type: ignore[index]
         if absolute is not None:
             return ScanEstimate(scan_id, v, fk, True, angle_deg=absolute[0], std_deg=absolute[1], flags=flags, **rel)
         if relative is not None:  # only a relative model: its estimate is the estimate
             return ScanEstimate(scan_id, v, fk, True, angle_deg=relative[0], std_deg=relative[1], flags=flags, **rel)
-        why = (f"fastener {fastener_id} has no reference scan with features (mark one: reference=1 with its "
-               "reference_angle_deg)" if fastener_id else "the scan has no fastener id, so no reference")
+        why = (
+            f"fastener {fastener_id} has no reference scan with features (mark one: reference=1 with its "
+            "reference_angle_deg)"
+            if fastener_id
+            else "the scan has no fastener id, so no reference"
+        )
         return ScanEstimate(scan_id, v, fk, False, "reference", why, flags=flags)
 
     def _count(self, source: str, failed_stage: str | None) -> None:

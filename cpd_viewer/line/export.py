@@ -105,8 +105,9 @@ def csv_text(records: Sequence[Mapping[str, Any]], columns: Sequence[str] = COLU
     return buf.getvalue()
 
 
-def write_csv(path: str | os.PathLike[str], records: Sequence[Mapping[str, Any]],
-              columns: Sequence[str] = COLUMN_NAMES) -> Path:
+def write_csv(
+    path: str | os.PathLike[str], records: Sequence[Mapping[str, Any]], columns: Sequence[str] = COLUMN_NAMES
+) -> Path:
     """Write the records as CSV (atomically); returns the path."""
     return write_text(path, csv_text(records, columns))
 
@@ -131,5 +132,13 @@ def write_tables(stem: str | os.PathLike[str], records: Sequence[Mapping[str, An
     return [write_csv(s.with_name(s.name + ".csv"), records), write_parquet(s.with_name(s.name + ".parquet"), records)]
 
 
-__all__ = ["COLUMNS", "COLUMN_NAMES", "batch_records", "csv_text", "status_records", "write_csv", "write_parquet",
-           "write_tables"]
+__all__ = [
+    "COLUMNS",
+    "COLUMN_NAMES",
+    "batch_records",
+    "csv_text",
+    "status_records",
+    "write_csv",
+    "write_parquet",
+    "write_tables",
+]

@@ -87,8 +87,9 @@ def _flag(v: str | None, where: str) -> bool:
     raise BatchInputError(f"{where}: reference must be 1/0 (true/false), got {v!r}")
 
 
-def read_manifest(path: str | os.PathLike[str], *, inspection: str | None = None,
-                  inspected_at: str | None = None, units: str = "auto") -> list[LineItem]:
+def read_manifest(
+    path: str | os.PathLike[str], *, inspection: str | None = None, inspected_at: str | None = None, units: str = "auto"
+) -> list[LineItem]:
     """The items a manifest lists (see the module docstring).
 
     Args:
@@ -131,8 +132,10 @@ def read_manifest(path: str | os.PathLike[str], *, inspection: str | None = None
             try:
                 ref_angle = float(txt)
             except ValueError:
-                raise BatchInputError(f"{where}: a reference scan needs its known state: reference_angle_deg "
-                                      f"(degrees, 0-270), got {txt!r}") from None
+                raise BatchInputError(
+                    f"{where}: a reference scan needs its known state: reference_angle_deg "
+                    f"(degrees, 0-270), got {txt!r}"
+                ) from None
             if not 0.0 <= ref_angle <= 360.0:
                 raise BatchInputError(f"{where}: reference_angle_deg must be in 0..360 degrees, got {txt!r}")
         fid = (row.get("fastener_id") or "").strip()
@@ -177,7 +180,10 @@ def _file_key(path: Path, base: Path) -> str:
 
 
 def read_items(
-    paths: Iterable[str | os.PathLike[str]], *, inspection: str | None = None, inspected_at: str | None = None,
+    paths: Iterable[str | os.PathLike[str]],
+    *,
+    inspection: str | None = None,
+    inspected_at: str | None = None,
     units: str = "auto",
 ) -> list[LineItem]:
     """Items from manifests (``.csv``), folders and scan files, in the order given.
@@ -194,15 +200,33 @@ def read_items(
         if is_manifest(p):
             out += read_manifest(p, inspection=inspection, inspected_at=inspected_at, units=units)
         elif p.is_dir():
-            files = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in SCAN_SUFFIXES
-                           and not is_manifest(q))
+            files = sorted(
+                q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in SCAN_SUFFIXES and not is_manifest(q)
+            )
             if not files:
                 raise BatchInputError(f"{p}: no scan files ({' '.join(SCAN_SUFFIXES)})")
-            out += [LineItem(str(q.resolve()), _file_key(q, p), inspection=inspection, inspected_at=inspected_at,
-                             units=units, source=str(p)) for q in files]
+            out += [
+                LineItem(
+                    str(q.resolve()),
+                    _file_key(q, p),
+                    inspection=inspection,
+                    inspected_at=inspected_at,
+                    units=units,
+                    source=str(p),
+                )
+                for q in files
+            ]
         elif p.is_file():
-            out.append(LineItem(str(p.resolve()), _file_key(p, p.parent), inspection=inspection,
-                                inspected_at=inspected_at, units=units, source=str(p)))
+            out.append(
+                LineItem(
+                    str(p.resolve()),
+                    _file_key(p, p.parent),
+                    inspection=inspection,
+                    inspected_at=inspected_at,
+                    units=units,
+                    source=str(p),
+                )
+            )
         else:
             raise BatchInputError(f"{p}: no such file or directory")
     seen: dict[tuple[str | None, str], int] = {}
@@ -226,17 +250,41 @@ def workspace_items(store: LabelStore, inspection: str | None = None) -> list[Li
     for i in ins:
         for r in store.inspection_rows(i.id):
             scan = store.get_scan(r.scan_id)
-            out.append(LineItem(str(store.resolve(r.scan_path)), r.fastener.key, r.fastener.position, i.id,
-                                i.inspected_at, r.scanned_at, units=(scan.units if scan is not None else None) or "auto",
-                                meta=dict(scan.meta) if scan else {}, source=f"inspection {i.id}"))
+            out.append(
+                LineItem(
+                    str(store.resolve(r.scan_path)),
+                    r.fastener.key,
+                    r.fastener.position,
+                    i.id,
+                    i.inspected_at,
+                    r.scanned_at,
+                    units=(scan.units if scan is not None else None) or "auto",
+                    meta=dict(scan.meta) if scan else {},
+                    source=f"inspection {i.id}",
+                )
+            )
     if ins:
         return out
     for row in store.list_scans("all"):
         s = row.scan
-        out.append(LineItem(str(store.resolve(s.path)), s.fastener_id or Path(s.path).stem, units=s.units or "auto",
-                            meta=dict(s.meta), source="workspace"))
+        out.append(
+            LineItem(
+                str(store.resolve(s.path)),
+                s.fastener_id or Path(s.path).stem,
+                units=s.units or "auto",
+                meta=dict(s.meta),
+                source="workspace",
+            )
+        )
     return out
 
 
-__all__ = ["MANIFEST_KEYS", "BatchInputError", "LineItem", "is_manifest", "read_items", "read_manifest",
-           "workspace_items"]
+__all__ = [
+    "MANIFEST_KEYS",
+    "BatchInputError",
+    "LineItem",
+    "is_manifest",
+    "read_items",
+    "read_manifest",
+    "workspace_items",
+]

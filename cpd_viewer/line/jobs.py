@@ -39,9 +39,16 @@ def init_line_worker(template_dir: str | None, cfg_json: str, feature_set: str) 
 
     cfg = config_from_dict(json.loads(cfg_json))
     h = config_hash(cfg)
-    worker_state().update(template=load_template(template_dir), cfg=cfg, feature_set=feature_set,
-                          keys=(h, feature_key(h, feature_set)), line_setup=(template_dir, cfg_json, feature_set),
-                          type_dirs={}, type_templates={}, fingerprints={None: template_fingerprint(template_dir)})
+    worker_state().update(
+        template=load_template(template_dir),
+        cfg=cfg,
+        feature_set=feature_set,
+        keys=(h, feature_key(h, feature_set)),
+        line_setup=(template_dir, cfg_json, feature_set),
+        type_dirs={},
+        type_templates={},
+        fingerprints={None: template_fingerprint(template_dir)},
+    )
 
 
 class LineWorkerPlugin(_WorkerPlugin):  # type: ignore[misc,valid-type]
@@ -137,9 +144,17 @@ def scan_task(path: str, units: str, known: frozenset[str] | set[str]) -> HashRe
     if h.sha256 is None or h.sha256 in known:
         return h
     c = compute_scan(path, h.sha256, units)
-    return ComputeResult(c.path, c.sha256, c.entries, c.seconds + h.seconds, c.worker_pid,
-                         c.cpu_seconds + h.cpu_seconds)
+    return ComputeResult(
+        c.path, c.sha256, c.entries, c.seconds + h.seconds, c.worker_pid, c.cpu_seconds + h.cpu_seconds
+    )
 
 
-__all__ = ["ComputeResult", "HashResult", "LineWorkerPlugin", "compute_scan", "hash_scan", "init_line_worker",
-           "scan_task"]
+__all__ = [
+    "ComputeResult",
+    "HashResult",
+    "LineWorkerPlugin",
+    "compute_scan",
+    "hash_scan",
+    "init_line_worker",
+    "scan_task",
+]

@@ -58,8 +58,9 @@ class BatchModels:
         m = self.absolute[1] if self.absolute is not None else self.relative[1]  # type: ignore[index]
         return int(m.n_features_in_)
 
-    def predict(self, X: np.ndarray, fastener_ids: list[str | None]
-                ) -> tuple[list[tuple[float, float] | None], list[tuple[float, float, int] | None]]:
+    def predict(
+        self, X: np.ndarray, fastener_ids: list[str | None]
+    ) -> tuple[list[tuple[float, float] | None], list[tuple[float, float, int] | None]]:
         """Per row of ``X`` (cached base vectors): the absolute (angle, std) and the relative
         (angle, std, reference scan id) estimates, None where there is none."""
         n = len(X)
@@ -93,8 +94,10 @@ def batch_models(ws: Workspace) -> BatchModels:
 
     rec = ws.active_model()
     if rec is None:
-        raise CpdError(f"{ws.root}: no model for feature set {ws.model_features!r} under config {ws.config_hash}: "
-                       "label and retrain first (cpd-viewer serve), then run the batch")
+        raise CpdError(
+            f"{ws.root}: no model for feature set {ws.model_features!r} under config {ws.config_hash}: "
+            "label and retrain first (cpd-viewer serve), then run the batch"
+        )
     model = ws.load_model(rec.version)
     if model is None:
         raise ModelError(f"{ws.root}: model v{rec.version} has no file")

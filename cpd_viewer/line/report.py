@@ -52,8 +52,18 @@ class ReportFiles:
 
 def counts_of(statuses: list[FastenerStatus]) -> dict[str, int]:
     """Fasteners, tight, loose, failed, pending, uncertain, flagged, changed, and per alert."""
-    c = {"fasteners": len(statuses), "tight": 0, "loose": 0, "failed": 0, "pending": 0, "uncertain": 0,
-         "flagged": 0, "changed": 0, "loosened": 0, "turned-back": 0}
+    c = {
+        "fasteners": len(statuses),
+        "tight": 0,
+        "loose": 0,
+        "failed": 0,
+        "pending": 0,
+        "uncertain": 0,
+        "flagged": 0,
+        "changed": 0,
+        "loosened": 0,
+        "turned-back": 0,
+    }
     for s in statuses:
         if s.failed:
             c["failed"] += 1
@@ -76,8 +86,14 @@ def maintenance_list(statuses: list[FastenerStatus]) -> list[FastenerStatus]:
     return [s for s in statuses if s.action is not None]
 
 
-def write_report(store: LabelStore, inspection_id: str, out_dir: str | os.PathLike[str], *,
-                 thresholds: Thresholds | None = None, title: str | None = None) -> ReportFiles:
+def write_report(
+    store: LabelStore,
+    inspection_id: str,
+    out_dir: str | os.PathLike[str],
+    *,
+    thresholds: Thresholds | None = None,
+    title: str | None = None,
+) -> ReportFiles:
     """Write the maintenance report of an inspection (module docstring).
 
     Raises:
@@ -96,10 +112,16 @@ def write_report(store: LabelStore, inspection_id: str, out_dir: str | os.PathLi
     rep.files.append(write_csv(out / "fasteners.csv", recs))
     rep.files.append(write_parquet(out / "fasteners.parquet", recs))
     prev = store.previous_inspection(inspection_id)
-    page = render_html(statuses, inspection_id=inspection_id, inspected_at=None if ins is None else ins.inspected_at,
-                       previous=None if prev is None else prev.id,
-                       model=None if ins is None or ins.model_version is None else f"v{ins.model_version}",
-                       thresholds=th, title=title, store_root=store.path.parent)
+    page = render_html(
+        statuses,
+        inspection_id=inspection_id,
+        inspected_at=None if ins is None else ins.inspected_at,
+        previous=None if prev is None else prev.id,
+        model=None if ins is None or ins.model_version is None else f"v{ins.model_version}",
+        thresholds=th,
+        title=title,
+        store_root=store.path.parent,
+    )
     rep.files.append(write_text(out / "index.html", page))
     return rep
 
@@ -164,28 +186,41 @@ def _row_html(i: int, s: FastenerStatus, root: Path | None) -> str:
     scan = Path(r.scan_path)
     if not scan.is_absolute() and root is not None:
         scan = root / scan
-    est = ("" if e is None or not e.ok else f"{e.angle_deg:.0f} &plusmn; {e.std_deg or 0:.0f}")
+    est = "" if e is None or not e.ok else f"{e.angle_deg:.0f} &plusmn; {e.std_deg or 0:.0f}"
     if e is not None and e.ok and e.relative_angle_deg is not None:
         est += f" (relative {e.relative_angle_deg:.0f} &plusmn; {e.relative_std_deg or 0:.0f})"
     failed = "" if e is None or e.ok else f"{html.escape(str(e.failed_stage))}: {html.escape(str(e.message or ''))}"
-    attrs = (f'data-index="{i}" data-loose="{int(s.loose)}" data-changed="{int(s.changed)}" '
-             f'data-uncertain="{int(s.uncertain)}" data-failed="{int(s.failed)}" data-flagged="{int(s.flagged)}"')
-    summary = html.escape(f"{r.fastener.key} ({pos.label()}): state {s.state or '-'}, {s.action or 'no action'}; "
-                          f"scan {scan}", quote=True)
+    attrs = (
+        f'data-index="{i}" data-loose="{int(s.loose)}" data-changed="{int(s.changed)}" '
+        f'data-uncertain="{int(s.uncertain)}" data-failed="{int(s.failed)}" data-flagged="{int(s.flagged)}"'
+    )
+    summary = html.escape(
+        f"{r.fastener.key} ({pos.label()}): state {s.state or '-'}, {s.action or 'no action'}; scan {scan}", quote=True
+    )
     color = STATE_COLORS[s.state - 1] if s.state else "#8c8c8c"
-    return (f'<tr {attrs} data-summary="{summary}"><td>{html.escape(s.action or "")}</td>'
-            f'<td class="pos">{html.escape(pos.label())}</td><td><span class="sw" style="background:{color}"></span>'
-            f'{_fmt(s.state)}</td><td>{est}</td><td>{_fmt(s.previous_state)}</td>'
-            f'<td>{"" if s.change_states is None else f"{s.change_states:+d}"}</td>'
-            f'<td>{html.escape(", ".join(s.alerts))}</td><td>{failed}</td>'
-            f'<td>{html.escape("; ".join(e.flags) if e is not None else "")}</td>'
-            f'<td><a href="{html.escape(scan.as_uri() if scan.is_absolute() else str(scan), quote=True)}">'
-            f'<code>{html.escape(scan.name)}</code></a> (#{r.scan_id})</td></tr>')
+    return (
+        f'<tr {attrs} data-summary="{summary}"><td>{html.escape(s.action or "")}</td>'
+        f'<td class="pos">{html.escape(pos.label())}</td><td><span class="sw" style="background:{color}"></span>'
+        f"{_fmt(s.state)}</td><td>{est}</td><td>{_fmt(s.previous_state)}</td>"
+        f"<td>{'' if s.change_states is None else f'{s.change_states:+d}'}</td>"
+        f"<td>{html.escape(', '.join(s.alerts))}</td><td>{failed}</td>"
+        f"<td>{html.escape('; '.join(e.flags) if e is not None else '')}</td>"
+        f'<td><a href="{html.escape(scan.as_uri() if scan.is_absolute() else str(scan), quote=True)}">'
+        f"<code>{html.escape(scan.name)}</code></a> (#{r.scan_id})</td></tr>"
+    )
 
 
-def render_html(statuses: list[FastenerStatus], *, inspection_id: str, inspected_at: str | None = None,
-                previous: str | None = None, model: str | None = None, thresholds: Thresholds | None = None,
-                title: str | None = None, store_root: Path | None = None) -> str:
+def render_html(
+    statuses: list[FastenerStatus],
+    *,
+    inspection_id: str,
+    inspected_at: str | None = None,
+    previous: str | None = None,
+    model: str | None = None,
+    thresholds: Thresholds | None = None,
+    title: str | None = None,
+    store_root: Path | None = None,
+) -> str:
     """The report page (self-contained HTML: inline CSS, SVG and a little script)."""
     th = thresholds or Thresholds()
     c = counts_of(statuses)
@@ -196,8 +231,10 @@ def render_html(statuses: list[FastenerStatus], *, inspection_id: str, inspected
     todo_idx = {id(s) for s in todo}
     rows_todo = "".join(_row_html(i, s, store_root) for i, s in enumerate(statuses) if id(s) in todo_idx)
     rows_all = "".join(_row_html(i, s, store_root) for i, s in enumerate(statuses))
-    head = ("<tr><th>action</th><th>position</th><th>state</th><th>estimate (deg)</th><th>previous</th>"
-            "<th>change</th><th>alerts</th><th>failed</th><th>flags</th><th>scan</th></tr>")
+    head = (
+        "<tr><th>action</th><th>position</th><th>state</th><th>estimate (deg)</th><th>previous</th>"
+        "<th>change</th><th>alerts</th><th>failed</th><th>flags</th><th>scan</th></tr>"
+    )
     by_action = ", ".join(f"{sum(s.action == a for s in todo)} {a}" for a in ACTION_ORDER)
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>{esc(title or f"Inspection {inspection_id}")}</title>
@@ -231,5 +268,12 @@ Click a mark: <span id="picked">(nothing selected)</span></div>
 """
 
 
-__all__ = ["ACTION_ORDER", "MAINTENANCE_COLUMNS", "ReportFiles", "counts_of", "maintenance_list", "render_html",
-           "write_report"]
+__all__ = [
+    "ACTION_ORDER",
+    "MAINTENANCE_COLUMNS",
+    "ReportFiles",
+    "counts_of",
+    "maintenance_list",
+    "render_html",
+    "write_report",
+]

@@ -94,8 +94,11 @@ def shown_angle(e: ScanEstimate) -> float:
     return float(e.relative_angle_deg if e.relative_angle_deg is not None else e.angle_deg)  # type: ignore[arg-type]
 
 
-def fastener_statuses(store: LabelStore, inspection_id: str, thresholds: Thresholds | None = None,
-                      ) -> list[FastenerStatus]:
+def fastener_statuses(
+    store: LabelStore,
+    inspection_id: str,
+    thresholds: Thresholds | None = None,
+) -> list[FastenerStatus]:
     """Every fastener of an inspection in line order, with change and alerts (module docstring).
 
     Raises:
@@ -106,8 +109,10 @@ def fastener_statuses(store: LabelStore, inspection_id: str, thresholds: Thresho
     prev = store.previous_inspection(inspection_id)
     before = {r.fastener.id: r for r in store.inspection_rows(prev.id)} if prev is not None else {}
     history = _histories(store, inspection_id)
-    return [status_of(r, before.get(r.fastener.id), th, prev.id if prev else None, history.get(r.fastener.id, ()))
-            for r in rows]
+    return [
+        status_of(r, before.get(r.fastener.id), th, prev.id if prev else None, history.get(r.fastener.id, ()))
+        for r in rows
+    ]
 
 
 def _histories(store: LabelStore, upto: str) -> dict[int, tuple[tuple[str, int | None], ...]]:
@@ -117,13 +122,19 @@ def _histories(store: LabelStore, upto: str) -> dict[int, tuple[tuple[str, int |
     for iid in ins:
         for r in store.inspection_rows(iid):
             e = r.estimate
-            out.setdefault(r.fastener.id, []).append((iid, state_of(shown_angle(e)) if e is not None and e.ok else None))
+            out.setdefault(r.fastener.id, []).append(
+                (iid, state_of(shown_angle(e)) if e is not None and e.ok else None)
+            )
     return {k: tuple(v) for k, v in out.items()}
 
 
-def status_of(row: InspectionRow, previous: InspectionRow | None, th: Thresholds,
-              previous_inspection: str | None = None, history: tuple[tuple[str, int | None], ...] = ()
-              ) -> FastenerStatus:
+def status_of(
+    row: InspectionRow,
+    previous: InspectionRow | None,
+    th: Thresholds,
+    previous_inspection: str | None = None,
+    history: tuple[tuple[str, int | None], ...] = (),
+) -> FastenerStatus:
     """One fastener's status from its row and the previous inspection's row (None: first seen)."""
     e = row.estimate
     alerts: list[str] = []
@@ -131,8 +142,15 @@ def status_of(row: InspectionRow, previous: InspectionRow | None, th: Thresholds
         failed = e is not None and not e.ok
         if failed:
             alerts.append("failed")
-        return FastenerStatus(row, None, previous_inspection=previous_inspection, alerts=tuple(alerts), failed=failed,
-                              flagged=bool(e is not None and e.flags), history=history)
+        return FastenerStatus(
+            row,
+            None,
+            previous_inspection=previous_inspection,
+            alerts=tuple(alerts),
+            failed=failed,
+            flagged=bool(e is not None and e.flags),
+            history=history,
+        )
     state = state_of(shown_angle(e))
     pe = previous.estimate if previous is not None else None
     p_state = p_angle = change = change_deg = None
@@ -154,9 +172,21 @@ def status_of(row: InspectionRow, previous: InspectionRow | None, th: Thresholds
     flagged = bool(e.flags)
     if flagged:
         alerts.append("flagged")
-    return FastenerStatus(row, state, p_state, p_angle, previous_inspection, change, change_deg, tuple(alerts),
-                          loose=state < th.tight_state, uncertain=uncertain, failed=False, flagged=flagged,
-                          history=history)
+    return FastenerStatus(
+        row,
+        state,
+        p_state,
+        p_angle,
+        previous_inspection,
+        change,
+        change_deg,
+        tuple(alerts),
+        loose=state < th.tight_state,
+        uncertain=uncertain,
+        failed=False,
+        flagged=flagged,
+        history=history,
+    )
 
 
 __all__ = ["FastenerStatus", "Thresholds", "fastener_statuses", "shown_angle", "status_of"]

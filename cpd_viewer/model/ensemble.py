@@ -50,7 +50,9 @@ class EnsembleRegressor(_Estimator):
         self.seed = seed
 
     def _member_seeds(self) -> list[int]:
-        return [int(np.random.SeedSequence([int(self.seed), i]).generate_state(1)[0] >> 1) for i in range(self.n_members)]
+        return [
+            int(np.random.SeedSequence([int(self.seed), i]).generate_state(1)[0] >> 1) for i in range(self.n_members)
+        ]
 
     def fit(
         self,
@@ -147,9 +149,7 @@ class EnsembleRegressor(_Estimator):
         self._reset()
         self.members_ = members
         self.n_features_in_ = members[0].n_features_in_
-        self._folded = FoldedNet.build(
-            [(m.weights_, Scaler(m.mean_, m.std_), m.y_mean_, m.y_std_) for m in members]
-        )
+        self._folded = FoldedNet.build([(m.weights_, Scaler(m.mean_, m.std_), m.y_mean_, m.y_std_) for m in members])
         return self
 
     def predict_members(self, X: npt.ArrayLike) -> FloatArray:

@@ -34,6 +34,8 @@ DEFAULT_MAX_ITER = {"lm": 100, "lbfgs": 1000, "adam": 300}
 default is 1000, reached only when validation keeps improving."""
 DEFAULT_PATIENCE = {"lm": 6, "lbfgs": 20, "adam": 20}
 """Early-stopping patience per trainer when ``patience`` is None (LM: MATLAB's ``max_fail = 6``)."""
+
+
 def angle_to_state(angle_deg: npt.ArrayLike) -> FloatArray:
     """Continuous tightness state ``1 + angle / 45`` (0 deg -> 1, 270 deg -> 7); not clipped."""
     return 1.0 + np.asarray(angle_deg, dtype=np.float64) / DEG_PER_STATE
@@ -171,7 +173,9 @@ class _Estimator:
     def __repr__(self) -> str:
         sig = inspect.signature(type(self).__init__).parameters
         args = [
-            f"{k}={v!r}" for k, v in self.get_params(deep=False).items() if sig[k].default is inspect.Parameter.empty or v != sig[k].default
+            f"{k}={v!r}"
+            for k, v in self.get_params(deep=False).items()
+            if sig[k].default is inspect.Parameter.empty or v != sig[k].default
         ]
         return f"{type(self).__name__}({', '.join(args)})"
 

@@ -68,14 +68,18 @@ class Params:
         return Params(W1, b1, W2, b2)
 
     def clone(self) -> Params:
-        return Params(self.W1.detach().clone(), self.b1.detach().clone(), self.W2.detach().clone(), self.b2.detach().clone())
+        return Params(
+            self.W1.detach().clone(), self.b1.detach().clone(), self.W2.detach().clone(), self.b2.detach().clone()
+        )
 
     def numpy(self) -> dict[str, FloatArray]:
         """Float64 numpy copies keyed ``W1, b1, W2, b2``."""
         return {k: getattr(self, k).detach().to(torch.float64).cpu().numpy().copy() for k in ("W1", "b1", "W2", "b2")}
 
 
-def init_params(n_hidden: int, n_features: int, generator: torch.Generator, dtype: torch.dtype = torch.float64) -> Params:
+def init_params(
+    n_hidden: int, n_features: int, generator: torch.Generator, dtype: torch.dtype = torch.float64
+) -> Params:
     """Random initial weights for standardised inputs, deterministic from ``generator``.
 
     ``W1 ~ U(-a, a)`` with ``a = sqrt(3 / p)``, so each pre-activation has unit variance for

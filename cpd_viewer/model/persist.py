@@ -167,7 +167,9 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ModelError(f"{json_path}: not a cpd_viewer model metadata file")
     if meta.get("format_version") != FORMAT_VERSION:
-        raise ModelError(f"{json_path}: model format version {meta.get('format_version')} is not supported (expected {FORMAT_VERSION})")
+        raise ModelError(
+            f"{json_path}: model format version {meta.get('format_version')} is not supported (expected {FORMAT_VERSION})"
+        )
     for key in ("kind", "weights_sha256", "p", "n", "hyperparameters"):
         if key not in meta:
             raise ModelError(f"{json_path}: model metadata lacks {key!r}")
@@ -218,7 +220,9 @@ def load_model(
     except OSError as err:
         raise ModelError(f"{path}: cannot read model weights ({one_line(err)})") from None
     if hashlib.sha256(blob).hexdigest() != meta["weights_sha256"]:
-        raise ModelError(f"{path}: weights do not match {sidecar_path(path).name} (truncated, corrupt or replaced file)")
+        raise ModelError(
+            f"{path}: weights do not match {sidecar_path(path).name} (truncated, corrupt or replaced file)"
+        )
     try:
         tensors = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - any unpickling failure is a corrupt file

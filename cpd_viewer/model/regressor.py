@@ -146,7 +146,9 @@ class AngleRegressor(_Estimator):
             raise ValueError(f"batch_size must be an int >= 1, got {self.batch_size!r}")
         if not (isinstance(self.lbfgs_history, (int, np.integer)) and self.lbfgs_history >= 1):
             raise ValueError(f"lbfgs_history must be an int >= 1, got {self.lbfgs_history!r}")
-        if self.num_threads is not None and not (isinstance(self.num_threads, (int, np.integer)) and self.num_threads >= 1):
+        if self.num_threads is not None and not (
+            isinstance(self.num_threads, (int, np.integer)) and self.num_threads >= 1
+        ):
             raise ValueError(f"num_threads must be None or an int >= 1, got {self.num_threads!r}")
 
     def fit(
@@ -245,8 +247,9 @@ class AngleRegressor(_Estimator):
             "n_train": int(len(train_idx)),
             "n_val": int(len(self.val_index_)),
             "n_val_groups": None if ga is None or not has_val else int(len(np.unique(ga[val_idx]))),
-            "grouped_validation": bool(ga is not None and has_val
-                                       and not set(np.unique(ga[val_idx])) & set(np.unique(ga[train_idx]))),
+            "grouped_validation": bool(
+                ga is not None and has_val and not set(np.unique(ga[val_idx])) & set(np.unique(ga[train_idx]))
+            ),
             "n_iter": result.n_iter,
             "best_iter": result.best_iter,
             "stop_reason": result.stop_reason,

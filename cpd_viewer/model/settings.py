@@ -127,9 +127,14 @@ class TrainingSettings:
     def regression_json(self) -> dict[str, Any]:
         """The evaluation JSON's ``regression`` block: the keys it always had (``trainer``,
         ``hidden``, ``members``, ``scalar_candidates``, ``inner_folds``) plus ``max_iter``."""
-        return {"trainer": self.trainer, "hidden": self.hidden_units(), "members": self.n_members,
-                "scalar_candidates": list(self.scalar_candidates), "inner_folds": self.inner_folds,
-                "max_iter": self.max_iter}
+        return {
+            "trainer": self.trainer,
+            "hidden": self.hidden_units(),
+            "members": self.n_members,
+            "scalar_candidates": list(self.scalar_candidates),
+            "inner_folds": self.inner_folds,
+            "max_iter": self.max_iter,
+        }
 
     # The evaluation's former RegressionSettings fields, read-only.
     @property
@@ -166,8 +171,12 @@ def build_net(
     from cpd_viewer.model.ensemble import EnsembleRegressor
     from cpd_viewer.model.regressor import AngleRegressor
 
-    net = AngleRegressor(n_hidden=n_hidden or settings.hidden_units(), trainer=settings.trainer,  # type: ignore[arg-type]
-                         max_iter=settings.max_iter, seed=seed)
+    net = AngleRegressor(
+        n_hidden=n_hidden or settings.hidden_units(),
+        trainer=settings.trainer,  # type: ignore[arg-type]
+        max_iter=settings.max_iter,
+        seed=seed,
+    )
     members = settings.n_members if n_members is None else int(n_members)
     if members > 1 or ensemble:
         return EnsembleRegressor(net, n_members=members, seed=seed)

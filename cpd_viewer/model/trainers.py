@@ -172,7 +172,15 @@ class _Monitor:
             self.best_train, self.best_epoch = tl, epoch
             self.best_params = params.clone()
         self.history.append(
-            {"epoch": epoch, "train_loss": tl, "val_loss": vl, "mu": mu, "lr": lr, "trials": trials, "cholesky": cholesky}
+            {
+                "epoch": epoch,
+                "train_loss": tl,
+                "val_loss": vl,
+                "mu": mu,
+                "lr": lr,
+                "trials": trials,
+                "cholesky": cholesky,
+            }
         )
         if self.callback is not None:
             ys = self.data.y_std

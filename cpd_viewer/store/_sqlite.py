@@ -135,7 +135,9 @@ class Database:
         version = db.execute("PRAGMA user_version").fetchone()[0]
         n_objects = db.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
         if app_id != application_id and (app_id != 0 or version != 0 or n_objects != 0):
-            raise StoreError(f"{self.path}: a SQLite file, but not a cpd_viewer {self.kind} (application_id {app_id:#x})")
+            raise StoreError(
+                f"{self.path}: a SQLite file, but not a cpd_viewer {self.kind} (application_id {app_id:#x})"
+            )
         if version > current:
             raise StoreError(
                 f"{self.path}: schema v{version} is newer than this cpd_viewer understands (v{current}); "

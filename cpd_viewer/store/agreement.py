@@ -64,7 +64,8 @@ def annotator_labels(store: LabelStore) -> dict[int, dict[str, tuple[int, str]]]
     with store.transaction() as db:
         rows = db.execute(
             "SELECT e.scan_id, e.annotator, e.angle_deg, e.direction FROM label_events e WHERE e.kind = 'label' "
-            "AND NOT EXISTS (SELECT 1 FROM label_events r WHERE r.kind = 'retract' AND r.retracts = e.id) ORDER BY e.id")
+            "AND NOT EXISTS (SELECT 1 FROM label_events r WHERE r.kind = 'retract' AND r.retracts = e.id) ORDER BY e.id"
+        )
         for sid, who, angle, direction in rows:
             out[int(sid)][who] = (int(angle), direction)
     return dict(out)
@@ -119,9 +120,11 @@ def annotator_labels_of(store: LabelStore, scan_id: int) -> dict[str, tuple[int,
     out: dict[str, tuple[int, str]] = {}
     with store.transaction() as db:
         for who, angle, direction in db.execute(
-                "SELECT e.annotator, e.angle_deg, e.direction FROM label_events e WHERE e.scan_id = ? AND e.kind = 'label' "
-                "AND NOT EXISTS (SELECT 1 FROM label_events r WHERE r.kind = 'retract' AND r.retracts = e.id) "
-                "ORDER BY e.id", (int(scan_id),)):
+            "SELECT e.annotator, e.angle_deg, e.direction FROM label_events e WHERE e.scan_id = ? AND e.kind = 'label' "
+            "AND NOT EXISTS (SELECT 1 FROM label_events r WHERE r.kind = 'retract' AND r.retracts = e.id) "
+            "ORDER BY e.id",
+            (int(scan_id),),
+        ):
             out[who] = (int(angle), direction)
     return out
 
@@ -137,15 +140,19 @@ def plant_golden(store: LabelStore, scan_id: int, angle_deg: int, direction: str
     if int(angle_deg) not in ANGLES_DEG:
         raise ValueError(f"angle_deg must be one of {ANGLES_DEG}, got {angle_deg}")
     with store.transaction() as db:
-        db.execute("INSERT INTO golden_scans (scan_id, angle_deg, direction, created_at) VALUES (?, ?, ?, ?) "
-                   "ON CONFLICT (scan_id) DO UPDATE SET angle_deg = excluded.angle_deg, direction = excluded.direction",
-                   (int(scan_id), int(angle_deg), direction, utc_now()))
+        db.execute(
+            "INSERT INTO golden_scans (scan_id, angle_deg, direction, created_at) VALUES (?, ?, ?, ?) "
+            "ON CONFLICT (scan_id) DO UPDATE SET angle_deg = excluded.angle_deg, direction = excluded.direction",
+            (int(scan_id), int(angle_deg), direction, utc_now()),
+        )
 
 
 def golden(store: LabelStore) -> dict[int, tuple[int, str | None]]:
     """scan id -> (angle_deg, direction) of every golden scan."""
     with store.transaction() as db:
-        return {int(r[0]): (int(r[1]), r[2]) for r in db.execute("SELECT scan_id, angle_deg, direction FROM golden_scans")}
+        return {
+            int(r[0]): (int(r[1]), r[2]) for r in db.execute("SELECT scan_id, angle_deg, direction FROM golden_scans")
+        }
 
 
 # -- statistics ----------------------------------------------------------------------------------
@@ -214,7 +221,9 @@ def annotator_stats(store: LabelStore) -> list[AnnotatorStats]:
     gold = golden(store)
     with store.transaction() as db:
         ev = {(w, k): n for w, k, n in db.execute("SELECT annotator, kind, COUNT(*) FROM label_events GROUP BY 1, 2")}
-        unsure = dict(db.execute("SELECT annotator, COUNT(*) FROM flag_events WHERE flag = 'unsure' GROUP BY 1").fetchall())
+        unsure = dict(
+            db.execute("SELECT annotator, COUNT(*) FROM flag_events WHERE flag = 'unsure' GROUP BY 1").fetchall()
+        )
     names = sorted({w for w, _ in ev} | {w for by in labels.values() for w in by})
     out = []
     for who in names:
@@ -229,11 +238,20 @@ def annotator_stats(store: LabelStore) -> list[AnnotatorStats]:
                 xb.append(state_of(oa))
         ga = [state_of(angle) for sid, (angle, _d) in mine.items() if sid in gold]
         gb = [state_of(gold[sid][0]) for sid in mine if sid in gold]
-        out.append(AnnotatorStats(
-            who, ev.get((who, "label"), 0), len(mine), ev.get((who, "retract"), 0), int(unsure.get(who, 0)), shared,
-            quadratic_weighted_kappa(xa, xb), len(ga),
-            float(np.mean(np.asarray(ga) == np.asarray(gb))) if ga else float("nan"),
-            quadratic_weighted_kappa(ga, gb)))
+        out.append(
+            AnnotatorStats(
+                who,
+                ev.get((who, "label"), 0),
+                len(mine),
+                ev.get((who, "retract"), 0),
+                int(unsure.get(who, 0)),
+                shared,
+                quadratic_weighted_kappa(xa, xb),
+                len(ga),
+                float(np.mean(np.asarray(ga) == np.asarray(gb))) if ga else float("nan"),
+                quadratic_weighted_kappa(ga, gb),
+            )
+        )
     return out
 
 
@@ -263,7 +281,8 @@ def sequence_check(store: LabelStore, *, max_jump_states: int = 2) -> list[Seque
     with store.transaction() as db:
         rows = db.execute(
             "SELECT s.id, s.fastener_id, s.meta, c.angle_deg, c.direction FROM scans s "
-            "JOIN current_labels c ON c.scan_id = s.id WHERE s.fastener_id IS NOT NULL").fetchall()
+            "JOIN current_labels c ON c.scan_id = s.id WHERE s.fastener_id IS NOT NULL"
+        ).fetchall()
     import json
 
     by: dict[str, list[tuple[float, int, int, str]]] = defaultdict(list)
@@ -278,15 +297,33 @@ def sequence_check(store: LabelStore, *, max_jump_states: int = 2) -> list[Seque
         for (_, p_id, p_a, p_d), (_, s_id, s_a, s_d) in itertools.pairwise(seq):
             ds = state_of(s_a) - state_of(p_a)
             if abs(ds) >= max_jump_states:
-                issues.append(SequenceIssue(fid, s_id, p_id, "jump",
-                                            f"#{p_id} {p_a}° -> #{s_id} {s_a}°: {abs(ds)} states apart"))
+                issues.append(
+                    SequenceIssue(fid, s_id, p_id, "jump", f"#{p_id} {p_a}° -> #{s_id} {s_a}°: {abs(ds)} states apart")
+                )
             elif p_d == s_d == "tighten" and ds < 0:
-                issues.append(SequenceIssue(fid, s_id, p_id, "down while tightening", f"#{p_id} {p_a}° -> #{s_id} {s_a}°"))
+                issues.append(
+                    SequenceIssue(fid, s_id, p_id, "down while tightening", f"#{p_id} {p_a}° -> #{s_id} {s_a}°")
+                )
             elif p_d == s_d == "loosen" and ds > 0:
                 issues.append(SequenceIssue(fid, s_id, p_id, "up while loosening", f"#{p_id} {p_a}° -> #{s_id} {s_a}°"))
     return issues
 
 
-__all__ = ["AgreementReport", "AnnotatorStats", "Conflict", "SequenceIssue", "agreement", "annotator_labels", "annotator_labels_of",
-           "annotator_stats", "conflicts", "golden", "other_label", "plant_golden", "quadratic_weighted_kappa",
-           "review_queue", "sequence_check", "state_of"]
+__all__ = [
+    "AgreementReport",
+    "AnnotatorStats",
+    "Conflict",
+    "SequenceIssue",
+    "agreement",
+    "annotator_labels",
+    "annotator_labels_of",
+    "annotator_stats",
+    "conflicts",
+    "golden",
+    "other_label",
+    "plant_golden",
+    "quadratic_weighted_kappa",
+    "review_queue",
+    "sequence_check",
+    "state_of",
+]

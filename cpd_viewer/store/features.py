@@ -213,11 +213,13 @@ class FeatureCache:
             _check_key(e.sha256, e.config_hash)
             if e.failed_stage is None:
                 vec = self._vector(e.features)
-                rows.append((e.sha256, e.config_hash, 1, vec.size, None, None, dumps_json(e.diagnostics), now,
-                             vec.tobytes()))
+                rows.append(
+                    (e.sha256, e.config_hash, 1, vec.size, None, None, dumps_json(e.diagnostics), now, vec.tobytes())
+                )
             else:
-                rows.append((e.sha256, e.config_hash, 0, 0, e.failed_stage, e.message, dumps_json(e.diagnostics),
-                             now, None))
+                rows.append(
+                    (e.sha256, e.config_hash, 0, 0, e.failed_stage, e.message, dumps_json(e.diagnostics), now, None)
+                )
         with self._db.transaction() as db:
             db.executemany(
                 """INSERT INTO entries (sha256, config_hash, ok, n, failed_stage, message, diagnostics,
@@ -308,7 +310,8 @@ class FeatureCache:
                 present.update(
                     r[0]
                     for r in db.execute(
-                        f"SELECT sha256 FROM entries WHERE config_hash = ? AND sha256 IN ({marks})", (config_hash, *chunk)
+                        f"SELECT sha256 FROM entries WHERE config_hash = ? AND sha256 IN ({marks})",
+                        (config_hash, *chunk),
                     )
                 )
         return [k for k in keys if k not in present]

@@ -21,8 +21,15 @@ def _now(now: float | None) -> float:
     return time.time() if now is None else float(now)
 
 
-def claim(store: LabelStore, scan_id: int, holder: str, *, ttl_s: float = DEFAULT_TTL_S, now: float | None = None,
-          force: bool = False) -> bool:
+def claim(
+    store: LabelStore,
+    scan_id: int,
+    holder: str,
+    *,
+    ttl_s: float = DEFAULT_TTL_S,
+    now: float | None = None,
+    force: bool = False,
+) -> bool:
     """Take (or renew) the lease of a scan.
 
     Args:
@@ -41,25 +48,32 @@ def claim(store: LabelStore, scan_id: int, holder: str, *, ttl_s: float = DEFAUL
         row = db.execute("SELECT holder, expires_at FROM scan_leases WHERE scan_id = ?", (int(scan_id),)).fetchone()
         if row is not None and row[0] != holder and row[1] > t and not force:
             return False
-        db.execute("INSERT INTO scan_leases (scan_id, holder, expires_at) VALUES (?, ?, ?) "
-                   "ON CONFLICT (scan_id) DO UPDATE SET holder = excluded.holder, expires_at = excluded.expires_at",
-                   (int(scan_id), holder, t + ttl_s))
+        db.execute(
+            "INSERT INTO scan_leases (scan_id, holder, expires_at) VALUES (?, ?, ?) "
+            "ON CONFLICT (scan_id) DO UPDATE SET holder = excluded.holder, expires_at = excluded.expires_at",
+            (int(scan_id), holder, t + ttl_s),
+        )
     return True
 
 
-def claim_first(store: LabelStore, candidates: Iterable[int], holder: str, *, ttl_s: float = DEFAULT_TTL_S,
-                now: float | None = None) -> int | None:
+def claim_first(
+    store: LabelStore, candidates: Iterable[int], holder: str, *, ttl_s: float = DEFAULT_TTL_S, now: float | None = None
+) -> int | None:
     """Lease the first of ``candidates`` that nobody else holds (one transaction); None if all are held."""
     t = _now(now)
     with store.transaction() as db:
-        held = {r[0] for r in db.execute("SELECT scan_id FROM scan_leases WHERE holder != ? AND expires_at > ?",
-                                         (holder, t))}
+        held = {
+            r[0]
+            for r in db.execute("SELECT scan_id FROM scan_leases WHERE holder != ? AND expires_at > ?", (holder, t))
+        }
         for sid in candidates:
             if int(sid) in held:
                 continue
-            db.execute("INSERT INTO scan_leases (scan_id, holder, expires_at) VALUES (?, ?, ?) "
-                       "ON CONFLICT (scan_id) DO UPDATE SET holder = excluded.holder, expires_at = excluded.expires_at",
-                       (int(sid), holder, t + ttl_s))
+            db.execute(
+                "INSERT INTO scan_leases (scan_id, holder, expires_at) VALUES (?, ?, ?) "
+                "ON CONFLICT (scan_id) DO UPDATE SET holder = excluded.holder, expires_at = excluded.expires_at",
+                (int(sid), holder, t + ttl_s),
+            )
             return int(sid)
     return None
 
@@ -78,15 +92,21 @@ def held_by_others(store: LabelStore, holder: str, *, now: float | None = None) 
     """Scans with a live lease of another holder: scan id -> holder."""
     t = _now(now)
     with store.transaction() as db:
-        return {int(r[0]): r[1] for r in db.execute(
-            "SELECT scan_id, holder FROM scan_leases WHERE holder != ? AND expires_at > ?", (holder, t))}
+        return {
+            int(r[0]): r[1]
+            for r in db.execute(
+                "SELECT scan_id, holder FROM scan_leases WHERE holder != ? AND expires_at > ?", (holder, t)
+            )
+        }
 
 
 def holder_of(store: LabelStore, scan_id: int, *, now: float | None = None) -> str | None:
     """Who holds a live lease of the scan, or None."""
     t = _now(now)
     with store.transaction() as db:
-        row = db.execute("SELECT holder FROM scan_leases WHERE scan_id = ? AND expires_at > ?", (int(scan_id), t)).fetchone()
+        row = db.execute(
+            "SELECT holder FROM scan_leases WHERE scan_id = ? AND expires_at > ?", (int(scan_id), t)
+        ).fetchone()
     return None if row is None else row[0]
 
 

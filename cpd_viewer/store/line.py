@@ -61,8 +61,14 @@ class LinePosition:
         """The identity of the fastener at this position: ``line/track/km/sleeper/side/position``
         (the kilometre point to the millimetre; unknown fields empty)."""
         km = "" if self.km is None else f"{float(self.km):.6f}"
-        parts = [self.line, self.track, km, None if self.sleeper is None else str(self.sleeper), self.side,
-                 self.position]
+        parts = [
+            self.line,
+            self.track,
+            km,
+            None if self.sleeper is None else str(self.sleeper),
+            self.side,
+            self.position,
+        ]
         return "/".join("" if p is None else str(p) for p in parts)
 
     def label(self) -> str:
@@ -147,8 +153,10 @@ class InspectionRow:
     estimate: ScanEstimate | None = field(default=None)
 
 
-_REF_SQL = ("(SELECT CAST(json_extract(st.value, '$.scan_id') AS INTEGER) FROM settings st "
-            "WHERE st.key = 'reference:' || f.key)")
+_REF_SQL = (
+    "(SELECT CAST(json_extract(st.value, '$.scan_id') AS INTEGER) FROM settings st "
+    "WHERE st.key = 'reference:' || f.key)"
+)
 _FASTENER_COLS = f"f.id, f.key, f.line, f.track, f.km, f.sleeper, f.side, f.position, {_REF_SQL}, f.created_at"
 _INSPECTION_COLS = "id, inspected_at, created_at, source, note, model_version, config_hash, feature_key, batch_at"
 _ESTIMATE_COLS = (
@@ -191,8 +199,14 @@ class LineMixin(StoreBase):
         out: dict[str, int] = {}
         with self._db.transaction() as db:
             for key, pos in rows:
-                vals = [_opt_str(pos.line), _opt_str(pos.track), None if pos.km is None else float(pos.km),
-                        None if pos.sleeper is None else int(pos.sleeper), _opt_str(pos.side), _opt_str(pos.position)]
+                vals = [
+                    _opt_str(pos.line),
+                    _opt_str(pos.track),
+                    None if pos.km is None else float(pos.km),
+                    None if pos.sleeper is None else int(pos.sleeper),
+                    _opt_str(pos.side),
+                    _opt_str(pos.position),
+                ]
                 db.execute(
                     f"""INSERT INTO line_fasteners (key, {", ".join(POSITION_FIELDS)}, created_at)
                         VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (key) DO UPDATE SET
@@ -205,7 +219,9 @@ class LineMixin(StoreBase):
     def line_fasteners(self) -> list[LineFastener]:
         """Every fastener, in line order (line, track, km, sleeper, side, position)."""
         with self._db.read() as db:
-            return [_fastener_of(r) for r in db.execute(f"SELECT {_FASTENER_COLS} FROM line_fasteners f ORDER BY {_ORDER}")]
+            return [
+                _fastener_of(r) for r in db.execute(f"SELECT {_FASTENER_COLS} FROM line_fasteners f ORDER BY {_ORDER}")
+            ]
 
     def line_fastener(self, key_or_id: str | int) -> LineFastener | None:
         """One fastener by key (str) or id (int), or None."""
@@ -216,7 +232,11 @@ class LineMixin(StoreBase):
 
     # -- inspections -------------------------------------------------------------------------
     def put_inspection(
-        self, inspection_id: str, *, inspected_at: str | None = None, source: str | None = None,
+        self,
+        inspection_id: str,
+        *,
+        inspected_at: str | None = None,
+        source: str | None = None,
         note: str | None = None,
     ) -> Inspection:
         """Create an inspection (or return the existing one; a time/source/note given now fills
@@ -232,8 +252,9 @@ class LineMixin(StoreBase):
             row = db.execute(f"SELECT {_INSPECTION_COLS} FROM inspections WHERE id = ?", (inspection_id,)).fetchone()
         return _inspection_of(row)
 
-    def set_inspection_batch(self, inspection_id: str, *, model_version: int, config_hash: str,
-                             feature_key: str, finished: bool = False) -> None:
+    def set_inspection_batch(
+        self, inspection_id: str, *, model_version: int, config_hash: str, feature_key: str, finished: bool = False
+    ) -> None:
         """Record the model, config and feature key of the inspection's batch (whose estimates
         it shows); ``finished`` also stamps ``batch_at`` (the batch ran to the end)."""
         with self._db.transaction() as db:
@@ -296,11 +317,24 @@ class LineMixin(StoreBase):
             a = check_opt_float(e.angle_deg, "angle_deg")
             if e.ok and a is None:
                 raise ValueError(f"scan {e.scan_id}: an ok estimate needs angle_deg")
-            rows.append((int(e.scan_id), int(e.model_version), check_name(e.feature_key, "feature_key"), int(e.ok),
-                         e.failed_stage, e.message, a, check_opt_float(e.std_deg, "std_deg", nonneg=True),
-                         json.dumps(list(e.flags)), e.reference_scan_id,
-                         check_opt_float(e.relative_angle_deg, "relative_angle_deg"),
-                         check_opt_float(e.relative_std_deg, "relative_std_deg", nonneg=True), e.relative_method, now))
+            rows.append(
+                (
+                    int(e.scan_id),
+                    int(e.model_version),
+                    check_name(e.feature_key, "feature_key"),
+                    int(e.ok),
+                    e.failed_stage,
+                    e.message,
+                    a,
+                    check_opt_float(e.std_deg, "std_deg", nonneg=True),
+                    json.dumps(list(e.flags)),
+                    e.reference_scan_id,
+                    check_opt_float(e.relative_angle_deg, "relative_angle_deg"),
+                    check_opt_float(e.relative_std_deg, "relative_std_deg", nonneg=True),
+                    e.relative_method,
+                    now,
+                )
+            )
         with self._db.transaction() as db:
             db.executemany(
                 """INSERT INTO scan_estimates (scan_id, model_version, feature_key, ok, failed_stage, message,
@@ -319,7 +353,10 @@ class LineMixin(StoreBase):
         return len(rows)
 
     def put_relative_estimates(
-        self, model_version: int, feature_key: str, method: str,
+        self,
+        model_version: int,
+        feature_key: str,
+        method: str,
         rows: Iterable[tuple[int, int, float, float | None]],
     ) -> int:
         """Store reference-relative estimates beside the absolute ones:
@@ -328,19 +365,32 @@ class LineMixin(StoreBase):
         Raises:
             StoreError: A scan without an estimate of that model and key.
         """
-        data = [(int(r), check_opt_float(a, "relative angle_deg"), check_opt_float(s, "relative std_deg", nonneg=True),
-                 check_name(method, "method"), int(sid), int(model_version), feature_key) for sid, r, a, s in rows]
+        data = [
+            (
+                int(r),
+                check_opt_float(a, "relative angle_deg"),
+                check_opt_float(s, "relative std_deg", nonneg=True),
+                check_name(method, "method"),
+                int(sid),
+                int(model_version),
+                feature_key,
+            )
+            for sid, r, a, s in rows
+        ]
         with self._db.transaction() as db:
             for d in data:
                 cur = db.execute(
                     """UPDATE scan_estimates SET reference_scan_id = ?, relative_angle_deg = ?, relative_std_deg = ?,
-                       relative_method = ? WHERE scan_id = ? AND model_version = ? AND feature_key = ?""", d)
+                       relative_method = ? WHERE scan_id = ? AND model_version = ? AND feature_key = ?""",
+                    d,
+                )
                 if cur.rowcount != 1:
                     raise StoreError(f"{self.path}: scan {d[4]} has no estimate of model v{model_version}")
         return len(data)
 
-    def scan_estimates(self, model_version: int, feature_key: str,
-                       scan_ids: Iterable[int] | None = None) -> dict[int, ScanEstimate]:
+    def scan_estimates(
+        self, model_version: int, feature_key: str, scan_ids: Iterable[int] | None = None
+    ) -> dict[int, ScanEstimate]:
         """scan id -> the estimate of one model under one feature key (all, or the scans given)."""
         sql = f"SELECT {_ESTIMATE_COLS} FROM scan_estimates e WHERE e.model_version = ? AND e.feature_key = ?"
         with self._db.read() as db:
@@ -352,8 +402,9 @@ class LineMixin(StoreBase):
         return out
 
     # -- the inspection's view ---------------------------------------------------------------
-    def inspection_rows(self, inspection_id: str, *, model_version: int | None = None,
-                        feature_key: str | None = None) -> list[InspectionRow]:
+    def inspection_rows(
+        self, inspection_id: str, *, model_version: int | None = None, feature_key: str | None = None
+    ) -> list[InspectionRow]:
         """Every fastener of an inspection in line order, with its scan and estimate.
 
         Args:
@@ -404,9 +455,12 @@ class LineMixin(StoreBase):
     def inspection_scan_paths(self, inspection_id: str) -> dict[str, int]:
         """Scan path (as stored) -> scan id of an inspection's scans."""
         with self._db.read() as db:
-            return dict(db.execute(
-                "SELECT s.path, s.id FROM inspection_scans i JOIN scans s ON s.id = i.scan_id WHERE i.inspection_id = ?",
-                (inspection_id,)).fetchall())
+            return dict(
+                db.execute(
+                    "SELECT s.path, s.id FROM inspection_scans i JOIN scans s ON s.id = i.scan_id WHERE i.inspection_id = ?",
+                    (inspection_id,),
+                ).fetchall()
+            )
 
 
 def positions_from_mapping(row: Mapping[str, Any]) -> LinePosition:
@@ -415,6 +469,7 @@ def positions_from_mapping(row: Mapping[str, Any]) -> LinePosition:
     Raises:
         ValueError: A ``km`` or ``sleeper`` that is not a number (the message names the column).
     """
+
     def num(name: str, kind: type) -> Any:
         v = row.get(name)
         if v is None or (isinstance(v, str) and not v.strip()):
@@ -431,8 +486,14 @@ def positions_from_mapping(row: Mapping[str, Any]) -> LinePosition:
             return int(x)
         return x
 
-    return LinePosition(_opt_str(row.get("line")), _opt_str(row.get("track")), num("km", float),
-                        num("sleeper", int), _opt_str(row.get("side")), _opt_str(row.get("position")))
+    return LinePosition(
+        _opt_str(row.get("line")),
+        _opt_str(row.get("track")),
+        num("km", float),
+        num("sleeper", int),
+        _opt_str(row.get("side")),
+        _opt_str(row.get("position")),
+    )
 
 
 __all__ = [

@@ -100,7 +100,6 @@ class ModelsMixin(StoreBase):
         with self._db.read() as db:
             return [model_of(r) for r in db.execute(f"SELECT {MODEL_FIELDS} FROM models ORDER BY version")]
 
-
     def set_active_model(self, version: int | None) -> None:
         """Choose the model used for suggestions (None: no model).
 

@@ -51,8 +51,18 @@ class ReferencesMixin(StoreBase):
             if not row[0]:
                 raise StoreError(f"{self.path}: scan {scan_id} has no fastener id; a reference belongs to a fastener")
             ref = Reference(str(row[0]), int(scan_id), float(angle_deg), str(annotator), utc_now())
-            self._set_setting(db, REFERENCE_PREFIX + ref.fastener_id, json.dumps(
-                {"scan_id": ref.scan_id, "angle_deg": ref.angle_deg, "annotator": ref.annotator, "set_at": ref.set_at}))
+            self._set_setting(
+                db,
+                REFERENCE_PREFIX + ref.fastener_id,
+                json.dumps(
+                    {
+                        "scan_id": ref.scan_id,
+                        "angle_deg": ref.angle_deg,
+                        "annotator": ref.annotator,
+                        "set_at": ref.set_at,
+                    }
+                ),
+            )
         return ref
 
     def clear_reference(self, fastener_id: str) -> None:
@@ -67,9 +77,10 @@ class ReferencesMixin(StoreBase):
         out: dict[str, Reference] = {}
         for key, value in rows:
             d: dict[str, Any] = json.loads(value)
-            f = key[len(REFERENCE_PREFIX):]
-            out[f] = Reference(f, int(d["scan_id"]), float(d["angle_deg"]), str(d.get("annotator", "")),
-                               str(d.get("set_at", "")))
+            f = key[len(REFERENCE_PREFIX) :]
+            out[f] = Reference(
+                f, int(d["scan_id"]), float(d["angle_deg"]), str(d.get("annotator", "")), str(d.get("set_at", ""))
+            )
         return out
 
     def get_reference(self, fastener_id: str) -> Reference | None:

@@ -139,7 +139,9 @@ class ScansMixin(StoreBase):
             where.append("l.direction = ?")
             args.append(flt.direction)
         if flt.flagged is not None:
-            where.append(("" if flt.flagged else "NOT ") + "EXISTS (SELECT 1 FROM current_flags f WHERE f.scan_id = s.id)")
+            where.append(
+                ("" if flt.flagged else "NOT ") + "EXISTS (SELECT 1 FROM current_flags f WHERE f.scan_id = s.id)"
+            )
         if flt.flag is not None:
             where.append("EXISTS (SELECT 1 FROM current_flags f WHERE f.scan_id = s.id AND f.flag = ?)")
             args.append(flt.flag)
@@ -169,7 +171,9 @@ class ScansMixin(StoreBase):
                   ORDER BY {order}"""
         return sql, args
 
-    def list_scans(self, filter: ScanFilter | str = "all", *, limit: int | None = None, offset: int = 0) -> list[ScanRow]:
+    def list_scans(
+        self, filter: ScanFilter | str = "all", *, limit: int | None = None, offset: int = 0
+    ) -> list[ScanRow]:
         """The scan browser's list.
 
         Args:
@@ -196,9 +200,7 @@ class ScansMixin(StoreBase):
     def _rows(
         self, filter: ScanFilter | str, *, limit: int | None = None, offset: int = 0, only_id: int | None = None
     ) -> list[ScanRow]:
-        flags_sql = (
-            "(SELECT group_concat(flag, ',') FROM (SELECT flag FROM current_flags f WHERE f.scan_id = s.id ORDER BY flag))"
-        )
+        flags_sql = "(SELECT group_concat(flag, ',') FROM (SELECT flag FROM current_flags f WHERE f.scan_id = s.id ORDER BY flag))"
         select = (
             f"{SCAN_COLS}, {prefixed('l', LABEL_FIELDS)}, p.angle_deg, p.std_deg, p.created_at, "
             f"{flags_sql}, st.failed_stage, st.message"
@@ -237,7 +239,9 @@ class ScansMixin(StoreBase):
             for a, d, n in db.execute("SELECT angle_deg, direction, count(*) FROM current_labels GROUP BY 1, 2"):
                 per_sd[(a, d)] = n
             per_flag = dict.fromkeys(FLAGS, 0)
-            per_flag.update(db.execute("SELECT flag, count(DISTINCT scan_id) FROM current_flags GROUP BY flag").fetchall())
+            per_flag.update(
+                db.execute("SELECT flag, count(DISTINCT scan_id) FROM current_flags GROUP BY flag").fetchall()
+            )
             flagged = db.execute("SELECT count(DISTINCT scan_id) FROM current_flags").fetchone()[0]
             failed = None
             if config_hash is not None:

@@ -58,9 +58,7 @@ class StageStatusMixin(StoreBase):
         """
         self.put_stage_statuses(config_hash, [(scan_id, ok, failed_stage, message)])
 
-    def put_stage_statuses(
-        self, config_hash: str, statuses: Iterable[tuple[int, bool, str | None, str | None]]
-    ) -> int:
+    def put_stage_statuses(self, config_hash: str, statuses: Iterable[tuple[int, bool, str | None, str | None]]) -> int:
         """Many ``(scan_id, ok, failed_stage, message)`` under one config, in one transaction.
 
         Returns:
@@ -115,8 +113,9 @@ class StageStatusMixin(StoreBase):
             if only is None:
                 db.execute("DELETE FROM features WHERE config_hash = ?", (config_hash,))
             else:
-                db.executemany("DELETE FROM features WHERE config_hash = ? AND sha256 = ?",
-                               [(config_hash, s) for s in only])
+                db.executemany(
+                    "DELETE FROM features WHERE config_hash = ? AND sha256 = ?", [(config_hash, s) for s in only]
+                )
             for sha, ok, n, stage, message, created_at in entries:
                 scan_id = by_sha.get(sha)
                 if scan_id is None:

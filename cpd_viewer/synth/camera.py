@@ -336,9 +336,11 @@ def render(
         prays = np.empty((len(hi), 6), np.float32)
         prays[:, :3] = p_h
         prays[:, 3:] = u
-        occ = sc.scene.test_occlusions(
-            o3d.core.Tensor(prays), tnear=0.05, tfar=float("inf"), nthreads=RAYCAST_THREADS
-        ).numpy().astype(bool)
+        occ = (
+            sc.scene.test_occlusions(o3d.core.Tensor(prays), tnear=0.05, tfar=float("inf"), nthreads=RAYCAST_THREADS)
+            .numpy()
+            .astype(bool)
+        )
         lit_h &= ~occ & (cos_proj > 0)
     lap("projector")
 
@@ -413,4 +415,3 @@ def incidence_deg(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
     v /= np.linalg.norm(v, axis=-1, keepdims=True)
     c = np.clip((np.asarray(normals, float) * v).sum(-1), -1.0, 1.0)
     return np.degrees(np.arccos(c))
-

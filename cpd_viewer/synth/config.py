@@ -138,8 +138,14 @@ class FastenerConfig:
         corner = self.head_radius_mm / math.cos(math.pi / 6) if self.head_shape == "hex" else self.head_radius_mm
         if corner > 35.0 or self.washer_outer_radius_mm > 35.0:
             raise ValueError("the head and washer must fit between the clip's arms (radius <= 35 mm)")
-        for name in ("rod_radius_mm", "thread_pitch_mm", "max_angle_deg", "centerline_step_mm",
-                     "head_height_mm", "washer_thickness_mm"):
+        for name in (
+            "rod_radius_mm",
+            "thread_pitch_mm",
+            "max_angle_deg",
+            "centerline_step_mm",
+            "head_height_mm",
+            "washer_thickness_mm",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in (

@@ -214,7 +214,7 @@ class Fastener:
         self.T_template_block = self._place_block()
         self.block_top_z = g.BLOCK_MAX[2] + v.block_height_mm
         # A flange is part of the bolt: centred on its axis. A separate washer sits in its clearance.
-        self.washer_center = (np.zeros(2) if cfg.washer == "flange" else np.array([v.washer_dx_mm, v.washer_dy_mm]))
+        self.washer_center = np.zeros(2) if cfg.washer == "flange" else np.array([v.washer_dx_mm, v.washer_dy_mm])
         # --- the free clip ----------------------------------------------------------------------
         t_max = cfg.max_travel_mm
         self.free_gap_mm = v.arch_lambda * (t_max + v.preload_mm) + v.arch_gap_at_max_mm
@@ -496,8 +496,12 @@ class Fastener:
         out_meshes: dict[str, list[trimesh.Trimesh]] = {}
         if meshes:
             side, caps = g.tube_meshes(pts, r, cfg.tube_segments)
-            out_meshes = {**self.static_meshes, **self._bolt_meshes(washer_bottom, bolt_top), "rod": [side],
-                          "rod_end": [caps]}
+            out_meshes = {
+                **self.static_meshes,
+                **self._bolt_meshes(washer_bottom, bolt_top),
+                "rod": [side],
+                "rod_end": [caps],
+            }
         return FastenerState(
             true_angle_deg=float(true_angle_deg),
             direction=direction,

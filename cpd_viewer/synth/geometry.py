@@ -136,8 +136,13 @@ def cylinder_mesh(r: float, z0: float, z1: float, n: int = 180) -> trimesh.Trime
     """Closed cylinder about the z axis, flat top and bottom (mm)."""
     a = np.linspace(0, 2 * np.pi, n, endpoint=False)
     c, s = np.cos(a), np.sin(a)
-    v = np.vstack([np.column_stack([r * c, r * s, np.full(n, z0)]), np.column_stack([r * c, r * s, np.full(n, z1)]),
-                   [[0, 0, z0], [0, 0, z1]]])
+    v = np.vstack(
+        [
+            np.column_stack([r * c, r * s, np.full(n, z0)]),
+            np.column_stack([r * c, r * s, np.full(n, z1)]),
+            [[0, 0, z0], [0, 0, z1]],
+        ]
+    )
     faces = []
     for i in range(n):
         j = (i + 1) % n
@@ -163,8 +168,15 @@ def hex_head_mesh(
         top_diameter_ratio: Radius of the flat top / ``half_flats_mm`` (with a chamfer).
     """
     a = half_flats_mm
-    corners = np.array([[a / math.cos(math.pi / 6) * math.cos(k * math.pi / 3 + math.pi / 6),
-                         a / math.cos(math.pi / 6) * math.sin(k * math.pi / 3 + math.pi / 6)] for k in range(6)])
+    corners = np.array(
+        [
+            [
+                a / math.cos(math.pi / 6) * math.cos(k * math.pi / 3 + math.pi / 6),
+                a / math.cos(math.pi / 6) * math.sin(k * math.pi / 3 + math.pi / 6),
+            ]
+            for k in range(6)
+        ]
+    )
     pts = [np.column_stack([corners, np.full(6, z0)])]
     if chamfer_deg <= 0:
         pts.append(np.column_stack([corners, np.full(6, z1)]))
@@ -269,14 +281,35 @@ class ClipLayout:
 
 CLIP_LAYOUTS: dict[str, ClipLayout] = {
     "w1": ClipLayout(
-        name="w1", apex_y=36.0, arch_radius=14.0, leg_x=14.0, leg_y=(22.0, -22.0), rear_centre=(41.0, -50.0),
-        rear_radius=27.0, arm_y=(-30.0, -5.0, 20.0), arm_dx=(0.0, -0.4, -1.4), low=(64.6, 45.0), toe=(62.8, 56.5),
+        name="w1",
+        apex_y=36.0,
+        arch_radius=14.0,
+        leg_x=14.0,
+        leg_y=(22.0, -22.0),
+        rear_centre=(41.0, -50.0),
+        rear_radius=27.0,
+        arm_y=(-30.0, -5.0, 20.0),
+        arm_dx=(0.0, -0.4, -1.4),
+        low=(64.6, 45.0),
+        toe=(62.8, 56.5),
         tip=(62.0, 61.5),
     ),
     "w2": ClipLayout(
-        name="w2", apex_y=37.0, arch_radius=16.5, leg_x=16.5, leg_y=(20.5, -24.0), rear_centre=(40.0, -54.0),
-        rear_radius=23.5, arm_y=(-34.0, -8.0, 18.0), arm_dx=(-0.5, -1.5, -3.0), low=(58.5, 44.0), toe=(57.0, 55.0),
-        tip=(56.5, 60.5), toe_z=26.0, leg_z=32.0, rear_z=38.5,
+        name="w2",
+        apex_y=37.0,
+        arch_radius=16.5,
+        leg_x=16.5,
+        leg_y=(20.5, -24.0),
+        rear_centre=(40.0, -54.0),
+        rear_radius=23.5,
+        arm_y=(-34.0, -8.0, 18.0),
+        arm_dx=(-0.5, -1.5, -3.0),
+        low=(58.5, 44.0),
+        toe=(57.0, 55.0),
+        tip=(56.5, 60.5),
+        toe_z=26.0,
+        leg_z=32.0,
+        rear_z=38.5,
     ),
 }
 """Clip layouts: 'w1' the WJ-8's W1 clip (docs/design.md); 'w2' another omega clip (legs wider
@@ -340,8 +373,13 @@ def clip_control_points(
         # slope growing from 0 to the foot's (so it first touches the foot at the next knot)
         (lay.low[0], lay.low[1], zt - 0.5 * low_dy * toe_slope, True, 0.0),
         (lay.toe[0], lay.toe[1], zt, True, toe_slope),  # toe: lies along the foot where it touches it
-        (lay.tip[0], lay.tip[1], zt + (lay.tip[1] - lay.toe[1]) * 1.01 * toe_slope + 0.6, True,
-         toe_slope + 0.25),  # tip, curling up off it
+        (
+            lay.tip[0],
+            lay.tip[1],
+            zt + (lay.tip[1] - lay.toe[1]) * 1.01 * toe_slope + 0.6,
+            True,
+            toe_slope + 0.25,
+        ),  # tip, curling up off it
     ]
     i_leg = 7  # where the rear arc ends and the inner leg begins
     r = np.array(right)

@@ -162,8 +162,14 @@ def position_of(spec: LineSpec, fastener: int) -> dict[str, Any]:
     sleeper, seat = divmod(fastener, 4)
     side, pos = SEATS[seat]
     km = spec.km0 + sleeper * spec.spacing_m / 1000.0
-    return {"line": spec.line, "track": spec.track, "km": round(km, 6), "sleeper": sleeper, "side": side,
-            "position": pos}
+    return {
+        "line": spec.line,
+        "track": spec.track,
+        "km": round(km, 6),
+        "sleeper": sleeper,
+        "side": side,
+        "position": pos,
+    }
 
 
 def scan_name(spec: LineSpec, fastener: int, fmt: str) -> str:
@@ -208,8 +214,14 @@ def _render(job: LineScanJob) -> tuple[int, int, int]:
     meshes = dict(st.meshes)
     if job.failure == "missing-clip":  # the clip fell off: the rod and its ends are not there
         meshes = {k: v for k, v in meshes.items() if k not in ("rod", "rod_end")}
-    res = render(meshes, T, scfg, rng, rod_centerline=st.centerline if "rod" in meshes else None,
-                 rod_radius_mm=st.rod_radius_mm if "rod" in meshes else None)
+    res = render(
+        meshes,
+        T,
+        scfg,
+        rng,
+        rod_centerline=st.centerline if "rod" in meshes else None,
+        rod_radius_mm=st.rod_radius_mm if "rod" in meshes else None,
+    )
     path = _W["out"] / f"inspection-{job.inspection}" / job.name
     grid = res.grid.astype(np.float32)
     scan = Scan.from_organized(res.grid, format="synth (organized)", units_reason="synthetic (mm)")
@@ -268,8 +280,11 @@ def generate_line(
     out = Path(out_dir)
     _prepare(out, force)
     states = plan(spec, seed)
-    jobs = [LineScanJob(f, i, s["angle_deg"], s["direction"], s["failure"], scan_name(spec, f, fmt))
-            for i, per in states.items() for f, s in enumerate(per)]
+    jobs = [
+        LineScanJob(f, i, s["angle_deg"], s["direction"], s["failure"], scan_name(spec, f, fmt))
+        for i, per in states.items()
+        for f, s in enumerate(per)
+    ]
     for i in states:
         (out / f"inspection-{i}").mkdir(parents=True, exist_ok=True)
 
@@ -312,10 +327,16 @@ def generate_line(
                 "true_direction": s["direction"], "failure": s["failure"], "loosened_states": s["loosened_states"],
             })  # fmt: skip
         manifests.append(write_text(out / f"inspection-{i}" / "manifest.csv", buf.getvalue()))
-    info = {"format": LINE_FORMAT, "seed": seed, "spec": asdict(spec), "scan_format": fmt,
-            "scanner": asdict(scfg), "fastener": asdict(fcfg),
-            "inspections": {f"inspection-{i}": per for i, per in states.items()},
-            "points": {f"inspection-{i}/{scan_name(spec, f, fmt)}": n for (f, i), n in sorted(n_points.items())}}
+    info = {
+        "format": LINE_FORMAT,
+        "seed": seed,
+        "spec": asdict(spec),
+        "scan_format": fmt,
+        "scanner": asdict(scfg),
+        "fastener": asdict(fcfg),
+        "inspections": {f"inspection-{i}": per for i, per in states.items()},
+        "points": {f"inspection-{i}/{scan_name(spec, f, fmt)}": n for (f, i), n in sorted(n_points.items())},
+    }
     write_text(out / "line.json", json.dumps(info, indent=1) + "\n")
     return manifests
 
@@ -337,5 +358,14 @@ def _prepare(out: Path, force: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
-__all__ = ["FAILURES", "LINE_FORMAT", "MANIFEST_COLUMNS", "SEATS", "LineSpec", "generate_line", "plan", "position_of",
-           "scan_name"]
+__all__ = [
+    "FAILURES",
+    "LINE_FORMAT",
+    "MANIFEST_COLUMNS",
+    "SEATS",
+    "LineSpec",
+    "generate_line",
+    "plan",
+    "position_of",
+    "scan_name",
+]

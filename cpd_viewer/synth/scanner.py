@@ -38,6 +38,7 @@ def nominal_T_scan_template(standoff_mm: float = 600.0) -> Transform:
     T[2, 3] = float(standoff_mm)
     return T
 
+
 ANGLES_DEG: tuple[int, ...] = (0, 45, 90, 135, 180, 225, 270)
 """The paper's seven states: state q = angle / 45 + 1."""
 
@@ -90,8 +91,14 @@ def pose_jitter(rng: np.random.Generator, cfg: ScannerConfig) -> tuple[Transform
         @ rotation_about([0, 1, 0], math.radians(pitch))
         @ rotation_about([1, 0, 0], math.radians(roll))
     )
-    params = {"dx_mm": float(dx), "dy_mm": float(dy), "dz_mm": float(dz), "yaw_deg": float(yaw),
-              "pitch_deg": float(pitch), "roll_deg": float(roll)}
+    params = {
+        "dx_mm": float(dx),
+        "dy_mm": float(dy),
+        "dz_mm": float(dz),
+        "yaw_deg": float(yaw),
+        "pitch_deg": float(pitch),
+        "roll_deg": float(roll),
+    }
     return make_transform(R, [dx, dy, dz]), params
 
 
@@ -204,9 +211,7 @@ def scan_fastener(
     t0 = time.perf_counter()
     st: FastenerState = fastener.state(true_angle_deg, direction)
     t_state = time.perf_counter() - t0
-    res: RenderResult = render(
-        st.meshes, T, cfg, rng, rod_centerline=st.centerline, rod_radius_mm=st.rod_radius_mm
-    )
+    res: RenderResult = render(st.meshes, T, cfg, rng, rod_centerline=st.centerline, rod_radius_mm=st.rod_radius_mm)
     n_scan = T[:3, :3] @ np.array([0.0, 0.0, 1.0])
     p_top = transform_points(T, np.array([[0.0, 0.0, st.bolt_top_z]]))[0]
     truth = SynthTruth(
@@ -301,9 +306,7 @@ def true_angle(seed: int, step: ProtocolStep, cfg: FastenerConfig) -> float:
     return float(step.angle_deg + setting_rng(seed, step.fastener_id, step.direction, step.angle_deg).uniform(-e, e))
 
 
-def scan_step(
-    fastener: Fastener, step: ProtocolStep, seed: int, scanner_cfg: ScannerConfig
-) -> SynthScan:
+def scan_step(fastener: Fastener, step: ProtocolStep, seed: int, scanner_cfg: ScannerConfig) -> SynthScan:
     """The scan of one protocol step, deterministic from ``seed``."""
     ta = true_angle(seed, step, fastener.cfg)
     return scan_fastener(

@@ -61,6 +61,7 @@ def height_spread(cfg: FastenerConfig, n: int = 200, seed: int = 12345) -> dict[
     if not w:
         raise ValueError("no fastener of this config assembles (tolerances too wide)")
     w_arr, t_arr = np.array(w), np.array(t)
+
     # 25 % + 0.2 mm beyond what the sample saw: the sample's extremes are not the population's.
     def grow(v: float) -> float:
         return float(max(0.0, v) * 1.25 + 0.2)
@@ -111,8 +112,11 @@ def synth_regions(cfg: FastenerConfig) -> dict[str, Any]:
     block_dx = tol + 0.3 + e
     block_dy = tol + 0.6 * rail_yaw_mm + e
     block_top = g.BLOCK_MAX[2] + cfg.block_height_tol_mm
-    block = Box("insulation_block", np.array([g.BLOCK_MIN[0] - block_dx, g.BLOCK_MIN[1] - block_dy, -40.0]),
-                np.array([g.BLOCK_MAX[0] + block_dx, g.BLOCK_MAX[1] + block_dy, block_top + e + 0.3]))
+    block = Box(
+        "insulation_block",
+        np.array([g.BLOCK_MIN[0] - block_dx, g.BLOCK_MIN[1] - block_dy, -40.0]),
+        np.array([g.BLOCK_MAX[0] + block_dx, g.BLOCK_MAX[1] + block_dy, block_top + e + 0.3]),
+    )
     # rail foot: below its 1:4 top, the rail up to `shift` closer (-y), raised by the error
     shift = tol + rail_yaw_mm
     above = e + 0.5
@@ -120,16 +124,23 @@ def synth_regions(cfg: FastenerConfig) -> dict[str, Any]:
     # z <= EDGE_Z + slope (y + shift - EDGE_Y) + above  <=>  -slope y + z <= ...
     offset = g.RAIL_FOOT_EDGE_TOP_Z + slope * (shift - g.RAIL_FOOT_EDGE_Y) + above
     y0 = g.RAIL_FOOT_EDGE_Y - shift - e
-    foot = HalfSpace("rail_foot", np.array([0.0, -slope, 1.0]), offset * math.hypot(slope, 1.0),
-                     Box("rail_foot.within", np.array([lo_x, y0, -40.0]), np.array([hi_x, ROI_MAX[1] + 2.0, 40.0])))
+    foot = HalfSpace(
+        "rail_foot",
+        np.array([0.0, -slope, 1.0]),
+        offset * math.hypot(slope, 1.0),
+        Box("rail_foot.within", np.array([lo_x, y0, -40.0]), np.array([hi_x, ROI_MAX[1] + 2.0, 40.0])),
+    )
     # bolt top: inside the flat top, any height the top takes
     r_fit = 0.7 * flat_top_radius(cfg)
     top0 = nom.bolt_top_z0
-    bolt_top = Cylinder("bolt_top", np.zeros(2), r_fit, top0 - travel - spread["top_low"] - 3.0,
-                        top0 + spread["top_high"] + 5.0)  # inside the head's radius only its top is seen
+    bolt_top = Cylinder(
+        "bolt_top", np.zeros(2), r_fit, top0 - travel - spread["top_low"] - 3.0, top0 + spread["top_high"] + 5.0
+    )  # inside the head's radius only its top is seen
     inset = tol + 0.6
-    block_top_box = {"min": [g.BLOCK_MIN[0] + inset, g.BLOCK_MIN[1] + inset, g.BLOCK_MAX[2] - 1.5],
-                     "max": [g.BLOCK_MAX[0] - inset, g.BLOCK_MAX[1] - inset, g.BLOCK_MAX[2] + 1.5]}
+    block_top_box = {
+        "min": [g.BLOCK_MIN[0] + inset, g.BLOCK_MIN[1] + inset, g.BLOCK_MAX[2] - 1.5],
+        "max": [g.BLOCK_MAX[0] - inset, g.BLOCK_MAX[1] - inset, g.BLOCK_MAX[2] + 1.5],
+    }
     crop: list[Region] = [bolt, plate, block, foot]
     return {"crop": crop, "bolt_top": bolt_top, "block_top_box": block_top_box, "spread": spread}
 
@@ -158,16 +169,24 @@ def synth_template(
 
     cfg = cfg or FastenerConfig()
     regions = synth_regions(cfg)
-    parts = render_template_parts(fastener_cfg=cfg, scale=scale, voxel_mm=voxel_mm, region_min=ROI_MIN,
-                                  region_max=ROI_MAX, projector_baseline_mm=projector_baseline_mm,
-                                  standoff_mm=standoff_mm)
+    parts = render_template_parts(
+        fastener_cfg=cfg,
+        scale=scale,
+        voxel_mm=voxel_mm,
+        region_min=ROI_MIN,
+        region_max=ROI_MAX,
+        projector_baseline_mm=projector_baseline_mm,
+        standoff_mm=standoff_mm,
+    )
     parts["rod_centerline"] = make_fastener(None, cfg).state(0.0, "tighten", meshes=False).centerline[::2]
     meta = {
         "built_by": "cpd_viewer.synth.template_spec.synth_template",
         "cpd_viewer_version": __version__,
-        "source": (f"synthetic fastener family (head {cfg.head_shape}, washer {cfg.washer}, clip {cfg.clip_layout}): "
-                   "the nominal fastener at 0 degrees seen by the noise-free camera (with its projector's shadows) "
-                   f"at the nominal pose ({standoff_mm:g} mm standoff); surfaces below 70 degrees incidence"),
+        "source": (
+            f"synthetic fastener family (head {cfg.head_shape}, washer {cfg.washer}, clip {cfg.clip_layout}): "
+            "the nominal fastener at 0 degrees seen by the noise-free camera (with its projector's shadows) "
+            f"at the nominal pose ({standoff_mm:g} mm standoff); surfaces below 70 degrees incidence"
+        ),
         "fastener": {k: v for k, v in asdict(cfg).items()},
         "height_spread_mm": regions["spread"],
         "standoff_mm": standoff_mm,
@@ -195,5 +214,11 @@ def scanner_for_template(scanner: ScannerConfig) -> dict[str, float]:
     return {"standoff_mm": scanner.standoff_mm, "projector_baseline_mm": scanner.projector_baseline_mm}
 
 
-__all__ = ["flat_top_radius", "head_outer_radius", "height_spread", "scanner_for_template", "synth_regions",
-           "synth_template"]
+__all__ = [
+    "flat_top_radius",
+    "head_outer_radius",
+    "height_spread",
+    "scanner_for_template",
+    "synth_regions",
+    "synth_template",
+]

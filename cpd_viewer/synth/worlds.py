@@ -41,9 +41,16 @@ from cpd_viewer.synth.config import FastenerConfig, ScannerConfig
 
 FAMILIES: dict[str, dict[str, Any]] = {
     "wj8": {},
-    "hex-flange": {"head_shape": "hex", "head_radius_mm": 18.0, "head_chamfer_deg": 30.0, "head_height_mm": 15.0,
-                   "washer": "flange", "washer_outer_radius_mm": 24.0, "washer_thickness_mm": 3.0,
-                   "clip_layout": "w2"},
+    "hex-flange": {
+        "head_shape": "hex",
+        "head_radius_mm": 18.0,
+        "head_chamfer_deg": 30.0,
+        "head_height_mm": 15.0,
+        "washer": "flange",
+        "washer_outer_radius_mm": 24.0,
+        "washer_thickness_mm": 3.0,
+        "clip_layout": "w2",
+    },
     "hex-washer": {"head_shape": "hex", "head_radius_mm": 18.0, "head_chamfer_deg": 30.0, "head_height_mm": 15.0},
 }
 """Family -> FastenerConfig fields of its geometry."""
@@ -51,11 +58,19 @@ FAMILIES: dict[str, dict[str, Any]] = {
 TOLERANCES: dict[str, dict[str, dict[str, Any]]] = {
     "default": {"fastener": {}, "scanner": {}},
     "wide": {
-        "fastener": {"shape_variation_mm": 0.2, "free_height_tol_mm": 0.5, "rod_radius_tol_mm": 0.15,
-                     "arch_lambda_range": (1.0, 1.3), "arch_gap_at_max_range_mm": (0.0, 0.5),
-                     "preload_range_mm": (0.0, 0.2), "hysteresis_range_mm": (0.03, 0.2),
-                     "placement_tol_mm": 1.5, "placement_tol_deg": 1.5, "block_height_tol_mm": 0.3,
-                     "bolt_head_height_tol_mm": 0.3},
+        "fastener": {
+            "shape_variation_mm": 0.2,
+            "free_height_tol_mm": 0.5,
+            "rod_radius_tol_mm": 0.15,
+            "arch_lambda_range": (1.0, 1.3),
+            "arch_gap_at_max_range_mm": (0.0, 0.5),
+            "preload_range_mm": (0.0, 0.2),
+            "hysteresis_range_mm": (0.03, 0.2),
+            "placement_tol_mm": 1.5,
+            "placement_tol_deg": 1.5,
+            "block_height_tol_mm": 0.3,
+            "bolt_head_height_tol_mm": 0.3,
+        },
         "scanner": {"pose_jitter_tilt_deg": 5.0, "noise_sigma_range_mm": (0.02, 0.06)},
     },
 }
@@ -63,8 +78,12 @@ TOLERANCES: dict[str, dict[str, dict[str, Any]]] = {
 
 CAMERAS: dict[str, dict[str, Any]] = {
     "a": {},
-    "b": {"standoff_mm": 480.0, "projector_baseline_mm": 80.0, "focal_px": 2000.0,
-          "noise_sigma_range_mm": (0.03, 0.06)},
+    "b": {
+        "standoff_mm": 480.0,
+        "projector_baseline_mm": 80.0,
+        "focal_px": 2000.0,
+        "noise_sigma_range_mm": (0.03, 0.06),
+    },
 }
 """Camera -> ScannerConfig field overrides (applied after the tolerances)."""
 
@@ -85,7 +104,12 @@ class World:
 
 
 PRESETS: tuple[str, ...] = (
-    "default", "wide", "hex-flange/default", "hex-flange/wide", "hex-washer/wide", "wj8/default/b",
+    "default",
+    "wide",
+    "hex-flange/default",
+    "hex-flange/wide",
+    "hex-washer/wide",
+    "wj8/default/b",
 )
 """The worlds the robustness evaluation runs on by default."""
 
@@ -128,8 +152,11 @@ def describe(w: World) -> dict[str, Any]:
 
     base_f, base_s = asdict(FastenerConfig()), asdict(ScannerConfig(scale=w.scanner.scale))
     f, s = asdict(w.fastener), asdict(w.scanner)
-    return {"name": w.name, "fastener": {k: v for k, v in f.items() if v != base_f[k]},
-            "scanner": {k: v for k, v in s.items() if v != base_s[k]}}
+    return {
+        "name": w.name,
+        "fastener": {k: v for k, v in f.items() if v != base_f[k]},
+        "scanner": {k: v for k, v in s.items() if v != base_s[k]},
+    }
 
 
 __all__ = ["CAMERAS", "FAMILIES", "PRESETS", "TOLERANCES", "World", "describe", "world"]

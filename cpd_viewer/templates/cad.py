@@ -115,8 +115,7 @@ def _vertices(meshes: list[trimesh.Trimesh]) -> Points:
     return np.concatenate([np.asarray(m.vertices, float) for m in meshes]) if meshes else np.zeros((0, 3))
 
 
-def roi_box(parts: dict[str, list[trimesh.Trimesh]], centerline: Points, rod_radius: float,
-            margins: Margins) -> Box:
+def roi_box(parts: dict[str, list[trimesh.Trimesh]], centerline: Points, rod_radius: float, margins: Margins) -> Box:
     """The ROI: clip, bolt and block with ``roi_mm`` around them, out to plate edges nearby."""
     pts = [centerline - [0, 0, rod_radius], centerline + [0, 0, rod_radius]]
     for n in ("bolt", "washer", "insulation_block"):
@@ -181,15 +180,21 @@ def _block_region(block: list[trimesh.Trimesh], m: Margins) -> tuple[Region, dic
     dy = m.placement_tol_mm + 0.6 * rail_yaw_mm + m.registration_error_mm
     top = float(v[:, 2].max())
     z1 = top + m.block_height_tol_mm + m.registration_error_mm + 0.3
-    R = np.array([[math.cos(math.radians(yaw)), -math.sin(math.radians(yaw)), 0.0],
-                  [math.sin(math.radians(yaw)), math.cos(math.radians(yaw)), 0.0], [0.0, 0.0, 1.0]])
+    R = np.array(
+        [
+            [math.cos(math.radians(yaw)), -math.sin(math.radians(yaw)), 0.0],
+            [math.sin(math.radians(yaw)), math.cos(math.radians(yaw)), 0.0],
+            [0.0, 0.0, 1.0],
+        ]
+    )
     local = (v - np.r_[c, 0.0]) @ R
     llo, lhi = local.min(axis=0), local.max(axis=0)
     inset = m.placement_tol_mm + 0.6
     if abs(yaw) < 0.05:
         lo, hi = v.min(axis=0), v.max(axis=0)
-        region: Region = Box("insulation_block", np.array([lo[0] - dx, lo[1] - dy, -40.0]),
-                             np.array([hi[0] + dx, hi[1] + dy, z1]))
+        region: Region = Box(
+            "insulation_block", np.array([lo[0] - dx, lo[1] - dy, -40.0]), np.array([hi[0] + dx, hi[1] + dy, z1])
+        )
         tb = {"min": [lo[0] + inset, lo[1] + inset, top - 1.5], "max": [hi[0] - inset, hi[1] - inset, top + 1.5]}
     else:
         lo_l = np.array([llo[0] - dx, llo[1] - dy, -40.0])
@@ -236,10 +241,15 @@ def _rail_foot_region(rail: VisibleSurface, roi: Box, m: Margins) -> tuple[HalfS
     offset += shift * float(np.hypot(normal[0], normal[1])) + above * normal[2]
     grow = m.roi_growth_mm + 5.0
     edge_y = float(q[:, 1].min())
-    within = Box("rail_foot.within", np.array([roi.min[0] - grow, edge_y - shift - m.registration_error_mm, -40.0]),
-                 np.array([roi.max[0] + grow, roi.max[1] + 2.0, 40.0 + float(q[:, 2].max())]))
-    return HalfSpace("rail_foot", normal, offset, within), {"rail_foot_slope": float(np.hypot(a, b)),
-                                                            "rail_foot_edge_y": edge_y}
+    within = Box(
+        "rail_foot.within",
+        np.array([roi.min[0] - grow, edge_y - shift - m.registration_error_mm, -40.0]),
+        np.array([roi.max[0] + grow, roi.max[1] + 2.0, 40.0 + float(q[:, 2].max())]),
+    )
+    return HalfSpace("rail_foot", normal, offset, within), {
+        "rail_foot_slope": float(np.hypot(a, b)),
+        "rail_foot_edge_y": edge_y,
+    }
 
 
 def fit_regions(
@@ -280,8 +290,13 @@ def fit_regions(
         foot, info = _rail_foot_region(rail, roi, m)
         fit.update(info)
     y_hi = fit["rail_foot_edge_y"] + 1.0 if foot is not None else float(roi.max[1]) + grow
-    crop.append(Box("base_plate", np.array([roi.min[0] - grow, roi.min[1] - grow, -40.0]),
-                    np.array([roi.max[0] + grow, y_hi, min(plate_top, 0.0) + 2.5])))
+    crop.append(
+        Box(
+            "base_plate",
+            np.array([roi.min[0] - grow, roi.min[1] - grow, -40.0]),
+            np.array([roi.max[0] + grow, y_hi, min(plate_top, 0.0) + 2.5]),
+        )
+    )
     block, block_top_box, block_top = _block_region(parts["insulation_block"], m)
     crop.append(block)
     if foot is not None:
@@ -289,8 +304,9 @@ def fit_regions(
     # the bolt-top plane: inside the head's flat top, any height it takes
     z_top, _, _ = flat_top(parts["bolt"])
     r_flat = _flat_top_inscribed_radius(parts["bolt"])
-    bolt_top = Cylinder("bolt_top", np.zeros(2), 0.7 * r_flat, z_top - travel_mm - m.height_tol_mm - 3.0,
-                        z_top + m.height_tol_mm + 5.0)
+    bolt_top = Cylinder(
+        "bolt_top", np.zeros(2), 0.7 * r_flat, z_top - travel_mm - m.height_tol_mm - 3.0, z_top + m.height_tol_mm + 5.0
+    )
     fit.update(bolt_top_z=z_top, flat_top_radius_mm=r_flat, block_top_z=block_top)
     return {"crop": crop, "bolt_top": bolt_top, "block_top_box": block_top_box, "fit": fit}
 
@@ -358,8 +374,11 @@ def template_from_meshes(parts: dict[str, list[trimesh.Trimesh]], inputs: CadTem
     if unknown:
         raise ValueError(f"unknown CAD part(s) {', '.join(unknown)} (known: {', '.join(CAD_PARTS)})")
     scanner = inputs.scanner or ScannerConfig()
-    T_nom = (np.asarray(inputs.nominal_T_scan_template, float) if inputs.nominal_T_scan_template is not None
-             else nominal_T_scan_template(scanner.standoff_mm))
+    T_nom = (
+        np.asarray(inputs.nominal_T_scan_template, float)
+        if inputs.nominal_T_scan_template is not None
+        else nominal_T_scan_template(scanner.standoff_mm)
+    )
     meta: dict[str, Any] = dict(inputs.meta)
     if inputs.centerline is not None:
         centerline = np.asarray(inputs.centerline, float)
@@ -372,26 +391,40 @@ def template_from_meshes(parts: dict[str, list[trimesh.Trimesh]], inputs: CadTem
         meta["centerline"] = "given polyline"
     else:
         if not parts.get("clip"):
-            raise ValueError("the nominal clip centerline needs a clip mesh (--cad clip=FILE) or a polyline (--centerline)")
+            raise ValueError(
+                "the nominal clip centerline needs a clip mesh (--cad clip=FILE) or a polyline (--centerline)"
+            )
         tube = clip_tube(parts["clip"], inputs.rod_radius_mm)
         centerline, radius = tube.centerline, tube.radius_mm
-        meta["centerline"] = {"from": "tube fit to the clip mesh", "radius_mm": round(tube.radius_mm, 4),
-                              "line_fraction": round(tube.line_fraction, 4), "spread_mm": round(tube.spread_mm, 4),
-                              "pieces": tube.pieces, "length_mm": round(float(np.linalg.norm(
-                                  np.diff(centerline, axis=0), axis=1).sum()), 2)}
+        meta["centerline"] = {
+            "from": "tube fit to the clip mesh",
+            "radius_mm": round(tube.radius_mm, 4),
+            "line_fraction": round(tube.line_fraction, 4),
+            "spread_mm": round(tube.spread_mm, 4),
+            "pieces": tube.pieces,
+            "length_mm": round(float(np.linalg.norm(np.diff(centerline, axis=0), axis=1).sum()), 2),
+        }
     travel = inputs.thread_pitch_mm * inputs.max_angle_deg / 360.0
     roi = roi_box(parts, centerline, radius, inputs.margins)
     pts, rail, counts = visible_parts(parts, scanner, T_nom, roi, inputs.voxel_mm, scale=inputs.render_scale)
     regions = fit_regions(parts, roi, travel_mm=travel, margins=inputs.margins, rail=rail)
     for n, p in pts.items():
         if len(p) < 50:
-            raise ValueError(f"CAD part {n}: only {len(p)} points are visible from the nominal camera "
-                             "(frame or units wrong? the camera looks down the template's -z)")
+            raise ValueError(
+                f"CAD part {n}: only {len(p)} points are visible from the nominal camera "
+                "(frame or units wrong? the camera looks down the template's -z)"
+            )
     pts["rod_centerline"] = centerline
-    meta.update(visibility={"max_incidence_deg": MAX_INCIDENCE_DEG, "projector_baseline_mm":
-                            scanner.projector_baseline_mm, "standoff_mm": scanner.standoff_mm, "parts": counts},
-                regions_fit={k: (round(v, 4) if isinstance(v, float) else v) for k, v in regions["fit"].items()},
-                margins=asdict(inputs.margins))
+    meta.update(
+        visibility={
+            "max_incidence_deg": MAX_INCIDENCE_DEG,
+            "projector_baseline_mm": scanner.projector_baseline_mm,
+            "standoff_mm": scanner.standoff_mm,
+            "parts": counts,
+        },
+        regions_fit={k: (round(v, 4) if isinstance(v, float) else v) for k, v in regions["fit"].items()},
+        margins=asdict(inputs.margins),
+    )
     return Template(
         name=inputs.name,
         rod_radius_mm=float(round(radius, 4)),
@@ -410,5 +443,15 @@ def template_from_meshes(parts: dict[str, list[trimesh.Trimesh]], inputs: CadTem
     )
 
 
-__all__ = ["CAD_PARTS", "DEFAULT_VOXEL_MM", "TEMPLATE_PARTS", "CadTemplateInputs", "Margins", "clip_tube",
-           "fit_regions", "roi_box", "template_from_meshes", "visible_parts"]
+__all__ = [
+    "CAD_PARTS",
+    "DEFAULT_VOXEL_MM",
+    "TEMPLATE_PARTS",
+    "CadTemplateInputs",
+    "Margins",
+    "clip_tube",
+    "fit_regions",
+    "roi_box",
+    "template_from_meshes",
+    "visible_parts",
+]

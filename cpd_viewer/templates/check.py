@@ -116,21 +116,31 @@ class TemplateCheck:
         for s in self.scans:
             m = s.metrics
             reg, leak = m.get("registration", {}), m.get("leakage", {})
-            out.append(f"{s.status.upper():4}  {s.scan}: fitness {reg.get('fitness', float('nan')):.3f}, "
-                       f"RMSE {reg.get('rmse_mm', float('nan')):.3f} mm, rod {m.get('rod', {}).get('points_full', 0)}"
-                       f" points, leaked {leak.get('points_full', 0)}, coverage "
-                       f"{m.get('coverage', {}).get('fraction', float('nan')):.0%}"
-                       + ("".join(f"\n      - {r}" for r in s.reasons)))
+            out.append(
+                f"{s.status.upper():4}  {s.scan}: fitness {reg.get('fitness', float('nan')):.3f}, "
+                f"RMSE {reg.get('rmse_mm', float('nan')):.3f} mm, rod {m.get('rod', {}).get('points_full', 0)}"
+                f" points, leaked {leak.get('points_full', 0)}, coverage "
+                f"{m.get('coverage', {}).get('fraction', float('nan')):.0%}"
+                + ("".join(f"\n      - {r}" for r in s.reasons))
+            )
         c = self.counts()
-        out.append(f"template {self.template!r}: {self.status} ({c['pass']} pass, {c['warn']} warn, {c['fail']} fail "
-                   f"of {len(self.scans)} scans)")
+        out.append(
+            f"template {self.template!r}: {self.status} ({c['pass']} pass, {c['warn']} warn, {c['fail']} fail "
+            f"of {len(self.scans)} scans)"
+        )
         return out
 
     def to_json(self) -> dict[str, Any]:
         """``report.json``."""
-        return {"format": "cpd_viewer.template_check/1", "template": self.template,
-                "template_path": self.template_path, "config_hash": self.config_hash, "status": self.status,
-                "counts": self.counts(), "scans": [s.to_json() for s in self.scans]}
+        return {
+            "format": "cpd_viewer.template_check/1",
+            "template": self.template,
+            "template_path": self.template_path,
+            "config_hash": self.config_hash,
+            "status": self.status,
+            "counts": self.counts(),
+            "scans": [s.to_json() for s in self.scans],
+        }
 
 
 def _rot_deg(R: np.ndarray) -> float:
@@ -161,8 +171,9 @@ def _view(res, template, T: Transform) -> CropView:
     return CropView(p, region, rod, np.zeros((0, 3)), top)
 
 
-def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transform | None = None,
-               keep_view: bool = True) -> ScanCheck:
+def check_scan(
+    template, scan, cfg=None, *, name: str = "scan", T_true: Transform | None = None, keep_view: bool = True
+) -> ScanCheck:
     """The template check of one scan.
 
     Args:
@@ -180,8 +191,9 @@ def check_scan(template, scan, cfg=None, *, name: str = "scan", T_true: Transfor
     return check_result(template, res, name=name, T_true=T_true, keep_view=keep_view)
 
 
-def check_result(template, res, *, name: str = "scan", T_true: Transform | None = None,
-                 keep_view: bool = True) -> ScanCheck:
+def check_result(
+    template, res, *, name: str = "scan", T_true: Transform | None = None, keep_view: bool = True
+) -> ScanCheck:
     """The template check of a pipeline result ``res`` of ``template`` (``check_scan`` without the run)."""
     from cpd_viewer.pipeline import plausibility_limits
 
@@ -194,12 +206,20 @@ def check_result(template, res, *, name: str = "scan", T_true: Transform | None 
     reg = res.registration
     view = None
     if reg is not None:
-        m["registration"] = {"fitness": _f(reg.fitness), "rmse_mm": _f(reg.rmse), "yaw_deg": _f(reg.yaw_deg),
-                             "tilt_deg": _f(reg.tilt_deg), "offset_mm": _f(reg.correction_from_nominal_mm, 3),
-                             "method": reg.method, "template_points": len(reg.aligned)}
+        m["registration"] = {
+            "fitness": _f(reg.fitness),
+            "rmse_mm": _f(reg.rmse),
+            "yaw_deg": _f(reg.yaw_deg),
+            "tilt_deg": _f(reg.tilt_deg),
+            "offset_mm": _f(reg.correction_from_nominal_mm, 3),
+            "method": reg.method,
+            "template_points": len(reg.aligned),
+        }
         if reg.ok and reg.fitness < FITNESS_WARN:
-            warns.append(f"registration: fitness {reg.fitness:.3f} < {FITNESS_WARN}: template points the scan does "
-                         "not have (surfaces it cannot see? another fastener type?)")
+            warns.append(
+                f"registration: fitness {reg.fitness:.3f} < {FITNESS_WARN}: template points the scan does "
+                "not have (surfaces it cannot see? another fastener type?)"
+            )
         if T_true is not None:
             dT = invert_transform(np.asarray(T_true, float)) @ reg.T_scan_template
             err_mm, err_deg = float(np.linalg.norm(dT[:3, 3])), _rot_deg(dT[:3, :3])
@@ -207,14 +227,19 @@ def check_result(template, res, *, name: str = "scan", T_true: Transform | None 
             if err_mm > TRUTH_FAIL_MM or err_deg > TRUTH_FAIL_DEG:
                 fails.append(f"registration: {err_mm:.3f} mm / {err_deg:.3f} deg off the true pose")
             elif err_mm > TRUTH_WARN_MM or err_deg > TRUTH_WARN_DEG:
-                warns.append(f"registration: {err_mm:.3f} mm / {err_deg:.3f} deg off the true pose "
-                             f"(> {TRUTH_WARN_MM} mm / {TRUTH_WARN_DEG} deg)")
+                warns.append(
+                    f"registration: {err_mm:.3f} mm / {err_deg:.3f} deg off the true pose "
+                    f"(> {TRUTH_WARN_MM} mm / {TRUTH_WARN_DEG} deg)"
+                )
     crop, pre = res.crop, res.preprocess
     if crop is not None and reg is not None and pre is not None:
         T = reg.T_scan_template
         m["regions"] = {"removed": {k: int(v) for k, v in crop.removed.items()}, "roi_points": int(crop.n_roi)}
-        m["rod"] = {"points_full": int(crop.rod_points_full), "points": len(crop.rod_points),
-                    "isolated_dropped": int(crop.n_isolated)}
+        m["rod"] = {
+            "points_full": int(crop.rod_points_full),
+            "points": len(crop.rod_points),
+            "isolated_dropped": int(crop.n_isolated),
+        }
         rod_full = to_frame(T, pre.source[crop.rod_index])
         lk = leaked(rod_full, plausibility_limits(template))
         by_part = {k: len(v) for k, v in lk.items()}
@@ -224,13 +249,18 @@ def check_result(template, res, *, name: str = "scan", T_true: Transform | None 
             total = n + int(crop.removed.get(part, 0))
             frac_of_part[part] = n / total if total else 0.0
             if frac_of_part[part] > PART_LEAK_FAIL:
-                fails.append(f"leakage: {n} points of the {part} ({frac_of_part[part]:.1%} of its {total} scanned "
-                             f"points) survive the crops into the rod set: its removal region is too small or misplaced")
+                fails.append(
+                    f"leakage: {n} points of the {part} ({frac_of_part[part]:.1%} of its {total} scanned "
+                    f"points) survive the crops into the rod set: its removal region is too small or misplaced"
+                )
             elif n >= PART_LEAK_WARN_POINTS:
                 warns.append(f"leakage: {n} points of the {part} ({frac_of_part[part]:.2%}) survive the crops")
-        m["leakage"] = {"points_full": len(idx), "by_part_full": by_part,
-                        "fraction_of_part": {k: _f(v, 6) for k, v in frac_of_part.items()},
-                        "fraction_of_rod": _f(len(idx) / max(len(rod_full), 1), 6)}
+        m["leakage"] = {
+            "points_full": len(idx),
+            "by_part_full": by_part,
+            "fraction_of_part": {k: _f(v, 6) for k, v in frac_of_part.items()},
+            "fraction_of_rod": _f(len(idx) / max(len(rod_full), 1), 6),
+        }
         cl = template.parts.get("rod_centerline")
         if cl is not None and len(cl) > 1 and len(rod_full):
             from .tube import distance_to_polyline
@@ -239,32 +269,49 @@ def check_result(template, res, *, name: str = "scan", T_true: Transform | None 
             frac_off = float(off.mean())
             m["rod"]["off_clip"] = int(off.sum())
             m["rod"]["off_clip_fraction"] = _f(frac_off, 6)
-            msg = (f"rod: {int(off.sum())} rod points ({frac_off:.1%}) lie more than {OFF_CLIP_MM:g} mm off the clip's "
-                   "nominal surface: something the removal regions do not cover (a missing or misplaced region?)")
+            msg = (
+                f"rod: {int(off.sum())} rod points ({frac_off:.1%}) lie more than {OFF_CLIP_MM:g} mm off the clip's "
+                "nominal surface: something the removal regions do not cover (a missing or misplaced region?)"
+            )
             if frac_off > OFF_CLIP_FAIL:
                 fails.append(msg)
             elif frac_off > OFF_CLIP_WARN:
                 warns.append(msg)
         if res.checks is not None:
-            m["leakage"]["checks_stage"] = {"points": int(res.checks.leaked_points),
-                                            "fraction": _f(res.checks.leak_fraction, 6)}
+            m["leakage"]["checks_stage"] = {
+                "points": int(res.checks.leaked_points),
+                "fraction": _f(res.checks.leak_fraction, 6),
+            }
         if keep_view:
             v = _view(res, template, T)
             view = CropView(v.points, v.region, v.rod, rod_full[idx], v.bolt_top)
     if res.checks is not None:
-        m["coverage"] = {"fraction": _f(res.checks.coverage), "vs_template": _f(
-            res.checks.diagnostics.metrics.get("coverage_vs_template", float("nan")))}
+        m["coverage"] = {
+            "fraction": _f(res.checks.coverage),
+            "vs_template": _f(res.checks.diagnostics.metrics.get("coverage_vs_template", float("nan"))),
+        }
         m["bolt_top_z_mm"] = _f(res.checks.bolt_top_z_mm)
     if res.plane is not None:
-        m["plane"] = {"inliers": len(res.plane.inliers), "points": int(res.plane.n_points),
-                      "rms_mm": _f(res.plane.rms_mm), "tilt_deg": _f(res.plane.tilt_deg)}
+        m["plane"] = {
+            "inliers": len(res.plane.inliers),
+            "points": int(res.plane.n_points),
+            "rms_mm": _f(res.plane.rms_mm),
+            "tilt_deg": _f(res.plane.tilt_deg),
+        }
     status = "fail" if fails else "warn" if warns else "pass"
-    return ScanCheck(name, status, tuple(dict.fromkeys(fails + warns)), m, view if keep_view else None,
-                     None if reg is None else reg.T_scan_template)
+    return ScanCheck(
+        name,
+        status,
+        tuple(dict.fromkeys(fails + warns)),
+        m,
+        view if keep_view else None,
+        None if reg is None else reg.T_scan_template,
+    )
 
 
-def check_scans(template, scans: list[tuple[str, Any, Transform | None]], cfg=None,
-                keep_view: bool = True) -> TemplateCheck:
+def check_scans(
+    template, scans: list[tuple[str, Any, Transform | None]], cfg=None, keep_view: bool = True
+) -> TemplateCheck:
     """The template check of (name, scan, true pose or None) triples."""
     from cpd_viewer.config import PipelineConfig, config_hash
 
@@ -273,5 +320,17 @@ def check_scans(template, scans: list[tuple[str, Any, Transform | None]], cfg=No
     return TemplateCheck(template.name, None if template.path is None else str(template.path), config_hash(cfg), out)
 
 
-__all__ = ["FITNESS_WARN", "OFF_CLIP_FAIL", "OFF_CLIP_MM", "OFF_CLIP_WARN", "PART_LEAK_FAIL", "PART_LEAK_WARN_POINTS",
-           "CropView", "ScanCheck", "TemplateCheck", "check_result", "check_scan", "check_scans"]
+__all__ = [
+    "FITNESS_WARN",
+    "OFF_CLIP_FAIL",
+    "OFF_CLIP_MM",
+    "OFF_CLIP_WARN",
+    "PART_LEAK_FAIL",
+    "PART_LEAK_WARN_POINTS",
+    "CropView",
+    "ScanCheck",
+    "TemplateCheck",
+    "check_result",
+    "check_scan",
+    "check_scans",
+]

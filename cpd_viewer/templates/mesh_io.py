@@ -25,9 +25,25 @@ from .meshes import axis_mapping
 MESH_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".glb", ".gltf")
 """Mesh files ``--cad`` reads."""
 
-_TRIMESH_UNITS = {"meters": "m", "meter": "m", "m": "m", "millimeters": "mm", "millimeter": "mm", "mm": "mm",
-                  "centimeters": "cm", "centimeter": "cm", "cm": "cm", "inches": "in", "inch": "in", "in": "in",
-                  "feet": "ft", "foot": "ft", "ft": "ft", "microns": "um", "um": "um"}
+_TRIMESH_UNITS = {
+    "meters": "m",
+    "meter": "m",
+    "m": "m",
+    "millimeters": "mm",
+    "millimeter": "mm",
+    "mm": "mm",
+    "centimeters": "cm",
+    "centimeter": "cm",
+    "cm": "cm",
+    "inches": "in",
+    "inch": "in",
+    "in": "in",
+    "feet": "ft",
+    "foot": "ft",
+    "ft": "ft",
+    "microns": "um",
+    "um": "um",
+}
 
 
 def load_meshes(path: str | os.PathLike[str]) -> tuple[list[trimesh.Trimesh], str | None]:
@@ -202,9 +218,11 @@ def load_assembly(
     mode = origin or ("keep" if frame is not None and not what.startswith("axis") else "auto")
     scale = {str(f): UNITS_MM[u] for f, (u, _) in decided.items()}
     rotated = {n: [transformed(m, T, UNITS_MM[decided[f][0]]) for m, _, f in lst] for n, lst in raw.items()}
-    meta: dict[str, Any] = {"files": {n: [str(f) for _, _, f in lst] for n, lst in raw.items()},
-                            "units": {str(f): {"units": u, "why": why} for f, (u, why) in decided.items()},
-                            "frame": what}
+    meta: dict[str, Any] = {
+        "files": {n: [str(f) for _, _, f in lst] for n, lst in raw.items()},
+        "units": {str(f): {"units": u, "why": why} for f, (u, why) in decided.items()},
+        "frame": what,
+    }
     shift = np.zeros(3)
     if mode == "auto":
         if "bolt" not in rotated or "base_plate" not in rotated:
@@ -212,8 +230,10 @@ def load_assembly(
         try:
             o, info = find_origin(rotated["bolt"], rotated["base_plate"])
         except ValueError as err:
-            raise ValueError(f"--origin auto: the bolt or base plate has {err}; the template's +z must be "
-                             "the CAD's up (give --frame)") from None
+            raise ValueError(
+                f"--origin auto: the bolt or base plate has {err}; the template's +z must be "
+                "the CAD's up (give --frame)"
+            ) from None
         shift = -o
         meta["origin"] = {"mode": "auto: the bolt's flat top centre at the base plate's seating face", **info}
     elif mode == "keep":

@@ -63,8 +63,9 @@ def detect_units(meshes: list[trimesh.Trimesh], hint: str | None = None, *, wher
         return UnitsDecision("m", 1000.0, f"auto: largest extent {extent:.4g} < {METRES_BELOW:g} -> metres")
     if extent > MM_ABOVE:
         return UnitsDecision("mm", 1.0, f"auto: largest extent {extent:.4g} > {MM_ABOVE:g} -> millimetres")
-    raise ValueError(f"{where}: largest extent {extent:.4g} could be centimetres or inches; give the units "
-                     f"(--cad-units cm|in|...)")
+    raise ValueError(
+        f"{where}: largest extent {extent:.4g} could be centimetres or inches; give the units (--cad-units cm|in|...)"
+    )
 
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
@@ -157,8 +158,12 @@ def find_origin(bolt: list[trimesh.Trimesh], base_plate: list[trimesh.Trimesh]) 
     """
     z_top, xy, area = flat_top(bolt)
     z0 = seating_height(base_plate)
-    return np.array([xy[0], xy[1], z0]), {"bolt_top_z": z_top - z0, "bolt_top_area_mm2": area,
-                                          "plate_top_z": z0, "axis_xy": xy.tolist()}
+    return np.array([xy[0], xy[1], z0]), {
+        "bolt_top_z": z_top - z0,
+        "bolt_top_area_mm2": area,
+        "plate_top_z": z0,
+        "axis_xy": xy.tolist(),
+    }
 
 
 def surface_samples(
@@ -213,5 +218,19 @@ def rotation_deg(R: npt.ArrayLike) -> float:
     return math.degrees(math.acos(float(np.clip((np.trace(np.asarray(R)) - 1.0) / 2.0, -1.0, 1.0))))
 
 
-__all__ = ["METRES_BELOW", "MM_ABOVE", "UNITS_MM", "UnitsDecision", "axis_mapping", "concatenate", "detect_units",
-           "find_origin", "flat_top", "rotation_deg", "seating_height", "surface_samples", "transformed", "up_faces"]
+__all__ = [
+    "METRES_BELOW",
+    "MM_ABOVE",
+    "UNITS_MM",
+    "UnitsDecision",
+    "axis_mapping",
+    "concatenate",
+    "detect_units",
+    "find_origin",
+    "flat_top",
+    "rotation_deg",
+    "seating_height",
+    "surface_samples",
+    "transformed",
+    "up_faces",
+]

@@ -50,8 +50,15 @@ def truth_poses_from_manifest(path: str | os.PathLike[str]) -> dict[str, Transfo
     return out
 
 
-def check_template(template, paths: list[Path], cfg=None, *, units: str = "auto",
-                   truth: dict[str, Transform] | None = None, keep_view: bool = True) -> TemplateCheck:
+def check_template(
+    template,
+    paths: list[Path],
+    cfg=None,
+    *,
+    units: str = "auto",
+    truth: dict[str, Transform] | None = None,
+    keep_view: bool = True,
+) -> TemplateCheck:
     """Load each scan (a file that cannot be read is a failed scan) and check the template on it."""
     from cpd_viewer.config import PipelineConfig, config_hash
     from cpd_viewer.io import load_scan
@@ -66,8 +73,9 @@ def check_template(template, paths: list[Path], cfg=None, *, units: str = "auto"
             continue
         T = (truth or {}).get(Path(p).name)
         out.append(check_scan(template, scan, cfg, name=str(p), T_true=T, keep_view=keep_view))
-    return TemplateCheck(template.name, None if template.path is None else str(template.path), config_hash(cfg),
-                         tuple(out))
+    return TemplateCheck(
+        template.name, None if template.path is None else str(template.path), config_hash(cfg), tuple(out)
+    )
 
 
 def _stem(name: str, used: set[str]) -> str:
@@ -109,12 +117,25 @@ def crop_image(template, check: ScanCheck) -> bytes:
             for s0, s1 in segs:
                 if roi.contains(np.array([s0]))[0] or roi.contains(np.array([s1]))[0]:
                     ax.plot([s0[a], s1[a]], [s0[b], s1[b]], color=col, lw=0.8)
-            ax.plot([], [], color=col, lw=3, label=f"{r.name} ({r.kind}): {check.metrics.get('regions', {}).get('removed', {}).get(r.name, 0)}")
+            ax.plot(
+                [],
+                [],
+                color=col,
+                lw=3,
+                label=f"{r.name} ({r.kind}): {check.metrics.get('regions', {}).get('removed', {}).get(r.name, 0)}",
+            )
         rod = v.rod[:: max(1, len(v.rod) // MAX_DRAWN_POINTS)]
         ax.scatter(rod[:, a], rod[:, b], s=0.8, c="#1a7f37", linewidths=0, rasterized=True, label=f"rod {len(v.rod)}")
         if len(v.bolt_top):
-            ax.scatter(v.bolt_top[::4, a], v.bolt_top[::4, b], s=0.6, c="#0969da", linewidths=0, rasterized=True,
-                       label="bolt-top plane points")
+            ax.scatter(
+                v.bolt_top[::4, a],
+                v.bolt_top[::4, b],
+                s=0.6,
+                c="#0969da",
+                linewidths=0,
+                rasterized=True,
+                label="bolt-top plane points",
+            )
         if len(v.leaked):
             ax.scatter(v.leaked[:, a], v.leaked[:, b], s=6, c="red", linewidths=0, label=f"leaked {len(v.leaked)}")
         lo, hi = template.roi.min, template.roi.max
@@ -125,8 +146,10 @@ def crop_image(template, check: ScanCheck) -> bytes:
         ax.set_ylabel(f"template {'xyz'[b]} (mm)")
         ax.set_title(label, fontsize=10)
     axes[0].legend(loc="upper left", fontsize=7, markerscale=4, framealpha=0.8)
-    fig.suptitle(f"{Path(check.scan).name}: {check.status.upper()}"
-                 + (f" -- {check.reasons[0]}" if check.reasons else ""), fontsize=10)
+    fig.suptitle(
+        f"{Path(check.scan).name}: {check.status.upper()}" + (f" -- {check.reasons[0]}" if check.reasons else ""),
+        fontsize=10,
+    )
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -137,11 +160,20 @@ def crop_image(template, check: ScanCheck) -> bytes:
 def markdown(report: TemplateCheck, images: dict[str, str]) -> str:
     """``report.md``: the summary, a table of the scans, the reasons and the images."""
     c = report.counts()
-    lines = [f"# Template check: {report.template}", "",
-             (f"Status **{report.status}**: {c['pass']} pass, {c['warn']} warn, {c['fail']} fail of "
-              f"{len(report.scans)} scans (pipeline config {report.config_hash})."), "",
-             ("| scan | status | fitness | RMSE (mm) | vs truth (mm / deg) | rod points | leaked | coverage | "
-              "plane inliers |"), "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        f"# Template check: {report.template}",
+        "",
+        (
+            f"Status **{report.status}**: {c['pass']} pass, {c['warn']} warn, {c['fail']} fail of "
+            f"{len(report.scans)} scans (pipeline config {report.config_hash})."
+        ),
+        "",
+        (
+            "| scan | status | fitness | RMSE (mm) | vs truth (mm / deg) | rod points | leaked | coverage | "
+            "plane inliers |"
+        ),
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for s in report.scans:
         m = s.metrics
         reg = m.get("registration", {})
@@ -151,10 +183,12 @@ def markdown(report: TemplateCheck, images: dict[str, str]) -> str:
         def num(x: Any, fmt: str) -> str:
             return format(x, fmt) if isinstance(x, (int, float)) else ""
 
-        lines.append(f"| {Path(s.scan).name} | {s.status} | {num(reg.get('fitness'), '.3f')} | "
-                     f"{num(reg.get('rmse_mm'), '.3f')} | {tr} | {m.get('rod', {}).get('points_full', '')} | "
-                     f"{m.get('leakage', {}).get('points_full', '')} | "
-                     f"{num(m.get('coverage', {}).get('fraction'), '.0%')} | {m.get('plane', {}).get('inliers', '')} |")
+        lines.append(
+            f"| {Path(s.scan).name} | {s.status} | {num(reg.get('fitness'), '.3f')} | "
+            f"{num(reg.get('rmse_mm'), '.3f')} | {tr} | {m.get('rod', {}).get('points_full', '')} | "
+            f"{m.get('leakage', {}).get('points_full', '')} | "
+            f"{num(m.get('coverage', {}).get('fraction'), '.0%')} | {m.get('plane', {}).get('inliers', '')} |"
+        )
     for s in report.scans:
         if s.reasons or s.scan in images:
             lines += ["", f"## {Path(s.scan).name}: {s.status}", ""]
@@ -169,8 +203,7 @@ IMAGES = ("all", "problems", "none")
 example), none."""
 
 
-def write_report(report: TemplateCheck, out_dir: str | os.PathLike[str], template=None, *,
-                 images: str = "all") -> Path:
+def write_report(report: TemplateCheck, out_dir: str | os.PathLike[str], template=None, *, images: str = "all") -> Path:
     """Write ``report.json``, ``report.md`` and ``crops/*.png`` into ``out_dir``; returns ``report.json``.
 
     Args:
@@ -185,8 +218,11 @@ def write_report(report: TemplateCheck, out_dir: str | os.PathLike[str], templat
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pngs: dict[str, str] = {}
-    drawn = [s for k, s in enumerate(report.scans) if s.view is not None and (
-        images == "all" or (images == "problems" and (k == 0 or s.status != "pass")))]
+    drawn = [
+        s
+        for k, s in enumerate(report.scans)
+        if s.view is not None and (images == "all" or (images == "problems" and (k == 0 or s.status != "pass")))
+    ]
     if drawn:
         if template is None:
             from cpd_viewer.template import load_template
@@ -208,5 +244,13 @@ def write_report(report: TemplateCheck, out_dir: str | os.PathLike[str], templat
     return path
 
 
-__all__ = ["IMAGES", "MAX_DRAWN_POINTS", "REPORT_FORMAT", "check_template", "crop_image", "markdown",
-           "truth_poses_from_manifest", "write_report"]
+__all__ = [
+    "IMAGES",
+    "MAX_DRAWN_POINTS",
+    "REPORT_FORMAT",
+    "check_template",
+    "crop_image",
+    "markdown",
+    "truth_poses_from_manifest",
+    "write_report",
+]

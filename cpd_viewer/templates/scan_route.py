@@ -59,8 +59,13 @@ def _registered(scan, template, cfg, T_guess: Transform | None) -> tuple[Transfo
     return res.registration.T_scan_template, res
 
 
-def parts_in_regions(points_scan: Points, T_scan_template: Transform, regions: dict[str, list[Region]],
-                     voxel_mm: dict[str, float], within: Box | None = None) -> dict[str, Points]:
+def parts_in_regions(
+    points_scan: Points,
+    T_scan_template: Transform,
+    regions: dict[str, list[Region]],
+    voxel_mm: dict[str, float],
+    within: Box | None = None,
+) -> dict[str, Points]:
     """Template-frame points of each part: the scan points inside the part's regions (and inside
     ``within``, the ROI), thinned."""
     from cpd_viewer.synth.template_parts import voxel_centroids
@@ -77,8 +82,9 @@ def parts_in_regions(points_scan: Points, T_scan_template: Transform, regions: d
     return out
 
 
-def rail_yaw_deg(points_t: Points, roi: Box, *, search_deg: float = 20.0, cell_mm: float = 0.5,
-                 step_mm: float = 3.0) -> tuple[float, dict[str, float]]:
+def rail_yaw_deg(
+    points_t: Points, roi: Box, *, search_deg: float = 20.0, cell_mm: float = 0.5, step_mm: float = 3.0
+) -> tuple[float, dict[str, float]]:
     """The yaw (degrees, about template +z) of the long straight step edges in ``points_t``
     (template frame of a pose whose z axis and origin are right): the direction of the rail.
 
@@ -177,16 +183,28 @@ def rail_yaw_deg(points_t: Points, roi: Box, *, search_deg: float = 20.0, cell_m
         sigma = 1.4826 * float(np.median(np.abs(res[keep]))) + 1e-3
         keep = np.abs(res) < 3.0 * sigma
     yaw = best + math.degrees(math.atan(sol[0]))
-    return yaw, {"yaw_grid_deg": best, "lines": len(lines), "edge_groups": len(groups), "edge_points": int(keep.sum()),
-                 "line_rms_mm": float(np.sqrt(np.mean(res[keep] ** 2)))}
+    return yaw, {
+        "yaw_grid_deg": best,
+        "lines": len(lines),
+        "edge_groups": len(groups),
+        "edge_points": int(keep.sum()),
+        "line_rms_mm": float(np.sqrt(np.mean(res[keep] ** 2))),
+    }
 
 
 def clean_points(scan, roi: Box, T_scan_template: Transform, cfg) -> Points:
     """The scan's points in the ROI at ``T_scan_template``, flying pixels removed (the preprocess stage)."""
     from cpd_viewer.core.preprocess import preprocess
 
-    return preprocess(scan.points, roi.min, roi.max, np.asarray(T_scan_template, float), cfg.preprocess,
-                      organized_shape=scan.organized_shape, pixel_index=scan.pixel_index).points
+    return preprocess(
+        scan.points,
+        roi.min,
+        roi.max,
+        np.asarray(T_scan_template, float),
+        cfg.preprocess,
+        organized_shape=scan.organized_shape,
+        pixel_index=scan.pixel_index,
+    ).points
 
 
 def _level(p_t: Points) -> Transform:
@@ -230,8 +248,9 @@ def _head_centre(p_t: Points, bolt_regions: list[Region]) -> np.ndarray:
     return np.median(plateau[:, :2], axis=0)
 
 
-def _refine_pose(scan, spec_tpl_fn, roi: Box, T0: Transform, cfg, regions_by_part,
-                 vox) -> tuple[Transform, dict[str, Any]]:
+def _refine_pose(
+    scan, spec_tpl_fn, roi: Box, T0: Transform, cfg, regions_by_part, vox
+) -> tuple[Transform, dict[str, Any]]:
     """The pose from an approximate one and the scan alone: the base plate's plane (height and
     tilt), the rail's direction (yaw, ``rail_yaw_deg``), the bolt head's centre (axis), then the
     pipeline's registration against a template cut from the scan in that frame (the axis and
@@ -259,17 +278,21 @@ def _refine_pose(scan, spec_tpl_fn, roi: Box, T0: Transform, cfg, regions_by_par
     c = _head_centre(p_t, regions_by_part["bolt"])
     T = T @ np.array([[1, 0, 0, c[0]], [0, 1, 0, c[1]], [0, 0, 1, 0], [0, 0, 0, 1.0]])
     d0 = invert_transform(np.asarray(T0, float)) @ T
-    info["coarse"] = {"yaw_deg": round(yaw, 4), **{k: (round(v, 4) if isinstance(v, float) else v)
-                                                    for k, v in yinfo.items()},
-                      "moved_mm": round(float(np.linalg.norm(d0[:3, 3])), 4)}
+    info["coarse"] = {
+        "yaw_deg": round(yaw, 4),
+        **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in yinfo.items()},
+        "moved_mm": round(float(np.linalg.norm(d0[:3, 3])), 4),
+    }
     # 4. registration against a template cut from the scan in that frame
     parts = parts_in_regions(clean_points(scan, roi, T, cfg), T, regions_by_part, vox, roi)
     T1, res = _registered(scan, spec_tpl_fn(parts, T), cfg, T)
     d1 = invert_transform(T) @ T1
-    info["registration"] = {"fitness": round(res.registration.fitness, 4), "rmse_mm": round(res.registration.rmse, 4),
-                            "moved_mm": round(float(np.linalg.norm(d1[:3, 3])), 4),
-                            "rotated_deg": round(float(np.degrees(np.arccos(np.clip((np.trace(d1[:3, :3]) - 1) / 2,
-                                                                                      -1, 1)))), 4)}
+    info["registration"] = {
+        "fitness": round(res.registration.fitness, 4),
+        "rmse_mm": round(res.registration.rmse, 4),
+        "moved_mm": round(float(np.linalg.norm(d1[:3, 3])), 4),
+        "rotated_deg": round(float(np.degrees(np.arccos(np.clip((np.trace(d1[:3, :3]) - 1) / 2, -1, 1)))), 4),
+    }
     return T1, info
 
 
@@ -319,15 +342,22 @@ def template_from_scan(
     if reference is not None:
         roi, crop, top = reference.roi, tuple(reference.crop_boxes), reference.bolt_top_box
         mg = dict(reference.midpoint_gap)
-        consts = {"rod_radius_mm": reference.rod_radius_mm, "thread_pitch_mm": reference.thread_pitch_mm,
-                  "max_angle_deg": reference.max_angle_deg}
+        consts = {
+            "rod_radius_mm": reference.rod_radius_mm,
+            "thread_pitch_mm": reference.thread_pitch_mm,
+            "max_angle_deg": reference.max_angle_deg,
+        }
         T_nom = reference.nominal_T_scan_template
         by_part = {n: [r for r in crop if r.name == n] for n in TEMPLATE_PARTS}
         T, res = _registered(scan, reference, cfg, T_guess)
         reg = res.registration
-        info["registration"] = {"against": reference.name, "fitness": round(reg.fitness, 4),
-                                "rmse_mm": round(reg.rmse, 4), "yaw_deg": round(reg.yaw_deg, 4),
-                                "tilt_deg": round(reg.tilt_deg, 4)}
+        info["registration"] = {
+            "against": reference.name,
+            "fitness": round(reg.fitness, 4),
+            "rmse_mm": round(reg.rmse, 4),
+            "yaw_deg": round(reg.yaw_deg, 4),
+            "tilt_deg": round(reg.tilt_deg, 4),
+        }
     elif regions is not None:
         roi, crop, top = regions["roi"], tuple(regions["crop"]), regions["bolt_top"]
         mg = dict(regions.get("midpoint_gap", {}))
@@ -337,14 +367,25 @@ def template_from_scan(
 
         def tpl_at(parts: dict[str, Points], T: Transform) -> Template:  # the bootstrap template
             _check_parts(parts)
-            return Template(name=name, rod_radius_mm=float(consts.get("rod_radius_mm", 6.5)),
-                            thread_pitch_mm=float(consts.get("thread_pitch_mm", 3.0)),
-                            max_angle_deg=float(consts.get("max_angle_deg", 270.0)), nominal_T_scan_template=T,
-                            parts=parts, registration_parts=TEMPLATE_PARTS, roi=roi, crop_boxes=crop,
-                            bolt_top_box=top, midpoint_gap=mg, axis_part="bolt", plane_part="base_plate")
+            return Template(
+                name=name,
+                rod_radius_mm=float(consts.get("rod_radius_mm", 6.5)),
+                thread_pitch_mm=float(consts.get("thread_pitch_mm", 3.0)),
+                max_angle_deg=float(consts.get("max_angle_deg", 270.0)),
+                nominal_T_scan_template=T,
+                parts=parts,
+                registration_parts=TEMPLATE_PARTS,
+                roi=roi,
+                crop_boxes=crop,
+                bolt_top_box=top,
+                midpoint_gap=mg,
+                axis_part="bolt",
+                plane_part="base_plate",
+            )
 
-        T, info["pose_refinement"] = _refine_pose(scan, tpl_at, roi, T_nom if T_guess is None else T_guess, cfg,
-                                                  by_part, vox)
+        T, info["pose_refinement"] = _refine_pose(
+            scan, tpl_at, roi, T_nom if T_guess is None else T_guess, cfg, by_part, vox
+        )
     else:
         raise ValueError("a template from a scan needs a reference template (CAD or existing) or regions")
     missing = [n for n in TEMPLATE_PARTS if not by_part.get(n)]
@@ -354,10 +395,21 @@ def template_from_scan(
     parts = parts_in_regions(clean, T, by_part, vox, roi)
     _check_parts(parts)
     radius = float(rod_radius_mm if rod_radius_mm is not None else consts.get("rod_radius_mm", 6.5))
-    base = Template(name=name, rod_radius_mm=radius, thread_pitch_mm=float(consts.get("thread_pitch_mm", 3.0)),
-                    max_angle_deg=float(consts.get("max_angle_deg", 270.0)), nominal_T_scan_template=T,
-                    parts=parts, registration_parts=TEMPLATE_PARTS, roi=roi, crop_boxes=crop, bolt_top_box=top,
-                    midpoint_gap=mg, axis_part="bolt", plane_part="base_plate")
+    base = Template(
+        name=name,
+        rod_radius_mm=radius,
+        thread_pitch_mm=float(consts.get("thread_pitch_mm", 3.0)),
+        max_angle_deg=float(consts.get("max_angle_deg", 270.0)),
+        nominal_T_scan_template=T,
+        parts=parts,
+        registration_parts=TEMPLATE_PARTS,
+        roi=roi,
+        crop_boxes=crop,
+        bolt_top_box=top,
+        midpoint_gap=mg,
+        axis_part="bolt",
+        plane_part="base_plate",
+    )
     if centerline is None:
         res = run_pipeline(scan, base, cfg, stop_after="centerline")
         if res.centerline is None or res.registration is None:
@@ -366,9 +418,12 @@ def template_from_scan(
         centerline, pieces = order_polyline(c_t, voxel_mm=1.0, link_mm=3.5, spacing_mm=1.0)
         if centerline[0, 0] > centerline[-1, 0]:
             centerline = centerline[::-1].copy()
-        info["centerline"] = {"from": "measured on the reference scan", "pieces": pieces,
-                              "points": len(res.centerline.points),
-                              "length_mm": round(float(np.linalg.norm(np.diff(centerline, axis=0), axis=1).sum()), 2)}
+        info["centerline"] = {
+            "from": "measured on the reference scan",
+            "pieces": pieces,
+            "points": len(res.centerline.points),
+            "length_mm": round(float(np.linalg.norm(np.diff(centerline, axis=0), axis=1).sum()), 2),
+        }
     # the parts without the clip: no point within a bar radius (+ CLIP_CLEARANCE_MM) of its centerline
     c_scan = transform_points(np.asarray(T, float), np.asarray(centerline, float))
     near_clip = distance_to_polyline(clean, c_scan) < radius + CLIP_CLEARANCE_MM
@@ -384,16 +439,21 @@ def template_from_scan(
     info["steep_points_excluded"] = int((~flat).sum())
     parts["rod_centerline"] = np.asarray(centerline, float)
     info["T_scan_template"] = np.round(T, 9).tolist()
-    tpl = replace(base, parts=parts, nominal_T_scan_template=np.asarray(T_nom, float),
-                  meta={**(meta or {}), "reference_scan": info})
+    tpl = replace(
+        base,
+        parts=parts,
+        nominal_T_scan_template=np.asarray(T_nom, float),
+        meta={**(meta or {}), "reference_scan": info},
+    )
     return tpl, info
 
 
 def _check_parts(parts: dict[str, Points]) -> None:
     few = [f"{n} ({len(p)})" for n, p in parts.items() if len(p) < 50]
     if few:
-        raise ValueError(f"parts {', '.join(few)} have fewer than 50 points in the reference scan "
-                         "(regions or pose wrong?)")
+        raise ValueError(
+            f"parts {', '.join(few)} have fewer than 50 points in the reference scan (regions or pose wrong?)"
+        )
 
 
 __all__ = ["parts_in_regions", "rail_yaw_deg", "template_from_scan"]

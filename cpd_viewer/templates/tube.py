@@ -64,8 +64,9 @@ NEIGHBOUR_MM = 0.25
 """Radius of the neighbourhood the radius estimate counts collapsed points in (mm)."""
 
 
-def tube_radius(points: Points, normals: npt.ArrayLike, *, r_min: float = 0.5, r_max: float = 60.0,
-                n_sample: int = 4000) -> float:
+def tube_radius(
+    points: Points, normals: npt.ArrayLike, *, r_min: float = 0.5, r_max: float = 60.0, n_sample: int = 4000
+) -> float:
     """The radius at which ``points - r normals`` collapse onto a curve (mm): where the collapsed
     points have the most neighbours within ``NEIGHBOUR_MM`` (on a curve their density is highest;
     at a wrong radius they spread over a tube of radius ``|r - r_true|``).
@@ -215,8 +216,13 @@ def chain_pieces(pieces: list[Points]) -> tuple[Points, int]:
 
 
 def order_polyline(
-    points: Points, *, voxel_mm: float = 0.5, link_mm: float | None = None, spacing_mm: float = 1.0,
-    min_piece_mm: float = 5.0, smooth_mm: float = 1.5,
+    points: Points,
+    *,
+    voxel_mm: float = 0.5,
+    link_mm: float | None = None,
+    spacing_mm: float = 1.0,
+    min_piece_mm: float = 5.0,
+    smooth_mm: float = 1.5,
 ) -> tuple[Points, int]:
     """An ordered, smoothed polyline through unordered centerline points.
 
@@ -271,8 +277,9 @@ def distance_to_polyline(points: Points, polyline: Points) -> npt.NDArray[np.flo
     return best
 
 
-def fit_tube(points: Points, normals: npt.ArrayLike, *, spacing_mm: float = 1.0,
-             radius_mm: float | None = None) -> TubeFit:
+def fit_tube(
+    points: Points, normals: npt.ArrayLike, *, spacing_mm: float = 1.0, radius_mm: float | None = None
+) -> TubeFit:
     """The bar radius and the ordered centerline of a tube's surface points.
 
     Args:
@@ -299,5 +306,13 @@ def fit_tube(points: Points, normals: npt.ArrayLike, *, spacing_mm: float = 1.0,
     return TubeFit(r, poly, frac, spread, pieces)
 
 
-__all__ = ["LINE_RATIO_MAX", "TubeFit", "chain_pieces", "distance_to_polyline", "fit_tube", "order_polyline",
-           "resample", "tube_radius"]
+__all__ = [
+    "LINE_RATIO_MAX",
+    "TubeFit",
+    "chain_pieces",
+    "distance_to_polyline",
+    "fit_tube",
+    "order_polyline",
+    "resample",
+    "tube_radius",
+]

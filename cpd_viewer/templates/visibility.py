@@ -28,9 +28,15 @@ MAX_INCIDENCE_DEG = 70.0
 """Surfaces seen at a steeper incidence drop out of real scans (the synthetic scanner's dropout
 starts here): template points are kept only below it, at the camera and at the projector."""
 
-RENDER_LABELS: dict[str, str] = {"bolt": "bolt", "washer": "washer", "base_plate": "base_plate",
-                                 "insulation_block": "insulation_block", "rail": "rail", "clip": "rod",
-                                 "other": "slab"}
+RENDER_LABELS: dict[str, str] = {
+    "bolt": "bolt",
+    "washer": "washer",
+    "base_plate": "base_plate",
+    "insulation_block": "insulation_block",
+    "rail": "rail",
+    "clip": "rod",
+    "other": "slab",
+}
 """CAD part -> the renderer's label it is cast with (``synth.geometry.PARTS``)."""
 
 
@@ -74,9 +80,13 @@ def visible_surfaces(
         raise ValueError(f"unknown part(s) {', '.join(unknown)} (known: {', '.join(RENDER_LABELS)})")
     cam = replace(
         ScannerConfig.ideal(scale),
-        width_px=scanner.width_px, height_px=scanner.height_px, focal_px=scanner.focal_px,
-        standoff_mm=scanner.standoff_mm, projector_baseline_mm=scanner.projector_baseline_mm,
-        dropout_start_deg=max_incidence_deg, dropout_full_deg=max_incidence_deg + 1e-6,
+        width_px=scanner.width_px,
+        height_px=scanner.height_px,
+        focal_px=scanner.focal_px,
+        standoff_mm=scanner.standoff_mm,
+        projector_baseline_mm=scanner.projector_baseline_mm,
+        dropout_start_deg=max_incidence_deg,
+        dropout_full_deg=max_incidence_deg + 1e-6,
     )
     meshes: dict[str, list[trimesh.Trimesh]] = {}
     for name, ms in parts.items():

@@ -71,8 +71,10 @@ class BackupReport:
 
     def summary(self) -> str:
         """One line for the CLI."""
-        s = (f"{self.path}: {self.files} files, {self.bytes / 1e6:.1f} MB; {self.scans} scans, {self.labels} labels, "
-             f"{self.models} models")
+        s = (
+            f"{self.path}: {self.files} files, {self.bytes / 1e6:.1f} MB; {self.scans} scans, {self.labels} labels, "
+            f"{self.models} models"
+        )
         if self.features:
             s += ", feature cache"
         if self.scan_files:
@@ -164,7 +166,9 @@ def backup_workspace(
             p = Path(row.scan.path)
             full = (p if p.is_absolute() else rootp / p).resolve()
             if not full.is_relative_to(rootp) or not full.is_file():
-                rep.skipped.append(f"scan {row.scan.id}: {row.scan.path} is {'missing' if full.is_relative_to(rootp) else 'outside the workspace'}")
+                rep.skipped.append(
+                    f"scan {row.scan.id}: {row.scan.path} is {'missing' if full.is_relative_to(rootp) else 'outside the workspace'}"
+                )
                 continue
             members.append((full.relative_to(rootp).as_posix(), full))
             rep.scan_files += 1
@@ -198,7 +202,7 @@ class _BytesReader:
     def read(self, n: int = -1) -> bytes:
         """Up to ``n`` bytes (all that is left when negative)."""
         end = len(self._data) if n < 0 else self._pos + n
-        out = self._data[self._pos:end]
+        out = self._data[self._pos : end]
         self._pos += len(out)
         return out
 
@@ -250,8 +254,16 @@ def restore_workspace(archive: str | os.PathLike[str], dest: str | os.PathLike[s
     try:
         try:
             _extract(src, tmp)
-        except (OSError, EOFError, tarfile.TarError, json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError,
-                ValueError) as err:
+        except (
+            OSError,
+            EOFError,
+            tarfile.TarError,
+            json.JSONDecodeError,
+            UnicodeDecodeError,
+            KeyError,
+            TypeError,
+            ValueError,
+        ) as err:
             raise WorkspaceError(f"{src}: not a readable cpd_viewer backup ({one_line(err)})") from err
         _verify(tmp)
         for sub in SUBDIRS:

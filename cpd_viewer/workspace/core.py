@@ -196,8 +196,12 @@ class Workspace(FastenerTypesMixin):
         self._activate_compatible()
 
     def _activate_compatible(self) -> ModelRecord | None:
-        return _models.activate_compatible(self.store, feature_set=self.model_features, config_hash=self.config_hash,
-                                           fastener_types=self.fastener_types)
+        return _models.activate_compatible(
+            self.store,
+            feature_set=self.model_features,
+            config_hash=self.config_hash,
+            fastener_types=self.fastener_types,
+        )
 
     @property
     def model_features(self) -> str:
@@ -234,18 +238,27 @@ class Workspace(FastenerTypesMixin):
 
     def incompatibility(self, rec: ModelRecord) -> str | None:
         """Why a registered model cannot serve this workspace now (None when it can)."""
-        return _models.incompatibility(rec, feature_set=self.model_features, config_hash=self.config_hash,
-                                       fastener_types=self.fastener_types)
+        return _models.incompatibility(
+            rec, feature_set=self.model_features, config_hash=self.config_hash, fastener_types=self.fastener_types
+        )
 
     def compatible_models(self) -> list[ModelRecord]:
         """Registered models of the workspace's feature set and config, oldest first."""
-        return _models.compatible_models(self.store, feature_set=self.model_features, config_hash=self.config_hash,
-                                         fastener_types=self.fastener_types)
+        return _models.compatible_models(
+            self.store,
+            feature_set=self.model_features,
+            config_hash=self.config_hash,
+            fastener_types=self.fastener_types,
+        )
 
     def active_model(self) -> ModelRecord | None:
         """The active model when it fits the workspace's feature set and config, else None."""
-        return _models.active_model(self.store, feature_set=self.model_features, config_hash=self.config_hash,
-                                    fastener_types=self.fastener_types)
+        return _models.active_model(
+            self.store,
+            feature_set=self.model_features,
+            config_hash=self.config_hash,
+            fastener_types=self.fastener_types,
+        )
 
     def check_models(self) -> dict[int, str]:
         """Registered models whose files are not whole: version -> why (empty when all are)."""
@@ -302,8 +315,9 @@ class Workspace(FastenerTypesMixin):
 
         A file that cannot be read is reported in ``errors`` and skipped; the rest go in.
         """
-        return _importing.import_paths(self.store, paths, copy=copy, units=units, source=source,
-                                       fastener_type=self._fastener_type)
+        return _importing.import_paths(
+            self.store, paths, copy=copy, units=units, source=source, fastener_type=self._fastener_type
+        )
 
     def import_upload(self, filename: str, content: bytes, *, max_bytes: int | None = None) -> ImportResult:
         """Import one file uploaded through the browser (its name made safe, then copied into scans/).
@@ -311,8 +325,9 @@ class Workspace(FastenerTypesMixin):
         Raises:
             WorkspaceError: A name that is not a scan file's, or more than ``max_bytes`` (one line).
         """
-        return _importing.import_upload(self.store, filename, content, max_bytes=max_bytes,
-                                        fastener_type=self._fastener_type)
+        return _importing.import_upload(
+            self.store, filename, content, max_bytes=max_bytes, fastener_type=self._fastener_type
+        )
 
     def import_manifest(
         self,
@@ -323,8 +338,15 @@ class Workspace(FastenerTypesMixin):
         annotator: str = SYNTHETIC_ANNOTATOR,
     ) -> ImportResult:
         """Import the scans a manifest CSV lists, with their labels (``importing.import_manifest``)."""
-        return _importing.import_manifest(self.store, manifest, copy=copy, label=label, annotator=annotator,
-                                          fastener_type=self._fastener_type, known_types=self.fastener_types)
+        return _importing.import_manifest(
+            self.store,
+            manifest,
+            copy=copy,
+            label=label,
+            annotator=annotator,
+            fastener_type=self._fastener_type,
+            known_types=self.fastener_types,
+        )
 
     # -- features --------------------------------------------------------------------------
     def features_of(self, scan_id: int) -> np.ndarray | None:
@@ -368,9 +390,16 @@ class Workspace(FastenerTypesMixin):
         if s is None:
             return
         tt = self.type_templates
-        _extraction.record_result(self.store, self.cache, tt.template(s.fastener_type), scan_id, result,
-                                  feature_set=self.model_features, outcome=outcome,
-                                  template_fingerprint=tt.fingerprint(s.fastener_type))
+        _extraction.record_result(
+            self.store,
+            self.cache,
+            tt.template(s.fastener_type),
+            scan_id,
+            result,
+            feature_set=self.model_features,
+            outcome=outcome,
+            template_fingerprint=tt.fingerprint(s.fastener_type),
+        )
 
     def compute_features(
         self,
@@ -483,7 +512,9 @@ class Workspace(FastenerTypesMixin):
         pred = self.store.get_prediction(scan_id, rec.version)
         if pred is not None:
             ref = self.reference_of(scan_id) if is_relative(self.model_features) else None
-            return Suggestion(pred.angle_deg, pred.std_deg, rec.version, relative_to=None if ref is None else ref.scan_id)
+            return Suggestion(
+                pred.angle_deg, pred.std_deg, rec.version, relative_to=None if ref is None else ref.scan_id
+            )
         if features is None:
             features = self.features_of(scan_id)
         if features is None:
@@ -501,8 +532,9 @@ class Workspace(FastenerTypesMixin):
             return None
         if is_relative(self.model_features):
             s = self.store.get_scan(scan_id)
-            rel = _relative.relative_input(self.store, self.cache, self.feature_key, s.fastener_id if s else None,
-                                           np.asarray(features, np.float64))
+            rel = _relative.relative_input(
+                self.store, self.cache, self.feature_key, s.fastener_id if s else None, np.asarray(features, np.float64)
+            )
             if isinstance(rel, str):
                 return Suggestion(float("nan"), None, rec.version, note=rel)
             x_rel, ref = rel
@@ -524,8 +556,14 @@ class Workspace(FastenerTypesMixin):
             return 0
         if is_relative(self.model_feature_set(rec)):
             return _relative.predict_all_relative(self.store, self.cache, model, rec.version, self.feature_key)
-        return _models.predict_all(self.store, self.cache, model, rec.version, self.feature_key,
-                                   extra_columns=self.type_columns if len(self.fastener_types) > 1 else None)
+        return _models.predict_all(
+            self.store,
+            self.cache,
+            model,
+            rec.version,
+            self.feature_key,
+            extra_columns=self.type_columns if len(self.fastener_types) > 1 else None,
+        )
 
     def retrain(
         self,
@@ -567,12 +605,15 @@ class Workspace(FastenerTypesMixin):
         if len(labelled) < 2:
             raise WorkspaceError(f"need at least 2 labelled scans to train, have {len(labelled)}")
         report("features", 0.0, f"features for {len(labelled)} labelled scans")
-        self.compute_features(labelled, progress=lambda d, n: report("features", 0.05 * d / max(n, 1),
-                                                                     f"features {d}/{n}"), cancel=cancel)
+        self.compute_features(
+            labelled, progress=lambda d, n: report("features", 0.05 * d / max(n, 1), f"features {d}/{n}"), cancel=cancel
+        )
         if cancel is not None and cancel.is_set():
             raise TrainingCancelled("retrain cancelled")
         if fs != self.model_features:
-            raise WorkspaceError(f"the feature set changed to {self.model_features!r} during the retrain; retrain again")
+            raise WorkspaceError(
+                f"the feature set changed to {self.model_features!r} during the retrain; retrain again"
+            )
         ta = self.training_arrays()
         X, y, groups = ta.X.astype(np.float64), ta.y, ta.groups
         n = len(y)
@@ -587,8 +628,16 @@ class Workspace(FastenerTypesMixin):
             raise WorkspaceError(f"all {n} labels are {states[0]} deg: label at least two different states first")
 
         # 2.-3. Grouped CV, then the final ensemble.
-        fit = _training.fit_with_cv(X, y, groups, settings=st, feature_set=fs,
-                                    pitch_mm=float(self.template.thread_pitch_mm), report=report, cancel=cancel)
+        fit = _training.fit_with_cv(
+            X,
+            y,
+            groups,
+            settings=st,
+            feature_set=fs,
+            pitch_mm=float(self.template.thread_pitch_mm),
+            report=report,
+            cancel=cancel,
+        )
         metrics = {
             "cv": fit.cv, "cv_folds": fit.folds, "cv_scans": int(np.isfinite(fit.y_cv).sum()), "train": fit.train,
             "n_labels": n, "n_fasteners": int(len(np.unique(groups))), "states": states,
@@ -602,8 +651,9 @@ class Workspace(FastenerTypesMixin):
                 "y_cv": [None if not np.isfinite(v) else round(float(v), 4) for v in fit.y_cv],
             },
         }  # fmt: skip
-        metrics["learning_curve"] = learning_report(X, y, groups, fs, float(self.template.thread_pitch_mm),
-                                                    seed=st.seed)
+        metrics["learning_curve"] = learning_report(
+            X, y, groups, fs, float(self.template.thread_pitch_mm), seed=st.seed
+        )
         report("final", 0.96, "saving the model")
         version, path = _models.save_and_register(
             self.store, self.root, fit.model, cfg=cfg, config_hash=h, feature_set=fs, feature_key=fk,
@@ -617,27 +667,45 @@ class Workspace(FastenerTypesMixin):
         report("predict", 0.98, "predicting every scan")
         self.predict_all(version)
         report("done", 1.0, f"model v{version} ready")
-        return RetrainResult(version, metrics, y.copy(), fit.y_cv, groups.copy(), ta.scan_ids.copy(), n, path,
-                             dict(ta.excluded), time.perf_counter() - t0)
+        return RetrainResult(
+            version,
+            metrics,
+            y.copy(),
+            fit.y_cv,
+            groups.copy(),
+            ta.scan_ids.copy(),
+            n,
+            path,
+            dict(ta.excluded),
+            time.perf_counter() - t0,
+        )
 
     # -- the "next most useful scan" queue -------------------------------------------------
     def next_useful(self, *, exclude: Iterable[int] = (), min_per_state: int = 2) -> int | None:
         """The unlabelled scan whose label would help the model most (``queue.next_useful``)."""
         tt = self.type_templates
-        return _queue.next_useful(self.store, self.cache, config_hash=self.config_hash, model=self.active_model(),
-                                  types=(tt.types, tt.default) if len(tt.types) > 1 else None,
-                                  exclude=exclude, min_per_state=min_per_state)
+        return _queue.next_useful(
+            self.store,
+            self.cache,
+            config_hash=self.config_hash,
+            model=self.active_model(),
+            types=(tt.types, tt.default) if len(tt.types) > 1 else None,
+            exclude=exclude,
+            min_per_state=min_per_state,
+        )
 
     # -- export and backup -----------------------------------------------------------------
     def export_labels_csv(self, path: str | os.PathLike[str], *, include_unlabelled: bool = False) -> int:
         """Current labels with the CPD vector (workspace config) as CSV; returns the rows written."""
-        return _export.export_labels_csv(self.store, self.cache, self.config_hash, path,
-                                         include_unlabelled=include_unlabelled)
+        return _export.export_labels_csv(
+            self.store, self.cache, self.config_hash, path, include_unlabelled=include_unlabelled
+        )
 
     def export_labels_csv_bytes(self, *, include_unlabelled: bool = False) -> bytes:
         """``export_labels_csv`` as bytes (the app's download)."""
-        return _export.export_labels_csv_bytes(self.store, self.cache, self.config_hash,
-                                               include_unlabelled=include_unlabelled)
+        return _export.export_labels_csv_bytes(
+            self.store, self.cache, self.config_hash, include_unlabelled=include_unlabelled
+        )
 
 
 __all__ = ["Workspace"]

@@ -12,7 +12,11 @@ if TYPE_CHECKING:
 
 
 def export_labels_csv(
-    store: LabelStore, cache: FeatureCache, config_hash: str, path: str | os.PathLike[str], *,
+    store: LabelStore,
+    cache: FeatureCache,
+    config_hash: str,
+    path: str | os.PathLike[str],
+    *,
     include_unlabelled: bool = False,
 ) -> int:
     """Current labels with the CPD vector under ``config_hash`` as CSV (atomically); returns the rows.
@@ -23,7 +27,11 @@ def export_labels_csv(
 
 
 def export_labels_csv_bytes(
-    store: LabelStore, cache: FeatureCache, config_hash: str, *, include_unlabelled: bool = False,
+    store: LabelStore,
+    cache: FeatureCache,
+    config_hash: str,
+    *,
+    include_unlabelled: bool = False,
 ) -> bytes:
     """``export_labels_csv`` as bytes (the app's download), via a temporary file in the workspace."""
     with tempfile.TemporaryDirectory(dir=store.path.parent, prefix=".export-") as d:

@@ -107,8 +107,9 @@ def small_summary(res: PipelineResult, template_fingerprint: str | None = None) 
     return out
 
 
-def cache_entries(sha: str, keys: tuple[str, str], outcomes: tuple[FeatureOutcome, FeatureOutcome],
-                  summary: dict[str, Any]) -> list[CacheEntry]:
+def cache_entries(
+    sha: str, keys: tuple[str, str], outcomes: tuple[FeatureOutcome, FeatureOutcome], summary: dict[str, Any]
+) -> list[CacheEntry]:
     """Cache entries of one scan: the CPD vector and the feature set's (one when they share a key)."""
     out = []
     for key, o in dict(zip(keys, outcomes)).items():
@@ -143,8 +144,9 @@ class ScanOutcome:
     features: FeatureOutcome
 
 
-def init_scan_worker(template_dir: str | None, cfg_json: str, feature_set: str, cache_root: str,
-                     templates_json: str = "{}") -> None:
+def init_scan_worker(
+    template_dir: str | None, cfg_json: str, feature_set: str, cache_root: str, templates_json: str = "{}"
+) -> None:
     """``run_jobs`` init: the templates (the default one, and per fastener type, loaded on first
     use), config, keys and cache of this process."""
     from cpd_viewer.store import FeatureCache
@@ -154,10 +156,16 @@ def init_scan_worker(template_dir: str | None, cfg_json: str, feature_set: str, 
 
     cfg = config_from_dict(json.loads(cfg_json))
     h = config_hash(cfg)
-    worker_state().update(template=load_template(template_dir), cfg=cfg, feature_set=feature_set,
-                          keys=(h, feature_key(h, feature_set)), cache=FeatureCache(cache_root),
-                          type_dirs=json.loads(templates_json), type_templates={},
-                          fingerprints={None: template_fingerprint(template_dir)})
+    worker_state().update(
+        template=load_template(template_dir),
+        cfg=cfg,
+        feature_set=feature_set,
+        keys=(h, feature_key(h, feature_set)),
+        cache=FeatureCache(cache_root),
+        type_dirs=json.loads(templates_json),
+        type_templates={},
+        fingerprints={None: template_fingerprint(template_dir)},
+    )
 
 
 def _job_template(state: dict[str, Any], fastener_type: str | None) -> tuple[Any, str | None]:
@@ -206,8 +214,11 @@ def scan_outcome(job: ScanJob) -> tuple[ScanOutcome, list[CacheEntry]]:
         summary["n_points"] = int(scan.n_points)
         if out.ok:
             summary["flags"] = list(_flags(fs, res, template))
-        ms = {"load": (t1 - t0) * 1e3, **{k: v for k, v in res.timings_ms.items() if k != "total"},
-              "feature_set": (time.perf_counter() - t2) * 1e3}
+        ms = {
+            "load": (t1 - t0) * 1e3,
+            **{k: v for k, v in res.timings_ms.items() if k != "total"},
+            "feature_set": (time.perf_counter() - t2) * 1e3,
+        }
         summary["timings_ms"] = {k: round(float(v), 2) for k, v in ms.items()}
     return ScanOutcome(job.scan_id, cpd, out), cache_entries(job.sha256, keys, (cpd, out), summary)
 
@@ -283,9 +294,17 @@ def compute_features(
             recorded = None if e is None else (e.diagnostics or {}).get("template_fingerprint")
             if recorded is not None and recorded != fps.get(types[i]):
                 missing.add(r.sha256)
-    jobs = [ScanJob(i, r.sha256, str(store.resolve(r.path)), r.units or "auto",
-                    None if types.get(i) == default_type else types.get(i))
-            for i, r in recs.items() if r.sha256 in missing]
+    jobs = [
+        ScanJob(
+            i,
+            r.sha256,
+            str(store.resolve(r.path)),
+            r.units or "auto",
+            None if types.get(i) == default_type else types.get(i),
+        )
+        for i, r in recs.items()
+        if r.sha256 in missing
+    ]
     rep = FeaturesReport(cached=len(recs) - len(jobs))
     total = len(jobs)
     if progress:
@@ -305,10 +324,22 @@ def compute_features(
         rep.errors.append(f"scan {job.scan_id}: {type(err).__name__}: {err}")
 
     if jobs:
-        run_jobs(extract_scan, jobs, workers=workers or min(2, os.cpu_count() or 1), init=init_scan_worker,
-                 initargs=(template_dir, json.dumps(config_to_dict(cfg)), feature_set, str(cache.root),
-                           json.dumps({t: d for t, d in (templates or {}).items() if t != default_type})),
-                 on_result=take, on_error=crashed, cancel=cancel)
+        run_jobs(
+            extract_scan,
+            jobs,
+            workers=workers or min(2, os.cpu_count() or 1),
+            init=init_scan_worker,
+            initargs=(
+                template_dir,
+                json.dumps(config_to_dict(cfg)),
+                feature_set,
+                str(cache.root),
+                json.dumps({t: d for t, d in (templates or {}).items() if t != default_type}),
+            ),
+            on_result=take,
+            on_error=crashed,
+            cancel=cancel,
+        )
     for key in dict.fromkeys((h, fk)):
         store.sync_from_cache(cache, key)
     return rep

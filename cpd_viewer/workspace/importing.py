@@ -199,8 +199,11 @@ def import_paths(
     files: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            files += sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in SCAN_SUFFIXES
-                            and q.name != "manifest.csv")
+            files += sorted(
+                q
+                for q in p.rglob("*")
+                if q.is_file() and q.suffix.lower() in SCAN_SUFFIXES and q.name != "manifest.csv"
+            )
         elif p.exists():
             files.append(p)
         else:
@@ -241,7 +244,9 @@ def import_upload(
     """
     name = safe_upload_name(filename)
     if max_bytes is not None and len(content) > max_bytes:
-        raise WorkspaceError(f"upload {name}: {len(content):,} bytes is more than the limit of {int(max_bytes):,} bytes")
+        raise WorkspaceError(
+            f"upload {name}: {len(content):,} bytes is more than the limit of {int(max_bytes):,} bytes"
+        )
     root = store.path.parent
     with tempfile.TemporaryDirectory(dir=root, prefix=".upload-") as tmpd:
         tmp = Path(tmpd) / name
@@ -297,12 +302,15 @@ def import_manifest(
         f = Path(rel) if Path(rel).is_absolute() else mpath.parent / rel
         row_type = (row.get("fastener_type") or "").strip() or None
         if row_type is not None and known_types is not None and row_type not in known_types:
-            res.errors.append(f"{mpath}:{line}: fastener type {row_type!r} has no template in this workspace (known: "
-                              f"{', '.join(known_types)}); add one with `cpd-viewer init WORKSPACE --template "
-                              f"{row_type}=DIR`")
+            res.errors.append(
+                f"{mpath}:{line}: fastener type {row_type!r} has no template in this workspace (known: "
+                f"{', '.join(known_types)}); add one with `cpd-viewer init WORKSPACE --template "
+                f"{row_type}=DIR`"
+            )
             continue
-        meta = {k: _num(v) for k, v in row.items() if k not in ("scan", "path", "fastener_type")
-                and v not in (None, "")}
+        meta = {
+            k: _num(v) for k, v in row.items() if k not in ("scan", "path", "fastener_type") and v not in (None, "")
+        }
         if "angle_deg" in meta:
             meta.setdefault("true_angle_deg", meta["angle_deg"])
         if row.get("direction"):

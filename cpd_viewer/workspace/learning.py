@@ -19,16 +19,26 @@ from cpd_viewer.evaluation.learning import DEFAULT_SIZES, fasteners_for, learnin
 from cpd_viewer.evaluation.methods import GAP_TRAVEL_PER_MM
 
 PRIOR_TRAVEL_PER_UNIT: dict[str, tuple[float, float]] = {
-    "gap-plus": (GAP_TRAVEL_PER_MM, 0.25), "rel-gap": (GAP_TRAVEL_PER_MM, 0.25),
-    "rel-top": (-1.0, 0.05), "top": (-1.0, 0.05),
+    "gap-plus": (GAP_TRAVEL_PER_MM, 0.25),
+    "rel-gap": (GAP_TRAVEL_PER_MM, 0.25),
+    "rel-top": (-1.0, 0.05),
+    "top": (-1.0, 0.05),
 }
 """Feature set -> (mm of bolt travel per unit of the feature, prior spread): ``PriorLinearRegressor``."""
 
 TARGETS_STATES = (0.2, 0.1)
 
 
-def learning_report(X: np.ndarray, y: np.ndarray, groups: np.ndarray, feature_set: str, pitch_mm: float, *,
-                    repetitions: int = 5, seed: int = 0) -> dict[str, Any] | None:
+def learning_report(
+    X: np.ndarray,
+    y: np.ndarray,
+    groups: np.ndarray,
+    feature_set: str,
+    pitch_mm: float,
+    *,
+    repetitions: int = 5,
+    seed: int = 0,
+) -> dict[str, Any] | None:
     """The curve (``evaluation.learning.learning_curve_arrays``) and the fasteners needed for
     ``TARGETS_STATES``; None with fewer than 2 labelled fasteners."""
     from cpd_viewer.evaluation.regressors import RidgeCV, SelectedRegressor
@@ -50,8 +60,16 @@ def learning_report(X: np.ndarray, y: np.ndarray, groups: np.ndarray, feature_se
             return reg
         return RidgeCV(seed=sd)
 
-    curve = learning_curve_arrays(np.asarray(X, np.float64), np.asarray(y, np.float64), np.asarray(groups), make,
-                                  sizes=sizes, n_test=n_test, repetitions=repetitions, seed=seed)
+    curve = learning_curve_arrays(
+        np.asarray(X, np.float64),
+        np.asarray(y, np.float64),
+        np.asarray(groups),
+        make,
+        sizes=sizes,
+        n_test=n_test,
+        repetitions=repetitions,
+        seed=seed,
+    )
     curve["fasteners_for"] = {str(t): fasteners_for(curve, t) for t in TARGETS_STATES}
     curve["labelled_fasteners"] = int(n_f)
     return curve

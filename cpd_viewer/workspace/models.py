@@ -55,49 +55,68 @@ def model_feature_set(rec: ModelRecord) -> str:
     return str((rec.metrics or {}).get("feature_set") or LEGACY_FEATURES)
 
 
-def incompatibility(rec: ModelRecord, *, feature_set: str, config_hash: str,
-                    fastener_types: tuple[str, ...] | None = None) -> str | None:
+def incompatibility(
+    rec: ModelRecord, *, feature_set: str, config_hash: str, fastener_types: tuple[str, ...] | None = None
+) -> str | None:
     """Why a registered model cannot serve a workspace of this feature set and config (None: it
     can); with several ``fastener_types`` also of these types (its type indicator columns)."""
     fs = model_feature_set(rec)
     if fs != feature_set:
-        return (f"model v{rec.version} was trained on feature set {fs!r}, the workspace uses "
-                f"{feature_set!r}: retrain, or switch the feature set to {fs!r}")
+        return (
+            f"model v{rec.version} was trained on feature set {fs!r}, the workspace uses "
+            f"{feature_set!r}: retrain, or switch the feature set to {fs!r}"
+        )
     if rec.config_hash != config_hash:
-        return (f"model v{rec.version} was trained under pipeline config {rec.config_hash}, the workspace "
-                f"config is {config_hash}: retrain, or switch back to that config")
+        return (
+            f"model v{rec.version} was trained under pipeline config {rec.config_hash}, the workspace "
+            f"config is {config_hash}: retrain, or switch back to that config"
+        )
     if fastener_types is not None:
         trained = list((rec.metrics or {}).get("fastener_types") or [])
         if len(fastener_types) > 1 and trained != list(fastener_types):
-            return (f"model v{rec.version} was trained for fastener types {trained or 'one type'}, the workspace has "
-                    f"{list(fastener_types)}: retrain")
+            return (
+                f"model v{rec.version} was trained for fastener types {trained or 'one type'}, the workspace has "
+                f"{list(fastener_types)}: retrain"
+            )
         if len(fastener_types) <= 1 and len(trained) > 1:
             return f"model v{rec.version} was trained for fastener types {trained}: retrain"
     return None
 
 
-def compatible_models(store: LabelStore, *, feature_set: str, config_hash: str,
-                      fastener_types: tuple[str, ...] | None = None) -> list[ModelRecord]:
+def compatible_models(
+    store: LabelStore, *, feature_set: str, config_hash: str, fastener_types: tuple[str, ...] | None = None
+) -> list[ModelRecord]:
     """Registered models of the feature set, config (and fastener types), oldest first."""
-    return [r for r in store.list_models() if incompatibility(
-        r, feature_set=feature_set, config_hash=config_hash, fastener_types=fastener_types) is None]
+    return [
+        r
+        for r in store.list_models()
+        if incompatibility(r, feature_set=feature_set, config_hash=config_hash, fastener_types=fastener_types) is None
+    ]
 
 
-def active_model(store: LabelStore, *, feature_set: str, config_hash: str,
-                 fastener_types: tuple[str, ...] | None = None) -> ModelRecord | None:
+def active_model(
+    store: LabelStore, *, feature_set: str, config_hash: str, fastener_types: tuple[str, ...] | None = None
+) -> ModelRecord | None:
     """The active model when it fits the feature set and config (and fastener types), else None."""
     rec = store.get_active_model()
-    ok = rec is not None and incompatibility(rec, feature_set=feature_set, config_hash=config_hash,
-                                             fastener_types=fastener_types) is None
+    ok = (
+        rec is not None
+        and incompatibility(rec, feature_set=feature_set, config_hash=config_hash, fastener_types=fastener_types)
+        is None
+    )
     return rec if ok else None
 
 
-def activate_compatible(store: LabelStore, *, feature_set: str, config_hash: str,
-                        fastener_types: tuple[str, ...] | None = None) -> ModelRecord | None:
+def activate_compatible(
+    store: LabelStore, *, feature_set: str, config_hash: str, fastener_types: tuple[str, ...] | None = None
+) -> ModelRecord | None:
     """Keep the active model if it fits, else make the newest fitting one active (or none)."""
     cur = store.get_active_model()
-    if cur is not None and incompatibility(cur, feature_set=feature_set, config_hash=config_hash,
-                                           fastener_types=fastener_types) is None:
+    if (
+        cur is not None
+        and incompatibility(cur, feature_set=feature_set, config_hash=config_hash, fastener_types=fastener_types)
+        is None
+    ):
         return cur  # the user's choice among usable versions stays
     usable = compatible_models(store, feature_set=feature_set, config_hash=config_hash, fastener_types=fastener_types)
     rec = usable[-1] if usable else None
@@ -140,8 +159,10 @@ def read_model(root: Path, rec: ModelRecord, *, feature_set: str, config_hash: s
     # A 'cpd' model records its pipeline config natively; the others beside it (save_and_register).
     expected = config_hash if meta.get("config_hash") is not None else None
     if expected is None and extra.get("pipeline_config_hash") != config_hash:
-        raise ModelError(f"{p}: trained under pipeline config {extra.get('pipeline_config_hash') or '(none recorded)'}, "
-                         f"the workspace config is {config_hash}; retrain")
+        raise ModelError(
+            f"{p}: trained under pipeline config {extra.get('pipeline_config_hash') or '(none recorded)'}, "
+            f"the workspace config is {config_hash}; retrain"
+        )
     return load_model(p, expected_config_hash=expected)  # type: ignore[return-value]
 
 
@@ -176,8 +197,12 @@ def save_and_register(
     while path.exists() or path.with_suffix(".json").exists():
         path = models / f"model-{stamp}-{training_set_id[:8]}-{i}.pt"
         i += 1
-    meta: dict[str, Any] = {"metrics": {"cv": metrics.get("cv")}, "workspace": workspace_name,
-                            "feature_set": feature_set, "feature_key": feature_key}
+    meta: dict[str, Any] = {
+        "metrics": {"cv": metrics.get("cv")},
+        "workspace": workspace_name,
+        "feature_set": feature_set,
+        "feature_key": feature_key,
+    }
     pooled = fastener_types is not None and len(fastener_types) > 1
     if pooled:
         meta["fastener_types"] = list(fastener_types or [])
@@ -193,8 +218,14 @@ def save_and_register(
     return version, path
 
 
-def predict_all(store: LabelStore, cache: FeatureCache, model: EnsembleRegressor, version: int, key: str,
-                extra_columns: Callable[[list[int]], np.ndarray] | None = None) -> int:
+def predict_all(
+    store: LabelStore,
+    cache: FeatureCache,
+    model: EnsembleRegressor,
+    version: int,
+    key: str,
+    extra_columns: Callable[[list[int]], np.ndarray] | None = None,
+) -> int:
     """Store a model's predictions for every scan with cached features under ``key``; returns how
     many. ``extra_columns(scan_ids)`` gives columns appended to the features (the type indicator)."""
     scans = store.list_scans("all")

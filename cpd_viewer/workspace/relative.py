@@ -46,8 +46,11 @@ def relative_arrays(ta: TrainingArrays, store: LabelStore, cache: FeatureCache, 
     for i, g in enumerate(ta.groups):
         hit = refs.get(str(g))
         if hit is None:
-            why = ("its reference scan has no features yet" if str(g) in all_refs
-                   else f"fastener {g} has no reference scan (mark one)")
+            why = (
+                "its reference scan has no features yet"
+                if str(g) in all_refs
+                else f"fastener {g} has no reference scan (mark one)"
+            )
             excluded[int(ta.scan_ids[i])] = why
             continue
         ref, xr = hit
@@ -55,13 +58,20 @@ def relative_arrays(ta: TrainingArrays, store: LabelStore, cache: FeatureCache, 
         X.append(np.asarray(ta.X[i], np.float64) - xr)
         y.append(float(ta.y[i]) - ref.angle_deg)
     idx = np.asarray(keep, np.int64)
-    return replace(ta, X=np.asarray(X, np.float64).reshape(len(keep), ta.X.shape[1] if ta.X.ndim == 2 else 0),
-                   y=np.asarray(y, np.float64), groups=ta.groups[idx], directions=ta.directions[idx],
-                   scan_ids=ta.scan_ids[idx], excluded=dict(sorted(excluded.items())))
+    return replace(
+        ta,
+        X=np.asarray(X, np.float64).reshape(len(keep), ta.X.shape[1] if ta.X.ndim == 2 else 0),
+        y=np.asarray(y, np.float64),
+        groups=ta.groups[idx],
+        directions=ta.directions[idx],
+        scan_ids=ta.scan_ids[idx],
+        excluded=dict(sorted(excluded.items())),
+    )
 
 
-def relative_input(store: LabelStore, cache: FeatureCache, key: str, fastener_id: str | None,
-                   x: np.ndarray) -> tuple[np.ndarray, Reference] | str:
+def relative_input(
+    store: LabelStore, cache: FeatureCache, key: str, fastener_id: str | None, x: np.ndarray
+) -> tuple[np.ndarray, Reference] | str:
     """(x - the reference's vector, the reference) for one scan, or why there is none."""
     if not fastener_id:
         return "the scan has no fastener id, so no reference"

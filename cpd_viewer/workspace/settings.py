@@ -120,7 +120,9 @@ class Settings:
 
     def __post_init__(self) -> None:
         if self.model_features not in FEATURE_SET_INFO:
-            raise ValueError(f"model_features must be one of {', '.join(FEATURE_SET_INFO)}, got {self.model_features!r}")
+            raise ValueError(
+                f"model_features must be one of {', '.join(FEATURE_SET_INFO)}, got {self.model_features!r}"
+            )
         if not isinstance(self.templates, dict) or not all(isinstance(k, str) and k.strip() for k in self.templates):
             raise ValueError(f"templates must map fastener type names to template directories, got {self.templates!r}")
 
@@ -134,8 +136,11 @@ class Settings:
             "model_features": self.model_features,
             "training": self.training.to_json(),
             "template_fingerprint": self.template_fingerprint,
-            **({"templates": dict(self.templates), "template_fingerprints": dict(self.template_fingerprints)}
-               if self.templates else {}),
+            **(
+                {"templates": dict(self.templates), "template_fingerprints": dict(self.template_fingerprints)}
+                if self.templates
+                else {}
+            ),
         }
 
     @staticmethod
@@ -171,7 +176,9 @@ def read_settings(root: str | os.PathLike[str]) -> Settings:
     rootp = Path(root)
     f = rootp / SETTINGS_FILE
     if not f.is_file():
-        raise WorkspaceError(f"{rootp}: not a cpd_viewer workspace (no {SETTINGS_FILE}); create one with `cpd-viewer init {rootp}`")
+        raise WorkspaceError(
+            f"{rootp}: not a cpd_viewer workspace (no {SETTINGS_FILE}); create one with `cpd-viewer init {rootp}`"
+        )
     try:
         data = json.loads(f.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:

@@ -124,6 +124,7 @@ def fit_with_cv(
             units = base_done + info.progress * info.n_members
             report(phase, 0.05 + 0.9 * units / max(total_work, 1), label, info)
             return True
+
         return cb
 
     # Fastener-grouped CV: out-of-fold predictions.
@@ -133,8 +134,12 @@ def fit_with_cv(
         if len(np.unique(y[tr])) < 2 or len(tr) < 2:
             continue
         m = build_net(st, seed=st.seed + fi, n_hidden=n_hidden, n_members=st.cv_members, ensemble=True)
-        m.fit(X[tr], y[tr], groups=groups_or_none(groups[tr]),
-              callback=cb_for("cv", done, f"cross-validation fold {fi + 1}/{len(folds)}"))
+        m.fit(
+            X[tr],
+            y[tr],
+            groups=groups_or_none(groups[tr]),
+            callback=cb_for("cv", done, f"cross-validation fold {fi + 1}/{len(folds)}"),
+        )
         y_cv[te] = m.predict(X[te])
         done += st.cv_members
     ok = np.isfinite(y_cv)
@@ -143,8 +148,9 @@ def fit_with_cv(
     # The final ensemble on every label.
     check_cancel()
     model = build_net(st, seed=st.seed, n_hidden=n_hidden, n_members=st.n_members, ensemble=True)
-    model.fit(X, y, groups=groups_or_none(groups),
-              callback=cb_for("final", done, f"final ensemble ({st.n_members} nets)"))
+    model.fit(
+        X, y, groups=groups_or_none(groups), callback=cb_for("final", done, f"final ensemble ({st.n_members} nets)")
+    )
     check_cancel()
     train = compute_metrics(y, model.predict(X), pitch_mm=pitch_mm).to_dict()
     return FitResult(model, y_cv, cv, train, len(folds), n_hidden)  # type: ignore[arg-type]

@@ -96,8 +96,10 @@ class TypeTemplates:
         """
         t = self.default if fastener_type in (None, "") else str(fastener_type)
         if t not in self.dirs:
-            raise WorkspaceError(f"fastener type {t!r} has no template (known: {', '.join(self.types)}); add one with "
-                                 f"`cpd-viewer init WORKSPACE --template {t}=DIR`")
+            raise WorkspaceError(
+                f"fastener type {t!r} has no template (known: {', '.join(self.types)}); add one with "
+                f"`cpd-viewer init WORKSPACE --template {t}=DIR`"
+            )
         return t
 
     def dir_of(self, fastener_type: str | None) -> str | None:
@@ -227,8 +229,10 @@ class FastenerTypesMixin:
                 default = load_template(default_dir).name
                 dirs = {t: self._abs(d) for t, d in (self.settings.templates or {}).items()}
                 if default in dirs and dirs[default] != default_dir:
-                    raise WorkspaceError(f"{self.root}: fastener type {default!r} is the default template's name; "
-                                         "give its template as the workspace's template, not as a TYPE=DIR pair")
+                    raise WorkspaceError(
+                        f"{self.root}: fastener type {default!r} is the default template's name; "
+                        "give its template as the workspace's template, not as a TYPE=DIR pair"
+                    )
                 dirs[default] = default_dir
                 tt = TypeTemplates(dirs, default)
                 self._type_templates, self._type_templates_key = tt, key
@@ -270,8 +274,9 @@ class FastenerTypesMixin:
         """(n, T) one-hot fastener type of the scans (T = 0 with one type): the pooled model's
         type indicator (``workspace.types.type_indicator``), appended to its features."""
         tt = self.type_templates
-        rows = [tt.key(s.fastener_type) if (s := self.store.get_scan(int(i))) is not None else tt.default
-                for i in scan_ids]
+        rows = [
+            tt.key(s.fastener_type) if (s := self.store.get_scan(int(i))) is not None else tt.default for i in scan_ids
+        ]
         return type_indicator(rows, tt.types)
 
     def add_template(self, fastener_type: str, template_dir: str | os.PathLike[str]) -> Template:
@@ -291,11 +296,25 @@ class FastenerTypesMixin:
         if name == self.type_templates.default:
             self._save_settings(replace(self.settings, template=d, template_fingerprint=template_fingerprint(d)))
         else:
-            self._save_settings(replace(self.settings, templates={**(self.settings.templates or {}), name: d},
-                                        template_fingerprints={**(self.settings.template_fingerprints or {}),
-                                                               name: template_fingerprint(d)}))
+            self._save_settings(
+                replace(
+                    self.settings,
+                    templates={**(self.settings.templates or {}), name: d},
+                    template_fingerprints={
+                        **(self.settings.template_fingerprints or {}),
+                        name: template_fingerprint(d),
+                    },
+                )
+            )
         return tpl
 
 
-__all__ = ["TYPE_COLUMN", "FastenerTypesMixin", "TypeTemplates", "manifest_fastener_types", "parse_template_pairs",
-           "templates_for_manifest", "type_indicator"]
+__all__ = [
+    "TYPE_COLUMN",
+    "FastenerTypesMixin",
+    "TypeTemplates",
+    "manifest_fastener_types",
+    "parse_template_pairs",
+    "templates_for_manifest",
+    "type_indicator",
+]

@@ -20,9 +20,14 @@ def demo_template(tmp_path_factory) -> Path:
     from cpd_viewer.config import PipelineConfig, override
     from cpd_viewer.workspace import TrainingSettings
 
-    return build_demo(tmp_path_factory.mktemp("demo") / "ws", **DEMO, cfg=override(PipelineConfig(), ["features.p=200"]),
-                      training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60), log=lambda m: None,
-                      progress=False)
+    return build_demo(
+        tmp_path_factory.mktemp("demo") / "ws",
+        **DEMO,
+        cfg=override(PipelineConfig(), ["features.p=200"]),
+        training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60),
+        log=lambda m: None,
+        progress=False,
+    )
 
 
 @pytest.fixture
@@ -54,8 +59,9 @@ def scan_file(tmp_path_factory) -> Path:
     from cpd_viewer.io import write_ply
     from cpd_viewer.synth import ScannerConfig, make_fastener, scan_fastener
 
-    s = scan_fastener(make_fastener(np.random.default_rng(3)), 90, "tighten", np.random.default_rng(4),
-                      ScannerConfig(scale=0.25))
+    s = scan_fastener(
+        make_fastener(np.random.default_rng(3)), 90, "tighten", np.random.default_rng(4), ScannerConfig(scale=0.25)
+    )
     path = tmp_path_factory.mktemp("scan") / "f0_090.ply"
     write_ply(path, s.scan.points)
     return path

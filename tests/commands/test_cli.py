@@ -23,10 +23,19 @@ HEAVY = {"numpy", "scipy", "open3d", "torch", "viser", "numba", "trimesh", "lasp
 
 def imported_top_level(*argv: str) -> tuple[set[str], subprocess.CompletedProcess]:
     """Top-level packages ``python -X importtime -m cpd_viewer ARGV`` imported."""
-    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "cpd_viewer", *argv], cwd=REPO,
-                          capture_output=True, text=True, timeout=120, check=False)
-    names = {line.rsplit("|", 1)[1].strip().split(".")[0] for line in proc.stderr.splitlines()
-             if line.startswith("import time:") and "|" in line}
+    proc = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "cpd_viewer", *argv],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    names = {
+        line.rsplit("|", 1)[1].strip().split(".")[0]
+        for line in proc.stderr.splitlines()
+        if line.startswith("import time:") and "|" in line
+    }
     names.discard("imported package")  # the header line
     return names, proc
 
@@ -37,9 +46,19 @@ def test_importtime_sees_the_heavy_imports():
     assert proc.returncode == 1 and "numpy" in names and "cpd_viewer" in names
 
 
-@pytest.mark.parametrize("argv", [("--help",), ("extract", "--help"), ("synth", "--help"), ("evaluate", "--help"),
-                                  ("sweep", "--help"), ("demo", "--help"), ("serve", "--help"),
-                                  ("extract", "--help-config")])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("--help",),
+        ("extract", "--help"),
+        ("synth", "--help"),
+        ("evaluate", "--help"),
+        ("sweep", "--help"),
+        ("demo", "--help"),
+        ("serve", "--help"),
+        ("extract", "--help-config"),
+    ],
+)
 def test_help_imports_nothing_heavy(argv):
     names, proc = imported_top_level(*argv)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -65,12 +84,19 @@ def test_top_level_help_lists_every_command(capsys):
     assert cli.main([]) == 2 and "usage: cpd-viewer" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("raised, status, line", [
-    (ValueError("a bad value\n  on two lines"), 1, "error: a bad value on two lines"),
-    (CpdError("x.ply: no x/y/z fields"), 1, "error: x.ply: no x/y/z fields"),
-    (FileNotFoundError(2, "No such file or directory", "x.ply"), 1, "error: [Errno 2] No such file or directory: 'x.ply'"),
-    (KeyboardInterrupt(), 130, "interrupted"),
-])
+@pytest.mark.parametrize(
+    "raised, status, line",
+    [
+        (ValueError("a bad value\n  on two lines"), 1, "error: a bad value on two lines"),
+        (CpdError("x.ply: no x/y/z fields"), 1, "error: x.ply: no x/y/z fields"),
+        (
+            FileNotFoundError(2, "No such file or directory", "x.ply"),
+            1,
+            "error: [Errno 2] No such file or directory: 'x.ply'",
+        ),
+        (KeyboardInterrupt(), 130, "interrupted"),
+    ],
+)
 def test_errors_are_one_line_without_traceback(monkeypatch, capsys, raised, status, line):
     def run(args):
         raise raised

@@ -18,8 +18,17 @@ def test_demo_marker_and_reuse(demo_dir, capsys):
     assert info["scans"] == 28 and info["labelled"] == 14 and info["fasteners"] == 2
     assert info["labelled_fasteners"] == ["0"] and info["feature_set"] == "gap-plus" and info["feature_failures"] == 0
     assert not (demo_dir / demo.BUILDING).exists()
-    args = argparse.Namespace(workspace=str(demo_dir), rebuild=False, no_serve=True, host="127.0.0.1", port=0,
-                              shared=False, annotator=None, features="gap-plus", **DEMO)
+    args = argparse.Namespace(
+        workspace=str(demo_dir),
+        rebuild=False,
+        no_serve=True,
+        host="127.0.0.1",
+        port=0,
+        shared=False,
+        annotator=None,
+        features="gap-plus",
+        **DEMO,
+    )
     assert demo.run(args) == 0
     assert "using the demo" in capsys.readouterr().err
     assert json.loads((demo_dir / demo.MARKER).read_text()) == info  # reused, not rebuilt

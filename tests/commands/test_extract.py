@@ -11,8 +11,20 @@ from cpd_viewer.config import PipelineConfig, config_hash, config_to_dict, overr
 
 def test_extract_writes_features_and_the_effective_config(scan_file, tmp_path, capsys):
     out = tmp_path / "out.json"
-    argv = ["extract", str(scan_file), "--units", "mm", "--k", "20", "--p", "300", "--set", "plane.threshold_mm=0.2",
-            "--json", str(out)]
+    argv = [
+        "extract",
+        str(scan_file),
+        "--units",
+        "mm",
+        "--k",
+        "20",
+        "--p",
+        "300",
+        "--set",
+        "plane.threshold_mm=0.2",
+        "--json",
+        str(out),
+    ]
     assert main(argv) == 0
     expected = override(PipelineConfig(), ["normals.k=20", "features.p=300", "plane.threshold_mm=0.2"])
     printed = capsys.readouterr().out
@@ -34,8 +46,18 @@ def test_extract_writes_features_and_the_effective_config(scan_file, tmp_path, c
 
 def test_a_failed_stage_exits_3_and_still_writes_the_json(scan_file, tmp_path, capsys):
     out = tmp_path / "out.json"
-    argv = ["extract", str(scan_file), "--units", "mm", "--p", "300", "--set", "crop.min_rod_points=10000000",
-            "--json", str(out)]
+    argv = [
+        "extract",
+        str(scan_file),
+        "--units",
+        "mm",
+        "--p",
+        "300",
+        "--set",
+        "crop.min_rod_points=10000000",
+        "--json",
+        str(out),
+    ]
     assert main(argv) == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"error: {scan_file}: crop failed: ")
@@ -48,13 +70,22 @@ def test_bad_options_are_one_line_and_write_nothing(scan_file, tmp_path, capsys)
     out = tmp_path / "out.json"
     bad_config = tmp_path / "bad.json"
     bad_config.write_text('{"normals": {"k": 80}}')
-    cases = [(["--k", "65"], "error: --k normals.k=65: normals.k must be in 3..64, got 65"),
-             (["--set", "plane.threshold=0.2"], ("error: --set plane.threshold=0.2: plane has no field 'threshold'; "
-                                                 "known: threshold_mm, iterations, seed, min_inliers")),
-             (["--set", "registration.method=ransac"],
-              "error: --set registration.method=ransac: expected one of 'features', 'icp', got 'ransac'"),
-             (["--config", str(bad_config)], f"error: {bad_config}: normals.k: normals.k must be in 3..64, got 80"),
-             (["--config", str(tmp_path / "none.json")], f"error: {tmp_path / 'none.json'}: cannot read")]
+    cases = [
+        (["--k", "65"], "error: --k normals.k=65: normals.k must be in 3..64, got 65"),
+        (
+            ["--set", "plane.threshold=0.2"],
+            (
+                "error: --set plane.threshold=0.2: plane has no field 'threshold'; "
+                "known: threshold_mm, iterations, seed, min_inliers"
+            ),
+        ),
+        (
+            ["--set", "registration.method=ransac"],
+            "error: --set registration.method=ransac: expected one of 'features', 'icp', got 'ransac'",
+        ),
+        (["--config", str(bad_config)], f"error: {bad_config}: normals.k: normals.k must be in 3..64, got 80"),
+        (["--config", str(tmp_path / "none.json")], f"error: {tmp_path / 'none.json'}: cannot read"),
+    ]
     for extra, line in cases:
         assert main(["extract", str(scan_file), "--json", str(out), *extra]) == 1
         captured = capsys.readouterr()

@@ -11,8 +11,23 @@ from cpd_viewer.config import PipelineConfig, config_from_dict, config_hash, ove
 
 def test_init_records_the_effective_config(tmp_path, capsys):
     ws = tmp_path / "ws"
-    assert main(["init", str(ws), "--p", "200", "--set", "normals.k=20", "--set", "centerline.rod_radius_mm=6.4",
-                 "--features", "cpd"]) == 0
+    assert (
+        main(
+            [
+                "init",
+                str(ws),
+                "--p",
+                "200",
+                "--set",
+                "normals.k=20",
+                "--set",
+                "centerline.rod_radius_mm=6.4",
+                "--features",
+                "cpd",
+            ]
+        )
+        == 0
+    )
     expected = override(PipelineConfig(), ["features.p=200", "normals.k=20", "centerline.rod_radius_mm=6.4"])
     out = capsys.readouterr().out
     assert f"created workspace {ws} " in out and f"config {config_hash(expected)}" in out

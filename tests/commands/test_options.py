@@ -76,13 +76,16 @@ def test_the_options_apply_in_order(tmp_path):
     assert pipeline_config_from_args(parse("--set", "normals.k=12")).normals.k == 12
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--k", "2"], "--k normals.k=2: normals.k must be in 3..64, got 2"),
-    (["--k", "many"], "--k normals.k=many: expected an integer, got 'many'"),
-    (["--p", "1"], "--p features.p=1: features.p must be in 2..100000, got 1"),
-    (["--set", "normals.kk=3"], "--set normals.kk=3: normals has no field 'kk'; known: k, orientation, viewpoint"),
-    (["--set", "k=3"], "--set k=3: unknown field 'k'; known: preprocess, registration"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--k", "2"], "--k normals.k=2: normals.k must be in 3..64, got 2"),
+        (["--k", "many"], "--k normals.k=many: expected an integer, got 'many'"),
+        (["--p", "1"], "--p features.p=1: features.p must be in 2..100000, got 1"),
+        (["--set", "normals.kk=3"], "--set normals.kk=3: normals has no field 'kk'; known: k, orientation, viewpoint"),
+        (["--set", "k=3"], "--set k=3: unknown field 'k'; known: preprocess, registration"),
+    ],
+)
 def test_bad_values_name_the_option(argv, message):
     with pytest.raises(ValueError) as err:
         pipeline_config_from_args(parse(*argv))

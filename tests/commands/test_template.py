@@ -48,8 +48,10 @@ def test_template_command_from_a_reference_scan(tmp_path, template):
     write_ply(ref, s.scan.points, dtype=np.float64)
     out = tmp_path / "tpl"
     T = s.truth.T_scan_template.ravel().tolist()
-    assert _run_template(["--out", str(out), "--scan", str(ref), "--boxes", str(BOXES), "--T-scan-template",
-                          *map(str, T)]) == 0
+    assert (
+        _run_template(["--out", str(out), "--scan", str(ref), "--boxes", str(BOXES), "--T-scan-template", *map(str, T)])
+        == 0
+    )
     tpl = load_template(out)
     # crop boxes named like the parts pick them out of the scan
     assert tpl.parts["bolt"][:, 2].min() > 32 and tpl.parts["base_plate"][:, 2].max() < 2.5

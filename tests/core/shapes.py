@@ -5,8 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 
-def arc_tube(rng: np.random.Generator, *, radius: float = 6.5, bend: float = 80.0, depth: float = 600.0,
-             spacing: float = 0.5, noise: float = 0.03, visible_only: bool = True):
+def arc_tube(
+    rng: np.random.Generator,
+    *,
+    radius: float = 6.5,
+    bend: float = 80.0,
+    depth: float = 600.0,
+    spacing: float = 0.5,
+    noise: float = 0.03,
+    visible_only: bool = True,
+):
     """Points on a tube of ``radius`` whose axis is a planar arc of radius ``bend`` at z = depth.
 
     Returns (points (N,3), true outward normals (N,3), axis points of each sample (N,3)).

@@ -75,12 +75,20 @@ def test_descriptors_of_the_same_result_are_computed_once():
     from cpd_viewer.template import load_template
 
     tpl = load_template()
-    s = scan_fastener(make_fastener(np.random.default_rng(5), fastener_id=5), 90, "tighten",
-                      np.random.default_rng(5), ScannerConfig(scale=0.3))
+    s = scan_fastener(
+        make_fastener(np.random.default_rng(5), fastener_id=5),
+        90,
+        "tighten",
+        np.random.default_rng(5),
+        ScannerConfig(scale=0.3),
+    )
     res = run_pipeline(s.scan, tpl)
     d = compute_descriptors(res, tpl)
     assert compute_descriptors(res, tpl) is d  # the feature sets of one scan share it
-    assert compute_descriptors(res, tpl, n_bins=32) is not d and len(compute_descriptors(res, tpl, n_bins=32).profile) == 32
+    assert (
+        compute_descriptors(res, tpl, n_bins=32) is not d
+        and len(compute_descriptors(res, tpl, n_bins=32).profile) == 32
+    )
     other = replace(res)  # an equal but different result object is computed afresh, with the same answer
     d2 = compute_descriptors(other, tpl)
     assert d2 is not d and d2.gap.gap_mm == d.gap.gap_mm

@@ -109,8 +109,9 @@ def test_crop_pass_matches_numpy(rng):
     p = rng.uniform(-60, 60, (50000, 3))
     T = random_rigid(rng, 20.0, 10.0)
     roi = CropBox("roi", np.array([-40.0, -45, -30]), np.array([45.0, 40, 35]))
-    boxes = tuple(CropBox(f"b{i % 3}", lo, lo + rng.uniform(2, 30, 3)) for i, lo in
-                  enumerate(rng.uniform(-50, 30, (40, 3))))
+    boxes = tuple(
+        CropBox(f"b{i % 3}", lo, lo + rng.uniform(2, 30, 3)) for i, lo in enumerate(rng.uniform(-50, 30, (40, 3)))
+    )
     top = CropBox("top", np.array([-5.0, -5, 10]), np.array([5.0, 5, 20]))
     idx = np.sort(rng.choice(len(p), 40000, replace=False))
     ref_rod, ref_top, ref_removed, ref_roi = classify_reference(p[idx], T, roi, boxes, top)
@@ -147,8 +148,16 @@ def test_preprocess_kernels_match_numpy(rng):
     np.testing.assert_array_equal(res.points, scan.points[ref])
     # The registration sample gathered in the same pass is the lattice of the kept points.
     budget = len(ref) // 3
-    fused = preprocess(scan.points, lo, hi, T, cfg, organized_shape=scan.organized_shape,
-                       pixel_index=scan.pixel_index, sample_points=budget)
+    fused = preprocess(
+        scan.points,
+        lo,
+        hi,
+        T,
+        cfg,
+        organized_shape=scan.organized_shape,
+        pixel_index=scan.pixel_index,
+        sample_points=budget,
+    )
     assert fused.sample is not None and fused.thinned(budget) is fused.sample
     step = kernels.lattice_step_for(fused.n_roi, budget)
     np.testing.assert_array_equal(fused.sample, kernels.lattice_points(scan.points, ref, scan.pixel_index, w, step))

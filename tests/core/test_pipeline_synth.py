@@ -53,8 +53,12 @@ def test_centerline_near_the_true_axis(runs):
 
 def test_rerun_from_normals_equals_a_fresh_run(runs, template):
     s, base = runs[1]
-    for change in ({"normals": {"k": 20}}, {"normals": {"k": 8}}, {"features": {"p": 7000}},
-                   {"centerline": {"refine_iterations": 0}}):
+    for change in (
+        {"normals": {"k": 20}},
+        {"normals": {"k": 8}},
+        {"features": {"p": 7000}},
+        {"centerline": {"refine_iterations": 0}},
+    ):
         cfg = PipelineConfig()
         for sec, kv in change.items():
             cfg = replace(cfg, **{sec: replace(getattr(cfg, sec), **kv)})

@@ -18,8 +18,12 @@ def test_icp_small_gicp_lidar_pair_within_30mm_and_quarter_degree(realdata):
     assert src.scale_to_mm == 1000.0
     T_gt = np.loadtxt(realdata / "small_gicp_T_target_source.txt")
     T_gt[:3, 3] *= 1000.0
-    res = icp_multiscale(src.points, tgt.points, np.eye(4),
-                         [(100.0, 2000.0, 100), (100.0, 1000.0, 100), (100.0, 500.0, 100), (100.0, 250.0, 100)])
+    res = icp_multiscale(
+        src.points,
+        tgt.points,
+        np.eye(4),
+        [(100.0, 2000.0, 100), (100.0, 1000.0, 100), (100.0, 500.0, 100), (100.0, 250.0, 100)],
+    )
     T = res.T_target_source
     err_deg = rotation_angle_deg(T[:3, :3] @ T_gt[:3, :3].T)
     err_mm = float(np.linalg.norm(T[:3, 3] - T_gt[:3, 3]))
@@ -33,8 +37,9 @@ def test_msac_plane_on_pcl_sac_plane_test_agrees_with_open3d(realdata):
 
     scan = load_scan(realdata / "pcl_sac_plane_test.pcd", units="m")
     pts = scan.points
-    ours = fit_plane_msac(pts, PlaneConfig(threshold_mm=10.0, iterations=500, min_inliers=100), up=(0, 0, 1),
-                          max_points=len(pts))
+    ours = fit_plane_msac(
+        pts, PlaneConfig(threshold_mm=10.0, iterations=500, min_inliers=100), up=(0, 0, 1), max_points=len(pts)
+    )
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     o3d.utility.random.seed(0)
     (a, b, c, d), inl = pc.segment_plane(distance_threshold=10.0, ransac_n=3, num_iterations=2000)

@@ -37,8 +37,15 @@ def test_cylinder_about_the_bolt_axis():
 def test_halfspace_is_the_sloped_rail_foot_in_one_plane():
     # below z = 15 + 0.25 (y - 40), for y in [37, 90]
     slope = 0.25
-    h = region_from_json({"type": "halfspace", "name": "rail_foot", "normal": [0, -slope, 1.0],
-                          "offset": 15 - slope * 40, "within": {"min": [-100, 37, -40], "max": [100, 90, 40]}})
+    h = region_from_json(
+        {
+            "type": "halfspace",
+            "name": "rail_foot",
+            "normal": [0, -slope, 1.0],
+            "offset": 15 - slope * 40,
+            "within": {"min": [-100, 37, -40], "max": [100, 90, 40]},
+        }
+    )
     assert isinstance(h, HalfSpace)
     y = np.array([40.0, 60.0, 80.0])
     surface = 15 + slope * (y - 40)
@@ -52,8 +59,9 @@ def test_halfspace_is_the_sloped_rail_foot_in_one_plane():
 
 
 def test_oriented_box_rotated_by_yaw():
-    o = region_from_json({"type": "obox", "name": "block", "center": [0, 0, 0], "half_extents": [10, 1, 1],
-                          "yaw_deg": 90})
+    o = region_from_json(
+        {"type": "obox", "name": "block", "center": [0, 0, 0], "half_extents": [10, 1, 1], "yaw_deg": 90}
+    )
     assert isinstance(o, OrientedBox)
     assert o.contains(np.array([[0, 9.5, 0], [9.5, 0, 0]])).tolist() == [True, False]
     again = region_from_json(o.to_json())
@@ -90,9 +98,11 @@ def test_crop_with_mixed_regions_equals_the_numpy_reference():
     T = np.eye(4)
     T[:3, 3] = [1.1, -2.3, 0.7]
     roi = Box("roi", np.full(3, -17.2), np.full(3, 17.2))
-    regions = [Box("plate", np.array([-30, -30, -30.0]), np.array([30, 30, -12.0])),
-               Cylinder("bolt", np.zeros(2), 6.0, 0.0, 30.0),
-               HalfSpace("foot", np.array([0, -0.25, 1.0]), 4.0, Box("w", np.array([-30, 8, -30.0]), np.full(3, 30.0)))]
+    regions = [
+        Box("plate", np.array([-30, -30, -30.0]), np.array([30, 30, -12.0])),
+        Cylinder("bolt", np.zeros(2), 6.0, 0.0, 30.0),
+        HalfSpace("foot", np.array([0, -0.25, 1.0]), 4.0, Box("w", np.array([-30, 8, -30.0]), np.full(3, 30.0))),
+    ]
     top = Cylinder("bolt_top", np.zeros(2), 4.0, 8.0, 16.0)
     res = crop(pts, T, roi, regions, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10))
     rod, top_idx, removed, n_roi = classify_reference(pts, T, roi, regions, top)

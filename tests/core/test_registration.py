@@ -34,8 +34,9 @@ def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> dict[str, float]:
 
 def _scan(fastener_id: int, angle: int, seed: int, T: np.ndarray | None = None):
     fa = make_fastener(np.random.default_rng(fastener_id), fastener_id=fastener_id)
-    return scan_fastener(fa, angle, "tighten", np.random.default_rng(seed), ScannerConfig(scale=SCALE),
-                         T_scan_template=T)
+    return scan_fastener(
+        fa, angle, "tighten", np.random.default_rng(seed), ScannerConfig(scale=SCALE), T_scan_template=T
+    )
 
 
 @pytest.mark.parametrize("fastener_id", [0, 3])
@@ -52,8 +53,10 @@ def test_accuracy_across_angles_and_fasteners(template, fastener_id):
         assert res.method == "features" and res.T_coarse is not None
 
 
-@pytest.mark.parametrize("dx,dy,dz,yaw,angle", [(20, 20, 5, 15, 0), (-20, -20, -5, -15, 270), (20, -20, 5, -15, 270),
-                                                 (-20, 20, -5, 15, 135), (0, 0, 0, 15, 90)])
+@pytest.mark.parametrize(
+    "dx,dy,dz,yaw,angle",
+    [(20, 20, 5, 15, 0), (-20, -20, -5, -15, 270), (20, -20, 5, -15, 270), (-20, 20, -5, 15, 135), (0, 0, 0, 15, 90)],
+)
 def test_robust_to_20mm_and_15deg_off_nominal(template, dx, dy, dz, yaw, angle):
     """The coarse search range (+ the pose jitter in height and tilt)."""
     rng = np.random.default_rng(abs(dx) + abs(dy) + abs(yaw))
@@ -102,8 +105,13 @@ def test_icp_method_and_bare_template_points_still_work(template):
     assert e["yaw_deg"] < 3.0 and e["xy_mm"] < 2.0 and e["z_mm"] < 1.5, e  # ICP slides on the flat parts
     from cpd_viewer.core.registration import register
 
-    bare = register(s.scan.points, template.registration_points, template.nominal_T_scan_template,
-                    RegistrationConfig(), bolt_top_box=(template.bolt_top_box.min, template.bolt_top_box.max))
+    bare = register(
+        s.scan.points,
+        template.registration_points,
+        template.nominal_T_scan_template,
+        RegistrationConfig(),
+        bolt_top_box=(template.bolt_top_box.min, template.bolt_top_box.max),
+    )
     assert bare.method == "icp" and bare.ok
 
 

@@ -32,8 +32,11 @@ POSES = [  # (dx, dy, dz mm, yaw, pitch, roll degrees): the corners of the range
 
 
 def _T(dx: float, dy: float, dz: float, yaw: float, pitch: float, roll: float, standoff: float) -> np.ndarray:
-    R = (rotation_about([0, 0, 1], math.radians(yaw)) @ rotation_about([0, 1, 0], math.radians(pitch))
-         @ rotation_about([1, 0, 0], math.radians(roll)))
+    R = (
+        rotation_about([0, 0, 1], math.radians(yaw))
+        @ rotation_about([0, 1, 0], math.radians(pitch))
+        @ rotation_about([1, 0, 0], math.radians(roll))
+    )
     return nominal_T_scan_template(standoff) @ make_transform(R, [dx, dy, dz])
 
 
@@ -41,8 +44,11 @@ def axis_and_yaw_error(T_est: np.ndarray, T_true: np.ndarray, top_z: float) -> t
     """(bolt axis offset at the plate, at the bolt top (mm), yaw error (degrees)), true frame."""
     E = np.linalg.inv(T_true) @ T_est
     top = E @ np.array([0.0, 0.0, top_z, 1.0])
-    return (float(np.hypot(E[0, 3], E[1, 3])), float(np.hypot(top[0], top[1])),
-            abs(float(np.degrees(np.arctan2(E[1, 0], E[0, 0])))))
+    return (
+        float(np.hypot(E[0, 3], E[1, 3])),
+        float(np.hypot(top[0], top[1])),
+        abs(float(np.degrees(np.arctan2(E[1, 0], E[0, 0])))),
+    )
 
 
 @pytest.mark.parametrize("world_name", ["default", "hex-flange/default", "hex-washer/wide"])
@@ -57,12 +63,14 @@ def test_axis_and_yaw_at_5_degrees_tilt_20_mm_15_degrees_yaw(world_name):
         s = scan_fastener(fastener, angle, "tighten", np.random.default_rng(50 + i), w.scanner, T_scan_template=T)
         res = run_pipeline(s.scan, tpl, stop_after="registration").registration
         assert res is not None and res.ok, (pose, res.diagnostics.messages if res else None)
-        ax_plate, ax_top, yaw = axis_and_yaw_error(res.T_scan_template, s.truth.T_scan_template,
-                                                   s.truth.bolt_top_z_template)
+        ax_plate, ax_top, yaw = axis_and_yaw_error(
+            res.T_scan_template, s.truth.T_scan_template, s.truth.bolt_top_z_template
+        )
         assert ax_plate < 0.1 and ax_top < 0.1, (world_name, pose, ax_plate, ax_top)
         assert yaw < 0.1, (world_name, pose, yaw)
-        assert res.tilt_deg == pytest.approx(math.degrees(math.acos(
-            np.clip((np.linalg.inv(tpl.nominal_T_scan_template) @ T)[2, 2], -1, 1))), abs=0.05)
+        assert res.tilt_deg == pytest.approx(
+            math.degrees(math.acos(np.clip((np.linalg.inv(tpl.nominal_T_scan_template) @ T)[2, 2], -1, 1))), abs=0.05
+        )
         worst = (max(worst[0], ax_top), max(worst[1], yaw))
     assert worst[0] > 0.0  # the errors were measured, not skipped
 

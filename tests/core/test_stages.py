@@ -77,8 +77,13 @@ def test_icp_matches_open3d_reference(rng):
     s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
     t = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target))
     ref = o3d.pipelines.registration.registration_icp(
-        s, t, 5.0, np.eye(4), o3d.pipelines.registration.TransformationEstimationPointToPoint(),
-        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=60))
+        s,
+        t,
+        5.0,
+        np.eye(4),
+        o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=60),
+    )
     assert np.allclose(ours.T_target_source, ref.transformation, atol=1e-3)
 
 
@@ -207,22 +212,36 @@ def test_preprocess_roi_and_flying_pixels(rng):
     T = np.eye(4)
     T[:3, :3] = np.diag([1.0, -1.0, -1.0])
     T[2, 3] = 600.0
-    res = preprocess(scan.points, (-30, -20, -5), (30, 20, 5), T, PreprocessConfig(roi_margin_mm=0.0),
-                     organized_shape=scan.organized_shape, pixel_index=scan.pixel_index)
+    res = preprocess(
+        scan.points,
+        (-30, -20, -5),
+        (30, 20, 5),
+        T,
+        PreprocessConfig(roi_margin_mm=0.0),
+        organized_shape=scan.organized_shape,
+        pixel_index=scan.pixel_index,
+    )
     assert res.n_flying >= 1
     assert not np.any(np.isclose(res.points[:, 2], 603.0))
     assert np.all(np.abs(res.points[:, 0]) <= 30) and np.all(np.abs(res.points[:, 1]) <= 20)
-    assert res.n_roi == int(np.sum((np.abs(scan.points[:, 0]) <= 30) & (np.abs(scan.points[:, 1]) <= 20)
-                                    & (np.abs(scan.points[:, 2] - 600) <= 5)))
+    assert res.n_roi == int(
+        np.sum(
+            (np.abs(scan.points[:, 0]) <= 30)
+            & (np.abs(scan.points[:, 1]) <= 20)
+            & (np.abs(scan.points[:, 2] - 600) <= 5)
+        )
+    )
 
 
 def test_core_imports_no_viser_or_torch():
     import subprocess
     import sys
 
-    code = ("import sys, cpd_viewer.core, cpd_viewer.pipeline, cpd_viewer.synth, cpd_viewer.descriptors, "
-            "cpd_viewer.featuresets; "
-            "bad = {'viser', 'torch'} & set(sys.modules); assert not bad, bad")
+    code = (
+        "import sys, cpd_viewer.core, cpd_viewer.pipeline, cpd_viewer.synth, cpd_viewer.descriptors, "
+        "cpd_viewer.featuresets; "
+        "bad = {'viser', 'torch'} & set(sys.modules); assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

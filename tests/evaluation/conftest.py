@@ -53,6 +53,7 @@ def tightening_runs(template) -> list[ScanRun]:
         steps = [s for s in protocol(f + 1, 1) if s.fastener_id == f]
         for st in steps[:7] + [steps[13]]:
             s = scan_step(fa, st, 0, ScannerConfig(scale=SCALE))
-            runs.append(ScanRun(st.name, f, st.angle_deg, st.direction, s.truth, run_pipeline(s.scan, template, cfg),
-                                s.scan))
+            runs.append(
+                ScanRun(st.name, f, st.angle_deg, st.direction, s.truth, run_pipeline(s.scan, template, cfg), s.scan)
+            )
     return runs

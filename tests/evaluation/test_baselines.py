@@ -20,7 +20,9 @@ def _by_fastener(runs, f):
 
 
 def test_all_pipelines_ran(tightening_runs):
-    assert all(r.result.ok for r in tightening_runs), [(r.name, r.result.error) for r in tightening_runs if not r.result.ok]
+    assert all(r.result.ok for r in tightening_runs), [
+        (r.name, r.result.error) for r in tightening_runs if not r.result.ok
+    ]
 
 
 def test_midpoint_gap_tracks_the_true_arch_gap(tightening_runs, template):
@@ -67,8 +69,9 @@ def test_cpd_profile_resamples_to_the_pipeline_features(tightening_runs, templat
         assert len(prof) == r.result.features.n_centerline and np.all(np.diff(prof) >= 0)
         np.testing.assert_array_equal(cpd.inputs(prof, r.result.config), r.result.feature_vector)
         # as the cache stores it (float32), within float32 rounding
-        np.testing.assert_allclose(cpd.inputs(prof.astype(np.float32), r.result.config), r.result.feature_vector,
-                                   rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(
+            cpd.inputs(prof.astype(np.float32), r.result.config), r.result.feature_vector, rtol=1e-6, atol=1e-5
+        )
 
 
 def test_gap_raises_a_feature_error_without_an_arch(tightening_runs, template):

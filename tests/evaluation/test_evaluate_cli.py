@@ -29,8 +29,24 @@ def _sources() -> tuple[str, str]:
 def first_run(tmp_path_factory):
     _AT_START["sources"] = _sources()
     root = tmp_path_factory.mktemp("eval")
-    args = ["evaluate", *SYNTH, "--split", "lofo", "--cache", str(root / "cache"), "--json", str(root / "out.json"),
-            "--report", str(root / "report"), "--no-progress", "--workers", "2", "--prefetch-k", "8", *SETS]
+    args = [
+        "evaluate",
+        *SYNTH,
+        "--split",
+        "lofo",
+        "--cache",
+        str(root / "cache"),
+        "--json",
+        str(root / "out.json"),
+        "--report",
+        str(root / "report"),
+        "--no-progress",
+        "--workers",
+        "2",
+        "--prefetch-k",
+        "8",
+        *SETS,
+    ]
     assert main(args) == 0
     return root, args, json.loads((root / "out.json").read_text())
 
@@ -38,8 +54,21 @@ def first_run(tmp_path_factory):
 def test_json_has_the_documented_schema(first_run, capsys):
     _, _, res = first_run
     assert res["format"] == "cpd_viewer.evaluation/1"
-    for key in ("command", "created_at", "commit", "dirty", "machine", "dataset", "pipeline", "config_hash", "protocol",
-                "regression", "extraction", "methods", "paper"):
+    for key in (
+        "command",
+        "created_at",
+        "commit",
+        "dirty",
+        "machine",
+        "dataset",
+        "pipeline",
+        "config_hash",
+        "protocol",
+        "regression",
+        "extraction",
+        "methods",
+        "paper",
+    ):
         assert key in res, key
     assert res["dataset"]["kind"] == "synth-virtual" and res["dataset"]["n_scans"] == 42
     assert res["protocol"]["split"] == "lofo" and res["protocol"]["repetitions"] == 3
@@ -68,8 +97,13 @@ def test_report_and_figures_are_written(first_run):
     text = (rep / "report.md").read_text()
     assert res["command"] in text and "Intel" in text or "cores" in text
     pngs = sorted(p.name for p in rep.glob("*.png"))
-    for name in ("rmse_per_repetition.png", "per_state_rmse.png", "residual_vs_direction.png", "pred_vs_true_all.png",
-                 *(f"pred_vs_true_best_worst_{m}.png" for m in METHODS)):
+    for name in (
+        "rmse_per_repetition.png",
+        "per_state_rmse.png",
+        "residual_vs_direction.png",
+        "pred_vs_true_all.png",
+        *(f"pred_vs_true_best_worst_{m}.png" for m in METHODS),
+    ):
         assert name in pngs
         assert f"]({name})" in text
         assert (rep / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -91,7 +125,9 @@ def test_second_run_computes_nothing(first_run, capsys):
         pytest.skip("cpd_viewer core/synth sources changed while the test ran")
     assert after == before
     ex = res2["extraction"]
-    assert ex["computed"] == 0 and ex["scans_loaded"] == 0 and ex["cached"] == ex["n_entries"] == 42 * (len(METHODS) + 1)  # + the prefetched k
+    assert (
+        ex["computed"] == 0 and ex["scans_loaded"] == 0 and ex["cached"] == ex["n_entries"] == 42 * (len(METHODS) + 1)
+    )  # + the prefetched k
     for name in METHODS:  # deterministic: the same predictions
         assert res2["methods"][name]["predictions"] == res["methods"][name]["predictions"]
 
@@ -99,9 +135,32 @@ def test_second_run_computes_nothing(first_run, capsys):
 def test_sweep_reuses_the_prefetched_k(first_run, capsys):
     root, _, _ = first_run
     out = root / "sweep.json"
-    assert main(["sweep", *SYNTH, "--cache", str(root / "cache"), "--k", "8,16", "--p", "200,500",
-                 "--test-fasteners", "1", "--repetitions", "2", "--json", str(out), "--report", str(root / "sweep"),
-                 "--no-progress", "--set", "registration.max_rmse_mm=2.0"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                *SYNTH,
+                "--cache",
+                str(root / "cache"),
+                "--k",
+                "8,16",
+                "--p",
+                "200,500",
+                "--test-fasteners",
+                "1",
+                "--repetitions",
+                "2",
+                "--json",
+                str(out),
+                "--report",
+                str(root / "sweep"),
+                "--no-progress",
+                "--set",
+                "registration.max_rmse_mm=2.0",
+            ]
+        )
+        == 0
+    )
     res = json.loads(out.read_text())
     if _sources() != _AT_START["sources"]:
         pytest.skip("cpd_viewer core/synth sources changed while the test ran")

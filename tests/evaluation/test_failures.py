@@ -26,8 +26,9 @@ def _odd_feature(result, reference, template):
 
 @pytest.fixture
 def odd_method():
-    m = register_method(Method(name="test-odd", feature=_odd_feature, regressor=scalar_regressor, version="t1"),
-                        replace=True)
+    m = register_method(
+        Method(name="test-odd", feature=_odd_feature, regressor=scalar_regressor, version="t1"), replace=True
+    )
     yield m
     _REGISTRY.pop("test-odd", None)
 
@@ -42,8 +43,17 @@ def file_dataset(tmp_path, tightening_runs):
             pts = pts[r.truth.point_labels(r.scan) != PART_ID["rod"]]
         path = tmp_path / f"{r.name}.ply"
         write_ply(path, pts.astype(np.float32))
-        rows.append({"scan": path.name, "fastener_id": r.fastener, "angle_deg": r.angle_deg, "direction": r.direction,
-                     "repeat": 0, "arch_gap_mm": r.truth.arch_gap_mm, "units": "mm"})
+        rows.append(
+            {
+                "scan": path.name,
+                "fastener_id": r.fastener,
+                "angle_deg": r.angle_deg,
+                "direction": r.direction,
+                "repeat": 0,
+                "arch_gap_mm": r.truth.arch_gap_mm,
+                "units": "mm",
+            }
+        )
     (tmp_path / "f000_s002_tighten_090_r0.ply").write_bytes(b"ply\nformat garbage\nend_header\n")
     with open(tmp_path / "manifest.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
@@ -57,8 +67,16 @@ def test_failed_scans_are_excluded_and_reported(file_dataset, tmp_path, odd_meth
     assert ds.kind == "manifest" and len(ds.items) == 16 and ds.fastener_ids() == ["0", "1"]
     assert ds.reference("1").scan_id == "f001_s000_tighten_000_r0.ply"
     cache = FeatureCache(tmp_path / "cache")
-    res = evaluate_dataset(ds, ["cpd", "icp", "test-odd"], cache=cache, cfg=eval_config(),
-                           protocol=Protocol(split="lofo"), settings=RegressionSettings(), workers=1, progress=False)
+    res = evaluate_dataset(
+        ds,
+        ["cpd", "icp", "test-odd"],
+        cache=cache,
+        cfg=eval_config(),
+        protocol=Protocol(split="lofo"),
+        settings=RegressionSettings(),
+        workers=1,
+        progress=False,
+    )
     cpd, icp, odd = (res["methods"][k] for k in ("cpd", "icp", "test-odd"))
     assert cpd["failures"]["by_stage"] == {"load": 1, "crop": 1}
     # ICP needs only the registration; each fastener's reference scan is not scored against itself
@@ -77,8 +95,15 @@ def test_failed_scans_are_excluded_and_reported(file_dataset, tmp_path, odd_meth
     assert res["extraction"]["failures"]["cpd"]["count"] == 2
     # failures are cached too: a second run computes nothing and reports the same
     before = cache.stats()
-    again = evaluate_dataset(ds, ["cpd", "icp", "test-odd"], cache=cache, cfg=eval_config(),
-                             protocol=Protocol(split="lofo"), workers=1, progress=False)
+    again = evaluate_dataset(
+        ds,
+        ["cpd", "icp", "test-odd"],
+        cache=cache,
+        cfg=eval_config(),
+        protocol=Protocol(split="lofo"),
+        workers=1,
+        progress=False,
+    )
     assert again["extraction"]["computed"] == 0 and again["extraction"]["failed_now"] == 0
     assert again["extraction"]["scans_loaded"] == 0 and cache.stats() == before
     assert again["methods"]["cpd"]["failures"] == cpd["failures"]

@@ -15,9 +15,18 @@ from cpd_viewer.synth.worlds import world
 @pytest.fixture(scope="module")
 def robustness(tmp_path_factory):
     cache = FeatureCache(tmp_path_factory.mktemp("worlds-cache"))
-    return evaluate_worlds(["default", "hex-flange/default"], ["gap-plus", "rel-top", "top", "cpd-ridge"],
-                           n_fasteners=3, repeats=1, cache=cache, scale=0.25, protocol=Protocol(split="lofo"),
-                           cross=[("default", "hex-flange/default")], workers=2, progress=False), cache
+    return evaluate_worlds(
+        ["default", "hex-flange/default"],
+        ["gap-plus", "rel-top", "top", "cpd-ridge"],
+        n_fasteners=3,
+        repeats=1,
+        cache=cache,
+        scale=0.25,
+        protocol=Protocol(split="lofo"),
+        cross=[("default", "hex-flange/default")],
+        workers=2,
+        progress=False,
+    ), cache
 
 
 def test_every_method_has_its_floor_and_the_floor_is_a_perfect_measurement(robustness):
@@ -27,7 +36,8 @@ def test_every_method_has_its_floor_and_the_floor_is_a_perfect_measurement(robus
         for m in ("gap-plus", "rel-top", "top", "cpd-ridge"):
             assert ms[m]["floor"] == FLOOR_OF[m] and ms[m]["floor_rmse_states"] is not None
             assert ms[m]["above_floor_states"] == pytest.approx(
-                ms[m]["summary"]["rmse_states"]["mean"] - ms[m]["floor_rmse_states"])
+                ms[m]["summary"]["rmse_states"]["mean"] - ms[m]["floor_rmse_states"]
+            )
         # the truth methods see no pipeline: nothing fails
         assert ms["truth-gap"]["n_scans_failed"] == 0
         # the bolt top's change since the reference is the bolt travel: near perfect, as its floor

@@ -12,8 +12,16 @@ import time
 import numpy as np
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 JS_HAS_NODE = "(n) => { const m = window.__viserMutable; return !!(m && m.nodeRefFromName && m.nodeRefFromName[n]); }"
 CANVAS = "canvas[data-engine^='three.js']"
 
@@ -28,7 +36,9 @@ def wait_until(pred, timeout=30.0, what="condition"):
 
 
 def row(pg, label):
-    return pg.locator(f"xpath=//label[normalize-space()='{label}']/ancestor::div[contains(@class,'mantine-Flex-root')][1]")
+    return pg.locator(
+        f"xpath=//label[normalize-space()='{label}']/ancestor::div[contains(@class,'mantine-Flex-root')][1]"
+    )
 
 
 def coloured_pixels(png: bytes, rgb, tol=40) -> int:

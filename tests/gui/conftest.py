@@ -19,9 +19,18 @@ def build_synthetic_workspace(root: Path) -> Path:
     from cpd_viewer.config import PipelineConfig, config_with
     from cpd_viewer.workspace import TrainingSettings
 
-    return build_demo(root, fasteners=3, labelled=2, repeats=1, scale=SCALE, seed=7,
-                      cfg=config_with(PipelineConfig(), ["features.p=200"]),
-                      training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60), log=lambda m: None, progress=False)
+    return build_demo(
+        root,
+        fasteners=3,
+        labelled=2,
+        repeats=1,
+        scale=SCALE,
+        seed=7,
+        cfg=config_with(PipelineConfig(), ["features.p=200"]),
+        training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60),
+        log=lambda m: None,
+        progress=False,
+    )
 
 
 @pytest.fixture(scope="session")

@@ -49,8 +49,15 @@ def decode_frame(raw: bytes) -> list[dict[str, Any]]:
 class FakeClient:
     """Connect to ``ws://127.0.0.1:port`` and mirror the server's GUI and scene state."""
 
-    def __init__(self, port: int, *, width: int = 1280, height: int = 800, storage: dict[str, str] | None = None,
-                 answer_storage: bool = True) -> None:
+    def __init__(
+        self,
+        port: int,
+        *,
+        width: int = 1280,
+        height: int = 800,
+        storage: dict[str, str] | None = None,
+        answer_storage: bool = True,
+    ) -> None:
         self.storage: dict[str, str] = dict(storage or {})
         """The browser's localStorage as viser's API sees it (keys without viser's prefix)."""
         self.answer_storage = answer_storage
@@ -60,8 +67,12 @@ class FakeClient:
         """Javascript sources the server asked this browser to run (never run here)."""
         self.acks: list[dict[str, Any]] = []
         """Upload part acknowledgements."""
-        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
-                          max_size=None, open_timeout=10)
+        self.ws = connect(
+            f"ws://127.0.0.1:{port}",
+            subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+            max_size=None,
+            open_timeout=10,
+        )
         self.gui: dict[str, dict[str, Any]] = {}
         self.commands: dict[str, dict[str, Any]] = {}
         self.scene: dict[str, dict[str, Any]] = {}
@@ -76,10 +87,19 @@ class FakeClient:
         self._closed = False
         self._thread = threading.Thread(target=self._recv_loop, daemon=True)
         self._thread.start()
-        self.send(vm.ViewerCameraMessage(
-            wxyz=(1.0, 0.0, 0.0, 0.0), position=(60.0, -190.0, 210.0), fov=1.0, near=1.0, far=5000.0,
-            image_height=height, image_width=width, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
-        ))
+        self.send(
+            vm.ViewerCameraMessage(
+                wxyz=(1.0, 0.0, 0.0, 0.0),
+                position=(60.0, -190.0, 210.0),
+                fov=1.0,
+                near=1.0,
+                far=5000.0,
+                image_height=height,
+                image_width=width,
+                look_at=(0.0, 0.0, 0.0),
+                up_direction=(0.0, 0.0, 1.0),
+            )
+        )
 
     # -- receiving -------------------------------------------------------------------------
     def _recv_loop(self) -> None:
@@ -128,8 +148,11 @@ class FakeClient:
                 self.storage[m["key"]] = m["value"]
             elif t == "LocalStorageGetItemRequestMessage":
                 if self.answer_storage:
-                    self._reply.append(vm.LocalStorageGetItemResponseMessage(
-                        value=self.storage.get(m["key"]), error=None, request_uuid=m["request_uuid"]))
+                    self._reply.append(
+                        vm.LocalStorageGetItemResponseMessage(
+                            value=self.storage.get(m["key"]), error=None, request_uuid=m["request_uuid"]
+                        )
+                    )
             elif t == "GuiModalMessage":
                 self.modals[m["uuid"]] = m
             elif t == "GuiCloseModalMessage":
@@ -175,9 +198,11 @@ class FakeClient:
 
     def element(self, label: str, *, timeout: float = 20.0) -> dict[str, Any]:
         """The GUI element with this label (the last created one)."""
+
         def find():
             hits = [e for e in self.gui.values() if e.get("props", {}).get("label") == label]
             return hits[-1] if hits else None
+
         return self.wait_for(find, timeout, f"GUI element {label!r}")
 
     def markdown_containing(self, text: str, timeout: float = 20.0) -> str:
@@ -189,6 +214,7 @@ class FakeClient:
                     if isinstance(c, str) and text in c:
                         return c
             return None
+
         return self.wait_for(find, timeout, f"markdown containing {text!r}")
 
     def set_value(self, label: str, value: Any) -> None:
@@ -199,24 +225,44 @@ class FakeClient:
         self.set_value(label, True)
 
     def trigger(self, command_label: str) -> None:
-        uuid = self.wait_for(lambda: next(u for u, c in self.commands.items() if c["props"]["label"] == command_label),
-                             10, f"command {command_label!r}")
+        uuid = self.wait_for(
+            lambda: next(u for u, c in self.commands.items() if c["props"]["label"] == command_label),
+            10,
+            f"command {command_label!r}",
+        )
         self.send(vm.CommandTriggerMessage(uuid))
 
-    def upload(self, label: str, filename: str, content: bytes, *, declared_size: int | None = None,
-               part_size: int = 512 * 1024) -> str:
+    def upload(
+        self,
+        label: str,
+        filename: str,
+        content: bytes,
+        *,
+        declared_size: int | None = None,
+        part_size: int = 512 * 1024,
+    ) -> str:
         """Upload a file through the upload button ``label`` as viser's browser does; returns the transfer id."""
         import uuid as _uuid
 
         el = self.element(label)
         transfer = str(_uuid.uuid4())
         parts = [content[i : i + part_size] for i in range(0, len(content), part_size)]
-        self.send(vm.FileTransferStartUpload(source_component_uuid=el["uuid"], transfer_uuid=transfer, filename=filename,
-                                             mime_type="application/octet-stream", part_count=len(parts),
-                                             size_bytes=len(content) if declared_size is None else declared_size))
+        self.send(
+            vm.FileTransferStartUpload(
+                source_component_uuid=el["uuid"],
+                transfer_uuid=transfer,
+                filename=filename,
+                mime_type="application/octet-stream",
+                part_count=len(parts),
+                size_bytes=len(content) if declared_size is None else declared_size,
+            )
+        )
         for i, part in enumerate(parts):
-            self.send(vm.FileTransferPart(source_component_uuid=el["uuid"], transfer_uuid=transfer, part_index=i,
-                                          content=part))
+            self.send(
+                vm.FileTransferPart(
+                    source_component_uuid=el["uuid"], transfer_uuid=transfer, part_index=i, content=part
+                )
+            )
         return transfer
 
     def notification(self, uuid: str) -> dict[str, Any] | None:
@@ -226,6 +272,12 @@ class FakeClient:
         return hits[-1] if hits else None
 
     def scene_click(self, origin, direction) -> None:
-        self.send(vm.ScenePointerMessage(event_type="click", ray_origin=tuple(map(float, origin)),
-                                         ray_direction=tuple(map(float, direction)), screen_pos=((0.5, 0.5),),
-                                         modifier=None))
+        self.send(
+            vm.ScenePointerMessage(
+                event_type="click",
+                ray_origin=tuple(map(float, origin)),
+                ray_direction=tuple(map(float, direction)),
+                screen_pos=((0.5, 0.5),),
+                modifier=None,
+            )
+        )

@@ -135,8 +135,16 @@ def make_scan(angle_deg: float, seed: int = 0, *, step: float = 0.7, noise: floa
 ANGLES = (0, 45, 90, 135, 180, 225, 270)
 
 
-def build_workspace(root: Path, *, fasteners: int = 3, labelled: int = 2, step: float = 1.3, features: bool = True,
-                    train: bool = True, feature_set: str = "cpd") -> Path:
+def build_workspace(
+    root: Path,
+    *,
+    fasteners: int = 3,
+    labelled: int = 2,
+    step: float = 1.3,
+    features: bool = True,
+    train: bool = True,
+    feature_set: str = "cpd",
+) -> Path:
     """A workspace of hand-made scans: ``fasteners`` x 7 states, the first ``labelled`` labelled.
 
     The model's feature set is the paper's 'cpd' by default: the hand-made template has no
@@ -157,8 +165,13 @@ def build_workspace(root: Path, *, fasteners: int = 3, labelled: int = 2, step: 
             rows.append(f"{name},f{f:02d},{a},{i + 1},{'tighten' if i % 2 == 0 else 'loosen'},0")
     (src / "manifest.csv").write_text("\n".join(rows) + "\n")
     cfg = config_with(PipelineConfig(), ["features.p=200"])
-    ws = Workspace.init(root, template=src / "tpl", cfg=cfg, features=feature_set,
-                        training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60))
+    ws = Workspace.init(
+        root,
+        template=src / "tpl",
+        cfg=cfg,
+        features=feature_set,
+        training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60),
+    )
     keep = {f"f{f:02d}" for f in range(labelled)}
     ws.import_manifest(src / "manifest.csv", label=lambda r: r["fastener_id"] in keep)
     if features:

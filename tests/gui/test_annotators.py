@@ -66,8 +66,13 @@ def test_a_different_label_is_a_conflict_and_goes_to_review(pair):
     sb.labelling.auto_cb.value = False
     b.trigger("Label 135°")
     wait_until(lambda: store.current_label(x).annotator == "bo", what="bo's label")
-    b.wait_for(lambda: any(n["props"]["title"] == "Conflict" and "ana said 90°" in n["props"]["body"]
-                           for n in b.notifications), 10, "the conflict notice")
+    b.wait_for(
+        lambda: any(
+            n["props"]["title"] == "Conflict" and "ana said 90°" in n["props"]["body"] for n in b.notifications
+        ),
+        10,
+        "the conflict notice",
+    )
     wait_until(lambda: "Conflict" in sb.labelling.conflict_md.content, what="the conflict shown")
     assert "you said 135°" in sb.labelling.conflict_md.content and "ana" in sb.labelling.conflict_md.content
     wait_until(lambda: "Conflict" in sa.labelling.conflict_md.content, what="ana sees it too")

@@ -13,7 +13,6 @@ from cpd_viewer.gui.draw import LAYERS
 from cpd_viewer.store import ScanFilter
 
 
-
 def synthetic_scan(angle: float = 90, seed: int = 777):
     """(N, 3) points of a small synthetic WJ-8 scan (scan frame, mm)."""
     from cpd_viewer.synth import ScannerConfig, make_fastener, scan_fastener
@@ -190,8 +189,13 @@ def test_filters_state_and_navigation(app):
     assert s.scan_id == first and any(t == "From the start" for t, _, _ in app.notifications)
     s.browser.nav.value = "Most useful"
     assert store.current_label(s.scan_id) is None
-    for f in ("Most uncertain first", "Model and label disagree", "A stage failed", "Flagged (unsure / bad)",
-              "Next most useful (queue)"):
+    for f in (
+        "Most uncertain first",
+        "Model and label disagree",
+        "A stage failed",
+        "Flagged (unsure / bad)",
+        "Next most useful (queue)",
+    ):
         s.browser.filter_dd.value = f  # every filter queries without error
     s.browser.filter_dd.value = "All scans"
     # The scan dropdown jumps.

@@ -43,8 +43,14 @@ def test_token_specs_and_constant_time_check():
 def locked_app(server, ws):
     from cpd_viewer.gui.app import ViewerApp
 
-    a = ViewerApp(server, ws, per_client=True, budget=30_000, access=AccessPolicy.from_specs([TOKEN, "bo=bo-token-99"]),
-                  storage_timeout_s=1.0)
+    a = ViewerApp(
+        server,
+        ws,
+        per_client=True,
+        budget=30_000,
+        access=AccessPolicy.from_specs([TOKEN, "bo=bo-token-99"]),
+        storage_timeout_s=1.0,
+    )
     yield a
     a.close()
 

@@ -19,8 +19,14 @@ def locked_app(server, ws):
     from cpd_viewer.gui.app import ViewerApp
     from cpd_viewer.gui.auth import AccessPolicy
 
-    a = ViewerApp(server, ws, per_client=True, budget=30_000, access=AccessPolicy.from_specs([f"ana={TOKEN}"]),
-                  storage_timeout_s=3.0)
+    a = ViewerApp(
+        server,
+        ws,
+        per_client=True,
+        budget=30_000,
+        access=AccessPolicy.from_specs([f"ana={TOKEN}"]),
+        storage_timeout_s=3.0,
+    )
     yield a
     a.close()
 
@@ -53,8 +59,9 @@ def test_without_the_token_only_the_prompt_shows(browser, locked_app, server):
         assert pg.get_by_role("tab", name="Pipeline").count() == 0
         pg.screenshot(path="/tmp/cpd_signin.png")
         # Sign in by typing the token.
-        dialog.locator("xpath=.//label[normalize-space()='Access token']/ancestor::div[contains(@class,'mantine-Flex-root')][1]"
-                       ).locator("input").fill(TOKEN)
+        dialog.locator(
+            "xpath=.//label[normalize-space()='Access token']/ancestor::div[contains(@class,'mantine-Flex-root')][1]"
+        ).locator("input").fill(TOKEN)
         time.sleep(0.3)
         dialog.get_by_role("button", name="Start").click()
         wait_until(lambda: locked_app.sessions, 30, "session after typing the token")

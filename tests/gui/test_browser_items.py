@@ -174,7 +174,6 @@ def test_9_the_suggestion_is_said_as_the_annotator_thinks(tab, client_app):
     assert re.search(r"± 0\.06 states", text), text
 
 
-
 def test_10_the_retrain_toast_says_how_long_it_took(tab, client_app):
     pg, s = tab
     pg.get_by_role("tab", name="Model").click()

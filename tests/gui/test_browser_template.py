@@ -30,8 +30,11 @@ def test_moving_a_region_in_the_template_tab_changes_the_rod_points(browser, cli
         z = row(pg, "Move (mm)").locator("input").nth(2)
         z.fill("-12")
         z.press("Enter")
-        wait_until(lambda: tab.edits and tab.worker.idle and tab.last.metrics["rod"]["points_full"] > rod0 + 500,
-                   timeout=60, what="rod points after the move")
+        wait_until(
+            lambda: tab.edits and tab.worker.idle and tab.last.metrics["rod"]["points_full"] > rod0 + 500,
+            timeout=60,
+            what="rod points after the move",
+        )
         rod1 = tab.last.metrics["rod"]["points_full"]
         pg.get_by_text(f"rod points {rod1}").first.wait_for(timeout=30_000)
         assert pg.get_by_text("FAIL on").first.is_visible()

@@ -158,8 +158,13 @@ def test_two_browsers_labelling_interleaved_lose_nothing(two_clients):
             c.click("Jump")
             wait_until(lambda: s.scan_id == sid, what=f"at scan {sid}")
             c.set_value("Angle (°)", str(angles[(k + offset) % 7]))
-            wait_until(lambda: store.current_label(sid) is not None
-                       and store.current_label(sid).angle_deg == angles[(k + offset) % 7], what=f"label {sid}")
+            wait_until(
+                lambda: (
+                    store.current_label(sid) is not None
+                    and store.current_label(sid).angle_deg == angles[(k + offset) % 7]
+                ),
+                what=f"label {sid}",
+            )
 
     ta = threading.Thread(target=run, args=(a, sa, plan_a, 0))
     tb = threading.Thread(target=run, args=(b, sb, plan_b, 3))

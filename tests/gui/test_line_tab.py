@@ -23,8 +23,14 @@ def line_template(ws_template, tmp_path_factory):
 
     root = tmp_path_factory.mktemp("linegui") / "ws"
     shutil.copytree(ws_template, root)
-    manifests = generate_line(root / "scans" / "line", LineSpec(sleepers=2), seed=3,
-                              scanner_cfg=ScannerConfig(scale=0.25), workers=2, progress=False)
+    manifests = generate_line(
+        root / "scans" / "line",
+        LineSpec(sleepers=2),
+        seed=3,
+        scanner_cfg=ScannerConfig(scale=0.25),
+        workers=2,
+        progress=False,
+    )
     ws = Workspace.open(root)
     try:
         for m in manifests:
@@ -57,7 +63,10 @@ def test_line_tab_strip_filters_zoom_and_open(server, line_ws):
         s = app.shared
         assert s.wait_idle(60)
         tab = s.line
-        assert tab.inspection_dd.value == "inspection-2" and tab.inspection_dd.options == ("inspection-1", "inspection-2")
+        assert tab.inspection_dd.value == "inspection-2" and tab.inspection_dd.options == (
+            "inspection-1",
+            "inspection-2",
+        )
         assert len(_marks(tab.strip_html.content)) == 8 and "8 fasteners" in tab.summary_md.content
         failed = [st for st in tab.statuses if st.failed]
         assert failed

@@ -117,8 +117,10 @@ class _RecordingScene:
 
     def __getattr__(self, name):
         if name.startswith("add_"):
+
             def add(node, *args, **kw):
                 self.nodes[node] = (name, {"args": args, **kw})
+
             return add
         raise AttributeError(name)
 

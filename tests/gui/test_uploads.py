@@ -24,19 +24,22 @@ def ply_bytes(tmp_path: Path, seed: int = 5) -> bytes:
     return write_ply(tmp_path / f"u{seed}.ply", pts).read_bytes()
 
 
-@pytest.mark.parametrize("name, expected", [
-    ("scan.ply", "scan.ply"),
-    ("../../evil.ply", "evil.ply"),
-    ("/etc/cron.d/evil.ply", "evil.ply"),
-    ("C:\\Users\\x\\win.ply", "win.ply"),
-    ("..\\..\\back.ply", "back.ply"),
-    ("..", None),
-    ("", None),
-    ("...", None),
-    (".hidden.ply", "hidden.ply"),
-    ("a b;rm -rf.ply", "a_b_rm_-rf.ply"),
-    ("nul\x00byte.ply", None),
-])
+@pytest.mark.parametrize(
+    "name, expected",
+    [
+        ("scan.ply", "scan.ply"),
+        ("../../evil.ply", "evil.ply"),
+        ("/etc/cron.d/evil.ply", "evil.ply"),
+        ("C:\\Users\\x\\win.ply", "win.ply"),
+        ("..\\..\\back.ply", "back.ply"),
+        ("..", None),
+        ("", None),
+        ("...", None),
+        (".hidden.ply", "hidden.ply"),
+        ("a b;rm -rf.ply", "a_b_rm_-rf.ply"),
+        ("nul\x00byte.ply", None),
+    ],
+)
 def test_safe_upload_name(name, expected):
     if expected is None:
         with pytest.raises(UploadRefused):
@@ -107,7 +110,9 @@ def test_size_and_count_limits_refuse_with_the_user_file_name(server, ws, tmp_pa
         s = a.shared
         assert s.wait_idle(60)
         assert s.tools.upload("big_one.ply", ply_bytes(tmp_path)) is None
-        assert any(t == "Upload refused" and b.startswith("big_one.ply: ") and "limit" in b for t, b, _ in a.notifications)
+        assert any(
+            t == "Upload refused" and b.startswith("big_one.ply: ") and "limit" in b for t, b, _ in a.notifications
+        )
         assert ws.store.counts().total == n
     finally:
         a.close()
@@ -123,8 +128,7 @@ def test_size_and_count_limits_refuse_with_the_user_file_name(server, ws, tmp_pa
 def test_an_oversized_upload_is_refused_before_its_parts_are_kept(server, ws):
     from cpd_viewer.gui.app import ViewerApp
 
-    a = ViewerApp(server, ws, per_client=True, annotator="t", budget=30_000,
-                  limits=UploadLimits(max_bytes=1_000_000))
+    a = ViewerApp(server, ws, per_client=True, annotator="t", budget=30_000, limits=UploadLimits(max_bytes=1_000_000))
     c = FakeClient(server.get_port())
     try:
         c.wait_for(lambda: a.sessions, 30, "session")
@@ -135,11 +139,15 @@ def test_an_oversized_upload_is_refused_before_its_parts_are_kept(server, ws):
         transfer = c.upload("Upload scan", "huge_scan.ply", b"x" * 1_000_000, declared_size=3_000_000)
         toast = "upload-" + transfer
         c.wait_for(lambda: toast in c.removed_notifications, 10, "the browser's own upload toast closed")
-        refused = c.wait_for(lambda: [n for n in c.notifications if n["props"]["title"] == "Upload refused"], 10, "refusal")
+        refused = c.wait_for(
+            lambda: [n for n in c.notifications if n["props"]["title"] == "Upload refused"], 10, "refusal"
+        )
         assert len(refused) == 1
         body = refused[0]["props"]["body"]
         assert body.startswith("huge_scan.ply: ") and "over the upload limit" in body and "/" not in body
-        assert any(ack["transfer_uuid"] == transfer and ack["transferred_bytes"] == ack["total_bytes"] for ack in c.acks)
+        assert any(
+            ack["transfer_uuid"] == transfer and ack["transferred_bytes"] == ack["total_bytes"] for ack in c.acks
+        )
         assert not s.client.gui._current_file_upload_states  # nothing of it kept on the server
         time.sleep(0.5)
         assert ws.store.counts().total == n0

@@ -45,8 +45,11 @@ BAD: dict[str, tuple[str, object, str]] = {
     "ply_no_xyz": ("n.ply", ply_bytes(1, b"\0" * 8, props="property float a\nproperty float b\n"), "no x/y/z"),
     "ply_truncated": ("t.ply", ply_bytes(10, xyz12[:30]), "truncated"),
     "ply_huge_count": ("h.ply", ply_bytes(10**12, xyz12), "truncated: the header promises 1,000,000,000,000 vertices"),
-    "ply_ascii_text": ("a.ply", ply_bytes(3, b"1 2 3\n4 five 6\n7 8 9\n", fmt="ascii"),
-                       "line 9: 'five' is not a number"),  # fmt: skip
+    "ply_ascii_text": (
+        "a.ply",
+        ply_bytes(3, b"1 2 3\n4 five 6\n7 8 9\n", fmt="ascii"),
+        "line 9: 'five' is not a number",
+    ),  # fmt: skip
     "ply_ascii_short": ("s.ply", ply_bytes(5, b"1 2 3\n", fmt="ascii"), "the file has only 1 data line"),
     "ply_empty": ("z.ply", ply_bytes(0), "no points (empty cloud)"),
     "pcd_no_data": ("d.pcd", b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nPOINTS 1\n", "no DATA line"),
@@ -55,15 +58,21 @@ BAD: dict[str, tuple[str, object, str]] = {
     "pcd_bad_dims": ("w.pcd", pcd_bytes(5, "ascii", b"", w=2, h=2), "WIDTH x HEIGHT = 2 x 2 but POINTS 5"),
     "pcd_truncated": ("t.pcd", pcd_bytes(4, "binary", xyz12[:20]), "truncated"),
     "pcd_huge_count": ("h.pcd", pcd_bytes(10**12, "binary", xyz12), "truncated: the header promises 1,000,000,000,000"),
-    "pcd_huge_compressed": ("hc.pcd", pcd_bytes(10**8, "binary_compressed",
-                                                np.array([4, 12 * 10**8], "<u4").tobytes() + b"\x02abc"),
-                            "100,000,000 points cannot come from 4 compressed bytes"),  # fmt: skip
-    "pcd_compressed_size_mismatch": ("cs.pcd", pcd_bytes(2, "binary_compressed",
-                                                         np.array([4, 12], "<u4").tobytes() + b"\x02abc"),
-                                     "block decompresses to 12 bytes, the header needs 24"),  # fmt: skip
-    "pcd_truncated_compressed": ("tc.pcd", pcd_bytes(1, "binary_compressed",
-                                                     np.array([50, 12], "<u4").tobytes() + b"\0"),
-                                 "truncated"),  # fmt: skip
+    "pcd_huge_compressed": (
+        "hc.pcd",
+        pcd_bytes(10**8, "binary_compressed", np.array([4, 12 * 10**8], "<u4").tobytes() + b"\x02abc"),
+        "100,000,000 points cannot come from 4 compressed bytes",
+    ),  # fmt: skip
+    "pcd_compressed_size_mismatch": (
+        "cs.pcd",
+        pcd_bytes(2, "binary_compressed", np.array([4, 12], "<u4").tobytes() + b"\x02abc"),
+        "block decompresses to 12 bytes, the header needs 24",
+    ),  # fmt: skip
+    "pcd_truncated_compressed": (
+        "tc.pcd",
+        pcd_bytes(1, "binary_compressed", np.array([50, 12], "<u4").tobytes() + b"\0"),
+        "truncated",
+    ),  # fmt: skip
     "pcd_corrupt_compressed": ("c.pcd", _compressed_mug_corrupted, "corrupt compressed PCD data"),
     "pcd_ascii_text": ("a.pcd", pcd_bytes(2, "ascii", b"1 2 3\n4 5 x\n"), "line 11: 'x' is not a number"),
     "pcd_all_nan": ("nan.pcd", pcd_bytes(2, "ascii", b"nan nan nan\nnan 1 2\n"), "all 2 points are NaN/inf"),
@@ -75,8 +84,11 @@ BAD: dict[str, tuple[str, object, str]] = {
     "xyz_binary": ("b.xyz", b"\0\1\2\3" * 10, "binary data in a text point file"),
     "npy_garbage": ("g.npy", b"this is not numpy", "not a valid .npy array"),
     "npy_truncated": ("t.npy", lambda tp, rd: npy_bytes(np.zeros((100, 3)))[:-8], "truncated"),
-    "npy_huge_shape": ("h.npy", lambda tp, rd: npy_bytes(np.zeros((1, 3))).replace(b"(1, 3)", b"(10000000000, 3)"),
-                       "truncated"),  # fmt: skip
+    "npy_huge_shape": (
+        "h.npy",
+        lambda tp, rd: npy_bytes(np.zeros((1, 3))).replace(b"(1, 3)", b"(10000000000, 3)"),
+        "truncated",
+    ),  # fmt: skip
     "npy_wrong_shape": ("s.npy", lambda tp, rd: npy_bytes(np.zeros((10, 4))), "has shape (10, 4)"),
     "npy_object": ("o.npy", lambda tp, rd: npy_bytes(np.array([{}], dtype=object), pickle=True), "pickle"),
     "npy_all_nan": ("nan.npy", lambda tp, rd: npy_bytes(np.full((2, 2, 3), np.nan)), "all 4 points are NaN/inf"),

@@ -21,10 +21,18 @@ def model_workspace(tmp_path_factory) -> Path:
     from cpd_viewer.config import PipelineConfig, override
     from cpd_viewer.workspace import TrainingSettings
 
-    return build_demo(tmp_path_factory.mktemp("linews") / "ws", fasteners=2, labelled=2, repeats=1, scale=SCALE,
-                      seed=7, cfg=override(PipelineConfig(), ["features.p=200"]),
-                      training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60), log=lambda m: None,
-                      progress=False)
+    return build_demo(
+        tmp_path_factory.mktemp("linews") / "ws",
+        fasteners=2,
+        labelled=2,
+        repeats=1,
+        scale=SCALE,
+        seed=7,
+        cfg=override(PipelineConfig(), ["features.p=200"]),
+        training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60),
+        log=lambda m: None,
+        progress=False,
+    )
 
 
 @pytest.fixture
@@ -42,8 +50,9 @@ def line_dir(tmp_path_factory) -> Path:
     from cpd_viewer.synth.line import LineSpec, generate_line
 
     out = tmp_path_factory.mktemp("line") / "line"
-    generate_line(out, LineSpec(sleepers=LINE_SLEEPERS), seed=0, scanner_cfg=ScannerConfig(scale=SCALE), workers=2,
-                  progress=False)
+    generate_line(
+        out, LineSpec(sleepers=LINE_SLEEPERS), seed=0, scanner_cfg=ScannerConfig(scale=SCALE), workers=2, progress=False
+    )
     return out
 
 

@@ -92,8 +92,10 @@ def test_failures_are_reported_by_stage_never_skipped(batched, line_dir):
     from cpd_viewer.workspace import Workspace
 
     root, reports = batched
-    truth = {1: {r["fastener_id"]: r["failure"] for r in manifest_rows(line_dir, 1)},
-             2: {r["fastener_id"]: r["failure"] for r in manifest_rows(line_dir, 2)}}
+    truth = {
+        1: {r["fastener_id"]: r["failure"] for r in manifest_rows(line_dir, 1)},
+        2: {r["fastener_id"]: r["failure"] for r in manifest_rows(line_dir, 2)},
+    }
     for i, rep in ((1, reports["inspection-1"]), (2, reports["inspection-2"])):
         by_key = {r.item.fastener_key: r for r in rep.rows}
         assert len(by_key) == rep.total  # every listed scan has a row
@@ -113,12 +115,15 @@ def test_failures_are_reported_by_stage_never_skipped(batched, line_dir):
 
     from cpd_viewer.line.export import batch_records, write_tables
 
-    csv_path, pq_path = write_tables(root.parent / "export" / "inspection-2", batch_records(reports["inspection-2"].rows))
+    csv_path, pq_path = write_tables(
+        root.parent / "export" / "inspection-2", batch_records(reports["inspection-2"].rows)
+    )
     with open(csv_path, newline="") as f:
         table = list(csv.DictReader(f))
     assert list(table[0]) == list(COLUMN_NAMES) and len(table) == 13
     assert {r["fastener"]: r["failed_stage"] for r in table if r["status"] == "failed"} == {
-        r.item.fastener_key: r.failed_stage for r in reports["inspection-2"].rows if r.failed_stage}
+        r.item.fastener_key: r.failed_stage for r in reports["inspection-2"].rows if r.failed_stage
+    }
     pt = pq.read_table(pq_path)
     assert pt.num_rows == 13 and pt.column_names == list(COLUMN_NAMES)
     assert pt.column("failed_stage").to_pylist() == [r["failed_stage"] or None for r in table]
@@ -186,9 +191,24 @@ def test_kill_9_mid_batch_then_resume_computes_only_the_rest_and_loses_nothing(w
     db = ws_dir / "features" / "features.sqlite"
     before = _count(db, fk)
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-m", "cpd_viewer", "batch", str(ws_dir), *map(str, manifests),
-                             "--workers", "2", "--no-progress", "--no-export"], env=env, start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cpd_viewer",
+            "batch",
+            str(ws_dir),
+            *map(str, manifests),
+            "--workers",
+            "2",
+            "--no-progress",
+            "--no-export",
+        ],
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         deadline = time.monotonic() + 600
         while _count(db, fk) < before + 3 and proc.poll() is None and time.monotonic() < deadline:

@@ -22,11 +22,14 @@ def _write(path: Path, text: str) -> Path:
 
 
 def test_manifest_positions_identity_and_metadata(tmp_path):
-    m = _write(tmp_path / "m.csv", "scan,inspection,line,track,km,sleeper,side,position,fastener_id,reference,"
-               "reference_angle_deg,truth\n"
-               "a.ply,i1,L1,1,12.0006,1,left,field,,1,270,7\n"
-               "sub/b.ply,,L1,1,12.0012,2,left,gauge,F-9,0,,5\n"
-               "c.ply,,,,,,,,,,,\n")
+    m = _write(
+        tmp_path / "m.csv",
+        "scan,inspection,line,track,km,sleeper,side,position,fastener_id,reference,"
+        "reference_angle_deg,truth\n"
+        "a.ply,i1,L1,1,12.0006,1,left,field,,1,270,7\n"
+        "sub/b.ply,,L1,1,12.0012,2,left,gauge,F-9,0,,5\n"
+        "c.ply,,,,,,,,,,,\n",
+    )
     items = read_items([m], inspection="fallback", inspected_at="2026-01-01")
     assert [i.inspection for i in items] == ["i1", "fallback", "fallback"]
     assert items[0].fastener_key == "L1/1/12.000600/1/left/field" and items[0].reference is True
@@ -37,10 +40,13 @@ def test_manifest_positions_identity_and_metadata(tmp_path):
     assert items[0].source == f"{m}:2" and items[2].inspected_at == "2026-01-01"
 
 
-@pytest.mark.parametrize("row, problem", [
-    ("a.ply,twelve", r"m.csv:2: km must be a number, got 'twelve'"),
-    (",12", r"m.csv:2: no scan file named"),
-])
+@pytest.mark.parametrize(
+    "row, problem",
+    [
+        ("a.ply,twelve", r"m.csv:2: km must be a number, got 'twelve'"),
+        (",12", r"m.csv:2: no scan file named"),
+    ],
+)
 def test_bad_manifest_rows_are_one_line_errors_naming_the_line(tmp_path, row, problem):
     m = _write(tmp_path / "m.csv", f"scan,km\n{row}\n")
     with pytest.raises(BatchInputError, match=problem) as err:
@@ -82,8 +88,12 @@ def test_folders_files_and_csv_point_clouds(tmp_path):
 def test_workspace_items_rerun_recorded_inspections(tmp_path):
     store = LabelStore(tmp_path / "cpd_viewer.sqlite")
     try:
-        ids = store.add_scans([{"path": "scans/a.ply", "sha256": "a" * 64, "fastener_id": "f0"},
-                               {"path": "/abs/b.ply", "sha256": "b" * 64, "units": "m"}])
+        ids = store.add_scans(
+            [
+                {"path": "scans/a.ply", "sha256": "a" * 64, "fastener_id": "f0"},
+                {"path": "/abs/b.ply", "sha256": "b" * 64, "units": "m"},
+            ]
+        )
         items = workspace_items(store)
         assert [(i.fastener_key, i.inspection, i.units) for i in items] == [("f0", None, "auto"), ("b", None, "m")]
         assert items[0].path == str(tmp_path / "scans" / "a.ply")

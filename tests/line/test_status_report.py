@@ -22,14 +22,17 @@ def _row(angle: float | None, *, std: float = 2.0, failed: str | None = None, fl
     return InspectionRow("i", f, 1, "s.ply", "0" * 64, None, est)
 
 
-@pytest.mark.parametrize("before, now, alerts, change, action", [
-    (270, 268, (), 0, None),                       # tight, unchanged
-    (270, 225, ("turned-back",), -1, "re-tighten"),  # one state back
-    (270, 180, ("loosened",), -2, "re-tighten"),   # more than one state
-    (270, 0, ("loosened",), -6, "re-tighten"),
-    (90, 270, (), 4, None),                        # re-tightened since
-    (None, 135, (), None, "re-tighten"),           # first seen, loose
-])
+@pytest.mark.parametrize(
+    "before, now, alerts, change, action",
+    [
+        (270, 268, (), 0, None),  # tight, unchanged
+        (270, 225, ("turned-back",), -1, "re-tighten"),  # one state back
+        (270, 180, ("loosened",), -2, "re-tighten"),  # more than one state
+        (270, 0, ("loosened",), -6, "re-tighten"),
+        (90, 270, (), 4, None),  # re-tightened since
+        (None, 135, (), None, "re-tighten"),  # first seen, loose
+    ],
+)
 def test_change_and_alerts_known_answers(before, now, alerts, change, action):
     s = status_of(_row(now), _row(before) if before is not None else None, Thresholds(), "i0")
     assert s.alerts == alerts and s.change_states == change and s.action == action
@@ -59,8 +62,19 @@ def test_batch_and_report_commands(ws_dir, line_dir, capsys):
 
     batched_ws = ws_dir
     for i in (1, 2):
-        assert main(["batch", str(ws_dir), str(line_dir / f"inspection-{i}" / "manifest.csv"), "--workers", "2",
-                     "--no-progress"]) == 0
+        assert (
+            main(
+                [
+                    "batch",
+                    str(ws_dir),
+                    str(line_dir / f"inspection-{i}" / "manifest.csv"),
+                    "--workers",
+                    "2",
+                    "--no-progress",
+                ]
+            )
+            == 0
+        )
     out = capsys.readouterr().out
     assert "batch: 12/12 scans" in out and "failed at" in out
     for i in (1, 2):  # the exports of each inspection

@@ -42,8 +42,14 @@ def test_plan_is_deterministic_and_has_the_promised_mix():
 
 def test_positions_and_names():
     spec = LineSpec(sleepers=2, km0=100.0)
-    assert position_of(spec, 5) == {"line": "L1", "track": "1", "km": 100.0006, "sleeper": 1, "side": "left",
-                                    "position": "gauge"}
+    assert position_of(spec, 5) == {
+        "line": "L1",
+        "track": "1",
+        "km": 100.0006,
+        "sleeper": 1,
+        "side": "left",
+        "position": "gauge",
+    }
     assert scan_name(spec, 7, "pcd") == "L1_km100.000600_s0001_right_field.pcd"
     with pytest.raises(ValueError, match="sleepers"):
         LineSpec(sleepers=0)

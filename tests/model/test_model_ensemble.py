@@ -64,7 +64,9 @@ def test_bootstrap_by_groups_and_determinism(problem: Problem) -> None:
     np.testing.assert_array_equal(a.predict_members(problem.X_test), b.predict_members(problem.X_test))
     for m in a.members_:  # bootstrap counts became weights; no duplicate straddles the split
         assert m.metrics_["n_train"] + m.metrics_["n_val"] <= len(problem.X)
-    c = EnsembleRegressor(AngleRegressor(max_iter=10), **{**kw, "seed": 5}).fit(problem.X, problem.y, groups=problem.groups)
+    c = EnsembleRegressor(AngleRegressor(max_iter=10), **{**kw, "seed": 5}).fit(
+        problem.X, problem.y, groups=problem.groups
+    )
     assert np.abs(a.predict(problem.X_test) - c.predict(problem.X_test)).max() > 1e-3
 
 

@@ -52,7 +52,9 @@ def test_jacobian_products_match_autograd(weighted: bool, N: int, p: int, n: int
 @pytest.mark.parametrize("weighted", [False, True])
 @pytest.mark.parametrize(("N", "p", "n"), [(9, 6, 3), (30, 3, 2)])
 @pytest.mark.parametrize("mu", [1e-2, 10.0])
-def test_sample_space_step_equals_weight_space_step(lam: float, weighted: bool, N: int, p: int, n: int, mu: float) -> None:
+def test_sample_space_step_equals_weight_space_step(
+    lam: float, weighted: bool, N: int, p: int, n: int, mu: float
+) -> None:
     X, y, params, w = _problem(N, p, n, seed=3)
     s = torch.sqrt(w) if weighted else torch.ones(N, dtype=torch.float64)
     J = _autograd_jacobian(params, X, s)
@@ -98,7 +100,9 @@ def test_shifted_lanczos_solves_every_shift_from_one_basis() -> None:
     g = torch.Generator().manual_seed(2)
     # CPD-like spectrum: a few large eigenvalues over a tiny bulk
     Q, _ = torch.linalg.qr(torch.randn(300, 300, generator=g, dtype=torch.float64))
-    ev = torch.cat([torch.logspace(2, 6, 12, dtype=torch.float64), torch.rand(288, generator=g, dtype=torch.float64) * 5])
+    ev = torch.cat(
+        [torch.logspace(2, 6, 12, dtype=torch.float64), torch.rand(288, generator=g, dtype=torch.float64) * 5]
+    )
     A = (Q * ev) @ Q.T
     b = torch.randn(300, generator=g, dtype=torch.float64)
     solver = lm.ShiftedLanczos(A, b, max_iter=100)

@@ -25,13 +25,17 @@ def cfg(problem: Problem) -> PipelineConfig:
     return PipelineConfig(features=FeaturesConfig(p=problem.X.shape[1]), normals=NormalsConfig(k=16))
 
 
-def test_round_trip_gives_identical_predictions(fitted: AngleRegressor, problem: Problem, cfg: PipelineConfig, tmp_path: Path) -> None:
+def test_round_trip_gives_identical_predictions(
+    fitted: AngleRegressor, problem: Problem, cfg: PipelineConfig, tmp_path: Path
+) -> None:
     path = fitted.save(tmp_path / "m.pt", config=cfg, metadata={"note": "unit test", "metrics": {"cv_rmse_deg": 1.5}})
     assert path == tmp_path / "m.pt" and (tmp_path / "m.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json", "m.pt"]  # no temporary files left
     loaded = AngleRegressor.load(path, expected_config_hash=config_hash(cfg))
     np.testing.assert_array_equal(loaded.predict(problem.X_test), fitted.predict(problem.X_test))
-    np.testing.assert_array_equal(loaded.predict(problem.X_test, backend="torch"), fitted.predict(problem.X_test, backend="torch"))
+    np.testing.assert_array_equal(
+        loaded.predict(problem.X_test, backend="torch"), fitted.predict(problem.X_test, backend="torch")
+    )
     assert loaded.get_params() == fitted.get_params()
     np.testing.assert_array_equal(loaded.mean_, fitted.mean_)
     meta = read_metadata(path)
@@ -158,7 +162,10 @@ def test_resave_replaces_atomically(fitted: AngleRegressor, problem: Problem, tm
 
 
 def test_metadata_with_numpy_values_and_nan(fitted: AngleRegressor, tmp_path: Path) -> None:
-    path = fitted.save(tmp_path / "m.pt", metadata={"metrics": {"cv": {"rmse_deg": np.float64(3.5), "bad": float("nan")}}, "ids": np.arange(3)})
+    path = fitted.save(
+        tmp_path / "m.pt",
+        metadata={"metrics": {"cv": {"rmse_deg": np.float64(3.5), "bad": float("nan")}}, "ids": np.arange(3)},
+    )
     meta = read_metadata(path)
     assert meta["metrics"]["cv"] == {"rmse_deg": 3.5, "bad": None} and meta["metadata"]["ids"] == [0, 1, 2]
     with pytest.raises(ValueError, match="JSON"):

@@ -146,7 +146,9 @@ def test_cancelled_fit_leaves_the_estimator_unfitted(problem: Problem) -> None:
 @pytest.mark.parametrize("trainer", ["lm", "lbfgs", "adam"])
 def test_callback_reports_every_epoch(problem: Problem, trainer: str) -> None:
     infos: list[TrainInfo] = []
-    model = AngleRegressor(trainer=trainer, max_iter=12).fit(problem.X, problem.y, groups=problem.groups, callback=infos.append)
+    model = AngleRegressor(trainer=trainer, max_iter=12).fit(
+        problem.X, problem.y, groups=problem.groups, callback=infos.append
+    )
     assert [i.epoch for i in infos] == list(range(1, model.n_iter_ + 1))
     last = infos[-1]
     assert last.trainer == trainer and last.max_epochs == 12 and last.val_loss is not None
@@ -194,7 +196,9 @@ def test_sample_weight_equals_duplicated_rows(problem: Problem) -> None:
     kw = {"validation_fraction": 0.0, "max_iter": 8}
     weighted = AngleRegressor(**kw).fit(X, y, sample_weight=counts)
     duplicated = AngleRegressor(**kw).fit(np.repeat(X, counts, axis=0), np.repeat(y, counts))
-    np.testing.assert_allclose(weighted.predict(problem.X_test), duplicated.predict(problem.X_test), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        weighted.predict(problem.X_test), duplicated.predict(problem.X_test), rtol=1e-6, atol=1e-6
+    )
 
 
 def test_weight_decay_shrinks_weights(problem: Problem) -> None:

@@ -28,8 +28,9 @@ def test_state_dict_round_trip_predicts_the_same(fitted: AngleRegressor, problem
     assert fitted.state_dict()["W1"][0, 0] != state["W1"][0, 0]
     clone = AngleRegressor(n_hidden=4).load_state_dict(fitted.state_dict())
     np.testing.assert_array_equal(clone.predict(problem.X_test), fitted.predict(problem.X_test))
-    np.testing.assert_array_equal(clone.predict(problem.X_test, backend="torch"),
-                                  fitted.predict(problem.X_test, backend="torch"))
+    np.testing.assert_array_equal(
+        clone.predict(problem.X_test, backend="torch"), fitted.predict(problem.X_test, backend="torch")
+    )
     assert clone.n_features_in_ == 8 and not hasattr(clone, "history_")  # fitted state only, no fit history
 
 
@@ -88,8 +89,14 @@ def test_training_settings_read_old_names_and_refuse_unknown_ones() -> None:
         TrainingSettings(scalar_candidates=("net", "forest"))
     ev = TrainingSettings.evaluation()
     assert (ev.hidden_units(), ev.n_members) == (10, 1)
-    assert ev.regression_json() == {"trainer": "lm", "hidden": 10, "members": 1, "max_iter": None,
-                                    "scalar_candidates": ["net", "linear", "isotonic"], "inner_folds": 3}
+    assert ev.regression_json() == {
+        "trainer": "lm",
+        "hidden": 10,
+        "members": 1,
+        "max_iter": None,
+        "scalar_candidates": ["net", "linear", "isotonic"],
+        "inner_folds": 3,
+    }
     # n_hidden None: the feature set's default (featuresets), the paper's 10 without one.
     assert TrainingSettings().hidden_units("gap-plus") == 3 and TrainingSettings().hidden_units() == 10
     assert TrainingSettings(n_hidden=6).hidden_units("gap-plus") == 6
@@ -98,7 +105,12 @@ def test_training_settings_read_old_names_and_refuse_unknown_ones() -> None:
 def test_build_net_is_the_one_factory() -> None:
     st = TrainingSettings(trainer="lbfgs", n_hidden=4, n_members=1, max_iter=12)
     net = build_net(st, seed=3)
-    assert isinstance(net, AngleRegressor) and (net.n_hidden, net.trainer, net.max_iter, net.seed) == (4, "lbfgs", 12, 3)
+    assert isinstance(net, AngleRegressor) and (net.n_hidden, net.trainer, net.max_iter, net.seed) == (
+        4,
+        "lbfgs",
+        12,
+        3,
+    )
     ens = build_net(st, seed=3, n_members=2, n_hidden=2)
     assert isinstance(ens, EnsembleRegressor) and ens.n_members == 2 and ens.estimator.n_hidden == 2
     one = build_net(st, seed=0, ensemble=True)
@@ -106,7 +118,9 @@ def test_build_net_is_the_one_factory() -> None:
 
 
 def test_settings_import_no_torch() -> None:
-    code = ("import sys; import cpd_viewer.model.settings; from cpd_viewer.model import TrainingSettings; "
-            "print('torch' in sys.modules)")
+    code = (
+        "import sys; import cpd_viewer.model.settings; from cpd_viewer.model import TrainingSettings; "
+        "print('torch' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "False", out.stderr

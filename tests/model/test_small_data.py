@@ -81,7 +81,9 @@ def test_ridge_with_one_fastener_takes_its_strongest_penalty(rng):
 def test_fasteners_for_a_target():
     from cpd_viewer.evaluation.learning import fasteners_for
 
-    curve = {"points": {"1": {"rmse_states_mean": 0.5}, "2": {"rmse_states_mean": 0.35}, "5": {"rmse_states_mean": 0.25}}}
+    curve = {
+        "points": {"1": {"rmse_states_mean": 0.5}, "2": {"rmse_states_mean": 0.35}, "5": {"rmse_states_mean": 0.25}}
+    }
     assert fasteners_for(curve, 0.4) == {"n": 2, "how": "measured"}
     ext = fasteners_for(curve, 0.2)
     assert ext["how"] == "extrapolated" and ext["n"] > 5

@@ -58,13 +58,17 @@ def loop(db: str, tag: str) -> None:
         # One transaction: a scan, three labels and a flag; every 10th also a 300-scan import,
         # so that the kill often lands inside a long transaction.
         with store.transaction():
-            scan_id = store.add_scan(f"loop/{tag}/{i}.pcd", hashlib.sha256(f"loop{tag}.{i}".encode()).hexdigest(),
-                                    source="loop")
+            scan_id = store.add_scan(
+                f"loop/{tag}/{i}.pcd", hashlib.sha256(f"loop{tag}.{i}".encode()).hexdigest(), source="loop"
+            )
             events = [store.add_label(scan_id, a, "tighten", "loop", "cfg") for a in (0, 90, 180)]
             store.add_flag(scan_id, "unsure", "loop")
             if i % 10 == 0:
                 store.add_scans(
-                    {"path": f"bulk/{tag}/{i}/{j}.pcd", "sha256": hashlib.sha256(f"bulk{tag}.{i}.{j}".encode()).hexdigest()}
+                    {
+                        "path": f"bulk/{tag}/{i}/{j}.pcd",
+                        "sha256": hashlib.sha256(f"bulk{tag}.{i}.{j}".encode()).hexdigest(),
+                    }
                     for j in range(300)
                 )
         report(f"{scan_id} {' '.join(map(str, events))}")

@@ -74,14 +74,14 @@ def test_conflicts_review_queue_and_agreement(store, scans):
     s = scans
     # Three annotators; scans 0-3 doubly labelled.
     store.add_label(s[0], 90, "tighten", "ana", CFG)
-    store.add_label(s[0], 90, "tighten", "bo", CFG)       # agree
+    store.add_label(s[0], 90, "tighten", "bo", CFG)  # agree
     store.add_label(s[1], 45, "tighten", "ana", CFG)
-    store.add_label(s[1], 135, "tighten", "bo", CFG)      # 2 states apart
+    store.add_label(s[1], 135, "tighten", "bo", CFG)  # 2 states apart
     store.add_label(s[2], 180, "loosen", "ana", CFG)
-    store.add_label(s[2], 225, "loosen", "carl", CFG)     # 1 state apart
+    store.add_label(s[2], 225, "loosen", "carl", CFG)  # 1 state apart
     ev = store.add_label(s[3], 0, "tighten", "bo", CFG)
     assert store.undo_label(s[3], "bo", expected_event_id=ev) is not None  # bo retracted it ...
-    store.add_label(s[3], 270, "tighten", "carl", CFG)    # ... so carl's label is no conflict
+    store.add_label(s[3], 270, "tighten", "carl", CFG)  # ... so carl's label is no conflict
     store.add_label(s[4], 270, "tighten", "ana", CFG)
     cs = ag.conflicts(store)
     assert [c.scan_id for c in cs] == [s[1], s[2]]  # largest disagreement first
@@ -110,14 +110,26 @@ def test_conflicts_review_queue_and_agreement(store, scans):
 def test_sequence_check(store, scans):
     s = scans
     # Fastener f0 (scans 0..6 in capture order): tighten 0, 45, 45, 0 (down), 90 (jump 2), then loosen 90 -> 135 (up).
-    for i, (a, d) in enumerate([(0, "tighten"), (45, "tighten"), (45, "tighten"), (0, "tighten"), (90, "tighten"),
-                                (90, "loosen"), (135, "loosen")]):
+    for i, (a, d) in enumerate(
+        [
+            (0, "tighten"),
+            (45, "tighten"),
+            (45, "tighten"),
+            (0, "tighten"),
+            (90, "tighten"),
+            (90, "loosen"),
+            (135, "loosen"),
+        ]
+    ):
         store.add_label(s[i], a, d, "ana", CFG)
     # Fastener f1: a clean sequence.
     for i, a in zip(range(7, 14), (0, 0, 45, 90, 135, 180, 225), strict=True):
         store.add_label(s[i], a, "tighten", "ana", CFG)
     issues = ag.sequence_check(store)
     assert [(i.fastener_id, i.scan_id, i.kind) for i in issues] == [
-        ("f0", s[3], "down while tightening"), ("f0", s[4], "jump"), ("f0", s[6], "up while loosening")]
+        ("f0", s[3], "down while tightening"),
+        ("f0", s[4], "jump"),
+        ("f0", s[6], "up while loosening"),
+    ]
     assert issues[1].previous_scan_id == s[3] and "2 states apart" in issues[1].detail
     assert ag.sequence_check(store, max_jump_states=3)[1].kind == "up while loosening"

@@ -59,7 +59,12 @@ def test_export_round_trip_with_features(small, cache_with_features, tmp_path: P
         else:
             assert feats == [""] * 16  # s3 has no features: empty, never zeros
     r0 = by_id[small.s[0]]
-    assert (r0["note"], r0["blind"], r0["suggestion_deg"], r0["model_version"]) == ('a "quoted", note', "1", "95.0", "1")
+    assert (r0["note"], r0["blind"], r0["suggestion_deg"], r0["model_version"]) == (
+        'a "quoted", note',
+        "1",
+        "95.0",
+        "1",
+    )
     assert by_id[small.s[2]]["flags"] == "bad_scan"
     assert by_id[small.s[2]]["flag_reasons"] == "bad_scan: half the clip occluded"
     assert by_id[small.s[1]]["flags"] == "unsure"

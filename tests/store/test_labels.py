@@ -258,7 +258,10 @@ def test_configs(store: LabelStore) -> None:
 def test_training_set_excludes_bad_and_failed(small) -> None:
     rows = small.store.training_set()
     assert [small.s.index(r.scan_id) for r in rows] == [0, 1, 3, 6]  # s2 is bad_scan
-    assert [(r.angle_deg, r.direction, r.fastener_id) for r in rows][:2] == [(90, "tighten", "f0"), (180, "loosen", "f0")]
+    assert [(r.angle_deg, r.direction, r.fastener_id) for r in rows][:2] == [
+        (90, "tighten", "f0"),
+        (180, "loosen", "f0"),
+    ]
     assert [small.s.index(r.scan_id) for r in small.store.training_set(CFG)] == [0, 1, 6]  # s3 failed under CFG
     assert [small.s.index(r.scan_id) for r in small.store.training_set(CFG, include_unsure=False)] == [0, 6]
     a = LabelStore.training_set_id(rows)

@@ -78,7 +78,9 @@ def test_failed_migration_changes_nothing(v1_copy: Path, monkeypatch: pytest.Mon
     broken = [*MIGRATIONS, ("CREATE TABLE v3_table (a)", "INSERT INTO no_such_table VALUES (1)")]
     monkeypatch.setattr(labels_module, "MIGRATIONS", broken)
     before = _schema(v1_copy)
-    with pytest.raises(StoreError, match=rf"migration v{SCHEMA_VERSION} -> v{SCHEMA_VERSION + 1} failed, database left at v1") as err:
+    with pytest.raises(
+        StoreError, match=rf"migration v{SCHEMA_VERSION} -> v{SCHEMA_VERSION + 1} failed, database left at v1"
+    ) as err:
         LabelStore(v1_copy)
     assert str(v1_copy) in str(err.value) and "\n" not in str(err.value)
     assert _schema(v1_copy) == before  # v1 -> v2 rolled back too: all or nothing

@@ -27,8 +27,22 @@ def test_synth_writes_scans_manifest_and_config(ply_run):
     rows = read_manifest(ply_run / "manifest.csv")
     assert len(rows) == 2 * 14
     assert list(rows[0]) == list(MANIFEST_COLUMNS)
-    assert [r["angle_deg"] for r in rows[:14]] == ["0", "45", "90", "135", "180", "225", "270",
-                                                    "270", "225", "180", "135", "90", "45", "0"]
+    assert [r["angle_deg"] for r in rows[:14]] == [
+        "0",
+        "45",
+        "90",
+        "135",
+        "180",
+        "225",
+        "270",
+        "270",
+        "225",
+        "180",
+        "135",
+        "90",
+        "45",
+        "0",
+    ]
     assert {r["fastener_id"] for r in rows} == {"0", "1"}
     for r in rows:
         assert int(r["state"]) == int(r["angle_deg"]) // 45 + 1
@@ -63,8 +77,19 @@ def test_refuses_a_non_empty_directory_unless_forced(ply_run, tmp_path, capsys):
     assert main(["synth", "--out", str(out), *TINY]) == 1
     assert "not empty" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
-    args = ["synth", "--out", str(out), "--fasteners", "1", "--repeats", "1", "--scale", "0.1", "--no-progress",
-            "--force"]
+    args = [
+        "synth",
+        "--out",
+        str(out),
+        "--fasteners",
+        "1",
+        "--repeats",
+        "1",
+        "--scale",
+        "0.1",
+        "--no-progress",
+        "--force",
+    ]
     assert main(args) == 0
     assert (out / "notes.txt").read_text() == "mine"  # only our own files are replaced
     assert len(read_manifest(out / "manifest.csv")) == 14
@@ -73,8 +98,17 @@ def test_refuses_a_non_empty_directory_unless_forced(ply_run, tmp_path, capsys):
 @pytest.mark.parametrize("fmt", ["npy", "pcd"])
 def test_organized_formats_keep_the_pixel_grid(tmp_path, fmt):
     out = tmp_path / fmt
-    generate(out, n_fasteners=1, repeats=1, seed=2, fmt=fmt, workers=1, progress=False, truth=True,
-             scanner_cfg=ScannerConfig(scale=0.1))
+    generate(
+        out,
+        n_fasteners=1,
+        repeats=1,
+        seed=2,
+        fmt=fmt,
+        workers=1,
+        progress=False,
+        truth=True,
+        scanner_cfg=ScannerConfig(scale=0.1),
+    )
     rows = read_manifest(out / "manifest.csv")
     s = load_scan(out / rows[3]["scan"], units="mm")
     assert s.is_organized and s.organized_shape == (102, 128)
@@ -88,8 +122,16 @@ def test_organized_formats_keep_the_pixel_grid(tmp_path, fmt):
 def test_manifest_is_written_last(tmp_path):
     seen: list[bool] = []
     out = tmp_path / "order"
-    generate(out, n_fasteners=1, repeats=1, seed=0, workers=1, progress=False, scanner_cfg=ScannerConfig(scale=0.1),
-             on_scan=lambda row: seen.append((out / "manifest.csv").exists()))
+    generate(
+        out,
+        n_fasteners=1,
+        repeats=1,
+        seed=0,
+        workers=1,
+        progress=False,
+        scanner_cfg=ScannerConfig(scale=0.1),
+        on_scan=lambda row: seen.append((out / "manifest.csv").exists()),
+    )
     assert seen and not any(seen)
     with open(out / "manifest.csv", newline="") as f:
         assert len(list(csv.DictReader(f))) == 14

@@ -110,7 +110,9 @@ def test_variation_within_tolerances_and_deterministic():
 
     big = dataclasses.replace(FastenerConfig(), shape_variation_mm=0.3)
     spread = [np.std(FastenerVariation.draw(np.random.default_rng(i), big).shape_modes_mm) for i in range(50)]
-    small = [np.std(FastenerVariation.draw(np.random.default_rng(i), FastenerConfig()).shape_modes_mm) for i in range(50)]
+    small = [
+        np.std(FastenerVariation.draw(np.random.default_rng(i), FastenerConfig()).shape_modes_mm) for i in range(50)
+    ]
     assert np.mean(spread) > 4 * np.mean(small)
 
 
@@ -131,7 +133,17 @@ def test_nominal_fastener_matches_design(fasteners):
 
 def test_state_meshes_have_every_part(fasteners):
     st = fasteners[1].state(90)
-    assert set(st.meshes) == {"slab", "plate_pad", "base_plate", "rail_pad", "rail", "insulation_block", "washer",
-                              "bolt", "rod", "rod_end"}
+    assert set(st.meshes) == {
+        "slab",
+        "plate_pad",
+        "base_plate",
+        "rail_pad",
+        "rail",
+        "insulation_block",
+        "washer",
+        "bolt",
+        "rod",
+        "rod_end",
+    }
     with pytest.raises(ValueError, match="direction"):
         fasteners[1].state(90, "sideways")

@@ -134,8 +134,9 @@ def test_occlusion_no_undersides_nothing_under_the_washer(medium_scan):
 def test_projector_shadows(fastener):
     T = NOMINAL_T_SCAN_TEMPLATE
     a = scan_fastener(fastener, 0, "tighten", np.random.default_rng(3), SMALL, T_scan_template=T)
-    b = scan_fastener(fastener, 0, "tighten", np.random.default_rng(3), replace(SMALL, projector_baseline_mm=0.0),
-                      T_scan_template=T)
+    b = scan_fastener(
+        fastener, 0, "tighten", np.random.default_rng(3), replace(SMALL, projector_baseline_mm=0.0), T_scan_template=T
+    )
     assert a.truth.render_stats["shadowed"] > 2000 > 50 > b.truth.render_stats["shadowed"]
     # shadows fall on the side away from the projector (at +x): the rod casting one is to its right
     lost = (b.truth.labels > 0) & (a.truth.labels == 0) & (b.truth.labels == PART_ID["base_plate"])
@@ -153,8 +154,10 @@ def test_noise_level_on_the_flat_bolt_top(fastener):
         s = scan_fastener(fastener, 180, "tighten", np.random.default_rng(9), cfg)
         t = s.truth
         p_t = transform_points(invert_transform(t.T_scan_template), s.scan.points)
-        top = (t.point_labels(s.scan) == PART_ID["bolt"]) & (np.linalg.norm(p_t[:, :2], axis=1) < 16) & (
-            np.abs(p_t[:, 2] - t.bolt_top_z_template) < 1
+        top = (
+            (t.point_labels(s.scan) == PART_ID["bolt"])
+            & (np.linalg.norm(p_t[:, :2], axis=1) < 16)
+            & (np.abs(p_t[:, 2] - t.bolt_top_z_template) < 1)
         )
         q = s.scan.points[top]
         assert len(q) > 1500

@@ -36,7 +36,8 @@ def test_every_preset_assembles_and_scans(name):
     assert s0.scan.n_points > 50_000
     # the bolt sinks by the travel; the arch closes to its residual gap
     assert s0.truth.bolt_top_z_template - s1.truth.bolt_top_z_template == pytest.approx(
-        s1.truth.bolt_travel_mm - s0.truth.bolt_travel_mm, abs=1e-9)
+        s1.truth.bolt_travel_mm - s0.truth.bolt_travel_mm, abs=1e-9
+    )
     assert 0.0 <= s1.truth.arch_gap_mm <= w.fastener.arch_gap_at_max_range_mm[1] + 0.02
     assert s0.truth.arch_gap_mm > s1.truth.arch_gap_mm + 1.5
 
@@ -68,7 +69,9 @@ def test_flange_is_part_of_the_bolt_and_centred():
     st = f.state(90.0)
     assert "washer" not in st.meshes and len(st.meshes["bolt"]) == 2
     assert np.allclose(f.washer_center, 0.0)
-    assert st.bolt_top_z - st.washer_bottom_z == pytest.approx(cfg.washer_thickness_mm + f.variation.bolt_head_height_mm)
+    assert st.bolt_top_z - st.washer_bottom_z == pytest.approx(
+        cfg.washer_thickness_mm + f.variation.bolt_head_height_mm
+    )
 
 
 def test_preload_deflects_the_clip_at_zero_and_the_arch_still_closes():

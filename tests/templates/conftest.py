@@ -59,8 +59,20 @@ def cad_template_dir(tmp_path_factory, cad_dirs):
     """The template the command builds from the metre files (frame: the 4 x 4 as 16 numbers)."""
     out = tmp_path_factory.mktemp("tpl") / "hexf"
     T = np.linalg.inv(T_CAD_TEMPLATE_METRES)
-    assert run_cli(["template", "--out", out, "--name", "hex-flange", *cad_args(cad_dirs["metres"]),
-                    "--frame=" + ",".join(f"{v:.12g}" for v in T.ravel())]) == 0
+    assert (
+        run_cli(
+            [
+                "template",
+                "--out",
+                out,
+                "--name",
+                "hex-flange",
+                *cad_args(cad_dirs["metres"]),
+                "--frame=" + ",".join(f"{v:.12g}" for v in T.ravel()),
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -81,6 +93,9 @@ def hexflange_scans(hexflange):
     for fid in (0, 1):
         fa = make_fastener(fastener_rng(99, fid), hexflange.fastener, fastener_id=fid)
         for k, a in enumerate((0, 135, 270)):
-            out.append(scan_fastener(fa, a, "tighten" if k % 2 else "loosen", np.random.default_rng(50 + 10 * fid + k),
-                                     hexflange.scanner))
+            out.append(
+                scan_fastener(
+                    fa, a, "tighten" if k % 2 else "loosen", np.random.default_rng(50 + 10 * fid + k), hexflange.scanner
+                )
+            )
     return out

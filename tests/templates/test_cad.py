@@ -76,8 +76,23 @@ def test_other_frames_and_units_give_the_same_template(tmp_path, cad_dirs, cad_t
     from cpd_viewer.template import load_template
 
     out = tmp_path / "inches"
-    assert run_cli(["template", "--out", out, "--name", "hex-flange", *cad_args(cad_dirs["inches"]),
-                    "--frame", "x,-z,y", "--cad-units", "in"]) == 0
+    assert (
+        run_cli(
+            [
+                "template",
+                "--out",
+                out,
+                "--name",
+                "hex-flange",
+                *cad_args(cad_dirs["inches"]),
+                "--frame",
+                "x,-z,y",
+                "--cad-units",
+                "in",
+            ]
+        )
+        == 0
+    )
     other = load_template(out)
     meta = json.loads((out / "template.json").read_text())["meta"]["cad"]
     assert meta["origin"]["mode"].startswith("auto") and meta["frame"] == "axis mapping x,-z,y"
@@ -97,16 +112,24 @@ def test_template_points_are_what_the_camera_sees(cad_template, hexflange):
     from cpd_viewer.templates.meshes import surface_samples
 
     fa = make_fastener(None, hexflange.fastener)
-    s = scan_fastener(fa, 0, "tighten", np.random.default_rng(0), ScannerConfig.ideal(0.5),
-                      true_angle_deg=0.0, T_scan_template=cad_template.nominal_T_scan_template)
+    s = scan_fastener(
+        fa,
+        0,
+        "tighten",
+        np.random.default_rng(0),
+        ScannerConfig.ideal(0.5),
+        true_angle_deg=0.0,
+        T_scan_template=cad_template.nominal_T_scan_template,
+    )
     p_t = (s.scan.points - cad_template.nominal_T_scan_template[:3, 3]) @ cad_template.nominal_T_scan_template[:3, :3]
     tree = cKDTree(p_t)
     for name in ("base_plate", "insulation_block"):
         d, _ = tree.query(cad_template.parts[name])
         assert (d < 1.0).mean() > 0.99, name
     st = fa.state(0.0)
-    raw = np.concatenate([surface_samples(m, 1.0)[0] for n in ("base_plate", "insulation_block", "bolt")
-                          for m in st.meshes[n]])
+    raw = np.concatenate(
+        [surface_samples(m, 1.0)[0] for n in ("base_plate", "insulation_block", "bolt") for m in st.meshes[n]]
+    )
     raw = raw[cad_template.roi.contains(raw)]
     d, _ = tree.query(raw)
     assert (d < 1.0).mean() < 0.6
@@ -118,8 +141,12 @@ def test_every_stage_passes_on_scans_of_the_type(cad_template, hexflange_scans):
     for s in hexflange_scans:
         res = run_pipeline(s.scan, cad_template)
         where = (s.truth.fastener_id, s.truth.angle_deg)
-        assert set(res.stage_status().values()) == {"pass"}, (where, res.stage_status(), res.error,
-                                                              [d.messages for d in res.diagnostics()])
+        assert set(res.stage_status().values()) == {"pass"}, (
+            where,
+            res.stage_status(),
+            res.error,
+            [d.messages for d in res.diagnostics()],
+        )
         mm, deg = pose_error(s.truth.T_scan_template, res.registration.T_scan_template)
         assert mm < 0.1 and deg < 0.1, (where, mm, deg)
         assert truth_leakage(s, res) == 0, where

@@ -43,8 +43,9 @@ def leaky(template, scan):
     mine = (lab == PART_ID["insulation_block"]) & blk.contains(p_t) & ~scan.truth.point_outliers(scan.scan)
     x_cut = float(np.quantile(p_t[mine, 0], 0.99))
     short = Box("insulation_block", blk.min, np.array([x_cut, blk.max[1], blk.max[2]]))
-    return replace(template, crop_boxes=tuple(short if r.name == "insulation_block" else r
-                                               for r in template.crop_boxes))
+    return replace(
+        template, crop_boxes=tuple(short if r.name == "insulation_block" else r for r in template.crop_boxes)
+    )
 
 
 def test_a_good_template_passes_with_the_numbers(cad_template, hexflange_scans):

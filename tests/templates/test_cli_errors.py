@@ -10,20 +10,23 @@ from .conftest import T_CAD_TEMPLATE_METRES, cad_args, run_cli
 FRAME = "--frame=" + ",".join(f"{v:.12g}" for v in np.linalg.inv(T_CAD_TEMPLATE_METRES).ravel())
 
 
-@pytest.mark.parametrize("case, expect", [
-    ("no-block", "missing CAD part(s) insulation_block"),
-    ("unknown", "unknown CAD part(s) nut"),
-    ("bad-frame", "--frame 'x,y': expected"),
-    ("mirror", "mirror image"),
-    ("ambiguous", "could be centimetres or inches"),
-    ("garbage", "garbage.stl: "),
-    ("sideways", "--origin auto: the bolt or base plate has no up-facing faces"),
-    ("no-file", "no such mesh file"),
-    ("not-mesh", "not a mesh file"),
-    ("no-equals", "expected NAME=FILE"),
-    ("margin", "--margin 'wobble=1'"),
-    ("no-out", "give --out DIR"),
-])
+@pytest.mark.parametrize(
+    "case, expect",
+    [
+        ("no-block", "missing CAD part(s) insulation_block"),
+        ("unknown", "unknown CAD part(s) nut"),
+        ("bad-frame", "--frame 'x,y': expected"),
+        ("mirror", "mirror image"),
+        ("ambiguous", "could be centimetres or inches"),
+        ("garbage", "garbage.stl: "),
+        ("sideways", "--origin auto: the bolt or base plate has no up-facing faces"),
+        ("no-file", "no such mesh file"),
+        ("not-mesh", "not a mesh file"),
+        ("no-equals", "expected NAME=FILE"),
+        ("margin", "--margin 'wobble=1'"),
+        ("no-out", "give --out DIR"),
+    ],
+)
 def test_bad_cad_input_is_one_line_and_writes_nothing(case, expect, tmp_path, cad_dirs, capsys):
     files = dict(cad_dirs["metres"])
     args = ["template", "--out", tmp_path / "t"]

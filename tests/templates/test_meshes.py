@@ -59,8 +59,10 @@ def test_origin_is_the_bolt_axis_at_the_plate_top():
 
 
 def test_surface_samples_lie_on_the_mesh_evenly():
-    m = transformed(trimesh.creation.icosphere(subdivisions=3, radius=10.0),
-                    make_transform(rotation_about([1, 1, 0], 0.3), [1, 2, 3]))
+    m = transformed(
+        trimesh.creation.icosphere(subdivisions=3, radius=10.0),
+        make_transform(rotation_about([1, 1, 0], 0.3), [1, 2, 3]),
+    )
     p, n, _ = surface_samples(m, 0.5)
     assert abs(len(p) - m.area / 0.25) < 0.02 * len(p)
     d = np.linalg.norm(p - [1, 2, 3], axis=1)

@@ -22,8 +22,14 @@ def reference(tmp_path_factory, hexflange):
     from cpd_viewer.io import write_npy
     from cpd_viewer.synth import make_fastener, scan_fastener
 
-    s = scan_fastener(make_fastener(None, hexflange.fastener), 0, "tighten", np.random.default_rng(7),
-                      hexflange.scanner, true_angle_deg=0.0)
+    s = scan_fastener(
+        make_fastener(None, hexflange.fastener),
+        0,
+        "tighten",
+        np.random.default_rng(7),
+        hexflange.scanner,
+        true_angle_deg=0.0,
+    )
     assert np.hypot(s.truth.pose_jitter["dx_mm"], s.truth.pose_jitter["dy_mm"]) > 3.0
     path = tmp_path_factory.mktemp("ref") / "reference.npy"
     write_npy(path, s.grid)
@@ -34,8 +40,22 @@ def reference(tmp_path_factory, hexflange):
 def from_cad(tmp_path_factory, reference, cad_dirs):
     out = tmp_path_factory.mktemp("scan-cad") / "hexf"
     T = np.linalg.inv(T_CAD_TEMPLATE_METRES)
-    assert run_cli(["template", "--out", out, "--scan", reference[0], "--name", "hex-flange-scan",
-                    *cad_args(cad_dirs["metres"]), "--frame=" + ",".join(f"{v:.12g}" for v in T.ravel())]) == 0
+    assert (
+        run_cli(
+            [
+                "template",
+                "--out",
+                out,
+                "--scan",
+                reference[0],
+                "--name",
+                "hex-flange-scan",
+                *cad_args(cad_dirs["metres"]),
+                "--frame=" + ",".join(f"{v:.12g}" for v in T.ravel()),
+            ]
+        )
+        == 0
+    )
     return load_template(out)
 
 
@@ -43,8 +63,12 @@ def from_cad(tmp_path_factory, reference, cad_dirs):
 def from_like(tmp_path_factory, reference, cad_template_dir):
     """Registered against an existing template of the type (its regions kept)."""
     out = tmp_path_factory.mktemp("scan-like") / "hexf"
-    assert run_cli(["template", "--out", out, "--scan", reference[0], "--like", cad_template_dir,
-                    "--name", "hex-flange-like"]) == 0
+    assert (
+        run_cli(
+            ["template", "--out", out, "--scan", reference[0], "--like", cad_template_dir, "--name", "hex-flange-like"]
+        )
+        == 0
+    )
     return load_template(out)
 
 
@@ -52,12 +76,29 @@ def from_like(tmp_path_factory, reference, cad_template_dir):
 def from_boxes(tmp_path_factory, reference, cad_template):
     """Regions written by hand (here: the CAD template's), no CAD, no pose."""
     d = tmp_path_factory.mktemp("scan-boxes")
-    spec = {k: v for k, v in cad_template.to_json().items()
-            if k in ("roi", "crop_boxes", "bolt_top_box", "midpoint_gap", "rod_radius_mm", "thread_pitch_mm",
-                     "max_angle_deg")}
+    spec = {
+        k: v
+        for k, v in cad_template.to_json().items()
+        if k
+        in ("roi", "crop_boxes", "bolt_top_box", "midpoint_gap", "rod_radius_mm", "thread_pitch_mm", "max_angle_deg")
+    }
     (d / "boxes.json").write_text(json.dumps(spec))
-    assert run_cli(["template", "--out", d / "hexf", "--scan", reference[0], "--boxes", d / "boxes.json",
-                    "--name", "hex-flange-boxes"]) == 0
+    assert (
+        run_cli(
+            [
+                "template",
+                "--out",
+                d / "hexf",
+                "--scan",
+                reference[0],
+                "--boxes",
+                d / "boxes.json",
+                "--name",
+                "hex-flange-boxes",
+            ]
+        )
+        == 0
+    )
     return load_template(d / "hexf")
 
 

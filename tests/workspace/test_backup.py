@@ -60,7 +60,9 @@ def test_round_trip_keeps_labels_flags_models_and_settings(built, tmp_path: Path
     with tarfile.open(tmp_path / "b.tar") as tar:
         names = tar.getnames()
     assert names[0] == MANIFEST and {"workspace.json", DB_FILE} <= set(names)
-    assert sum(n.startswith("models/") for n in names) == 4 and not any(n.startswith(("scans/", "features/")) for n in names)
+    assert sum(n.startswith("models/") for n in names) == 4 and not any(
+        n.startswith(("scans/", "features/")) for n in names
+    )
     dest = restore_workspace(tmp_path / "b.tar", tmp_path / "restored")
     after = _state(dest)
     for key in ("counts", "labels", "flags", "models", "active", "predictions", "settings"):
@@ -134,8 +136,12 @@ def test_restore_refuses_a_non_empty_target_and_damaged_archives(built, tmp_path
             m.type, m.linkname = tarfile.SYMTYPE, "/etc/passwd"
         return m, data
 
-    cases = {"flipped.tar": (flip_db, "does not match the manifest"), "dropped.tar": (drop_model, "files missing"),
-             "escape.tar": (escape, "unsafe member name"), "link.tar": (link, "not a regular file")}
+    cases = {
+        "flipped.tar": (flip_db, "does not match the manifest"),
+        "dropped.tar": (drop_model, "files missing"),
+        "escape.tar": (escape, "unsafe member name"),
+        "link.tar": (link, "not a regular file"),
+    }
     for name, (edit, why) in cases.items():
         with pytest.raises(WorkspaceError, match=why):
             restore_workspace(rewrite(name, edit), tmp_path / f"out-{name}")

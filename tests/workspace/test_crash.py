@@ -64,8 +64,13 @@ def built(tmp_path_factory) -> Path:
 
 def _kill_retrain(root: Path, stop: str, marker: str) -> list[str]:
     """Run a retrain in a child process and SIGKILL it when it prints ``marker``."""
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(root), stop], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, bufsize=1)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(root), stop],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        bufsize=1,
+    )
     lines = []
     deadline = time.monotonic() + 300
     try:
@@ -89,12 +94,15 @@ def _kill_retrain(root: Path, stop: str, marker: str) -> list[str]:
     return lines
 
 
-@pytest.mark.parametrize("stop, marker, new_rows", [
-    ("none", "cv", 0),            # mid cross-validation
-    ("weights", "stop", 0),       # between the weights file and its sidecar
-    ("files", "stop", 0),         # both files, no registry row yet
-    ("registered", "stop", 1),    # the row is in, predictions being written
-])
+@pytest.mark.parametrize(
+    "stop, marker, new_rows",
+    [
+        ("none", "cv", 0),  # mid cross-validation
+        ("weights", "stop", 0),  # between the weights file and its sidecar
+        ("files", "stop", 0),  # both files, no registry row yet
+        ("registered", "stop", 1),  # the row is in, predictions being written
+    ],
+)
 def test_kill_9_during_a_retrain_leaves_the_store_consistent(built, tmp_path: Path, stop, marker, new_rows) -> None:
     root = tmp_path / "ws"
     shutil.copytree(built, root)

@@ -24,8 +24,12 @@ def synth_dir(tmp_path_factory) -> Path:
 
 
 def test_rel_top_trains_on_the_change_since_the_reference(synth_dir, tmp_path):
-    ws = Workspace.init(tmp_path / "ws", cfg=config_with(PipelineConfig(), ["features.p=200"]), features="rel-top",
-                        training=TrainingSettings(n_members=2, cv_folds=2, max_iter=80))
+    ws = Workspace.init(
+        tmp_path / "ws",
+        cfg=config_with(PipelineConfig(), ["features.p=200"]),
+        features="rel-top",
+        training=TrainingSettings(n_members=2, cv_folds=2, max_iter=80),
+    )
     ws.import_manifest(synth_dir / "manifest.csv", label=True)
     rows = list(csv.DictReader((synth_dir / "manifest.csv").open()))
     by_name = {Path(r["scan"]).name: r for r in rows}
@@ -78,8 +82,12 @@ def test_a_reference_needs_a_known_state(synth_dir, tmp_path):
 def test_retrain_records_a_learning_curve_and_how_many_more_fasteners(synth_dir, tmp_path):
     from cpd_viewer.workspace.learning import more_fasteners_text
 
-    ws = Workspace.init(tmp_path / "ws3", cfg=config_with(PipelineConfig(), ["features.p=200"]), features="gap-plus",
-                        training=TrainingSettings(n_members=2, cv_folds=2, max_iter=60))
+    ws = Workspace.init(
+        tmp_path / "ws3",
+        cfg=config_with(PipelineConfig(), ["features.p=200"]),
+        features="gap-plus",
+        training=TrainingSettings(n_members=2, cv_folds=2, max_iter=60),
+    )
     ws.import_manifest(synth_dir / "manifest.csv", label=True)
     res = ws.retrain()
     curve = res.metrics["learning_curve"]

@@ -16,15 +16,33 @@ from cpd_viewer.workspace.settings import read_settings
 
 def _write(root: Path, training: dict, **extra) -> None:
     root.mkdir()
-    data = {"format": "cpd_viewer.workspace/1", "name": "old", "template": None,
-            "pipeline": config_to_dict(PipelineConfig()), "training": training, "template_fingerprint": None, **extra}
+    data = {
+        "format": "cpd_viewer.workspace/1",
+        "name": "old",
+        "template": None,
+        "pipeline": config_to_dict(PipelineConfig()),
+        "training": training,
+        "template_fingerprint": None,
+        **extra,
+    }
     (root / "workspace.json").write_text(json.dumps(data))
 
 
 def test_a_workspace_json_of_the_previous_release_loads(tmp_path: Path) -> None:
     # Exactly what the previous Settings.to_json wrote (asdict of the old TrainingSettings).
-    _write(tmp_path / "w", {"n_members": 3, "cv_members": 1, "cv_folds": 4, "trainer": "lbfgs", "n_hidden": None,
-                            "max_iter": 50, "seed": 2}, model_features="cpd-plus")
+    _write(
+        tmp_path / "w",
+        {
+            "n_members": 3,
+            "cv_members": 1,
+            "cv_folds": 4,
+            "trainer": "lbfgs",
+            "n_hidden": None,
+            "max_iter": 50,
+            "seed": 2,
+        },
+        model_features="cpd-plus",
+    )
     ws = Workspace.open(tmp_path / "w")
     t = ws.settings.training
     assert (t.n_members, t.cv_folds, t.trainer, t.n_hidden, t.max_iter, t.seed) == (3, 4, "lbfgs", None, 50, 2)
@@ -47,8 +65,11 @@ def test_old_field_names_and_a_missing_feature_set(tmp_path: Path) -> None:
 
 
 def test_feature_set_info_is_derived_from_featuresets() -> None:
-    assert list(FEATURE_SET_INFO) == list(featuresets.WORKSPACE_FEATURE_SETS) == [
-        "gap-plus", "rel-top", "rel-gap", "cpd", "cpd-plus"]
+    assert (
+        list(FEATURE_SET_INFO)
+        == list(featuresets.WORKSPACE_FEATURE_SETS)
+        == ["gap-plus", "rel-top", "rel-gap", "cpd", "cpd-plus"]
+    )
     computed = set(featuresets.FEATURE_SETS) | set(featuresets.RELATIVE_BASE)  # relative: from their base set
     assert set(featuresets.WORKSPACE_FEATURE_SETS) <= computed
     assert set(featuresets.RELATIVE_BASE.values()) <= set(featuresets.FEATURE_SETS)

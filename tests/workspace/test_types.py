@@ -38,9 +38,14 @@ def mixed(tmp_path):
     a = tmp_path / "tpl-a"
     make_template(a)
     b = second_type(tmp_path / "tpl-b")
-    ws = Workspace.init(tmp_path / "w", template=a, templates={"handmade-b": str(b)},
-                        cfg=config_with(PipelineConfig(), ["features.p=200"]), features="cpd",
-                        training=TrainingSettings(n_members=1, cv_folds=2))
+    ws = Workspace.init(
+        tmp_path / "w",
+        template=a,
+        templates={"handmade-b": str(b)},
+        cfg=config_with(PipelineConfig(), ["features.p=200"]),
+        features="cpd",
+        training=TrainingSettings(n_members=1, cv_folds=2),
+    )
     src = tmp_path / "in"
     src.mkdir()
     rows = ["scan,fastener_id,angle_deg,direction,fastener_type"]
@@ -72,8 +77,9 @@ def test_types_are_in_workspace_json_and_the_manifest(mixed, tmp_path):
     again.close()
     # a type with no template is that row's error, the others go in
     bad = manifest.parent / "bad.csv"
-    bad.write_text(manifest.read_text().replace("s7.ply,handmade-b1,270,tighten,handmade-b",
-                                                "s7.ply,x,270,tighten,vossloh"))
+    bad.write_text(
+        manifest.read_text().replace("s7.ply,handmade-b1,270,tighten,handmade-b", "s7.ply,x,270,tighten,vossloh")
+    )
     other = Workspace.init(tmp_path / "w2", template=ws.template_dir)
     r2 = other.import_manifest(bad)
     assert len(r2.added) == 4  # the default type's rows
@@ -150,8 +156,11 @@ def test_one_type_workspaces_are_unchanged(tmp_path):
 
 def test_the_evaluations_mapping(tmp_path):
     b = second_type(tmp_path / "b")
-    rows = [{"scan": "a.ply", "fastener_type": ""}, {"scan": "b.ply", "fastener_type": "handmade-b"},
-            {"scan": "c.ply", "fastener_type": "WJ-8"}]
+    rows = [
+        {"scan": "a.ply", "fastener_type": ""},
+        {"scan": "b.ply", "fastener_type": "handmade-b"},
+        {"scan": "c.ply", "fastener_type": "WJ-8"},
+    ]
     assert manifest_fastener_types(rows) == [None, "handmade-b", "WJ-8"]
     tpls = templates_for_manifest(rows, {"handmade-b": b})
     assert tpls[None].name == "WJ-8" and tpls["WJ-8"] is tpls[None] and tpls["handmade-b"].name == "handmade-b"

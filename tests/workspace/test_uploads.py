@@ -30,17 +30,20 @@ def _files(root: Path) -> set[Path]:
     return {p for p in root.rglob("*") if p.is_file() or p.is_symlink()}
 
 
-@pytest.mark.parametrize("name, stored", [
-    ("../x.ply", "x.ply"),
-    ("../../../../tmp/x.ply", "x.ply"),
-    ("/etc/x.ply", "x.ply"),
-    ("..\\..\\x.ply", "x.ply"),
-    ("C:\\Users\\ann\\x.PLY", "x.ply"),
-    ("scans/../../x.ply", "x.ply"),
-    (".hidden.ply", "hidden.ply"),
-    ("weird name?.ply", "weird_name.ply"),
-    ("..ply", "upload.ply"),
-])
+@pytest.mark.parametrize(
+    "name, stored",
+    [
+        ("../x.ply", "x.ply"),
+        ("../../../../tmp/x.ply", "x.ply"),
+        ("/etc/x.ply", "x.ply"),
+        ("..\\..\\x.ply", "x.ply"),
+        ("C:\\Users\\ann\\x.PLY", "x.ply"),
+        ("scans/../../x.ply", "x.ply"),
+        (".hidden.ply", "hidden.ply"),
+        ("weird name?.ply", "weird_name.ply"),
+        ("..ply", "upload.ply"),
+    ],
+)
 def test_escaping_names_land_inside_scans(ws, ply, tmp_path: Path, name: str, stored: str) -> None:
     outside = _files(tmp_path) - _files(ws.root)
     res = ws.import_upload(name, ply)
@@ -51,15 +54,18 @@ def test_escaping_names_land_inside_scans(ws, ply, tmp_path: Path, name: str, st
     assert not [p for p in ws.root.iterdir() if p.name.startswith(".upload-")]  # the temporary folder is gone
 
 
-@pytest.mark.parametrize("name, why", [
-    ("x\x00.ply", "NUL byte"),
-    ("", "no file name"),
-    ("  ", "no file name"),
-    ("..", "no file name"),
-    ("dir/", "no file name"),
-    ("notes.txt.exe", "not a scan file"),
-    ("noext", "not a scan file"),
-])
+@pytest.mark.parametrize(
+    "name, why",
+    [
+        ("x\x00.ply", "NUL byte"),
+        ("", "no file name"),
+        ("  ", "no file name"),
+        ("..", "no file name"),
+        ("dir/", "no file name"),
+        ("notes.txt.exe", "not a scan file"),
+        ("noext", "not a scan file"),
+    ],
+)
 def test_bad_names_are_one_line_errors(ws, ply, name: str, why: str) -> None:
     with pytest.raises(WorkspaceError, match=why) as err:
         ws.import_upload(name, ply)

@@ -80,9 +80,19 @@ def test_import_manifest_with_labels_and_truth(tmp_path, tpl_dir):
     ws = Workspace.init(tmp_path / "w", template=tpl_dir, cfg=small_cfg())
     src = tmp_path / "syn"
     src.mkdir()
-    rows = [{"scan": f"s{i}.ply", "fastener_id": "7", "angle_deg": a, "state": i + 1, "direction": d,
-             "repeat": 0, "true_angle_deg": a + 1.5, "bolt_travel_mm": 3 * a / 360}
-            for i, (a, d) in enumerate([(0, "tighten"), (90, "tightening"), (270, "loosen")])]
+    rows = [
+        {
+            "scan": f"s{i}.ply",
+            "fastener_id": "7",
+            "angle_deg": a,
+            "state": i + 1,
+            "direction": d,
+            "repeat": 0,
+            "true_angle_deg": a + 1.5,
+            "bolt_travel_mm": 3 * a / 360,
+        }
+        for i, (a, d) in enumerate([(0, "tighten"), (90, "tightening"), (270, "loosen")])
+    ]
     for r in rows:
         write_ply(src / r["scan"], make_scan(r["angle_deg"], seed=int(r["state"]), step=2.0))
     with open(src / "manifest.csv", "w", newline="") as fh:
@@ -93,7 +103,9 @@ def test_import_manifest_with_labels_and_truth(tmp_path, tpl_dir):
     assert len(res.added) == 3 and res.labelled == 2 and not res.errors
     labs = [ws.store.current_label(i) for i in res.added]
     assert [(lab.angle_deg, lab.direction, lab.annotator) for lab in labs[:2]] == [
-        (0, "tighten", SYNTHETIC_ANNOTATOR), (90, "tighten", SYNTHETIC_ANNOTATOR)]
+        (0, "tighten", SYNTHETIC_ANNOTATOR),
+        (90, "tighten", SYNTHETIC_ANNOTATOR),
+    ]
     assert labs[2] is None
     meta = ws.store.get_scan(res.added[1]).meta
     assert meta["true_angle_deg"] == pytest.approx(91.5) and meta["true_direction"] == "tighten"
@@ -216,17 +228,31 @@ def test_cli_init_and_import(tmp_path, tpl_dir):
     write_ply(src / "f03_x.ply", make_scan(45, seed=9, step=2.0))
     w = tmp_path / "cli_ws"
     env_py = sys.executable
-    r = subprocess.run([env_py, "-m", "cpd_viewer", "init", str(w), "--template", str(tpl_dir), "--p", "200",
-                        "--features", "cpd"],
-                       capture_output=True, text=True, cwd=REPO, timeout=120)
+    r = subprocess.run(
+        [env_py, "-m", "cpd_viewer", "init", str(w), "--template", str(tpl_dir), "--p", "200", "--features", "cpd"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert "created workspace" in r.stdout
-    r = subprocess.run([env_py, "-m", "cpd_viewer", "import", str(w), str(src), "--features"],
-                       capture_output=True, text=True, cwd=REPO, timeout=300)
+    r = subprocess.run(
+        [env_py, "-m", "cpd_viewer", "import", str(w), str(src), "--features"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert "1 scans added" in r.stdout and "features: 1 computed" in r.stderr
-    r = subprocess.run([env_py, "-m", "cpd_viewer", "serve", str(tmp_path / "nope")], capture_output=True, text=True,
-                       cwd=REPO, timeout=120)
+    r = subprocess.run(
+        [env_py, "-m", "cpd_viewer", "serve", str(tmp_path / "nope")],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
     assert r.returncode == 1 and "not a cpd_viewer workspace" in r.stderr and "Traceback" not in r.stderr
     ws = Workspace.open(w)
     assert ws.store.counts().total == 1 and config_hash(ws.cfg) == ws.config_hash

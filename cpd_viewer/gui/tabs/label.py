@@ -62,22 +62,32 @@ class LabelPanel:
             self.angle_group = g.add_button_group("Angle (°)", tuple(str(a) for a in ANGLES_DEG))
             self.direction_dd = g.add_dropdown("Direction", ("tighten", "loosen"), initial_value="tighten")
             self.note_text = g.add_text("Note", "")
-            self.unsure_cb = g.add_checkbox("Unsure", False, hint="This scan's unsure flag (U): set on the scan shown "
-                                            "when you press it")
+            self.unsure_cb = g.add_checkbox(
+                "Unsure", False, hint="This scan's unsure flag (U): set on the scan shown when you press it"
+            )
             self.auto_cb = g.add_checkbox("Auto-advance", True, hint="Go to the next scan after labelling")
-            self.blind_cb = g.add_checkbox("Blind mode", False, hint="Hide the model's suggestion until the label is in")
+            self.blind_cb = g.add_checkbox(
+                "Blind mode", False, hint="Hide the model's suggestion until the label is in"
+            )
             self.undo_btn = g.add_button("Undo last action", icon=viser.Icon.ARROW_BACK_UP)
             with g.add_folder("Reference", expand_by_default=False):
                 self.reference_md = g.add_markdown("")
-                self.reference_btn = g.add_button("Mark as its fastener's reference", icon=viser.Icon.ANCHOR,
-                                                  hint="The reference-relative feature sets (rel-top, rel-gap) measure "
-                                                  "the change since this scan; its state is its label")
+                self.reference_btn = g.add_button(
+                    "Mark as its fastener's reference",
+                    icon=viser.Icon.ANCHOR,
+                    hint="The reference-relative feature sets (rel-top, rel-gap) measure "
+                    "the change since this scan; its state is its label",
+                )
             with g.add_folder("Flag", expand_by_default=False):
                 self.bad_reason = g.add_text("Bad scan reason", "")
                 self.bad_btn = g.add_button("Flag bad scan", color="red", icon=viser.Icon.FLAG)
                 self.clear_btn = g.add_button("Clear flags", icon=viser.Icon.FLAG_OFF)
-            self.annotator_text = g.add_text("Annotator", annotator or "", disabled=annotator_fixed,
-                                             hint="Your name: stored with every label and flag")
+            self.annotator_text = g.add_text(
+                "Annotator",
+                annotator or "",
+                disabled=annotator_fixed,
+                hint="Your name: stored with every label and flag",
+            )
         with g.add_folder("History", expand_by_default=True):
             self.conflict_md = g.add_markdown("")
             self.history_md = g.add_markdown("")
@@ -155,8 +165,13 @@ class LabelPanel:
             return
         feats = None  # None: the cached vector of the model's feature set
         r = s.result
-        if (s.ws.model_features == "cpd" and r is not None and r.ok and s.loaded_id == sid
-                and r.config_hash == s.ws.config_hash):
+        if (
+            s.ws.model_features == "cpd"
+            and r is not None
+            and r.ok
+            and s.loaded_id == sid
+            and r.config_hash == s.ws.config_hash
+        ):
             feats = r.feature_vector
         try:
             self.suggestion = s.ws.suggestion(sid, feats)
@@ -170,9 +185,13 @@ class LabelPanel:
         if sg is not None and sg.note:
             reason = sg.note
         self.suggest_md.content = panels.suggestion_markdown(
-            None if sg is None else sg.angle_deg, None if sg is None else sg.std_deg,
-            None if rec is None else rec.version, hidden=hidden, reason=reason,
-            relative_to=None if sg is None else sg.relative_to, relative_model=relative_model,
+            None if sg is None else sg.angle_deg,
+            None if sg is None else sg.std_deg,
+            None if rec is None else rec.version,
+            hidden=hidden,
+            reason=reason,
+            relative_to=None if sg is None else sg.relative_to,
+            relative_model=relative_model,
         )
         self.show_reference(sid)
 
@@ -181,8 +200,9 @@ class LabelPanel:
         s = self.s
         row = None if scan_id is None else s.ws.store.get_scan(scan_id)
         ref = None if scan_id is None else s.ws.reference_of(scan_id)
-        self.reference_md.content = panels.reference_markdown(None if row is None else row.fastener_id, ref, scan_id,
-                                                              is_relative(s.ws.model_features))
+        self.reference_md.content = panels.reference_markdown(
+            None if row is None else row.fastener_id, ref, scan_id, is_relative(s.ws.model_features)
+        )
 
     def mark_reference(self) -> None:
         """Make the shown scan its fastener's reference (its label is the reference state)."""
@@ -200,16 +220,23 @@ class LabelPanel:
             with contextlib.suppress(CpdError):
                 s.ws.predict_all()
         s.emit(EventKind.MODEL)
-        s.notify("Reference", f"Scan #{ref.scan_id} ({ref.angle_deg:.0f}°) is fastener {ref.fastener_id}'s reference",
-                 auto_close=3)
+        s.notify(
+            "Reference",
+            f"Scan #{ref.scan_id} ({ref.angle_deg:.0f}°) is fastener {ref.fastener_id}'s reference",
+            auto_close=3,
+        )
         self.refresh_suggestion()
 
     # -- intents ---------------------------------------------------------------------------
     def _who(self) -> str | None:
         name = self.annotator
         if not name:
-            self.s.notify("Who is labelling?", "Type your name in 'Annotator' (Label panel) first: every label "
-                          "and flag is stored with it.", color="yellow", auto_close=6)
+            self.s.notify(
+                "Who is labelling?",
+                "Type your name in 'Annotator' (Label panel) first: every label and flag is stored with it.",
+                color="yellow",
+                auto_close=6,
+            )
             return None
         return name
 
@@ -231,11 +258,16 @@ class LabelPanel:
             note = (self.note_text.value or "").strip() or None
             try:
                 ev = s.ws.store.add_label(
-                    sid, int(angle_deg), self.direction_dd.value, who, s.cfg_hash,
+                    sid,
+                    int(angle_deg),
+                    self.direction_dd.value,
+                    who,
+                    s.cfg_hash,
                     model_version=None if sg is None else sg.model_version,
                     suggestion_deg=None if sg is None else sg.angle_deg,
                     suggestion_std_deg=None if sg is None else sg.std_deg,
-                    blind=blind, note=note,
+                    blind=blind,
+                    note=note,
                 )
                 self.undo_stack.append(("label", sid, ev))
             except (CpdError, ValueError) as err:
@@ -250,19 +282,34 @@ class LabelPanel:
             msg = f"#{sid} relabelled: {prev.angle_deg}° -> {angle_deg}° {self.direction_dd.value}"
         if sg is not None and blind:
             msg += f" (model said {sg.angle_deg:.0f}° ± {sg.std_deg or 0:.0f}°)"
-        s.notify("Labelled" if prev is None or prev.angle_deg == int(angle_deg) else "Relabelled", msg,
-                 color="green" if prev is None else "yellow", auto_close=2)
-        others = {w: v for w, v in other_label(s.ws.store, sid, who).items() if v != (int(angle_deg), self.direction_dd.value)}
+        s.notify(
+            "Labelled" if prev is None or prev.angle_deg == int(angle_deg) else "Relabelled",
+            msg,
+            color="green" if prev is None else "yellow",
+            auto_close=2,
+        )
+        others = {
+            w: v for w, v in other_label(s.ws.store, sid, who).items() if v != (int(angle_deg), self.direction_dd.value)
+        }
         if others:
-            s.notify("Conflict", f"#{sid}: you said {angle_deg}°, " + ", ".join(
-                f"{w} said {a}° {d}" for w, (a, d) in sorted(others.items())) + ": it is in the review queue.",
-                color="orange", auto_close=8)
+            s.notify(
+                "Conflict",
+                f"#{sid}: you said {angle_deg}°, "
+                + ", ".join(f"{w} said {a}° {d}" for w, (a, d) in sorted(others.items()))
+                + ": it is in the review queue.",
+                color="orange",
+                auto_close=8,
+            )
         if self.auto_cb.value and nxt is not None:
             s.go_to(nxt)
         else:
             if self.auto_cb.value:
-                s.notify("Nothing left here", f"No other scan in '{s.browser.filter_dd.value}' and none unlabelled: "
-                         "choose another filter.", color="green", auto_close=6)
+                s.notify(
+                    "Nothing left here",
+                    f"No other scan in '{s.browser.filter_dd.value}' and none unlabelled: choose another filter.",
+                    color="green",
+                    auto_close=6,
+                )
             self.refresh_suggestion()
         return ev
 
@@ -304,8 +351,12 @@ class LabelPanel:
                 s.ws.store.add_flag(sid, "clear", who, "unsure lowered", clears="unsure")
             self.show_flags(("unsure",) if on else ())
         s.emit(EventKind.LABELS)
-        s.notify("Unsure" if on else "Not unsure", f"#{sid} {'flagged unsure' if on else 'unsure flag lowered'}",
-                 color="orange" if on else None, auto_close=2)
+        s.notify(
+            "Unsure" if on else "Not unsure",
+            f"#{sid} {'flagged unsure' if on else 'unsure flag lowered'}",
+            color="orange" if on else None,
+            auto_close=2,
+        )
 
     def undo(self) -> None:
         """Undo this browser's last label or flag (walks back; another browser's work is safe)."""
@@ -321,7 +372,9 @@ class LabelPanel:
             if kind == "label":
                 done = s.ws.store.undo_label(sid, who, expected_event_id=int(what))
                 if done is None:
-                    s.notify("Not undone", f"Scan #{sid} was relabelled meanwhile (by another browser?).", color="yellow")
+                    s.notify(
+                        "Not undone", f"Scan #{sid} was relabelled meanwhile (by another browser?).", color="yellow"
+                    )
                 else:
                     s.notify("Undone", f"#{sid}: label {done.angle_deg}° {done.direction} retracted", auto_close=3)
             else:

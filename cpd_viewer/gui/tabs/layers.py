@@ -12,7 +12,11 @@ from cpd_viewer.gui.draw import LAYERS
 if TYPE_CHECKING:
     from cpd_viewer.gui.session import Session
 
-COLOR_MODES = {"Layer colours": "layer", "Rod by surface variation": "variation", "Centerline by plane distance": "distance"}
+COLOR_MODES = {
+    "Layer colours": "layer",
+    "Rod by surface variation": "variation",
+    "Centerline by plane distance": "distance",
+}
 CAMERA_POSITION = (70.0, -250.0, 280.0)
 CAMERA_LOOK_AT = (0.0, 10.0, 0.0)
 
@@ -34,7 +38,9 @@ class LayersTab:
                 cb.on_update(lambda e, k=layer.key: u(self.set_layer, k))
                 self.layer_cbs[layer.key] = cb
         self.color_dd = g.add_dropdown("Colour by", tuple(COLOR_MODES), initial_value="Layer colours")
-        self.budget_num = g.add_number("Display budget (points)", session.ctx.budget, min=1000, max=5_000_000, step=1000)
+        self.budget_num = g.add_number(
+            "Display budget (points)", session.ctx.budget, min=1000, max=5_000_000, step=1000
+        )
         self.exact_cb = g.add_checkbox("Exact (send every point)", False)
         self.size_sl = g.add_slider("Point size (mm)", 0.1, 3.0, 0.1, 0.5)
         self.camera_btn = g.add_button("Reset camera", icon=viser.Icon.CAMERA)

@@ -31,8 +31,13 @@ log = logging.getLogger(__name__)
 
 OPEN_LABEL = "Open scan"
 """Label of the text box a mark's click writes its scan id into."""
-FILTERS: tuple[tuple[str, str], ...] = (("loose", "Loose"), ("changed", "Changed since last inspection"),
-                                        ("uncertain", "Uncertain"), ("failed", "Failed"), ("flagged", "Flagged"))
+FILTERS: tuple[tuple[str, str], ...] = (
+    ("loose", "Loose"),
+    ("changed", "Changed since last inspection"),
+    ("uncertain", "Uncertain"),
+    ("failed", "Failed"),
+    ("flagged", "Flagged"),
+)
 STRIP_WIDTH = 380
 
 
@@ -134,8 +139,9 @@ class LineTab:
 
         sts = self.statuses
         if not sts:
-            self.summary_md.content = ("**No inspection yet.** Run `cpd-viewer batch WORKSPACE SCANS...` with a line "
-                                       "manifest, then *Refresh*.")
+            self.summary_md.content = (
+                "**No inspection yet.** Run `cpd-viewer batch WORKSPACE SCANS...` with a line manifest, then *Refresh*."
+            )
             self.strip_html.content = ""
             self.plots_html.content = ""
             return
@@ -144,13 +150,23 @@ class LineTab:
         self.summary_md.content = (
             f"**{self.inspection_dd.value}**: {c['fasteners']} fasteners: {c['tight']} tight, **{c['loose']} loose**, "
             f"{c['failed']} failed, {c['uncertain']} uncertain, {c['changed']} changed ({c['loosened']} loosened, "
-            f"{c['turned-back']} turned back). **{len(todo)} to act on** (`cpd-viewer report` writes the list).")
+            f"{c['turned-back']} turned back). **{len(todo)} to act on** (`cpd-viewer report` writes the list)."
+        )
         w0, w1 = (float(v) for v in self.zoom.value)
         n_win = sum(1 for st in sts if st.row.fastener.position.km is None or w0 <= st.row.fastener.position.km <= w1)
-        self.strip_html.content = strip_svg(sts, width=STRIP_WIDTH, lane_h=20, left=78, km_window=(w0, w1),
-                                            click_js=OPEN_SCAN_JS, show=self.wanted, titles=n_win <= MAX_TITLES)
-        self.plots_html.content = (km_distribution_svg(sts, width=STRIP_WIDTH, height=170)
-                                   + change_svg(sts, width=STRIP_WIDTH, height=170))
+        self.strip_html.content = strip_svg(
+            sts,
+            width=STRIP_WIDTH,
+            lane_h=20,
+            left=78,
+            km_window=(w0, w1),
+            click_js=OPEN_SCAN_JS,
+            show=self.wanted,
+            titles=n_win <= MAX_TITLES,
+        )
+        self.plots_html.content = km_distribution_svg(sts, width=STRIP_WIDTH, height=170) + change_svg(
+            sts, width=STRIP_WIDTH, height=170
+        )
 
     # -- intents -------------------------------------------------------------------------------
     def open_from_text(self) -> None:

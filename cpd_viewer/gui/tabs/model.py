@@ -39,8 +39,12 @@ class ModelTab:
         ws = session.ws
         g = session.gui
         u = session.user
-        self.features_dd = g.add_dropdown("Feature set", tuple(FEATURE_SET_INFO), initial_value=ws.model_features,
-                                          hint="what the model is trained on and predicts from (shared by every browser)")
+        self.features_dd = g.add_dropdown(
+            "Feature set",
+            tuple(FEATURE_SET_INFO),
+            initial_value=ws.model_features,
+            hint="what the model is trained on and predicts from (shared by every browser)",
+        )
         self.features_md = g.add_markdown(panels.feature_set_markdown(ws.model_features))
         self.model_md = g.add_markdown(panels.model_markdown(None))
         self.retrain_btn = g.add_button("Retrain", color="green", icon=viser.Icon.PLAYER_PLAY)
@@ -48,10 +52,15 @@ class ModelTab:
         self.train_bar = g.add_progress_bar(0.0, animated=False)
         self.loss_plot = g.add_uplot(
             data=(np.array([0.0, 1.0]), np.zeros(2), np.zeros(2)),
-            series=(vup.Series(label="epoch"), vup.Series(label="train RMSE °", stroke="#1f77b4", width=2),
-                    vup.Series(label="val RMSE °", stroke="#d62728", width=2)),
+            series=(
+                vup.Series(label="epoch"),
+                vup.Series(label="train RMSE °", stroke="#1f77b4", width=2),
+                vup.Series(label="val RMSE °", stroke="#d62728", width=2),
+            ),
             scales={"x": vup.Scale(time=False), "y": vup.Scale(auto=True)},
-            title="Training loss (RMSE, degrees)", aspect=1.6, visible=False,
+            title="Training loss (RMSE, degrees)",
+            aspect=1.6,
+            visible=False,
         )
         self.parity: Any = None  # plotly, created on the first result (plotly.js is ~3 MB)
         self.parity_slot = g.add_folder("Parity plot (cross-validated)", expand_by_default=True)
@@ -67,10 +76,14 @@ class ModelTab:
             self.learning_md = g.add_markdown("_Retrain to see how the error falls with labelled fasteners._")
             self.learning_plot = g.add_uplot(
                 data=(np.array([1.0, 2.0]), np.zeros(2)),
-                series=(vup.Series(label="labelled fasteners"), vup.Series(label="held-out RMSE (states)",
-                                                                             stroke="#2ca02c", width=2)),
+                series=(
+                    vup.Series(label="labelled fasteners"),
+                    vup.Series(label="held-out RMSE (states)", stroke="#2ca02c", width=2),
+                ),
                 scales={"x": vup.Scale(time=False), "y": vup.Scale(auto=True)},
-                title="Held-out error vs labelled fasteners", aspect=1.6, visible=False,
+                title="Held-out error vs labelled fasteners",
+                aspect=1.6,
+                visible=False,
             )
         self.model_dd = g.add_dropdown("Model version", ("(none)",), initial_value="(none)")
         self.use_model_btn = g.add_button("Use this model for suggestions", icon=viser.Icon.CHECK)
@@ -94,7 +107,9 @@ class ModelTab:
         self.retrain_btn.label = "Training…" if running else "Retrain"
         self.train_bar.value = 100.0 * st.fraction
         self.train_bar.animated = running
-        self.train_md.content = (f"**{st.message}**" if st.message else "") + (f" — {st.curve_label}" if running and st.curve_label else "")
+        self.train_md.content = (f"**{st.message}**" if st.message else "") + (
+            f" — {st.curve_label}" if running and st.curve_label else ""
+        )
         if len(st.epochs) >= 2:
             self.loss_plot.visible = True
             self.loss_plot.data = (np.asarray(st.epochs), np.asarray(st.train_rmse), np.asarray(st.val_rmse))
@@ -114,11 +129,24 @@ class ModelTab:
             self.parity_md.content = "_No cross-validated predictions stored with this model._"
             return
         y_cv = np.array([np.nan if v is None else v for v in cvp["y_cv"]], float)
-        self._show_parity(rec.version, rec.metrics, np.asarray(cvp["y_true"], float), y_cv,
-                          np.asarray(cvp["scan_id"]), np.asarray(cvp["group"]))
+        self._show_parity(
+            rec.version,
+            rec.metrics,
+            np.asarray(cvp["y_true"], float),
+            y_cv,
+            np.asarray(cvp["scan_id"]),
+            np.asarray(cvp["group"]),
+        )
 
-    def _show_parity(self, version: int, metrics: dict, y_true: np.ndarray, y_cv: np.ndarray, scan_ids: np.ndarray,
-                     groups: np.ndarray) -> None:
+    def _show_parity(
+        self,
+        version: int,
+        metrics: dict,
+        y_true: np.ndarray,
+        y_cv: np.ndarray,
+        scan_ids: np.ndarray,
+        groups: np.ndarray,
+    ) -> None:
         import plotly.graph_objects as go
 
         ok = np.isfinite(y_cv)
@@ -127,21 +155,44 @@ class ModelTab:
             return
         jitter = (np.random.default_rng(0).random(int(ok.sum())) - 0.5) * 8.0
         fig = go.Figure()
-        fig.add_trace(go.Scatter(x=[-20, 290], y=[-20, 290], mode="lines", line=dict(color="#888", dash="dash"), name="ideal"))
-        fig.add_trace(go.Scatter(x=[-20, 290], y=[2.5, 312.5], mode="lines", line=dict(color="#ccc", width=1), name="±22.5°",
-                                 showlegend=True))
-        fig.add_trace(go.Scatter(x=[-20, 290], y=[-42.5, 267.5], mode="lines", line=dict(color="#ccc", width=1), showlegend=False))
-        fig.add_trace(go.Scatter(x=y_true[ok] + jitter, y=y_cv[ok], mode="markers", name="CV prediction",
-                                 marker=dict(size=6, color="#1f77b4", opacity=0.75),
-                                 text=[f"scan #{i} (fastener {g})" for i, g in zip(scan_ids[ok], groups[ok])]))
+        fig.add_trace(
+            go.Scatter(x=[-20, 290], y=[-20, 290], mode="lines", line=dict(color="#888", dash="dash"), name="ideal")
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=[-20, 290],
+                y=[2.5, 312.5],
+                mode="lines",
+                line=dict(color="#ccc", width=1),
+                name="±22.5°",
+                showlegend=True,
+            )
+        )
+        fig.add_trace(
+            go.Scatter(x=[-20, 290], y=[-42.5, 267.5], mode="lines", line=dict(color="#ccc", width=1), showlegend=False)
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=y_true[ok] + jitter,
+                y=y_cv[ok],
+                mode="markers",
+                name="CV prediction",
+                marker=dict(size=6, color="#1f77b4", opacity=0.75),
+                text=[f"scan #{i} (fastener {g})" for i, g in zip(scan_ids[ok], groups[ok])],
+            )
+        )
         cv = metrics.get("cv") or {}
         fig.update_layout(
-            title=dict(text=f"v{version}: CV RMSE {cv.get('rmse_deg', float('nan')):.1f}° "
-                            f"({cv.get('rmse_states', float('nan')):.2f} states, {cv.get('rmse_mm', float('nan')):.3f} mm)",
-                       font=dict(size=12)),
+            title=dict(
+                text=f"v{version}: CV RMSE {cv.get('rmse_deg', float('nan')):.1f}° "
+                f"({cv.get('rmse_states', float('nan')):.2f} states, {cv.get('rmse_mm', float('nan')):.3f} mm)",
+                font=dict(size=12),
+            ),
             xaxis=dict(title="label (°)", range=[-30, 300], tickvals=list(ANGLES_DEG)),
             yaxis=dict(title="predicted (°)", range=[-30, 300], tickvals=list(ANGLES_DEG)),
-            margin=dict(l=50, r=10, t=40, b=40), height=320, legend=dict(orientation="h", y=-0.25),
+            margin=dict(l=50, r=10, t=40, b=40),
+            height=320,
+            legend=dict(orientation="h", y=-0.25),
         )
         self.parity_md.content = ""
         self.parity = self._put_plot(self.parity, self.parity_slot, fig)
@@ -171,8 +222,12 @@ class ModelTab:
 
             def job() -> None:
                 try:
-                    ws.compute_features(labelled, progress=lambda d, n: setattr(
-                        self.gap_md, "content", f"_Measuring the arch gap: {d} / {n} scans…_"))
+                    ws.compute_features(
+                        labelled,
+                        progress=lambda d, n: setattr(
+                            self.gap_md, "content", f"_Measuring the arch gap: {d} / {n} scans…_"
+                        ),
+                    )
                 except CpdError as err:
                     self.s.notify("Arch gap", f"could not measure: {err}", color="red")
                     return
@@ -182,8 +237,10 @@ class ModelTab:
             self._gap_job.start()
             return
         if not len(y):
-            self.gap_md.content = ("_No arch-gap values for labelled scans: label scans, or switch the feature set to "
-                                   "gap-plus to measure them._")
+            self.gap_md.content = (
+                "_No arch-gap values for labelled scans: label scans, or switch the feature set to "
+                "gap-plus to measure them._"
+            )
             return
         fastener_of = {r.scan.id: r.scan.fastener_id or "?" for r in ws.store.list_scans("labelled")}  # one query
         fasteners = np.array([fastener_of.get(int(i), "?") for i in ids])
@@ -191,13 +248,25 @@ class ModelTab:
         for f in sorted(set(fasteners)):
             m = fasteners == f
             order = np.argsort(y[m], kind="stable")
-            fig.add_trace(go.Scatter(x=y[m][order], y=gap[m][order], mode="markers+lines", name=f"fastener {f}",
-                                     line=dict(width=1), marker=dict(size=6),
-                                     text=[f"scan #{i}" for i in ids[m][order]]))
+            fig.add_trace(
+                go.Scatter(
+                    x=y[m][order],
+                    y=gap[m][order],
+                    mode="markers+lines",
+                    name=f"fastener {f}",
+                    line=dict(width=1),
+                    marker=dict(size=6),
+                    text=[f"scan #{i}" for i in ids[m][order]],
+                )
+            )
         fig.update_layout(
-            title=dict(text=f"arch gap of {len(y)} labelled scans, {len(set(fasteners))} fasteners", font=dict(size=12)),
+            title=dict(
+                text=f"arch gap of {len(y)} labelled scans, {len(set(fasteners))} fasteners", font=dict(size=12)
+            ),
             xaxis=dict(title="label (°)", range=[-30, 300], tickvals=list(ANGLES_DEG)),
-            yaxis=dict(title="arch gap (mm)"), margin=dict(l=50, r=10, t=40, b=40), height=320,
+            yaxis=dict(title="arch gap (mm)"),
+            margin=dict(l=50, r=10, t=40, b=40),
+            height=320,
             showlegend=len(set(fasteners)) <= 12,
         )
         self.gap_md.content = ""
@@ -218,8 +287,9 @@ class ModelTab:
             if active is not None:
                 self.model_dd.value = panels.model_option(active, fs)
         self.features_md.content = panels.feature_set_markdown(fs)
-        self.model_md.content = panels.model_markdown(active) if active is not None else panels.no_model_markdown(
-            fs, len(recs))
+        self.model_md.content = (
+            panels.model_markdown(active) if active is not None else panels.no_model_markdown(fs, len(recs))
+        )
         self.show_learning(None if active is None else (active.metrics or {}).get("learning_curve"))
 
     def show_learning(self, curve: dict | None) -> None:
@@ -251,9 +321,12 @@ class ModelTab:
             except CpdError as err:
                 log.warning("predictions of v%s failed: %s", rec.version, err)
         s.emit(EventKind.MODEL)
-        s.notify("Feature set", f"Model inputs now {name!r}: "
-                 + (f"suggestions from model v{rec.version}" if rec is not None else "retrain to get suggestions"),
-                 auto_close=4)
+        s.notify(
+            "Feature set",
+            f"Model inputs now {name!r}: "
+            + (f"suggestions from model v{rec.version}" if rec is not None else "retrain to get suggestions"),
+            auto_close=4,
+        )
 
     def use_model(self, option: str) -> None:
         """Make a registered model version the one suggestions come from (every browser follows)."""

@@ -66,29 +66,46 @@ class PipelineTab:
         with g.add_folder("Advanced", expand_by_default=False):
             self.voxel_num = g.add_number("Rod voxel (mm)", c.crop.voxel_size_mm, **_rng("crop.voxel_size_mm"))
             self.reg_method_dd = g.add_dropdown(
-                "Registration", ("features", "icp"), initial_value=c.registration.method,
-                hint="features: bolt axis + plate plane + plate outline (default); icp: yaw seeds + point-to-point ICP")
-            self.scan_voxel_num = g.add_number("ICP scan voxel (mm)", c.registration.scan_voxel_mm,
-                                               hint="icp method: the scan is thinned to this voxel",
-                                               **_rng("registration.scan_voxel_mm"))
+                "Registration",
+                ("features", "icp"),
+                initial_value=c.registration.method,
+                hint="features: bolt axis + plate plane + plate outline (default); icp: yaw seeds + point-to-point ICP",
+            )
+            self.scan_voxel_num = g.add_number(
+                "ICP scan voxel (mm)",
+                c.registration.scan_voxel_mm,
+                hint="icp method: the scan is thinned to this voxel",
+                **_rng("registration.scan_voxel_mm"),
+            )
             rr = c.centerline.rod_radius_mm or session.ws.template.rod_radius_mm
             self.radius_num = g.add_number("Rod radius (mm)", rr, **_rng("centerline.rod_radius_mm"))
-            self.icp_dist_num = g.add_number("ICP distance (mm)", c.registration.max_correspondence_mm,
-                                             hint="fitness / RMSE correspondence distance; icp method: the final ICP stage's",
-                                             **_rng("registration.max_correspondence_mm"))
-            self.icp_iter_num = g.add_number("ICP iterations", c.registration.max_iterations,
-                                             hint="icp method: iterations of each ICP stage",
-                                             **_rng("registration.max_iterations"))
+            self.icp_dist_num = g.add_number(
+                "ICP distance (mm)",
+                c.registration.max_correspondence_mm,
+                hint="fitness / RMSE correspondence distance; icp method: the final ICP stage's",
+                **_rng("registration.max_correspondence_mm"),
+            )
+            self.icp_iter_num = g.add_number(
+                "ICP iterations",
+                c.registration.max_iterations,
+                hint="icp method: iterations of each ICP stage",
+                **_rng("registration.max_iterations"),
+            )
             self.msac_num = g.add_number("MSAC threshold (mm)", c.plane.threshold_mm, **_rng("plane.threshold_mm"))
             self.reset_cfg_btn = g.add_button("Reset to workspace config", icon=viser.Icon.REFRESH)
-            self.apply_cfg_btn = g.add_button("Make this the workspace config", color="orange", icon=viser.Icon.DEVICE_FLOPPY,
-                                              hint="Features, training and suggestions then use it (features are recomputed)")
+            self.apply_cfg_btn = g.add_button(
+                "Make this the workspace config",
+                color="orange",
+                icon=viser.Icon.DEVICE_FLOPPY,
+                hint="Features, training and suggestions then use it (features are recomputed)",
+            )
         self.status_md = g.add_markdown("")
         self.profile_plot = g.add_uplot(
             data=(np.zeros(2), np.zeros(2)),
             series=(vup.Series(label="rank"), vup.Series(label="distance (mm)", stroke="#9428bd", width=2)),
             scales={"x": vup.Scale(time=False), "y": vup.Scale(auto=True)},
-            title="Sorted projection distances (features)", aspect=1.6,
+            title="Sorted projection distances (features)",
+            aspect=1.6,
         )
         with g.add_folder("Diagnostics", expand_by_default=True):
             self.diag_md = g.add_markdown(panels.diagnostics_markdown(None))
@@ -103,8 +120,17 @@ class PipelineTab:
     @property
     def param_widgets(self) -> tuple:
         """Every widget that sets a pipeline parameter."""
-        return (self.k_slider, self.p_slider, self.voxel_num, self.reg_method_dd, self.scan_voxel_num, self.radius_num,
-                self.icp_dist_num, self.icp_iter_num, self.msac_num)
+        return (
+            self.k_slider,
+            self.p_slider,
+            self.voxel_num,
+            self.reg_method_dd,
+            self.scan_voxel_num,
+            self.radius_num,
+            self.icp_dist_num,
+            self.icp_iter_num,
+            self.msac_num,
+        )
 
     def config_from_widgets(self) -> PipelineConfig:
         """The session's config with every parameter widget's value (raises ValueError on a bad one)."""
@@ -116,23 +142,29 @@ class PipelineTab:
             normals=replace(c.normals, k=int(self.k_slider.value)),
             features=replace(c.features, p=int(self.p_slider.value)),
             crop=replace(c.crop, voxel_size_mm=float(self.voxel_num.value)),
-            registration=replace(c.registration, method=str(self.reg_method_dd.value),
-                                 scan_voxel_mm=float(self.scan_voxel_num.value),
-                                 max_correspondence_mm=float(self.icp_dist_num.value),
-                                 max_iterations=int(self.icp_iter_num.value)),
+            registration=replace(
+                c.registration,
+                method=str(self.reg_method_dd.value),
+                scan_voxel_mm=float(self.scan_voxel_num.value),
+                max_correspondence_mm=float(self.icp_dist_num.value),
+                max_iterations=int(self.icp_iter_num.value),
+            ),
             centerline=replace(c.centerline, rod_radius_mm=None if abs(rr - tpl_r) < 1e-9 else rr),
             plane=replace(c.plane, threshold_mm=float(self.msac_num.value)),
         )
 
     def _ranged(self) -> list[tuple[str, object, str]]:
         """(PARAM_RANGES key, widget, label) of every ranged parameter widget."""
-        return [("normals.k", self.k_slider, "k (normals)"), ("features.p", self.p_slider, "p (features)"),
-                ("crop.voxel_size_mm", self.voxel_num, "Rod voxel (mm)"),
-                ("registration.scan_voxel_mm", self.scan_voxel_num, "ICP scan voxel (mm)"),
-                ("centerline.rod_radius_mm", self.radius_num, "Rod radius (mm)"),
-                ("registration.max_correspondence_mm", self.icp_dist_num, "ICP distance (mm)"),
-                ("registration.max_iterations", self.icp_iter_num, "ICP iterations"),
-                ("plane.threshold_mm", self.msac_num, "MSAC threshold (mm)")]
+        return [
+            ("normals.k", self.k_slider, "k (normals)"),
+            ("features.p", self.p_slider, "p (features)"),
+            ("crop.voxel_size_mm", self.voxel_num, "Rod voxel (mm)"),
+            ("registration.scan_voxel_mm", self.scan_voxel_num, "ICP scan voxel (mm)"),
+            ("centerline.rod_radius_mm", self.radius_num, "Rod radius (mm)"),
+            ("registration.max_correspondence_mm", self.icp_dist_num, "ICP distance (mm)"),
+            ("registration.max_iterations", self.icp_iter_num, "ICP iterations"),
+            ("plane.threshold_mm", self.msac_num, "MSAC threshold (mm)"),
+        ]
 
     def out_of_range(self) -> str | None:
         """The first widget value outside its range, as a message; None when all are in range.
@@ -196,8 +228,12 @@ class PipelineTab:
             return
         s.ws.set_config(s.cfg)
         s.emit(EventKind.CONFIG)
-        s.notify("Workspace config changed", f"config {s.cfg_hash}: features are recomputed on demand; retrain for "
-                 "suggestions under it.", color="orange", auto_close=10)
+        s.notify(
+            "Workspace config changed",
+            f"config {s.cfg_hash}: features are recomputed on demand; retrain for suggestions under it.",
+            color="orange",
+            auto_close=10,
+        )
 
     # -- what the last run says --------------------------------------------------------------
     def show_running(self) -> None:

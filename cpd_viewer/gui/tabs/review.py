@@ -21,24 +21,39 @@ def _f(v: float, fmt: str = "{:.2f}") -> str:
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
 
 
-def review_markdown(report: ag.AgreementReport, stats: list[ag.AnnotatorStats], conflicts: list[ag.Conflict],
-                    issues: list[ag.SequenceIssue], n_golden: int) -> str:
+def review_markdown(
+    report: ag.AgreementReport,
+    stats: list[ag.AnnotatorStats],
+    conflicts: list[ag.Conflict],
+    issues: list[ag.SequenceIssue],
+    n_golden: int,
+) -> str:
     """The tab's text (plain Markdown; tested as a string)."""
-    lines = [f"**Agreement** on {report.n_scans} doubly-labelled scans ({report.n_pairs} pairs): "
-             f"quadratic-weighted κ **{_f(report.kappa)}**, same state {_f(report.exact, '{:.0%}')}"
-             + (f" · {n_golden} golden scans" if n_golden else ""), ""]
+    lines = [
+        f"**Agreement** on {report.n_scans} doubly-labelled scans ({report.n_pairs} pairs): "
+        f"quadratic-weighted κ **{_f(report.kappa)}**, same state {_f(report.exact, '{:.0%}')}"
+        + (f" · {n_golden} golden scans" if n_golden else ""),
+        "",
+    ]
     if stats:
-        lines += ["| annotator | labels | scans | shared | κ vs others | golden | golden exact | κ vs golden | undone | unsure |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        lines += [
+            "| annotator | labels | scans | shared | κ vs others | golden | golden exact | κ vs golden | undone | unsure |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
         for a in stats:
-            lines.append(f"| {a.annotator} | {a.labels} | {a.scans} | {a.shared_scans} | {_f(a.kappa_others)} | "
-                         f"{a.golden_scans} | {_f(a.golden_exact, '{:.0%}')} | {_f(a.kappa_golden)} | {a.retracts} | {a.unsure} |")
+            lines.append(
+                f"| {a.annotator} | {a.labels} | {a.scans} | {a.shared_scans} | {_f(a.kappa_others)} | "
+                f"{a.golden_scans} | {_f(a.golden_exact, '{:.0%}')} | {_f(a.kappa_golden)} | {a.retracts} | {a.unsure} |"
+            )
         lines.append("")
     lines.append(f"**Disagreements to review: {len(conflicts)}** (filter *Disagreements (review)*)")
     for c in conflicts[:MAX_ROWS]:
         lines.append(f"- #{c.scan_id}: {c.describe()}")
-    lines += ["", f"**Sequence check: {len(issues)} issue(s)** (tightening never goes down, loosening never up, "
-              "no jumps of 2+ states between consecutive scans)"]
+    lines += [
+        "",
+        f"**Sequence check: {len(issues)} issue(s)** (tightening never goes down, loosening never up, "
+        "no jumps of 2+ states between consecutive scans)",
+    ]
     for i in issues[:MAX_ROWS]:
         lines.append(f"- fastener {i.fastener_id}: {i.kind}: {i.detail}")
     return "\n".join(lines)
@@ -57,8 +72,9 @@ class ReviewTab:
     def refresh(self) -> None:
         """Recompute agreement, statistics, disagreements and the sequence check."""
         st = self.s.ws.store
-        self.md.content = review_markdown(ag.agreement(st), ag.annotator_stats(st), ag.conflicts(st),
-                                          ag.sequence_check(st), len(ag.golden(st)))
+        self.md.content = review_markdown(
+            ag.agreement(st), ag.annotator_stats(st), ag.conflicts(st), ag.sequence_check(st), len(ag.golden(st))
+        )
 
 
 __all__ = ["ReviewTab", "review_markdown"]

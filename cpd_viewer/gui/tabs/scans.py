@@ -113,8 +113,10 @@ class ScanBrowser:
         """The scan header (id, file, fastener, label, flags)."""
         info = panels.scan_info_markdown(row, n_points, units)
         if self.s.context.template_changed:
-            info = ("⚠ **The fastener template changed since this workspace was made**: cached features and "
-                    "models may be stale (re-extract, retrain).\n\n") + info
+            info = (
+                "⚠ **The fastener template changed since this workspace was made**: cached features and "
+                "models may be stale (re-extract, retrain).\n\n"
+            ) + info
         self.info_md.content = info
 
     def _scan_chosen(self) -> None:
@@ -130,8 +132,9 @@ class ScanBrowser:
         else:
             self.next_useful()
 
-    def neighbour(self, step: int, of: int | None = None, *, wrap: bool = False,
-                  exclude: set[int] | frozenset[int] = frozenset()) -> int | None:
+    def neighbour(
+        self, step: int, of: int | None = None, *, wrap: bool = False, exclude: set[int] | frozenset[int] = frozenset()
+    ) -> int | None:
         """The scan ``step`` places from ``of`` (default: the current scan) in the filter, or None.
 
         Args:

@@ -72,19 +72,31 @@ class TemplateTab:
         u = session.user
         self.info_md = g.add_markdown("_The template of the scan shown._")
         self.source_dd = g.add_dropdown("Check on", SOURCES, initial_value=SOURCES[0])
-        self.ref_btn = g.add_upload_button("Load a reference scan", icon=viser.Icon.UPLOAD,
-                                           hint="a scan of a fastener of this type (not imported into the workspace)")
+        self.ref_btn = g.add_upload_button(
+            "Load a reference scan",
+            icon=viser.Icon.UPLOAD,
+            hint="a scan of a fastener of this type (not imported into the workspace)",
+        )
         self.region_dd = g.add_dropdown("Region", ("(none)",), initial_value="(none)")
-        self.move_vec = g.add_vector3("Move (mm)", (0.0, 0.0, 0.0), step=0.5,
-                                      hint="translation of the region, template frame (x along the rail, z up)")
+        self.move_vec = g.add_vector3(
+            "Move (mm)",
+            (0.0, 0.0, 0.0),
+            step=0.5,
+            hint="translation of the region, template frame (x along the rail, z up)",
+        )
         self.yaw_num = g.add_number("Rotate about z (deg)", 0.0, step=0.5, min=-180.0, max=180.0)
-        self.grow_num = g.add_number("Grow (mm)", 0.0, step=0.25, min=-50.0, max=50.0,
-                                     hint="every side out by this (negative: in)")
+        self.grow_num = g.add_number(
+            "Grow (mm)", 0.0, step=0.25, min=-50.0, max=50.0, hint="every side out by this (negative: in)"
+        )
         self.gizmo_cb = g.add_checkbox("Gizmo in the 3D view", True, hint="drag the region: arrows move, rings rotate")
         self.check_md = g.add_markdown("")
         self.reset_btn = g.add_button("Reset this region", icon=viser.Icon.ARROW_BACK_UP)
-        self.save_btn = g.add_button("Save as new version", color="orange", icon=viser.Icon.DEVICE_FLOPPY,
-                                     hint="writes WORKSPACE/templates/<name>-v<N>; the old version stays")
+        self.save_btn = g.add_button(
+            "Save as new version",
+            color="orange",
+            icon=viser.Icon.DEVICE_FLOPPY,
+            hint="writes WORKSPACE/templates/<name>-v<N>; the old version stays",
+        )
         self.gizmo: Any = None
         self.region_dd.on_update(lambda e: u(self.select, self.region_dd.value))
         for h in (self.move_vec, self.yaw_num, self.grow_num):
@@ -147,8 +159,7 @@ class TemplateTab:
         t = self.base
         fp = self.s.ws.type_templates.fingerprint(t.name) if t.name in self.s.ws.fastener_types else None
         where = t.path if t.path is not None else "(shipped)"
-        return (f"**{t.name}** ({len(t.crop_boxes)} removal regions) -- `{where}`"
-                + (f", version `{fp}`" if fp else ""))
+        return f"**{t.name}** ({len(t.crop_boxes)} removal regions) -- `{where}`" + (f", version `{fp}`" if fp else "")
 
     def select(self, label: str) -> None:
         """Choose the region to edit."""
@@ -158,7 +169,9 @@ class TemplateTab:
 
     def _sync_widgets(self) -> None:
         i = self.selected
-        R, t, grow = self.edits.get(i, (np.eye(3), np.zeros(3), 0.0)) if i is not None else (np.eye(3), np.zeros(3), 0.0)
+        R, t, grow = (
+            self.edits.get(i, (np.eye(3), np.zeros(3), 0.0)) if i is not None else (np.eye(3), np.zeros(3), 0.0)
+        )
         with self.s.quiet():
             self.move_vec.value = tuple(float(v) for v in t)
             self.yaw_num.value = round(math.degrees(math.atan2(R[1, 0], R[0, 0])), 3)
@@ -240,8 +253,13 @@ class TemplateTab:
         scan, name = self._scan()
         if scan is None or self.base is None or self.s.closed:
             return None
-        reuse = result if (result is not None and not self.edits and scan is self.s.scan
-                           and result.template_name == self.base.name) else None
+        reuse = (
+            result
+            if (
+                result is not None and not self.edits and scan is self.s.scan and result.template_name == self.base.name
+            )
+            else None
+        )
         self.check_md.content = "_checking..._"
         return self.worker.submit(self._check_job, self.draft(), scan, name, self.s.cfg, reuse)
 
@@ -265,12 +283,16 @@ class TemplateTab:
     def _check_markdown(c: ScanCheck) -> str:
         m = c.metrics
         reg, rod, leak = m.get("registration", {}), m.get("rod", {}), m.get("leakage", {})
-        lines = [f"**{c.status.upper()}** on {c.scan}",
-                 f"- rod points **{rod.get('points_full', 0)}** (off the clip {rod.get('off_clip', 0)})",
-                 f"- leaked part points **{leak.get('points_full', 0)}** "
-                 + ", ".join(f"{k} {v}" for k, v in (leak.get("by_part_full") or {}).items() if v),
-                 (f"- fitness {reg.get('fitness', float('nan')):.3f}, RMSE {reg.get('rmse_mm', float('nan')):.3f} mm, "
-                  f"coverage {m.get('coverage', {}).get('fraction', float('nan')):.0%}")]
+        lines = [
+            f"**{c.status.upper()}** on {c.scan}",
+            f"- rod points **{rod.get('points_full', 0)}** (off the clip {rod.get('off_clip', 0)})",
+            f"- leaked part points **{leak.get('points_full', 0)}** "
+            + ", ".join(f"{k} {v}" for k, v in (leak.get("by_part_full") or {}).items() if v),
+            (
+                f"- fitness {reg.get('fitness', float('nan')):.3f}, RMSE {reg.get('rmse_mm', float('nan')):.3f} mm, "
+                f"coverage {m.get('coverage', {}).get('fraction', float('nan')):.0%}"
+            ),
+        ]
         lines += [f"- _{r}_" for r in c.reasons[:6]]
         return "\n".join(lines)
 
@@ -298,11 +320,13 @@ class TemplateTab:
         sel = len(d.crop_boxes) if i == -1 else i
         others = [r for k, r in enumerate(regs) if k != sel]
         scene = self.s.scene
-        scene.add_line_segments(f"{ROOT}/regions", region_edges(others), REGION_RGB, thickness=1.0,
-                                thickness_units="screen")
+        scene.add_line_segments(
+            f"{ROOT}/regions", region_edges(others), REGION_RGB, thickness=1.0, thickness_units="screen"
+        )
         if sel is not None:
-            scene.add_line_segments(f"{ROOT}/selected", region_edges([regs[sel]]), SELECTED_RGB, thickness=2.5,
-                                    thickness_units="screen")
+            scene.add_line_segments(
+                f"{ROOT}/selected", region_edges([regs[sel]]), SELECTED_RGB, thickness=2.5, thickness_units="screen"
+            )
 
     def _draw_check(self, c: ScanCheck) -> None:
         self._frame(self._T())
@@ -313,10 +337,22 @@ class TemplateTab:
         size = self.s.ctx.point_size_mm * 1.4
         scene = self.s.scene
         rod = v.rod[:: max(1, len(v.rod) // 60_000)]
-        scene.add_point_cloud(f"{ROOT}/rod", np.ascontiguousarray(rod, np.float32), ROD_RGB, point_size=size,
-                              precision="float32", point_shape="circle")
-        scene.add_point_cloud(f"{ROOT}/leaked", np.ascontiguousarray(v.leaked, np.float32).reshape(-1, 3), LEAK_RGB,
-                              point_size=size * 2.0, precision="float32", point_shape="circle")
+        scene.add_point_cloud(
+            f"{ROOT}/rod",
+            np.ascontiguousarray(rod, np.float32),
+            ROD_RGB,
+            point_size=size,
+            precision="float32",
+            point_shape="circle",
+        )
+        scene.add_point_cloud(
+            f"{ROOT}/leaked",
+            np.ascontiguousarray(v.leaked, np.float32).reshape(-1, 3),
+            LEAK_RGB,
+            point_size=size * 2.0,
+            precision="float32",
+            point_shape="circle",
+        )
         if self.gizmo is None:
             self._place_gizmo()
 
@@ -331,8 +367,9 @@ class TemplateTab:
         self._frame(self._T())
         R, t, _ = self.edits.get(i, (np.eye(3), np.zeros(3), 0.0))
         h = handle_point(self._base_region(i)) + t
-        self.gizmo = self.s.scene.add_transform_controls(f"{ROOT}/gizmo", scale=40.0, wxyz=vtf.SO3.from_matrix(R).wxyz,
-                                                         position=h, depth_test=False)
+        self.gizmo = self.s.scene.add_transform_controls(
+            f"{ROOT}/gizmo", scale=40.0, wxyz=vtf.SO3.from_matrix(R).wxyz, position=h, depth_test=False
+        )
         g = self.gizmo
         g.on_update(lambda e: self.s.user(self.gizmo_moved, g.position, g.wxyz))
 
@@ -356,8 +393,11 @@ class TemplateTab:
         except (CpdError, OSError, ValueError) as err:
             self.s.notify("Template not saved", one_line(err), color="red")
             return None
-        self.s.notify("Template saved", f"{self.base.name} -> {out} (the old version stays); features of this type "
-                      "are recomputed with it", color="green")
+        self.s.notify(
+            "Template saved",
+            f"{self.base.name} -> {out} (the old version stays); features of this type are recomputed with it",
+            color="green",
+        )
         self.base = None
         self.s.emit(EventKind.CONFIG)  # every session re-runs with the new version (this one too)
         return out

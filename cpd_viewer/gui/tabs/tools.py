@@ -39,8 +39,9 @@ class ToolsTab:
         g.add_divider()
         self.shot_w = g.add_number("PNG width", 1280, min=64, max=4096, step=1, hint="pixels of the exported image")
         self.shot_h = g.add_number("PNG height", 720, min=64, max=4096, step=1)
-        self.shot_btn = g.add_button("Screenshot (PNG)", icon=viser.Icon.PHOTO,
-                                     hint="this view, as on screen, at the size above")
+        self.shot_btn = g.add_button(
+            "Screenshot (PNG)", icon=viser.Icon.PHOTO, hint="this view, as on screen, at the size above"
+        )
         self.csv_btn = g.add_button("Export labels + features (CSV)", icon=viser.Icon.TABLE_EXPORT)
         self.viser_btn = g.add_button("Export scene (.viser)", icon=viser.Icon.FILE_EXPORT)
         self.html_btn = g.add_button("Export scene (HTML)", icon=viser.Icon.WORLD_WWW)
@@ -103,7 +104,9 @@ class ToolsTab:
         segs: list[np.ndarray] = []
         if mode.startswith("Distance") and len(self.picks) == 2:
             a, b = self.picks
-            lines.append(f"- **distance {distance_mm(a, b):.3f} mm** (Δ {b[0]-a[0]:.3f}, {b[1]-a[1]:.3f}, {b[2]-a[2]:.3f})")
+            lines.append(
+                f"- **distance {distance_mm(a, b):.3f} mm** (Δ {b[0] - a[0]:.3f}, {b[1] - a[1]:.3f}, {b[2] - a[2]:.3f})"
+            )
             segs.append(np.stack([a, b]))
         elif mode.startswith("Point to"):
             pl = s.result.plane if s.result is not None else None
@@ -115,10 +118,13 @@ class ToolsTab:
                 segs.append(np.stack([p, pl.project(p[None])[0]]))
         self.pick_md.content = "\n".join(lines)
         pts = np.asarray(self.picks, np.float32)
-        s.scene.add_point_cloud(PICK_NODES[0], pts, (230, 0, 120), point_size=2.0, precision="float32", point_shape="circle")
+        s.scene.add_point_cloud(
+            PICK_NODES[0], pts, (230, 0, 120), point_size=2.0, precision="float32", point_shape="circle"
+        )
         if segs:
-            s.scene.add_line_segments(PICK_NODES[1], np.asarray(segs, np.float32), (230, 0, 120), thickness=3.0,
-                                      thickness_units="screen")
+            s.scene.add_line_segments(
+                PICK_NODES[1], np.asarray(segs, np.float32), (230, 0, 120), thickness=3.0, thickness_units="screen"
+            )
         else:
             with contextlib.suppress(Exception):
                 s.scene.remove_by_name(PICK_NODES[1])
@@ -129,17 +135,22 @@ class ToolsTab:
         for n in PICK_NODES:
             with contextlib.suppress(Exception):
                 self.s.scene.remove_by_name(n)
-        self.pick_md.content = "_Click a point in the 3D view._" if self.pick_dd.value != "Off" else \
-            "_Choose a click mode, then click a point in the 3D view._"
+        self.pick_md.content = (
+            "_Click a point in the 3D view._"
+            if self.pick_dd.value != "Off"
+            else "_Choose a click mode, then click a point in the 3D view._"
+        )
 
     # -- exports -------------------------------------------------------------------------------
     def shot_size(self) -> tuple[int, int]:
         """(height, width) of the PNG export, clamped to 64..4096 pixels."""
+
         def px(v: object, default: int) -> int:
             try:
                 return int(min(4096, max(64, round(float(v)))))  # type: ignore[arg-type]
             except (TypeError, ValueError):
                 return default
+
         return px(self.shot_h.value, 720), px(self.shot_w.value, 1280)
 
     def screenshot(self, height: int = 720, width: int = 1280, timeout: float = 60.0) -> bytes | None:
@@ -181,8 +192,14 @@ class ToolsTab:
             with contextlib.suppress(Exception):
                 cam = (np.asarray(s.client.camera.position), np.asarray(s.client.camera.look_at))
         try:
-            data, html = static_scene(s.scan, s.result, s.ws.template.nominal_T_scan_template,
-                                      visible=dict(s.layers.layer_visible), budget=min(s.ctx.budget, 300_000), camera=cam)
+            data, html = static_scene(
+                s.scan,
+                s.result,
+                s.ws.template.nominal_T_scan_template,
+                visible=dict(s.layers.layer_visible),
+                budget=min(s.ctx.budget, 300_000),
+                camera=cam,
+            )
         except Exception as err:  # noqa: BLE001 - an export failure is a notification
             log.exception("scene export failed")
             s.notify("Export failed", str(err), color="red")
@@ -197,8 +214,9 @@ class ToolsTab:
         return out
 
     # -- upload --------------------------------------------------------------------------------
-    def _upload_notice(self, toast: str | None, title: str, body: str, *, color: str | None,
-                       auto_close: float | None = 10.0) -> None:
+    def _upload_notice(
+        self, toast: str | None, title: str, body: str, *, color: str | None, auto_close: float | None = 10.0
+    ) -> None:
         """One message per upload: viser's own upload toast (which says 'uploaded successfully'
         whatever the outcome) is closed, and this notice says what happened."""
         s = self.s
