@@ -167,8 +167,10 @@ def batch_run(model_ws: Path, items, workers: int, tmp: Path) -> dict:
         "worker_seconds": {k: round(v, 3) for k, v in rep.worker_seconds.items()},
         "parent_write_seconds": round(rep.write_seconds, 3), "flushes": rep.flushes,
         "parent_cpu_seconds": round(rep.parent_cpu_seconds, 3),
-        "cpu_ms_per_scan": {"workers": round(rep.worker_seconds.get("compute_cpu", 0.0) / max(rep.computed, 1) * 1e3, 1),
-                            "parent": round(rep.parent_cpu_seconds / max(rep.done, 1) * 1e3, 1)},
+        "cpu_ms_per_scan": {
+            "workers": round(rep.worker_seconds.get("compute_cpu", 0.0) / max(rep.computed, 1) * 1e3, 1),
+            "parent": round(rep.parent_cpu_seconds / max(rep.done, 1) * 1e3, 1),
+        },
         "cached_rerun": {"seconds": round(again.seconds, 3), "scans_per_s": round(again.scans_per_s, 2),
                          "computed": again.computed},
         "loadavg_end": load(),

@@ -5,7 +5,8 @@ scale 0.5, the default display budget). Per label keypress on the canvas (filter
 auto-advance on), timed in the page from its keydown event: until the next scan's header is in
 the page, until its cloud is in the page's scene and two frames have been rendered after it
 ("drawn"), and the websocket bytes the page received for it. The annotator looks at each scan
-for one second before the key (the prefetch of the next scan runs meanwhile). Then bursts of ten quick ArrowRight presses on the focused k slider:
+for one second before the key (the prefetch of the next scan runs meanwhile). Then bursts of ten
+quick ArrowRight presses on the focused k slider:
 the time until the last value's run is drawn, and how many pipeline runs the burst cost.
 
     .venv/bin/python bench/bench_browser.py [--workspace demo_workspace] [--labels 20]
@@ -44,7 +45,10 @@ CANVAS = "canvas[data-engine^='three.js']"
 JS_ARM = """([n, header]) => {
   const m = window.__viserMutable;
   const arrayOf = () => { const o = m && m.nodeRefFromName && m.nodeRefFromName[n]; let arr = null;
-    if (o) o.traverse((c) => { if (!arr && c.geometry && c.geometry.attributes && c.geometry.attributes.position) arr = c.geometry.attributes.position.array; });
+    if (o) o.traverse((c) => {
+      if (!arr && c.geometry && c.geometry.attributes && c.geometry.attributes.position)
+        arr = c.geometry.attributes.position.array;
+    });
     return arr; };
   const old = arrayOf();
   const r = window.__cpdRun = {t0: null, header: null, drawn: null, done: false};
@@ -59,7 +63,9 @@ JS_ARM = """([n, header]) => {
         requestAnimationFrame(() => requestAnimationFrame(() => { r.drawn = performance.now() - r.t0; }));
         r.drawn = -1;
       }
-      if (r.header !== null && r.drawn !== null && r.drawn >= 0) { r.done = true; document.removeEventListener("keydown", onKey, true); return; }
+      if (r.header !== null && r.drawn !== null && r.drawn >= 0) {
+        r.done = true; document.removeEventListener("keydown", onKey, true); return;
+      }
     }
     setTimeout(tick, 5);
   };
@@ -83,8 +89,8 @@ def main() -> int:
     if chromium is None:
         print("error: chromium not installed (apt-get install chromium)", file=sys.stderr)
         return 1
-    from playwright.sync_api import sync_playwright
     import viser
+    from playwright.sync_api import sync_playwright
 
     from cpd_viewer.commands.demo import build_demo
     from cpd_viewer.gui.app import ViewerApp

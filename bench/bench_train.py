@@ -24,7 +24,7 @@ import resource
 import statistics
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -277,7 +277,7 @@ def main() -> int:
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "git_commit": commit,
         "git_dirty": dirty,
-        "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": machine_before,
         "loadavg_after": list(os.getloadavg()),
         "note": "the machine is shared: a load average above ~1 means other work competed for the 2 cores",

@@ -126,7 +126,7 @@ def main() -> int:
             assert s.wait_idle(60)
             t1 = time.perf_counter()
             if client is not None:
-                client.wait_for(lambda: client_seen(before), 30, "client update", poll=0.001)
+                client.wait_for(lambda before=before: client_seen(before), 30, "client update", poll=0.001)
                 t2 = time.perf_counter()
             if i < 2:
                 continue
@@ -148,7 +148,8 @@ def main() -> int:
         }
         print(
             f"{name}: server {results[name]['server_update']['median_ms']:.1f} ms median "
-            f"(pipeline {results[name]['pipeline_rerun']['median_ms']:.1f}, draw {results[name]['scene_update']['median_ms']:.1f})"
+            f"(pipeline {results[name]['pipeline_rerun']['median_ms']:.1f}, "
+            f"draw {results[name]['scene_update']['median_ms']:.1f})"
             + (
                 f", at a websocket client {results[name]['to_websocket_client']['median_ms']:.1f} ms"
                 if client_ms

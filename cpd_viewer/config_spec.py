@@ -299,7 +299,7 @@ def _coerce_tuple(tp: Any, value: Any, text: str | None) -> tuple[Any, ...]:
     else:
         kinds = list(args)
     try:
-        return tuple(coerce(k, v) for k, v in zip(kinds, items))
+        return tuple(coerce(k, v) for k, v in zip(kinds, items, strict=True))
     except ValueError:
         raise _bad(tp, value) from None
 

@@ -164,7 +164,11 @@ def measure_arch_gap(
     starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
     ends = np.r_[starts[1:], len(b)]
     xy = arch[order, :2]
-    bins = [(int(b[s]), float(np.median(z[s:e])), s, e) for s, e in zip(starts, ends) if e - s >= min_bin_points]
+    bins = [
+        (int(b[s]), float(np.median(z[s:e])), s, e)
+        for s, e in zip(starts, ends, strict=True)
+        if e - s >= min_bin_points
+    ]
     zb = np.median(block_points_t[:, 2])
     spread = 1.4826 * float(np.median(np.abs(block_points_t[:, 2] - zb)))
     if not bins:

@@ -19,18 +19,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.jsonable import jsonable
 from cpd_viewer.config import PipelineConfig, RegistrationConfig, config_hash
 from cpd_viewer.core.centerline import CenterlineResult, extract_centerline
 from cpd_viewer.core.checks import ChecksResult, Limits, check_plausibility
 from cpd_viewer.core.crop import CropBox, CropResult, crop
-from cpd_viewer.core.regions import Region
 from cpd_viewer.core.diagnostics import Diagnostics
 from cpd_viewer.core.features import FeaturesResult, cpd_features
 from cpd_viewer.core.normals import NormalsResult, estimate_normals
 from cpd_viewer.core.plane import PlaneResult, fit_plane_msac
 from cpd_viewer.core.preprocess import PreprocessResult, preprocess
+from cpd_viewer.core.regions import Region
 from cpd_viewer.core.registration import RegistrationModel, RegistrationResult, prepare_model, register
+from cpd_viewer.jsonable import jsonable
 from cpd_viewer.scan import Scan
 from cpd_viewer.template import Template
 from cpd_viewer.types import Points, Transform, as_points

@@ -84,7 +84,7 @@ class Scan:
         return self.points.min(axis=0), self.points.max(axis=0)
 
     @staticmethod
-    def from_organized(grid: npt.ArrayLike, **kw) -> "Scan":
+    def from_organized(grid: npt.ArrayLike, **kw) -> Scan:
         """Build from an (H, W, 3) mm grid with NaN for invalid pixels."""
         g = np.asarray(grid, dtype=np.float64)
         if g.ndim != 3 or g.shape[2] != 3:

@@ -62,7 +62,10 @@ class Template:
             "format": FORMAT,
             "name": self.name,
             "units": "mm",
-            "frame": "origin on the bolt axis at the base plate top; +z up the bolt axis; +x along the rail; +y towards the rail",
+            "frame": (
+                "origin on the bolt axis at the base plate top; +z up the bolt axis; +x along the rail; "
+                "+y towards the rail"
+            ),
             "rod_radius_mm": self.rod_radius_mm,
             "thread_pitch_mm": self.thread_pitch_mm,
             "max_angle_deg": self.max_angle_deg,

@@ -27,10 +27,9 @@ def test_file_mode_follows_the_umask_not_mkstemp(tmp_path: Path) -> None:
 def test_failure_keeps_the_old_file_and_leaves_no_temporary(tmp_path: Path) -> None:
     target = tmp_path / "keep.json"
     atomic.write_json(target, {"v": 1})
-    with pytest.raises(RuntimeError):
-        with atomic.atomic_write(target, "w") as fh:
-            fh.write('{"v": 2, "half')
-            raise RuntimeError("killed mid-write")
+    with pytest.raises(RuntimeError), atomic.atomic_write(target, "w") as fh:
+        fh.write('{"v": 2, "half')
+        raise RuntimeError("killed mid-write")
     assert json.loads(target.read_text()) == {"v": 1}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.json"]
 
@@ -38,9 +37,8 @@ def test_failure_keeps_the_old_file_and_leaves_no_temporary(tmp_path: Path) -> N
 def test_missing_parent_is_created_or_refused(tmp_path: Path) -> None:
     atomic.write_bytes(tmp_path / "a" / "b" / "c.bin", b"123")
     assert (tmp_path / "a" / "b" / "c.bin").read_bytes() == b"123"
-    with pytest.raises(FileNotFoundError):
-        with atomic.atomic_write(tmp_path / "nope" / "x", mkdir=False) as fh:
-            fh.write(b"")
+    with pytest.raises(FileNotFoundError), atomic.atomic_write(tmp_path / "nope" / "x", mkdir=False) as fh:
+        fh.write(b"")
 
 
 def test_atomic_path_for_writers_that_need_a_name(tmp_path: Path) -> None:
@@ -50,10 +48,9 @@ def test_atomic_path_for_writers_that_need_a_name(tmp_path: Path) -> None:
         np.save(tmp, np.arange(3))
     assert np.load(target).tolist() == [0, 1, 2]
     assert _mode(target) == atomic.FILE_MODE
-    with pytest.raises(ValueError):
-        with atomic.atomic_path(target) as tmp:
-            tmp.write_bytes(b"garbage")
-            raise ValueError("no")
+    with pytest.raises(ValueError), atomic.atomic_path(target) as tmp:
+        tmp.write_bytes(b"garbage")
+        raise ValueError("no")
     assert np.load(target).tolist() == [0, 1, 2]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["arr.npy"]
 

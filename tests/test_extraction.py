@@ -5,9 +5,9 @@ from __future__ import annotations
 import os
 import threading
 
+import _extraction_jobs as jobs
 import pytest
 
-import _extraction_jobs as jobs
 from cpd_viewer.extraction import ExtractionError, run_jobs
 
 

@@ -57,7 +57,7 @@ def test_shipped_template_loads(template):
 def test_boxes_file_matches_the_shipped_template(template):
     spec = json.loads(BOXES.read_text())
     assert [b["name"] for b in spec["crop_boxes"]] == [b.name for b in template.crop_boxes]
-    for b, tb in zip(spec["crop_boxes"], template.crop_boxes):
+    for b, tb in zip(spec["crop_boxes"], template.crop_boxes, strict=True):
         assert np.allclose(b["min"], tb.min) and np.allclose(b["max"], tb.max)
     assert np.allclose(spec["bolt_top_box"]["min"], template.bolt_top_box.min)
 

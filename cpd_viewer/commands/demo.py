@@ -163,7 +163,8 @@ def build_demo(
         cv = rr.metrics.get("cv") or {}
         cv_info = {k: cv.get(k) for k in ("rmse_deg", "rmse_states", "rmse_mm")}
         log(
-            f"model v{rr.version} ({ws.model_features}): fastener-grouped CV RMSE {cv.get('rmse_deg', float('nan')):.1f} deg "
+            f"model v{rr.version} ({ws.model_features}): fastener-grouped CV RMSE "
+            f"{cv.get('rmse_deg', float('nan')):.1f} deg "
             f"({cv.get('rmse_states', float('nan')):.3f} states, {cv.get('rmse_mm', float('nan')):.3f} mm) on "
             f"{rr.n_labels} labels, {rr.metrics.get('n_fasteners')} fasteners, {rr.metrics.get('cv_folds')} folds"
         )

@@ -11,8 +11,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "init",
         help="create a workspace directory (labels database, scans/, models/, features/)",
-        description="Create WORKSPACE with workspace.json (template path, pipeline config, the model's feature set), the labels "
-        "database cpd_viewer.sqlite, and scans/, models/, features/. An existing workspace is left as it is.",
+        description="Create WORKSPACE with workspace.json (template path, pipeline config, the model's feature set), "
+        "the labels database cpd_viewer.sqlite, and scans/, models/, features/. "
+        "An existing workspace is left as it is.",
     )
     p.add_argument("workspace", metavar="WORKSPACE", help="directory to create")
     p.add_argument(

@@ -3,8 +3,9 @@
 With outward normals n_i on a round bar of radius r, ``c_i = p_i - r n_i`` lies on the bar's
 axis. Beyond the paper, ``refine_iterations`` re-estimate each normal as the direction from
 the mean of its neighbours' centerline points to the point, which removes the bias PCA has
-where a neighbourhood is one-sided (the rod's visible edges). Points whose normal was poor land off the axis, scattered: a voxel-occupancy count
-(``outlier_voxel_mm``) drops the ones in sparsely filled voxels.
+where a neighbourhood is one-sided (the rod's visible edges). Points whose normal was poor land
+off the axis, scattered: a voxel-occupancy count (``outlier_voxel_mm``) drops the ones in sparsely
+filled voxels.
 """
 
 from __future__ import annotations

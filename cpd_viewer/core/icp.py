@@ -58,7 +58,7 @@ def icp_point_to_point(
     extent = float(np.linalg.norm(source.max(axis=0) - source.min(axis=0))) if len(source) else 1.0
     converged = False
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 - the count is read after the loop
         moved = transform_points(T, source)
         dist, nn = tree.query(moved, k=1, distance_upper_bound=max_correspondence)
         inl = np.isfinite(dist)

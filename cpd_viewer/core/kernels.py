@@ -696,10 +696,9 @@ def nearest_within(points_q, tree_points, h, max_dist):
                     dy = tree_points[q, 1] - py
                     dz = tree_points[q, 2] - pz
                     dd = dx * dx + dy * dy + dz * dz
-                    if dd <= best:
-                        if dd < best or bi < 0 or q < bi:
-                            best = dd
-                            bi = q
+                    if dd <= best and (dd < best or bi < 0 or q < bi):
+                        best = dd
+                        bi = q
         if bi >= 0:
             dist[i] = np.sqrt(best)
             idx[i] = bi

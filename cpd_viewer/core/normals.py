@@ -133,7 +133,7 @@ def _propagate_signs(
         pred_l = pred[order[1:]].tolist()
         pair_dot = np.einsum("ij,ij->i", normals[order[1:]], normals[pred[order[1:]]]) < 0
         fl = flip.tolist()
-        for node, parent, opposite in zip(order_l, pred_l, pair_dot.tolist()):
+        for node, parent, opposite in zip(order_l, pred_l, pair_dot.tolist(), strict=True):
             fl[node] = fl[parent] ^ opposite
         flip = np.asarray(fl, dtype=bool)
     return flip

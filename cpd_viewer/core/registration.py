@@ -53,10 +53,6 @@ from scipy.spatial import ConvexHull, cKDTree
 
 from cpd_viewer.config import RegistrationConfig
 from cpd_viewer.core import kernels
-from cpd_viewer.core.icp import IcpResult as IcpResult
-from cpd_viewer.core.icp import icp_multiscale as icp_multiscale
-from cpd_viewer.core.icp import icp_point_to_point as icp_point_to_point
-from cpd_viewer.core.registration_features import _frame, register_features
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
 from cpd_viewer.core.geometry import (
     rotation_angle_deg,
@@ -64,6 +60,10 @@ from cpd_viewer.core.geometry import (
     voxel_downsample,
     yaw_about_z,
 )
+from cpd_viewer.core.icp import IcpResult as IcpResult
+from cpd_viewer.core.icp import icp_multiscale as icp_multiscale
+from cpd_viewer.core.icp import icp_point_to_point as icp_point_to_point
+from cpd_viewer.core.registration_features import _frame, register_features
 from cpd_viewer.types import Points, Transform, transform_points
 
 # ----------------------------------------------------------------------------------------------

@@ -37,7 +37,7 @@ def _frame(T: Transform) -> tuple[np.ndarray, np.ndarray]:
 def _find_axis(
     src: Points,
     T_frame: Transform,
-    model: "RegistrationModel",
+    model: RegistrationModel,
     search_mm: float,
     centre: tuple[float, float] = (0.0, 0.0),
     window_mm: float = 0.75,
@@ -173,7 +173,7 @@ def _rim_centre(sel: Points, c: np.ndarray, R: float, n_bins: int = 90) -> np.nd
 
 
 def _fit_plate(
-    src: Points, T_nom: Transform, c: np.ndarray, z_top: float, model: "RegistrationModel"
+    src: Points, T_nom: Transform, c: np.ndarray, z_top: float, model: RegistrationModel
 ) -> tuple[np.ndarray, int, float] | str:
     """Plane z = a x + b y + d (nominal frame) of the base-plate top around the axis: (a, b, d),
     inliers, RMS residual."""
@@ -296,7 +296,7 @@ def _edge_angles(
 
 
 def _plate_planes(
-    src: Points, T_nom: Transform, model: "RegistrationModel", cfg: RegistrationConfig, max_planes: int = 3
+    src: Points, T_nom: Transform, model: RegistrationModel, cfg: RegistrationConfig, max_planes: int = 3
 ) -> list[tuple[np.ndarray, float, int]] | str:
     """Candidates for the base plate's top plane, found before anything else: (unit normal,
     offset ``d`` of ``n . p = d``, inliers) in the nominal frame, most supported first.
@@ -378,7 +378,7 @@ def _plate_frame(n: np.ndarray, d: float, at_xy: tuple[float, float] = (0.0, 0.0
 
 
 def _axis_in_plate_frame(
-    src: Points, T_nom: Transform, T_np: Transform, model: "RegistrationModel", cfg: RegistrationConfig
+    src: Points, T_nom: Transform, T_np: Transform, model: RegistrationModel, cfg: RegistrationConfig
 ) -> tuple[Transform, int, float, int, float, int, float] | str:
     """From a plate-plane frame ``T_np`` (nominal frame <- plate frame): find the bolt head's
     top in it (level there), refit the plate around that axis, and repeat in the corrected
@@ -416,7 +416,7 @@ def _axis_in_plate_frame(
 
 
 def register_features(
-    src: Points, T_nom: Transform, model: "RegistrationModel", cfg: RegistrationConfig, diag: DiagnosticsBuilder
+    src: Points, T_nom: Transform, model: RegistrationModel, cfg: RegistrationConfig, diag: DiagnosticsBuilder
 ) -> tuple[Transform, Transform, int, bool] | None:
     """T_nominal_template (fine and coarse), iterations, converged; None after ``diag.fail``.
 
@@ -429,7 +429,7 @@ def register_features(
         diag.fail(f"plate plane: {planes}")
         return None
     found_axis: tuple | str = "no plane tried"
-    for k, (n0, d0, n_plane) in enumerate(planes):
+    for k, (n0, d0, n_plane) in enumerate(planes):  # noqa: B007 - k, n_plane of the plane found are read below
         found_axis = _axis_in_plate_frame(src, T_nom, _plate_frame(n0, d0), model, cfg)
         if not isinstance(found_axis, str):
             break

@@ -35,8 +35,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.provenance import source_fingerprint
 from cpd_viewer.errors import CpdError
+from cpd_viewer.provenance import source_fingerprint
 
 ANGLES_DEG = (0, 45, 90, 135, 180, 225, 270)
 DIRECTIONS = ("tighten", "loosen")

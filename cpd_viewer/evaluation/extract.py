@@ -231,7 +231,7 @@ def _lookup_index(dataset: Dataset, cache: Any) -> tuple[list[str | None], list[
     got = cache.get_many([k for k in keys if k], INDEX_CONFIG)
     shas: list[str | None] = []
     truths: list[dict[str, float]] = []
-    for it, k in zip(dataset.items, keys):
+    for it, k in zip(dataset.items, keys, strict=True):
         e = got.get(k) if k else None
         shas.append(None if e is None else e.diagnostics.get("sha256"))
         truths.append({**dict(it.truth), **({} if e is None else dict(e.diagnostics.get("truth") or {}))})

@@ -190,7 +190,7 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
                 raise
             sha = sha256_file(item.path)
             entries: list = []
-            for m, cfg, key in specs:
+            for m, _cfg, key in specs:
                 if m.needs_reference and ref_sha is None:
                     continue
                 _put_entry(

@@ -45,7 +45,8 @@ def bolt_top(result: Any) -> float:
 
 
 def _descriptors(result: Any, template: Any) -> Any:
-    from cpd_viewer.featuresets import FeatureSetError, _descriptors as fs_descriptors
+    from cpd_viewer.featuresets import FeatureSetError
+    from cpd_viewer.featuresets import _descriptors as fs_descriptors
 
     try:
         return fs_descriptors(result, template)

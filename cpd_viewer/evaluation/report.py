@@ -106,7 +106,7 @@ def fig_per_state(result: dict[str, Any], path: Path) -> Path:
         std = [s["rmse_states_std"] if s["rmse_states_std"] is not None else 0.0 for s in ps]
         x = np.arange(len(ps)) + (i - (len(names) - 1) / 2) * w
         ax.bar(x, mean, w, yerr=std, capsize=2, label=name, color=_color(name, i), alpha=0.85)
-    ax.set_xticks(np.arange(7), [f"{s}\n{a} deg" for s, a in zip(range(1, 8), ANGLES)])
+    ax.set_xticks(np.arange(7), [f"{s}\n{a} deg" for s, a in zip(range(1, 8), ANGLES, strict=True)])
     ax.set_xlabel("state")
     ax.set_ylabel("RMSE (states)")
     ax.set_title("RMSE per state (mean +- std over repetitions)")
@@ -122,7 +122,7 @@ def fig_best_worst(result: dict[str, Any], name: str, path: Path) -> Path:
     cols, rows = _rows(m)
     c = {k: i for i, k in enumerate(cols)}
     fig, axes = plt.subplots(1, 2, figsize=(12, 3.8), sharey=True)
-    for ax, key in zip(axes, ("best_repetition", "worst_repetition")):
+    for ax, key in zip(axes, ("best_repetition", "worst_repetition"), strict=True):
         rep = m["summary"].get(key)
         sel = [r for r in rows if r[c["rep"]] == rep]
         true = np.array([r[c["angle_deg"]] for r in sel]) / 45 + 1
@@ -149,7 +149,7 @@ def fig_residual_direction(result: dict[str, Any], path: Path) -> Path:
     plt = _plt()
     names = list(result["methods"])
     fig, axes = plt.subplots(len(names), 1, figsize=(8.5, 2.6 * len(names)), squeeze=False)
-    for ax, name in zip(axes[:, 0], names):
+    for ax, name in zip(axes[:, 0], names, strict=True):
         cols, rows = _rows(result["methods"][name])
         c = {k: i for i, k in enumerate(cols)}
         data, pos, colors = [], [], []
@@ -164,7 +164,7 @@ def fig_residual_direction(result: dict[str, Any], path: Path) -> Path:
                 pos.append(j + (k - 0.5) * 0.35)
                 colors.append(col)
         bp = ax.boxplot(data, positions=pos, widths=0.3, patch_artist=True, showfliers=False)
-        for patch, col in zip(bp["boxes"], colors):
+        for patch, col in zip(bp["boxes"], colors, strict=True):
             patch.set_facecolor(col)
             patch.set_alpha(0.7)
         ax.axhline(0, color="k", lw=0.8)
@@ -182,7 +182,7 @@ def fig_parity(result: dict[str, Any], path: Path) -> Path:
     names = list(result["methods"])
     fig, axes = plt.subplots(1, len(names), figsize=(3.4 * len(names), 3.4), squeeze=False, sharey=True)
     rng = np.random.default_rng(0)
-    for i, (ax, name) in enumerate(zip(axes[0], names)):
+    for i, (ax, name) in enumerate(zip(axes[0], names, strict=True)):
         cols, rows = _rows(result["methods"][name])
         c = {k: j for j, k in enumerate(cols)}
         t = np.array([r[c["angle_deg"]] for r in rows], float)
@@ -245,13 +245,15 @@ def evaluation_markdown(result: dict[str, Any], figures: dict[str, str]) -> str:
         f"- regression: net n={reg.get('hidden')} sigmoid, trainer {reg.get('trainer')}"
         f"{', ensemble of ' + str(reg.get('members')) if reg.get('members', 1) > 1 else ''}; "
         "scalar baselines: best of "
-        f"{', '.join(reg.get('scalar_candidates', []))} by {reg.get('inner_folds')}-fold grouped CV on the training fasteners",
+        f"{', '.join(reg.get('scalar_candidates', []))} by {reg.get('inner_folds')}-fold grouped CV "
+        "on the training fasteners",
         "",
     ]
     L += [
         "## RMSE per method (held-out fasteners)",
         "",
-        "| method | RMSE states (mean +- std) | best rep | worst rep | RMSE deg | RMSE mm (bolt travel) | pooled states | vs true angle (states) | paper Table 4 | scans used / failed |",
+        "| method | RMSE states (mean +- std) | best rep | worst rep | RMSE deg | RMSE mm (bolt travel) "
+        "| pooled states | vs true angle (states) | paper Table 4 | scans used / failed |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, m in result["methods"].items():
@@ -317,9 +319,11 @@ def evaluation_markdown(result: dict[str, Any], figures: dict[str, str]) -> str:
         "",
         "## Feature extraction",
         "",
-        f"- {ex.get('n_scans')} scans, {ex.get('n_entries')} (scan, method) entries: {ex.get('cached')} from the cache, "
+        f"- {ex.get('n_scans')} scans, {ex.get('n_entries')} (scan, method) entries: "
+        f"{ex.get('cached')} from the cache, "
         f"{ex.get('computed')} computed, {ex.get('failed_now')} failures recorded now, {ex.get('scans_loaded')} scans "
-        f"generated/read, {ex.get('n_errors', 0)} unexpected errors; {ex.get('seconds', 0):.1f} s on {ex.get('workers')} workers",
+        f"generated/read, {ex.get('n_errors', 0)} unexpected errors; "
+        f"{ex.get('seconds', 0):.1f} s on {ex.get('workers')} workers",
         "- median seconds per scan: " + ", ".join(f"{k} {v:.3f}" for k, v in (ex.get("timings_s") or {}).items()),
         "",
         "Excluded scans (pipeline or feature failures; never counted as zeros):",
@@ -405,7 +409,7 @@ def fig_sweep_heatmap(result: dict[str, Any], path: Path) -> Path:
     paper = np.array([[PAPER_TABLE3_STATES.get((p, k), np.nan) for p in ps] for k in ks])
     panels = [("this run (synthetic)", ours)] + ([("paper Table 3", paper)] if np.isfinite(paper).any() else [])
     fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False)
-    for ax, (title, grid) in zip(axes[0], panels):
+    for ax, (title, grid) in zip(axes[0], panels, strict=True):
         im = ax.imshow(grid, cmap="viridis_r", aspect="auto")
         for i in range(len(ks)):
             for j in range(len(ps)):

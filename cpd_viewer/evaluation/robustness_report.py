@@ -28,7 +28,7 @@ def robustness_rows(result: dict[str, Any]) -> tuple[list[str], list[str], dict[
     worlds = list(result["worlds"])
     methods: list[str] = []
     for w in worlds:
-        for m, v in result["worlds"][w]["methods"].items():
+        for m in result["worlds"][w]["methods"]:
             if not m.startswith("truth-") and m not in methods:
                 methods.append(m)
     cells = {
@@ -102,7 +102,7 @@ def learning_markdown_table(result: dict[str, Any]) -> str:
             cov = pts[str(max(int(n) for n in pts))].get("coverage_2sigma") if pts else None
             need = c.get("fasteners_for", {})
 
-            def nf(t: str) -> str:
+            def nf(t: str, need: dict = need) -> str:
                 d = need.get(t) or {}
                 return "-" if d.get("n") is None else (f"{d['n']}" + ("*" if d.get("how") == "extrapolated" else ""))
 
@@ -139,7 +139,7 @@ def _learning_figure(result: dict[str, Any], path: Path) -> Path | None:
     if not worlds:
         return None
     fig, axes = plt.subplots(1, len(worlds), figsize=(4.2 * len(worlds), 3.6), squeeze=False, sharey=True)
-    for ax, w in zip(axes[0], worlds):
+    for ax, w in zip(axes[0], worlds, strict=True):
         for m, c in result["worlds"][w]["learning"].items():
             ns = sorted(int(n) for n in c["points"])
             mean = [c["points"][str(n)]["rmse_states_mean"] for n in ns]

@@ -17,7 +17,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +52,7 @@ def provenance(dataset: Dataset, cfg: PipelineConfig, command: str) -> dict[str,
     g = git_info()
     return {
         "command": command,
-        "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
         "commit": g["commit"],
         "dirty": g["dirty"],
         "cpd_viewer_version": __version__,

@@ -235,6 +235,11 @@ def access_for(host: str, tokens: list[str] | tuple[str, ...]) -> AccessPolicy:
     return AccessPolicy.open() if is_loopback(host) else AccessPolicy.generated()
 
 
+def _tell(line: str) -> None:
+    """One line to the terminal of ``cpd-viewer serve`` (the URL to open), flushed at once."""
+    print(line, flush=True)  # noqa: T201 - serve() is the CLI's foreground server: its URL goes to the terminal
+
+
 def serve(
     workspace: str | Path | Workspace,
     *,
@@ -280,22 +285,18 @@ def serve(
         shown_host = "<this machine's address>"
     counts = ws.store.counts()
     note = f" (port {port} was busy)" if real_port != port else ""
-    print(f"cpd_viewer: workspace {ws.root} - {counts.total} scans, {counts.labelled} labelled", flush=True)
+    _tell(f"cpd_viewer: workspace {ws.root} - {counts.total} scans, {counts.labelled} labelled")
     if access.required:
         first = next(iter(access.tokens))
-        print(
-            f"cpd_viewer: open http://{shown_host}:{real_port}/?token={first} in a browser{note}   (Ctrl+C to stop)",
-            flush=True,
-        )
+        _tell(f"cpd_viewer: open http://{shown_host}:{real_port}/?token={first} in a browser{note}   (Ctrl+C to stop)")
         named = [n for n in access.tokens.values() if n]
-        print(
+        _tell(
             f"cpd_viewer: access needs a token ({len(access.tokens)} accepted"
             + (f"; {', '.join(sorted(named))} sign in under their own names" if named else "")
-            + "); a browser without it is asked for it",
-            flush=True,
+            + "); a browser without it is asked for it"
         )
     else:
-        print(f"cpd_viewer: open http://{shown_host}:{real_port}/ in a browser{note}   (Ctrl+C to stop)", flush=True)
+        _tell(f"cpd_viewer: open http://{shown_host}:{real_port}/ in a browser{note}   (Ctrl+C to stop)")
     if not block:
         return server, app
     try:

@@ -7,6 +7,7 @@ notices through ``notifier``, start retrains on ``training``; they never hold th
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 from collections.abc import Callable
@@ -65,10 +66,8 @@ class Notifier:
             self.log.append((title, body, color))
         targets = [client] if client is not None and not broadcast else self._targets()
         for c in targets:
-            try:
+            with contextlib.suppress(Exception):  # the tab went away
                 c.add_notification(title, body, color=color, auto_close_seconds=auto_close)  # type: ignore[arg-type]
-            except Exception:  # noqa: BLE001 - the tab went away
-                pass
         if not targets:
             log.info("%s: %s", title, body)
 

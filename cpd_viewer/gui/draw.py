@@ -10,6 +10,7 @@ stride unless ``ctx.exact``.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 from functools import singledispatch
 from typing import Any
@@ -198,10 +199,8 @@ def _cloud(
 ) -> None:
     layer = LAYER_BY_KEY[key]
     if _hidden(ctx, key):
-        try:
+        with contextlib.suppress(Exception):  # not there
             ctx.scene.remove_by_name(f"{ctx.layer(key)}/{name}")
-        except Exception:  # noqa: BLE001 - not there
-            pass
         ctx.shown.pop(key, None)
         ctx.counts[key] = (0, len(points))
         return
@@ -230,10 +229,8 @@ def _cloud(
 def _remove(ctx: DrawContext, *keys: str) -> None:
     for key in keys:
         for child in ("points", "lines", "frame", "label", "disk", "top", "roi", "pose"):
-            try:
+            with contextlib.suppress(Exception):  # not there
                 ctx.scene.remove_by_name(f"{ctx.layer(key)}/{child}")
-            except Exception:  # noqa: BLE001 - not there
-                pass
         ctx.shown.pop(key, None)
         ctx.counts.pop(key, None)
 
@@ -276,11 +273,7 @@ def draw(result: Any, ctx: DrawContext) -> None:
 
 @draw.register
 def _(scan: Scan, ctx: DrawContext) -> None:
-    colors = None
-    if ctx.color_mode == "layer" or scan.colors is None:
-        colors = None
-    else:
-        colors = scan.colors
+    colors = None if ctx.color_mode == "layer" or scan.colors is None else scan.colors
     _cloud(ctx, "raw", scan.points, colors=colors, budget=True, size=ctx.point_size_mm)
 
 
@@ -525,9 +518,7 @@ def clear_layer(ctx: DrawContext, key: str) -> None:
 def clear(ctx: DrawContext) -> None:
     """Remove every stage layer's content (a new scan is coming)."""
     _remove(ctx, *(layer.key for layer in LAYERS if layer.key != "picks"))
-    try:
+    with contextlib.suppress(Exception):  # not drawn yet
         ctx.scene.remove_by_name(f"{ctx.layer('plane')}/top")
-    except Exception:  # noqa: BLE001
-        pass
     ctx.drawn.clear()
     ctx.pipeline = None

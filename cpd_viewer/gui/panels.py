@@ -154,7 +154,10 @@ def scan_info_markdown(row: ScanRow | None, n_points: int | None = None, units: 
         bits.append(html.escape(units))
     out = " · ".join(bits)
     if row.label:
-        out += f"\n\nLabel: **{row.label.angle_deg}° ({row.label.direction})**, state {row.label.state}, by {html.escape(row.label.annotator)}"
+        out += (
+            f"\n\nLabel: **{row.label.angle_deg}° ({row.label.direction})**, state {row.label.state}, "
+            f"by {html.escape(row.label.annotator)}"
+        )
     else:
         out += "\n\nLabel: _none yet_"
     if row.flags:

@@ -12,6 +12,7 @@ is closed). This uses viser's private message layer
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import re
 import threading
@@ -165,10 +166,8 @@ def hide_toast(connection: Any, toast: str, *, delay_s: float = 0.0) -> None:
     """Close the browser notification ``toast`` (viser's own upload toast), after ``delay_s``."""
 
     def go() -> None:
-        try:
+        with contextlib.suppress(Exception):  # the tab went away
             connection.queue_message(vm.RemoveNotificationMessage(toast))
-        except Exception:  # noqa: BLE001 - the tab went away
-            pass
 
     if delay_s <= 0:
         go()

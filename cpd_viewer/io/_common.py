@@ -214,7 +214,7 @@ def parse_table(
         except ValueError:
             pass
     # slow path: find the culprit
-    for row, ln in zip(rows, linenos):
+    for row, ln in zip(rows, linenos, strict=True):
         toks = row.split()
         if len(toks) != ncols:
             raise FormatError(f"{what} {ln}: expected {ncols} values, found {len(toks)} ({snippet(row)})")

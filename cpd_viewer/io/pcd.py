@@ -93,7 +93,9 @@ class _PcdHeader:
     @property
     def record(self) -> np.dtype:
         """One point's structured dtype (binary layout)."""
-        return np.dtype([(k, b) if c == 1 else (k, b, (c,)) for k, b, c in zip(self.keys, self.base, self.counts)])
+        return np.dtype(
+            [(k, b) if c == 1 else (k, b, (c,)) for k, b, c in zip(self.keys, self.base, self.counts, strict=True)]
+        )
 
 
 def _parse_pcd_header(f: IO[bytes]) -> _PcdHeader:
@@ -160,7 +162,7 @@ def _parse_pcd_header(f: IO[bytes]) -> _PcdHeader:
         "pcd_version": " ".join(hdr.get("VERSION", [])),
         "viewpoint": " ".join(hdr.get("VIEWPOINT", [])),
     }
-    base = [_pcd_dtype(t, s) for t, s in zip(types, sizes)]
+    base = [_pcd_dtype(t, s) for t, s in zip(types, sizes, strict=True)]
     return _PcdHeader(data, keys, base, counts, width, height, npts, len(lines), data_offset, meta)
 
 
@@ -192,7 +194,7 @@ def _decode_compressed(f: IO[bytes], size: int, h: _PcdHeader) -> Callable[[str]
     # binary_compressed stores each field for all points in turn (column-major)
     cols: dict[str, np.ndarray] = {}
     off = 0
-    for k, b, c in zip(h.keys, h.base, h.counts):
+    for k, b, c in zip(h.keys, h.base, h.counts, strict=True):
         arr = np.frombuffer(raw, dtype=b, count=npts * c, offset=off)
         cols[k] = arr.reshape(npts, c) if c > 1 else arr
         off += npts * b.itemsize * c

@@ -449,7 +449,7 @@ class _Writer:
                 "n_points": (fs_entry[d.index].diagnostics or {}).get("n_points"),
                 "source": f"inspection {self.items[d.index].inspection}" if self.items[d.index].inspection else "batch",
                 "meta": self.items[d.index].meta} for d in pending])  # fmt: skip
-            sid = {d.index: s for d, s in zip(pending, ids)}
+            sid = {d.index: s for d, s in zip(pending, ids, strict=True)}
             by_ins: dict[str, list[tuple[int, int, str | None]]] = {}
             for d in pending:
                 it = self.items[d.index]
@@ -475,7 +475,7 @@ class _Writer:
             ]  # type: ignore[arg-type]
             X = np.stack([np.asarray(fs_entry[i].features, np.float64) for i in ok]) if ok else np.zeros((0, n_in))
             absolute, relative = self.models.predict(X, [fids.get(sid[i]) for i in ok])
-            pred = {i: (a, r) for i, a, r in zip(ok, absolute, relative)}
+            pred = {i: (a, r) for i, a, r in zip(ok, absolute, relative, strict=True)}
             ests, served = [], []
             for d in pending:
                 e = fs_entry[d.index]
@@ -494,7 +494,7 @@ class _Writer:
             for key in dict.fromkeys(self.keys):
                 store.sync_from_cache(ws.cache, key, sha256s=shas)
         # 4. the report
-        for d, est in zip(pending, ests):
+        for d, est in zip(pending, ests, strict=True):
             self._count("computed" if d.computed else "cached", est.failed_stage)
             rep.rows.append(
                 BatchRow(self.items[d.index], d.sha256, sid[d.index], est, d.computed, est.failed_stage, est.message)

@@ -70,13 +70,13 @@ class BatchModels:
             return absolute, relative
         if self.absolute is not None:
             mean, std = self.absolute[1].predict_with_uncertainty(X)
-            absolute = [(float(a), float(s)) for a, s in zip(np.atleast_1d(mean), np.atleast_1d(std))]
+            absolute = [(float(a), float(s)) for a, s in zip(np.atleast_1d(mean), np.atleast_1d(std), strict=True)]
         if self.relative is not None:
             rows = [i for i, f in enumerate(fastener_ids) if f is not None and f in self.refs]
             if rows:
                 Xr = np.stack([X[i] - self.refs[fastener_ids[i]][1] for i in rows])  # type: ignore[index]
                 mean, std = self.relative[1].predict_with_uncertainty(Xr)
-                for i, a, s in zip(rows, np.atleast_1d(mean), np.atleast_1d(std)):
+                for i, a, s in zip(rows, np.atleast_1d(mean), np.atleast_1d(std), strict=True):
                     ref = self.refs[fastener_ids[i]][0]  # type: ignore[index]
                     relative[i] = (float(ref.angle_deg + a), float(s), int(ref.scan_id))
         return absolute, relative
@@ -105,10 +105,15 @@ def batch_models(ws: Workspace) -> BatchModels:
     out = BatchModels(rec.version, fs)
     if is_relative(fs):
         out.relative = (rec.version, model, fs)
-        want = lambda name: name == base_feature_set(fs)
+
+        def want(name: str) -> bool:  # the absolute partner of a relative model
+            return name == base_feature_set(fs)
     else:
         out.absolute = (rec.version, model)
-        want = lambda name: is_relative(name) and base_feature_set(name) == fs
+
+        def want(name: str) -> bool:  # the relative partner of an absolute model
+            return is_relative(name) and base_feature_set(name) == fs
+
     for r in reversed(ws.store.list_models()):  # the newest partner whose files are whole
         name = model_feature_set(r)
         if r.config_hash != h or not want(name) or r.path is None:

@@ -106,7 +106,7 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     recs = status_records(statuses, None if ins is None else ins.inspected_at)
     todo = maintenance_list(statuses)
-    todo_recs = [r for r, s in zip(recs, statuses) if s.action is not None]
+    todo_recs = [r for r, s in zip(recs, statuses, strict=True) if s.action is not None]
     rep = ReportFiles(out, counts=counts_of(statuses), maintenance=len(todo))
     rep.files.append(write_csv(out / "maintenance.csv", todo_recs, MAINTENANCE_COLUMNS))
     rep.files.append(write_csv(out / "fasteners.csv", recs))
@@ -134,7 +134,8 @@ h1{font-size:20px;margin:0 0 4px} h2{font-size:16px;margin:22px 0 6px}
 .card b{display:block;font-size:20px} .filters label{margin-right:14px}
 #strip .mark{cursor:pointer} #strip .mark.off{display:none} #strip .mark.sel rect{stroke:#06c;stroke-width:3}
 table{border-collapse:collapse;margin-top:6px} th,td{border-bottom:1px solid #e5e5e5;padding:3px 8px;text-align:left}
-th{background:#f4f4f4} td.pos{white-space:nowrap} tr.sel{background:#dbeaff} tr.off{display:none} .plots{display:flex;gap:18px;flex-wrap:wrap}
+th{background:#f4f4f4} td.pos{white-space:nowrap} tr.sel{background:#dbeaff} tr.off{display:none}
+.plots{display:flex;gap:18px;flex-wrap:wrap}
 .sw{display:inline-block;width:12px;height:12px;vertical-align:middle;margin:0 3px 0 8px;border:1px solid #666}
 .zoom button{margin-right:4px} code{font-size:12px}
 """

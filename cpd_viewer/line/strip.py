@@ -280,7 +280,7 @@ def change_svg(statuses: Sequence[FastenerStatus], *, width: int = 540, height: 
     cmax = max(counts)
     bw = pw / len(bins)
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" class="plot">']
-    for j, (b, c) in enumerate(zip(bins, counts)):
+    for j, (b, c) in enumerate(zip(bins, counts, strict=True)):
         hh = c / cmax * ph if cmax else 0
         color = "#d73027" if b < -1 else "#fdae61" if b == -1 else "#1a9850" if b == 0 else "#4575b4"
         out.append(

@@ -49,7 +49,7 @@ _WHERE = {
     "sidecar_path": "persist",
 }
 
-__all__ = sorted(_WHERE)
+__all__ = sorted(_WHERE)  # noqa: PLE0605 - built from _WHERE so the lazy table and the public list cannot drift
 
 
 def __getattr__(name: str) -> Any:

@@ -27,7 +27,7 @@ import io
 import json
 import platform
 from dataclasses import is_dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -125,7 +125,7 @@ def save_model(
         "model_id": sha[:16],
         "weights_file": path.name,
         "weights_sha256": sha,
-        "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
         "hyperparameters": hyper,
         "p": p,
         "k": k,
@@ -168,7 +168,8 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
         raise ModelError(f"{json_path}: not a cpd_viewer model metadata file")
     if meta.get("format_version") != FORMAT_VERSION:
         raise ModelError(
-            f"{json_path}: model format version {meta.get('format_version')} is not supported (expected {FORMAT_VERSION})"
+            f"{json_path}: model format version {meta.get('format_version')} is not supported "
+            f"(expected {FORMAT_VERSION})"
         )
     for key in ("kind", "weights_sha256", "p", "n", "hyperparameters"):
         if key not in meta:
@@ -248,7 +249,7 @@ def load_model(
                 raise ValueError("an ensemble without members")
             states = EnsembleRegressor.member_states(tensors, len(seeds))
             members = []
-            for i, (seed, state) in enumerate(zip(seeds, states)):
+            for i, (seed, state) in enumerate(zip(seeds, states, strict=True)):
                 member = AngleRegressor(**{**member_params, "seed": int(seed)})
                 if int(member.n_hidden) != n:
                     raise ValueError(f"member {i}: n_hidden {member.n_hidden} but n = {n}")

@@ -282,10 +282,7 @@ def train_lm(
         trials = 0
         while mu <= mu_max:
             trials += 1
-            if use_sample:
-                delta = system.step(mu)
-            else:
-                delta = lm.lm_step_weight_space(J, r, theta, mu, lam)
+            delta = system.step(mu) if use_sample else lm.lm_step_weight_space(J, r, theta, mu, lam)
             if delta is not None:
                 new_params = Params.from_flat(theta + delta, n, p)
                 new_lin, new_r, new_obj = evaluate(new_params)

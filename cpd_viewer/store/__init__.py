@@ -29,7 +29,6 @@ from .line import LineFastener as LineFastener
 from .line import LinePosition as LinePosition
 from .line import ScanEstimate as ScanEstimate
 from .records import Counts as Counts
-from .references import Reference as Reference
 from .records import FlagEvent as FlagEvent
 from .records import LabelEvent as LabelEvent
 from .records import ModelRecord as ModelRecord
@@ -39,6 +38,7 @@ from .records import ScanFilter as ScanFilter
 from .records import ScanRow as ScanRow
 from .records import StageStatus as StageStatus
 from .records import TrainingRow as TrainingRow
+from .references import Reference as Reference
 from .schema import ANGLES_DEG as ANGLES_DEG
 from .schema import DIRECTIONS as DIRECTIONS
 from .schema import FLAGS as FLAGS

@@ -121,6 +121,7 @@ class StoreBase:
             db.execute("DELETE FROM settings WHERE key = ?", (key,))
         else:
             db.execute(
-                "INSERT INTO settings (key, value) VALUES (?, ?) ON CONFLICT (key) DO UPDATE SET value = excluded.value",
+                "INSERT INTO settings (key, value) VALUES (?, ?) "
+                "ON CONFLICT (key) DO UPDATE SET value = excluded.value",
                 (key, value),
             )

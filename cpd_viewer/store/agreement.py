@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cpd_viewer.store._sqlite import utc_now
 from cpd_viewer.store.labels import LabelStore
 from cpd_viewer.store.schema import ANGLES_DEG
-from cpd_viewer.store._sqlite import utc_now
 
 N_STATES = len(ANGLES_DEG)
 

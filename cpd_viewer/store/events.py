@@ -64,7 +64,8 @@ class EventsMixin(StoreBase):
         row = (
             int(scan_id), check_angle(angle_deg), check_direction(direction), check_name(annotator, "annotator"),
             utc_now(), check_name(config_hash, "config_hash"), None if model_version is None else int(model_version),
-            check_opt_float(suggestion_deg, "suggestion_deg"), check_opt_float(suggestion_std_deg, "suggestion_std_deg", nonneg=True),
+            check_opt_float(suggestion_deg, "suggestion_deg"),
+            check_opt_float(suggestion_std_deg, "suggestion_std_deg", nonneg=True),
             int(bool(blind)), note,
         )  # fmt: skip
         with self._db.transaction() as db:
@@ -151,7 +152,8 @@ class EventsMixin(StoreBase):
         with self._db.transaction() as db:
             self._require_scan(db, scan_id)
             cur = db.execute(
-                "INSERT INTO flag_events (scan_id, flag, clears, reason, annotator, created_at) VALUES (?, ?, ?, ?, ?, ?)",
+                "INSERT INTO flag_events (scan_id, flag, clears, reason, annotator, created_at) "
+                "VALUES (?, ?, ?, ?, ?, ?)",
                 row,
             )
         return int(cur.lastrowid)

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.jsonable import dumps
 from cpd_viewer.errors import StoreError
+from cpd_viewer.jsonable import dumps
 
 from ._sqlite import Database, utc_now
 

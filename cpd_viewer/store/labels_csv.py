@@ -174,7 +174,7 @@ class LabelsCsvMixin(ScansMixin, EventsMixin):
             with atomic_write(dest, "w", mkdir=False) as fh:
                 w = csv.writer(fh)
                 w.writerow(header)
-                for r, v in zip(rows, vectors):
+                for r, v in zip(rows, vectors, strict=True):
                     s, lab = r.scan, r.label
                     label_cells: list[Any] = [""] * 11
                     if lab is not None:

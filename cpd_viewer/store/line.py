@@ -276,7 +276,8 @@ class LineMixin(StoreBase):
         """Every inspection, oldest first (by inspection time, then creation)."""
         with self._db.read() as db:
             rows = db.execute(
-                f"SELECT {_INSPECTION_COLS} FROM inspections ORDER BY coalesce(inspected_at, created_at), created_at, id"
+                f"SELECT {_INSPECTION_COLS} FROM inspections "
+                "ORDER BY coalesce(inspected_at, created_at), created_at, id"
             ).fetchall()
         return [_inspection_of(r) for r in rows]
 
@@ -440,7 +441,8 @@ class LineMixin(StoreBase):
         out = []
         with self._db.read() as db:
             rows = db.execute(
-                f"""SELECT {", ".join("n." + c.strip() for c in _INSPECTION_COLS.split(","))}, i.scan_id, {_ESTIMATE_COLS}
+                f"""SELECT {", ".join("n." + c.strip() for c in _INSPECTION_COLS.split(","))},
+                    i.scan_id, {_ESTIMATE_COLS}
                     FROM inspection_scans i JOIN inspections n ON n.id = i.inspection_id
                     LEFT JOIN scan_estimates e ON e.scan_id = i.scan_id AND e.model_version = n.model_version
                          AND e.feature_key = n.feature_key
@@ -457,7 +459,8 @@ class LineMixin(StoreBase):
         with self._db.read() as db:
             return dict(
                 db.execute(
-                    "SELECT s.path, s.id FROM inspection_scans i JOIN scans s ON s.id = i.scan_id WHERE i.inspection_id = ?",
+                    "SELECT s.path, s.id FROM inspection_scans i JOIN scans s ON s.id = i.scan_id "
+                    "WHERE i.inspection_id = ?",
                     (inspection_id,),
                 ).fetchall()
             )

@@ -147,7 +147,8 @@ class ModelsMixin(StoreBase):
             if unknown:
                 raise StoreError(f"{self.path}: predictions for unknown scan id(s) {unknown[:5]}")
             db.executemany(
-                """INSERT INTO predictions (scan_id, model_version, angle_deg, std_deg, created_at) VALUES (?, ?, ?, ?, ?)
+                """INSERT INTO predictions (scan_id, model_version, angle_deg, std_deg, created_at)
+                   VALUES (?, ?, ?, ?, ?)
                    ON CONFLICT (scan_id, model_version) DO UPDATE SET angle_deg = excluded.angle_deg,
                        std_deg = excluded.std_deg, created_at = excluded.created_at""",
                 rows,
@@ -159,7 +160,8 @@ class ModelsMixin(StoreBase):
         with self._db.read() as db:
             mv = self._active_version(db) if model_version is None else int(model_version)
             rows = db.execute(
-                "SELECT scan_id, model_version, angle_deg, std_deg, created_at FROM predictions WHERE model_version = ?",
+                "SELECT scan_id, model_version, angle_deg, std_deg, created_at FROM predictions "
+                "WHERE model_version = ?",
                 (mv,),
             ).fetchall()
         return {r[0]: Prediction(*r) for r in rows}

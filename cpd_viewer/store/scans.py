@@ -200,7 +200,10 @@ class ScansMixin(StoreBase):
     def _rows(
         self, filter: ScanFilter | str, *, limit: int | None = None, offset: int = 0, only_id: int | None = None
     ) -> list[ScanRow]:
-        flags_sql = "(SELECT group_concat(flag, ',') FROM (SELECT flag FROM current_flags f WHERE f.scan_id = s.id ORDER BY flag))"
+        flags_sql = (
+            "(SELECT group_concat(flag, ',') FROM "
+            "(SELECT flag FROM current_flags f WHERE f.scan_id = s.id ORDER BY flag))"
+        )
         select = (
             f"{SCAN_COLS}, {prefixed('l', LABEL_FIELDS)}, p.angle_deg, p.std_deg, p.created_at, "
             f"{flags_sql}, st.failed_stage, st.message"

@@ -56,7 +56,8 @@ class TrainingMixin(StoreBase):
             where.append("NOT EXISTS (SELECT 1 FROM current_flags f WHERE f.scan_id = s.id AND f.flag = 'unsure')")
         if config_hash is not None:
             where.append(
-                "NOT EXISTS (SELECT 1 FROM stage_status st WHERE st.scan_id = s.id AND st.config_hash = ? AND st.ok = 0)"
+                "NOT EXISTS (SELECT 1 FROM stage_status st "
+                "WHERE st.scan_id = s.id AND st.config_hash = ? AND st.ok = 0)"
             )
             args.append(config_hash)
         with self._db.read() as db:

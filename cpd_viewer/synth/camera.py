@@ -45,7 +45,7 @@ class PinholeCamera:
     cy: float
 
     @classmethod
-    def from_config(cls, cfg: ScannerConfig) -> "PinholeCamera":
+    def from_config(cls, cfg: ScannerConfig) -> PinholeCamera:
         h, w = cfg.image_shape
         f = cfg.focal_px * cfg.scale
         return cls(width=w, height=h, fx=f, fy=f, cx=(w - 1) / 2.0, cy=(h - 1) / 2.0)

@@ -280,7 +280,7 @@ class ScannerConfig:
         return max(1, round(self.height_px * self.scale)), max(1, round(self.width_px * self.scale))
 
     @classmethod
-    def ideal(cls, scale: float = 1.0) -> "ScannerConfig":
+    def ideal(cls, scale: float = 1.0) -> ScannerConfig:
         """No noise, no dropout, no outliers, no pose jitter (the template renderer uses it)."""
         return cls(
             scale=scale,

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from cpd_viewer.atomic import write_text
 from cpd_viewer import __version__
+from cpd_viewer.atomic import write_text
 from cpd_viewer.errors import CpdError
 from cpd_viewer.synth.config import FastenerConfig, ScannerConfig
 from cpd_viewer.synth.scanner import ProtocolStep, SynthScan, fastener_rng, make_fastener, protocol, scan_step

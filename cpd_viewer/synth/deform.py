@@ -83,7 +83,7 @@ class FastenerVariation:
     """Clip deflection already present at 0 degrees (mm)."""
 
     @classmethod
-    def draw(cls, rng: np.random.Generator, cfg: FastenerConfig) -> "FastenerVariation":
+    def draw(cls, rng: np.random.Generator, cfg: FastenerConfig) -> FastenerVariation:
         """Draw a fastener's variation from ``rng`` (the order of draws is part of the format)."""
 
         def u(tol: float) -> float:
@@ -113,7 +113,7 @@ class FastenerVariation:
         )
 
     @classmethod
-    def nominal(cls, cfg: FastenerConfig) -> "FastenerVariation":
+    def nominal(cls, cfg: FastenerConfig) -> FastenerVariation:
         """No variation: every value at its nominal (mid-range) value."""
         mid = lambda r: 0.5 * (r[0] + r[1])  # noqa: E731
         return cls(

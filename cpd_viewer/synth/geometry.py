@@ -368,7 +368,7 @@ def clip_control_points(
     low_dy = lay.toe[1] - lay.low[1]
     right += [
         (arm_x, cy, zr, True, 0.0),  # the arm begins: the highest part of the clip
-        *[(arm_x + dx, y, zr, False, 0.0) for dx, y in zip(lay.arm_dx, lay.arm_y)],  # falling to the toe
+        *[(arm_x + dx, y, zr, False, 0.0) for dx, y in zip(lay.arm_dx, lay.arm_y, strict=True)],  # falling to the toe
         # the arm's lowest point, over the foot; from here the toe climbs the 1:4 slope, its own
         # slope growing from 0 to the foot's (so it first touches the foot at the next knot)
         (lay.low[0], lay.low[1], zt - 0.5 * low_dy * toe_slope, True, 0.0),

@@ -16,9 +16,9 @@ States (first inspection): mostly fully tight (270 degrees), some loose (0-225, 
 loosening), a few scans that fail: a missing clip (the pipeline cannot find it: a real finding)
 or a truncated file (the read fails). Second inspection: the same bolts, except a few that
 loosened (turned back by one state, or by more than one: the alerts of the track manager's
-view), and failures drawn anew (never on a fastener that loosens, so its alert shows). The truth (``true_angle_deg``, ``true_state``, ``failure``,
-``loosened_states``) is in the manifest columns; nothing there is a label (no ``angle_deg``
-column), so importing a line never labels it.
+view), and failures drawn anew (never on a fastener that loosens, so its alert shows). The truth
+(``true_angle_deg``, ``true_state``, ``failure``, ``loosened_states``) is in the manifest
+columns; nothing there is a label (no ``angle_deg`` column), so importing a line never labels it.
 
 Deterministic from the seed whatever the number of worker processes.
 """

@@ -63,10 +63,7 @@ def load_meshes(path: str | os.PathLike[str]) -> tuple[list[trimesh.Trimesh], st
     except Exception as err:  # trimesh raises many types on bad files
         raise TemplateError(f"{p}: cannot read the mesh ({type(err).__name__}: {err})") from err
     units = getattr(obj, "units", None)
-    if isinstance(obj, trimesh.Scene):
-        geoms = obj.dump(concatenate=False)
-    else:
-        geoms = [obj]
+    geoms = obj.dump(concatenate=False) if isinstance(obj, trimesh.Scene) else [obj]
     meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0]
     if not meshes:
         raise TemplateError(f"{p}: no triangles in the file")

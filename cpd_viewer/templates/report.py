@@ -102,7 +102,7 @@ def crop_image(template, check: ScanCheck) -> bytes:
     p, reg = v.points[::step], v.region[::step]
     cmap = plt.get_cmap("tab10")
     fig, axes = plt.subplots(1, 2, figsize=(14, 6), dpi=90, gridspec_kw={"width_ratios": [1.15, 1]})
-    for ax, (a, b, label) in zip(axes, ((0, 1, "top view (x-y)"), (0, 2, "side view (x-z)"))):
+    for ax, (a, b, label) in zip(axes, ((0, 1, "top view (x-y)"), (0, 2, "side view (x-z)")), strict=True):
         ax.scatter(p[reg < 0, a], p[reg < 0, b], s=0.4, c="0.75", linewidths=0, rasterized=True)
         for i, r in enumerate(template.crop_boxes):
             sel = reg == i

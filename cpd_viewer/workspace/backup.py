@@ -30,7 +30,7 @@ import tarfile
 import tempfile
 import time
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path, PurePosixPath
 from typing import IO, Any
 
@@ -166,9 +166,8 @@ def backup_workspace(
             p = Path(row.scan.path)
             full = (p if p.is_absolute() else rootp / p).resolve()
             if not full.is_relative_to(rootp) or not full.is_file():
-                rep.skipped.append(
-                    f"scan {row.scan.id}: {row.scan.path} is {'missing' if full.is_relative_to(rootp) else 'outside the workspace'}"
-                )
+                why = "missing" if full.is_relative_to(rootp) else "outside the workspace"
+                rep.skipped.append(f"scan {row.scan.id}: {row.scan.path} is {why}")
                 continue
             members.append((full.relative_to(rootp).as_posix(), full))
             rep.scan_files += 1
@@ -178,7 +177,7 @@ def backup_workspace(
             files[arc] = {"sha256": sha, "size": size}
         rep.files, rep.bytes = len(files), sum(f["size"] for f in files.values())
         manifest = {
-            "format": BACKUP_FORMAT, "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "format": BACKUP_FORMAT, "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "cpd_viewer_version": __version__, "workspace": str(rootp), "name": settings.name,
             "scans": rep.scans, "labels": rep.labels, "models": rep.models, "features": rep.features,
             "scan_files": rep.scan_files, "skipped": rep.skipped, "files": files,

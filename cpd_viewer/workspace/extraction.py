@@ -112,7 +112,7 @@ def cache_entries(
 ) -> list[CacheEntry]:
     """Cache entries of one scan: the CPD vector and the feature set's (one when they share a key)."""
     out = []
-    for key, o in dict(zip(keys, outcomes)).items():
+    for key, o in dict(zip(keys, outcomes, strict=True)).items():
         if o.ok:
             out.append(vector_entry(sha, key, np.asarray(o.vector, np.float32), summary))
         else:

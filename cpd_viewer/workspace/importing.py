@@ -14,6 +14,7 @@ is never written through.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
@@ -314,10 +315,8 @@ def import_manifest(
         if "angle_deg" in meta:
             meta.setdefault("true_angle_deg", meta["angle_deg"])
         if row.get("direction"):
-            try:
+            with contextlib.suppress(ValueError):  # the label below reports it
                 meta["true_direction"] = parse_direction(row["direction"])
-            except ValueError:
-                pass  # the label below reports it
         try:
             sid, new = register_file(store, f, copy=copy, fastener_id=row.get("fastener_id") or None, source=source,
                                      meta=meta, fastener_type=row_type or fastener_type)  # fmt: skip

@@ -237,7 +237,9 @@ def predict_all(
     if not len(m.sha256) or X.shape[1] != model.n_features_in_:
         return 0
     mean, std = model.predict_with_uncertainty(X)
-    return store.put_predictions(version, [(by_sha[s], float(a), float(b)) for s, a, b in zip(m.sha256, mean, std)])
+    return store.put_predictions(
+        version, [(by_sha[s], float(a), float(b)) for s, a, b in zip(m.sha256, mean, std, strict=True)]
+    )
 
 
 def check_model_files(root: Path, rec: ModelRecord) -> str | None:

@@ -94,7 +94,7 @@ def predict_all_relative(store: LabelStore, cache: FeatureCache, model, version:
     refs = reference_vectors(store, cache, key)
     row_of = {r.scan.sha256: r.scan for r in scans}
     rows, Xr, base = [], [], []
-    for sha, x in zip(m.sha256, m.X):
+    for sha, x in zip(m.sha256, m.X, strict=True):
         s = row_of[sha]
         hit = refs.get(str(s.fastener_id)) if s.fastener_id else None
         if hit is None:
@@ -105,7 +105,9 @@ def predict_all_relative(store: LabelStore, cache: FeatureCache, model, version:
     if not rows:
         return 0
     mean, std = model.predict_with_uncertainty(np.asarray(Xr, np.float64))
-    return store.put_predictions(version, [(i, float(b + a), float(sd)) for i, b, a, sd in zip(rows, base, mean, std)])
+    return store.put_predictions(
+        version, [(i, float(b + a), float(sd)) for i, b, a, sd in zip(rows, base, mean, std, strict=True)]
+    )
 
 
 __all__ = ["predict_all_relative", "reference_vectors", "relative_arrays", "relative_input"]

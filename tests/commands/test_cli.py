@@ -71,7 +71,7 @@ def test_every_command_module_is_listed():
     commands = {n for n in modules if hasattr(importlib.import_module(f"cpd_viewer.commands.{n}"), "register")}
     assert set(cli.COMMANDS) == commands and len(cli.COMMANDS) == len(set(cli.COMMANDS))
     assert cli.COMMANDS[:4] == ("info", "synth", "template", "extract")
-    assert all(m.__name__ == f"cpd_viewer.commands.{n}" for m, n in zip(cli.SUBCOMMANDS, cli.COMMANDS))
+    assert all(m.__name__ == f"cpd_viewer.commands.{n}" for m, n in zip(cli.SUBCOMMANDS, cli.COMMANDS, strict=True))
 
 
 def test_top_level_help_lists_every_command(capsys):

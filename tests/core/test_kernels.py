@@ -187,7 +187,7 @@ def test_outline_scores_match_numpy(rng):
     p = rng.uniform(-12, 12, (500, 2))
     yaws = np.radians([-3.0, 0.0, 2.0])
     got = kernels.outline_scores(p, segs, yaws, 0.7)
-    for a, g in zip(yaws, got):
+    for a, g in zip(yaws, got, strict=True):
         c, s = np.cos(a), np.sin(a)
         q = p @ np.array([[c, -s], [s, c]])  # rotate by -a
         dmin = np.full(len(q), np.inf)

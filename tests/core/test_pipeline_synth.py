@@ -85,12 +85,12 @@ def test_feature_sets_on_synthetic_scans(runs, template):
     from cpd_viewer.featuresets import FEATURE_SETS, FeatureSetError, feature_vector
 
     vecs = {name: [feature_vector(name, r, template) for _, r in runs] for name in FEATURE_SETS}
-    assert all(len(v) == len(r.feature_vector) for v, (_, r) in zip(vecs["cpd"], runs))
+    assert all(len(v) == len(r.feature_vector) for v, (_, r) in zip(vecs["cpd"], runs, strict=True))
     assert [len(v) for v in vecs["gap-plus"]] == [1, 1, 1]
     assert [len(v) for v in vecs["profile"]] == [64] * 3 and [len(v) for v in vecs["cpd-plus"]] == [131] * 3
     for name, vs in vecs.items():
         assert all(np.isfinite(v).all() for v in vs), name
-    for (s, _), v in zip(runs, vecs["gap-plus"]):
+    for (s, _), v in zip(runs, vecs["gap-plus"], strict=True):
         assert v[0] == pytest.approx(s.truth.arch_gap_mm, abs=0.05)
     prof = [float(np.mean(v)) for v in vecs["profile"]]
     assert prof[0] > prof[1] > prof[2], prof

@@ -7,8 +7,8 @@ import json
 import pytest
 
 from cpd_viewer.cli import main
-from cpd_viewer.provenance import source_fingerprint
 from cpd_viewer.evaluation.extract import code_fingerprint
+from cpd_viewer.provenance import source_fingerprint
 from cpd_viewer.store.features import FeatureCache
 
 from .conftest import EVAL_SETS
@@ -75,7 +75,7 @@ def test_json_has_the_documented_schema(first_run, capsys):
     assert [s["test_fasteners"] for s in res["protocol"]["splits"]] == [["f000"], ["f001"], ["f002"]]
     assert list(res["methods"]) == list(METHODS)
     assert res["paper"]["table4_rmse_states"]["cpd"] == 0.2196
-    for name, m in res["methods"].items():
+    for m in res["methods"].values():
         assert m["n_scans_valid"] + m["n_scans_failed"] == 42
         for metric in ("rmse_states", "rmse_deg", "rmse_mm"):
             assert set(m["summary"][metric]) == {"mean", "std", "min", "max"}

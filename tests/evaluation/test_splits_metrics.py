@@ -26,7 +26,7 @@ def test_holdout_is_fastener_disjoint_and_repetitions_differ():
         test_sets.append(frozenset(g[te]))
     assert len(set(test_sets)) == 10  # every repetition a different choice
     again = grouped_holdout_splits(g, n_test_groups=5, repetitions=10, seed=0)
-    assert all((a[1] == b[1]).all() for a, b in zip(splits, again))  # deterministic
+    assert all((a[1] == b[1]).all() for a, b in zip(splits, again, strict=True))  # deterministic
     other = grouped_holdout_splits(g, n_test_groups=5, repetitions=10, seed=1)
     assert {frozenset(g[te]) for _, te in other} != set(test_sets)
 

@@ -70,7 +70,7 @@ def test_world_templates(robustness, tmp_path):
 
 
 def test_seen_centerline_leaves_out_what_the_washer_hides():
-    from cpd_viewer.synth import make_fastener, scan_fastener, ScannerConfig
+    from cpd_viewer.synth import ScannerConfig, make_fastener, scan_fastener
     from cpd_viewer.template import load_template
 
     tpl = load_template()

@@ -9,6 +9,7 @@ a real ``ClientHandle``, so the per-client code paths run. See ../shared/notes/v
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from typing import Any
@@ -177,10 +178,8 @@ class FakeClient:
 
     def close(self) -> None:
         self._closed = True
-        try:
+        with contextlib.suppress(Exception):
             self.ws.close()
-        except Exception:  # noqa: BLE001
-            pass
 
     # -- queries and actions -----------------------------------------------------------------
     def wait_for(self, pred, timeout: float = 20.0, what: str = "condition", poll: float = 0.05) -> Any:

@@ -154,12 +154,12 @@ def test_two_browsers_labelling_interleaved_lose_nothing(two_clients):
     def run(c: FakeClient, s, plan, offset):
         for k, sid in enumerate(plan):
             c.set_value("Jump to (id or name)", str(sid))
-            wait_until(lambda: s.browser.jump_text.value == str(sid), what="jump text")
+            wait_until(lambda sid=sid: s.browser.jump_text.value == str(sid), what="jump text")
             c.click("Jump")
-            wait_until(lambda: s.scan_id == sid, what=f"at scan {sid}")
+            wait_until(lambda sid=sid: s.scan_id == sid, what=f"at scan {sid}")
             c.set_value("Angle (°)", str(angles[(k + offset) % 7]))
             wait_until(
-                lambda: (
+                lambda sid=sid, k=k: (
                     store.current_label(sid) is not None
                     and store.current_label(sid).angle_deg == angles[(k + offset) % 7]
                 ),

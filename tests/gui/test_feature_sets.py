@@ -4,6 +4,7 @@ paper's CPD vector, models bound to the set they were trained on; the app's Mode
 from __future__ import annotations
 
 import time
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ def test_demo_workspace_trains_gap_plus_and_the_gap_closes_with_the_angle(ws):
     for g in np.unique(ta.groups):
         m = ta.groups == g
         means = [ta.X[m & (ta.y == a), 0].mean() for a in sorted(set(ta.y[m]))]
-        assert all(b < a for a, b in zip(means, means[1:])), (g, means)
+        assert all(b < a for a, b in pairwise(means)), (g, means)
         assert means[0] > 1.0 and means[-1] < 0.4  # mm: open at 0 deg, about closed at 270 deg
     rec = ws.active_model()
     assert rec is not None and ws.model_feature_set(rec) == "gap-plus"

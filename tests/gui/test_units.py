@@ -100,7 +100,7 @@ def test_panels_text():
     for stage in ("preprocess", "registration", "crop", "normals", "centerline", "plane", "features"):
         assert f"| {stage} |" in md
     assert "pass" in md and "fitness" in md
-    assert "_No pipeline run yet._" == panels.diagnostics_markdown(None)
+    assert panels.diagnostics_markdown(None) == "_No pipeline run yet._"
     html = panels.legend_html({layer.key: True for layer in LAYERS}, {"rod": (10, 20)})
     assert "10 of 20" in html and all(layer.label in html for layer in LAYERS)
     assert "hidden" in panels.suggestion_markdown(90.0, 5.0, 1, hidden=True)

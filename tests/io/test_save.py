@@ -21,10 +21,9 @@ def test_writer_is_atomic_on_error(tmp_path):
     class Boom(Exception):
         pass
 
-    with pytest.raises(Boom):
-        with atomic_write(target) as f:
-            f.write(b"partial")
-            raise Boom
+    with pytest.raises(Boom), atomic_write(target) as f:
+        f.write(b"partial")
+        raise Boom
     assert target.read_bytes() == b"old"
     no_temp_left(tmp_path)
 

@@ -28,7 +28,7 @@ def test_plan_is_deterministic_and_has_the_promised_mix():
     assert {s["direction"] for s in first if s["angle_deg"] < 270} == {"loosen"}
     drops = [s["loosened_states"] for s in second if s["loosened_states"]]
     assert len(drops) == 8 and 1 in drops and any(d > 1 for d in drops)
-    for a, b in zip(first, second):  # only the loosened ones changed, by their drop
+    for a, b in zip(first, second, strict=True):  # only the loosened ones changed, by their drop
         if b["loosened_states"]:
             assert a["angle_deg"] == 270 and b["angle_deg"] == 270 - 45 * b["loosened_states"] and not b["failure"]
             assert not a["failure"]

@@ -28,7 +28,7 @@ def main(n: int = 3500, p: int = 4000) -> None:
         d = Path(tmp)
         cache = FeatureCache(d / "blob")
         t = time.perf_counter()
-        for s, x in zip(shas, X):
+        for s, x in zip(shas, X, strict=True):
             cache.put(s, "cfg", x, {"fitness": 0.9})
         write = time.perf_counter() - t
         t = time.perf_counter()
@@ -46,7 +46,7 @@ def main(n: int = 3500, p: int = 4000) -> None:
         db.execute("PRAGMA synchronous = NORMAL")
         db.execute("CREATE TABLE e (sha TEXT, cfg TEXT, file TEXT, n INT, PRIMARY KEY (sha, cfg))")
         t = time.perf_counter()
-        for s, x in zip(shas, X):
+        for s, x in zip(shas, X, strict=True):
             f, part = root / f"{s}_cfg.npy", root / f".{s}.tmp.npy"
             np.save(part, x)
             os.replace(part, f)

@@ -8,9 +8,8 @@ import threading
 
 import pytest
 
-from cpd_viewer.store import LabelStore
+from cpd_viewer.store import LabelStore, leases
 from cpd_viewer.store import agreement as ag
-from cpd_viewer.store import leases
 
 from ._util import CFG, sha
 

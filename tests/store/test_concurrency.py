@@ -8,13 +8,14 @@ import random
 import signal
 import sqlite3
 import threading
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
 
 from cpd_viewer.errors import StoreError
-from cpd_viewer.store.schema import SCHEMA_VERSION
 from cpd_viewer.store import ANGLES_DEG, FeatureCache, LabelStore
+from cpd_viewer.store.schema import SCHEMA_VERSION
 
 from ._util import CFG, sha
 
@@ -39,7 +40,7 @@ def _interleavings(path: Path) -> int:
     conn = sqlite3.connect(path)
     who = [r[0] for r in conn.execute("SELECT annotator FROM label_events ORDER BY id")]
     conn.close()
-    return sum(a != b for a, b in zip(who, who[1:]))
+    return sum(a != b for a, b in pairwise(who))
 
 
 @pytest.mark.parametrize("shared_connection", [True, False], ids=["one-store", "two-stores"])

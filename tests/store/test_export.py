@@ -42,9 +42,11 @@ def test_export_round_trip_with_features(small, cache_with_features, tmp_path: P
     out = tmp_path / "labels.csv"
     assert store.export_labels_csv(out, cache.lookup(CFG)) == 5
     rows = _read(out)
-    assert list(rows[0])[:19] == ["scan_id", "sha256", "path", "fastener_id", "fastener_type", "units", "angle_deg",
-                                  "state", "direction", "annotator", "labelled_at", "config_hash", "model_version",
-                                  "suggestion_deg", "suggestion_std_deg", "blind", "note", "flags", "flag_reasons"]  # fmt: skip
+    assert list(rows[0])[:19] == [
+        "scan_id", "sha256", "path", "fastener_id", "fastener_type", "units", "angle_deg",
+        "state", "direction", "annotator", "labelled_at", "config_hash", "model_version",
+        "suggestion_deg", "suggestion_std_deg", "blind", "note", "flags", "flag_reasons",
+    ]  # fmt: skip
     assert list(rows[0])[19:] == [f"f{i}" for i in range(16)]
     by_id = {int(r["scan_id"]): r for r in rows}
     assert sorted(by_id) == sorted(small.s[i] for i in (0, 1, 2, 3, 6))  # labelled scans only
@@ -76,8 +78,15 @@ def test_export_round_trip_with_features(small, cache_with_features, tmp_path: P
     for r in rows:
         scan = other.scan_by_sha256(r["sha256"])
         label = other.current_label(scan.id)
-        assert (scan.path, scan.fastener_id, label.angle_deg, label.direction, label.annotator, label.config_hash) == (
-            r["path"], r["fastener_id"], int(r["angle_deg"]), r["direction"], r["annotator"], r["config_hash"])  # fmt: skip
+        got = (scan.path, scan.fastener_id, label.angle_deg, label.direction, label.annotator, label.config_hash)
+        assert got == (
+            r["path"],
+            r["fastener_id"],
+            int(r["angle_deg"]),
+            r["direction"],
+            r["annotator"],
+            r["config_hash"],
+        )
     assert other.import_labels_csv(out).unchanged == 5  # idempotent
     assert other.counts().per_state == {a: n for a, n in store.counts().per_state.items()}
     other.close()

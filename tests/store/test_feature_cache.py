@@ -93,7 +93,7 @@ def test_two_processes_write_concurrently(tmp_path: Path, child) -> None:
         assert (s.entries, s.failed) == (300, n_failed)
         m = cache.load_matrix([key(i) for i in range(300)], CFG)
         assert len(m.failed) == n_failed and m.missing == []
-        for k, row in zip(m.sha256, m.X):
+        for k, row in zip(m.sha256, m.X, strict=True):
             i = int(cache.get(k, CFG).diagnostics["i"])
             np.testing.assert_array_equal(row, vector(i))
         assert all(v.startswith("crop: too few rod points") for v in m.failed.values())

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
@@ -86,7 +86,8 @@ def test_undo_walks_back_and_redo_is_a_new_label(store: LabelStore) -> None:
 
     history = store.label_history(s)
     assert [(e.kind, e.angle_deg, e.retracts) for e in history] == [
-        ("label", 90, None), ("label", 135, None), ("retract", 135, second), ("retract", 90, first), ("label", 180, None),
+        ("label", 90, None), ("label", 135, None), ("retract", 135, second), ("retract", 90, first),
+        ("label", 180, None),
     ]  # fmt: skip
     assert [e.id for e in history] == sorted(e.id for e in history)
     assert [_utc(e.created_at) for e in history] == sorted(_utc(e.created_at) for e in history)
@@ -281,4 +282,4 @@ def test_stage_status(small) -> None:
 def test_timestamps_are_utc_iso8601(small) -> None:
     store = small.store
     for e in store.label_history(small.s[0]) + store.flag_history(small.s[1]):
-        assert abs((datetime.now(timezone.utc) - _utc(e.created_at)).total_seconds()) < 600
+        assert abs((datetime.now(UTC) - _utc(e.created_at)).total_seconds()) < 600

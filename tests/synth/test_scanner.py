@@ -142,7 +142,7 @@ def test_projector_shadows(fastener):
     lost = (b.truth.labels > 0) & (a.truth.labels == 0) & (b.truth.labels == PART_ID["base_plate"])
     rod_b = b.truth.labels == PART_ID["rod"]
     right = left = 0
-    for r, c in zip(*np.nonzero(lost)):
+    for r, c in zip(*np.nonzero(lost), strict=True):
         right += rod_b[r, c + 1 : c + 10].any()
         left += rod_b[r, max(c - 9, 0) : c].any()
     assert right > 5 * max(left, 1)

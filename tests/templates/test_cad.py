@@ -99,7 +99,7 @@ def test_other_frames_and_units_give_the_same_template(tmp_path, cad_dirs, cad_t
     for name in ("bolt", "base_plate", "insulation_block"):
         d, _ = cKDTree(cad_template.parts[name]).query(other.parts[name])
         assert np.median(d) < 0.01 and len(other.parts[name]) == pytest.approx(len(cad_template.parts[name]), rel=0.01)
-    for a, b in zip(cad_template.crop_boxes, other.crop_boxes):
+    for a, b in zip(cad_template.crop_boxes, other.crop_boxes, strict=True):
         assert a.name == b.name and np.allclose(a.min, b.min, atol=0.01) and np.allclose(a.max, b.max, atol=0.01)
     assert np.allclose(other.roi.min, cad_template.roi.min, atol=0.01)
     assert other.rod_radius_mm == pytest.approx(cad_template.rod_radius_mm, abs=0.01)

@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gui.fastener import build_workspace
+from store._util import Child
 
 from cpd_viewer.cli import main
 from cpd_viewer.store import DB_FILE, LabelStore
 from cpd_viewer.workspace import Workspace, WorkspaceError, backup_workspace, restore_workspace
 from cpd_viewer.workspace.backup import MANIFEST
-from gui.fastener import build_workspace
-from store._util import Child
 
 
 @pytest.fixture(scope="module")

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gui.fastener import build_workspace
 
 from cpd_viewer.store import DB_FILE, LabelStore
 from cpd_viewer.workspace import Workspace
-from gui.fastener import build_workspace
 
 CHILD = r"""
 import sys, time

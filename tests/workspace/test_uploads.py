@@ -6,10 +6,10 @@ import os
 from pathlib import Path
 
 import pytest
+from gui.fastener import make_scan, make_template
 
 from cpd_viewer.io import write_ply
 from cpd_viewer.workspace import Workspace, WorkspaceError, safe_upload_name
-from gui.fastener import make_scan, make_template
 
 
 @pytest.fixture

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gui.fastener import build_workspace, make_scan, make_template
 
 from cpd_viewer.config import PipelineConfig, config_hash, config_with
 from cpd_viewer.io import write_ply
 from cpd_viewer.workspace import SYNTHETIC_ANNOTATOR, Workspace, WorkspaceError
-from gui.fastener import build_workspace, make_scan, make_template
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -187,7 +187,8 @@ def test_export_labels_csv_with_features(built, tmp_path):
     ws = Workspace.open(built)
     out = tmp_path / "labels.csv"
     n = ws.export_labels_csv(out)
-    rows = list(csv.DictReader(open(out)))
+    with open(out, newline="") as fh:
+        rows = list(csv.DictReader(fh))
     assert n == len(rows) == 14 and rows[0]["annotator"] == SYNTHETIC_ANNOTATOR and rows[0]["f199"] != ""
     assert ws.export_labels_csv_bytes().startswith(b"scan_id,")
     ws.close()

@@ -178,7 +178,7 @@ class ModelTab:
                 mode="markers",
                 name="CV prediction",
                 marker=dict(size=6, color="#1f77b4", opacity=0.75),
-                text=[f"scan #{i} (fastener {g})" for i, g in zip(scan_ids[ok], groups[ok])],
+                text=[f"scan #{i} (fastener {g})" for i, g in zip(scan_ids[ok], groups[ok], strict=True)],
             )
         )
         cv = metrics.get("cv") or {}

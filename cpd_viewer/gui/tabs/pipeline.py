@@ -249,7 +249,8 @@ class PipelineTab:
         self.diag_md.content = panels.diagnostics_markdown(res)
         self.show_stage()
         self.status_md.content = (
-            f"{'✓' if res.ok else '✗'} updated in **{timing['total_ms']:.0f} ms** (pipeline {timing['pipeline_ms']:.0f}, "
+            f"{'✓' if res.ok else '✗'} updated in **{timing['total_ms']:.0f} ms** "
+            f"(pipeline {timing['pipeline_ms']:.0f}, "
             f"draw {timing['draw_ms']:.0f}; reused: {', '.join(res.reused) or 'none'})"
             + (f" · arch gap **{arch_gap_mm:.3f} mm**" if arch_gap_mm is not None else "")
         )

@@ -37,13 +37,15 @@ def review_markdown(
     ]
     if stats:
         lines += [
-            "| annotator | labels | scans | shared | κ vs others | golden | golden exact | κ vs golden | undone | unsure |",
+            "| annotator | labels | scans | shared | κ vs others "
+            "| golden | golden exact | κ vs golden | undone | unsure |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for a in stats:
             lines.append(
                 f"| {a.annotator} | {a.labels} | {a.scans} | {a.shared_scans} | {_f(a.kappa_others)} | "
-                f"{a.golden_scans} | {_f(a.golden_exact, '{:.0%}')} | {_f(a.kappa_golden)} | {a.retracts} | {a.unsure} |"
+                f"{a.golden_scans} | {_f(a.golden_exact, '{:.0%}')} | {_f(a.kappa_golden)} | "
+                f"{a.retracts} | {a.unsure} |"
             )
         lines.append("")
     lines.append(f"**Disagreements to review: {len(conflicts)}** (filter *Disagreements (review)*)")

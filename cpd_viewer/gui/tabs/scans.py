@@ -87,7 +87,7 @@ class ScanBrowser:
             lo = max(0, min(pos - MAX_OPTIONS // 2, len(rows) - MAX_OPTIONS))
             window = rows[lo : lo + MAX_OPTIONS]
             titles = [panels.scan_title(r) for r in window]
-            self.option_ids = dict(zip(titles, (r.scan.id for r in window)))
+            self.option_ids = dict(zip(titles, (r.scan.id for r in window), strict=True))
             current = next((t for t, i in self.option_ids.items() if i == s.scan_id), None)
             with s.quiet():
                 if titles:
