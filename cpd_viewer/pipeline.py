@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -167,7 +168,9 @@ def plausibility_limits(template: Template) -> Limits:
         return hit[1]
     parts = template.parts
     travel = template.thread_pitch_mm * template.max_angle_deg / 360.0 + 0.5  # + preload / setting error
-    fixed = {n: np.asarray(parts[n], float) for n in ("insulation_block", "base_plate", "bolt") if n in parts}
+    fixed: dict[str, Points] = {
+        n: np.asarray(parts[n], float) for n in ("insulation_block", "base_plate", "bolt") if n in parts
+    }
     axis = template.axis_part or ("bolt" if "bolt" in parts else None)
     top = float(np.max(parts[axis][:, 2])) if axis is not None and axis in parts and len(parts[axis]) else None
     nominal = parts.get("rod_centerline")
@@ -240,12 +243,14 @@ def run_pipeline(
 
     def same(stage: str) -> bool:
         return (
-            bool(reusable)
+            previous is not None
+            and reusable
             and all(getattr(previous.config, s) == getattr(cfg, s) for s in _DEPENDS[stage])
             and getattr(previous, stage) is not None
         )
 
-    out: dict[str, object] = {}
+    # stage name -> that stage's result: the types are PipelineResult's fields of the same names
+    out: dict[str, Any] = {}
     timings: dict[str, float] = {}
     reused: list[str] = []
     roi, boxes, top = _boxes(template)
@@ -260,7 +265,7 @@ def run_pipeline(
             timings_ms=timings,
             reused=tuple(reused),
             **out,
-        )  # type: ignore[arg-type]
+        )
 
     for stage in STAGES:
         if same(stage):
@@ -269,6 +274,7 @@ def run_pipeline(
             timings[stage] = 0.0
         else:
             t0 = time.perf_counter()
+            res: Any
             if stage == "preprocess":
                 res = preprocess(
                     pts,
@@ -281,7 +287,7 @@ def run_pipeline(
                     sample_points=cfg.registration.scan_points,
                 )
             elif stage == "registration":
-                pre = out["preprocess"]  # type: ignore[assignment]
+                pre: PreprocessResult = out["preprocess"]
                 res = register(
                     pre.thinned(cfg.registration.scan_points),
                     registration_model(template, cfg.registration),
@@ -289,52 +295,49 @@ def run_pipeline(
                     cfg.registration,
                 )
             elif stage == "crop":
-                pre: PreprocessResult = out["preprocess"]  # type: ignore[assignment]
-                res = crop(
-                    pre.source,
-                    out["registration"].T_scan_template,  # type: ignore[union-attr]
-                    roi,
-                    boxes,
-                    top,
-                    cfg.crop,
-                    index=pre.index,
-                )
+                pre = out["preprocess"]
+                reg: RegistrationResult = out["registration"]
+                res = crop(pre.source, reg.T_scan_template, roi, boxes, top, cfg.crop, index=pre.index)
             elif stage == "normals":
-                rod = out["crop"].rod_points  # type: ignore[union-attr]
+                cropped: CropResult = out["crop"]
                 cache = None
-                if previous is not None and previous.normals is not None and previous.crop is out["crop"]:
+                if previous is not None and previous.normals is not None and previous.crop is cropped:
                     cache = previous.normals.neighbors
-                res = estimate_normals(rod, cfg.normals, neighbors=cache)
+                res = estimate_normals(cropped.rod_points, cfg.normals, neighbors=cache)
             elif stage == "centerline":
-                nres: NormalsResult = out["normals"]  # type: ignore[assignment]
+                cropped = out["crop"]
+                nres: NormalsResult = out["normals"]
                 res = extract_centerline(
-                    out["crop"].rod_points,
-                    nres.normals,  # type: ignore[union-attr]
+                    cropped.rod_points,
+                    nres.normals,
                     template.rod_radius_mm,
                     cfg.centerline,
                     neighbors=nres.neighbors,
                     k=nres.k,
                 )
             elif stage == "plane":
-                T = out["registration"].T_scan_template  # type: ignore[union-attr]
-                res = fit_plane_msac(out["crop"].bolt_top_points, cfg.plane, up=T[:3, 2])  # type: ignore[union-attr]
+                reg, cropped = out["registration"], out["crop"]
+                res = fit_plane_msac(cropped.bolt_top_points, cfg.plane, up=reg.T_scan_template[:3, 2])
             elif stage == "features":
-                res = cpd_features(out["centerline"].points, out["plane"], cfg.features)  # type: ignore[union-attr,arg-type]
+                cl: CenterlineResult = out["centerline"]
+                res = cpd_features(cl.points, out["plane"], cfg.features)
             else:
-                T = out["registration"].T_scan_template  # type: ignore[union-attr]
-                feats: FeaturesResult = out["features"]  # type: ignore[assignment]
+                reg, cropped, cl = out["registration"], out["crop"], out["centerline"]
+                plane: PlaneResult = out["plane"]
+                feats: FeaturesResult = out["features"]
+                T = reg.T_scan_template
                 res = check_plausibility(
-                    out["crop"].rod_points,
-                    out["centerline"].points,
-                    T,  # type: ignore[union-attr]
-                    bolt_top_height(T, out["plane"]),  # type: ignore[arg-type]
+                    cropped.rod_points,
+                    cl.points,
+                    T,
+                    bolt_top_height(T, plane),
                     float((feats.distances < 0).mean()) if len(feats.distances) else 0.0,
-                    out["crop"].removed,
+                    cropped.removed,
                     plausibility_limits(template),
-                )  # type: ignore[union-attr]
+                )
             timings[stage] = (time.perf_counter() - t0) * 1e3
             out[stage] = res
-        d: Diagnostics = out[stage].diagnostics  # type: ignore[union-attr]
+        d: Diagnostics = out[stage].diagnostics
         if d.status == "fail":
             return finish(stage, "; ".join(d.messages) or f"{stage} failed")
         if stop_after == stage:

@@ -105,7 +105,7 @@ def _region(d: Any, name: str, where: str, parts: dict[str, Points]) -> Region:
     try:
         r = region_from_json(d, name)
         if hasattr(r, "bound"):
-            r = r.bound(parts)  # type: ignore[attr-defined]
+            r = r.bound(parts)
         return r
     except ValueError as err:
         raise TemplateError(f"{where}: {err}") from err

@@ -81,7 +81,7 @@ class _FieldOption(argparse.Action):
         self.section, self.path = section, path
         super().__init__(option_strings, dest, **kwargs)
 
-    @property  # type: ignore[override]
+    @property
     def help(self) -> str:
         spec = field_spec(self.section.root(), self.path)
         return _escape(f"{self.path} ({spec.describe()}): {spec.doc}")

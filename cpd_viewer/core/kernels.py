@@ -9,10 +9,19 @@ scans in parallel processes, not threads inside one scan.
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import numba as nb
 import numpy as np
 
-_JIT = {"cache": True, "nogil": True, "fastmath": False}
+
+class _JitOptions(TypedDict):
+    cache: bool
+    nogil: bool
+    fastmath: bool
+
+
+_JIT: _JitOptions = {"cache": True, "nogil": True, "fastmath": False}
 
 # --- preprocess: ROI + flying pixels on the pixel grid ---------------------------------------
 

@@ -94,7 +94,7 @@ def flying_pixel_mask(depth: npt.NDArray[np.float64], threshold_mm: float, min_n
         depth: (H, W) depth (mm) with NaN for invalid pixels.
     """
     depth = np.asarray(depth, dtype=np.float32)
-    threshold_mm = np.float32(threshold_mm)
+    threshold = np.float32(threshold_mm)
     h, w = depth.shape
     pad = np.full((h + 2, w + 2), np.nan, dtype=np.float32)
     pad[1:-1, 1:-1] = depth
@@ -105,7 +105,7 @@ def flying_pixel_mask(depth: npt.NDArray[np.float64], threshold_mm: float, min_n
                 if dr == 0 and dc == 0:
                     continue
                 nb = pad[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
-                count += np.abs(nb - depth) < threshold_mm
+                count += np.abs(nb - depth) < threshold
     return np.isfinite(depth) & (count >= min_neighbors)
 
 

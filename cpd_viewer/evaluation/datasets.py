@@ -268,7 +268,7 @@ class FileDataset(Dataset):
         st = os.stat(item.path)
         return hashlib.sha256(f"file|{item.path}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()
 
-    def load(self, item: ScanItem) -> tuple[Any, str, dict[str, float]]:
+    def load(self, item: ScanItem) -> tuple[Any, str, dict[str, Any]]:
         from cpd_viewer.io import load_scan
         from cpd_viewer.store.features import sha256_file
 
@@ -394,7 +394,7 @@ class SynthDataset(Dataset):
     def index_key(self, item: ScanItem) -> str | None:
         return hashlib.sha256(f"synth|{self.spec_hash}|{item.scan_id}".encode()).hexdigest()
 
-    def load(self, item: ScanItem) -> tuple[Any, str, dict[str, float]]:
+    def load(self, item: ScanItem) -> tuple[Any, str, dict[str, Any]]:
         from cpd_viewer.synth.scanner import fastener_rng, make_fastener, scan_step
 
         st = self._steps[item.scan_id]

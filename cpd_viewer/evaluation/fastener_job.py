@@ -18,7 +18,7 @@ import numpy as np
 
 from cpd_viewer.config import PipelineConfig, config_from_dict, config_to_dict
 from cpd_viewer.errors import ScanLoadError
-from cpd_viewer.evaluation.datasets import SYNTH_TRUTH_KEY, Dataset
+from cpd_viewer.evaluation.datasets import SYNTH_TRUTH_KEY, Dataset, ScanItem
 from cpd_viewer.evaluation.methods import FeatureError, get_method, load_plugins
 from cpd_viewer.extraction import (
     failure_entry,
@@ -134,6 +134,12 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
     def cid_of(cfg: PipelineConfig) -> str:
         return json.dumps(extraction_config(cfg), sort_keys=True)
 
+    def index_of(item: ScanItem) -> str:  # the cache-index key of a scan (every dataset a job runs on has one)
+        key = ds.index_key(item)
+        if key is None:
+            raise RuntimeError(f"{type(ds).__name__} has no cache index")
+        return key
+
     # The fastener's reference scan, first.
     ref_sha: str | None = None
     ref_scan = None
@@ -191,18 +197,11 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
             sha = sha256_file(item.path)
             entries: list = []
             for m, _cfg, key in specs:
-                if m.needs_reference and ref_sha is None:
-                    continue
-                _put_entry(
-                    entries, pair_sha(sha, ref_sha) if m.needs_reference else sha, key, stage="load", message=str(err)
-                )
-            _put_entry(
-                entries,
-                ds.index_key(item),
-                INDEX_CONFIG,
-                [1.0],  # type: ignore[arg-type]
-                diagnostics={"sha256": sha, "truth": {}},
-            )
+                if not m.needs_reference:
+                    _put_entry(entries, sha, key, stage="load", message=str(err))
+                elif ref_sha is not None:
+                    _put_entry(entries, pair_sha(sha, ref_sha), key, stage="load", message=str(err))
+            _put_entry(entries, index_of(item), INDEX_CONFIG, [1.0], diagnostics={"sha256": sha, "truth": {}})
             cache.put_many(entries)
             out.failed += len(entries) - 1
             report_progress(1)
@@ -276,13 +275,7 @@ def run_fastener(task: FastenerTask) -> FastenerOutcome:
                     _put_entry(entries, esha, key, vec, diagnostics={"flags": flags} if flags else None)
                     out.computed += 1
                 t0 = tick(m.name, t0)
-        _put_entry(
-            entries,
-            ds.index_key(item),
-            INDEX_CONFIG,
-            [1.0],  # type: ignore[arg-type]
-            diagnostics={"sha256": sha, "truth": truth},
-        )
+        _put_entry(entries, index_of(item), INDEX_CONFIG, [1.0], diagnostics={"sha256": sha, "truth": truth})
         cache.put_many(entries)
         report_progress(1)
     return out

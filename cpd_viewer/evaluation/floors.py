@@ -168,60 +168,57 @@ def truth_centerline_icp(truth: Any, reference: Any, template: Any) -> np.ndarra
 
 
 def _register() -> None:
+    from functools import partial
+
     from cpd_viewer.evaluation.methods import cpd_resample
 
-    common = {"truth": True, "needs": "preprocess", "version": "1"}
+    floor = partial(Method, truth=True, needs="preprocess", version="1")  # what every floor shares
     register_method(
-        Method(
+        floor(
             name="truth-gap",
             feature=truth_gap,
             regressor=scalar_regressor,
             prior_travel_per_unit=GAP_TRAVEL_PER_MM,
             description="floor: the true arch gap",
-            **common,
         )
     )
     register_method(
-        Method(
+        floor(
             name="truth-top",
             feature=truth_top,
             regressor=scalar_regressor,
             prior_travel_per_unit=-1.0,
             prior_spread=0.05,
             description="floor: the true bolt-top height above the plate",
-            **common,
         )
     )
     register_method(
-        Method(
+        floor(
             name="truth-cpd",
             feature=truth_cpd,
             derive=cpd_resample,
             regressor=net_regressor,
             description="floor: sorted depths of the seen true centerline below the true bolt top",
-            **common,
         )
     )
     register_method(
-        Method(
+        floor(
             name="truth-profile",
             feature=truth_profile,
             regressor=ridge_regressor,
             description="floor: the true centerline height profile",
-            **common,
         )
     )
     register_method(
-        Method(
+        floor(
             name="truth-cpd-plus",
             feature=truth_cpd_plus,
             regressor=ridge_regressor,
             description="floor: cpd-plus from the truth",
-            **common,
         )
     )
     register_method(
-        Method(
+        floor(
             name="truth-rel-top",
             feature=truth_rel_top,
             reference=_ref_numbers,
@@ -229,38 +226,34 @@ def _register() -> None:
             prior_spread=0.05,
             regressor=scalar_regressor,
             description="floor: the true bolt travel since the reference",
-            **common,
         )
     )
     register_method(
-        Method(
+        floor(
             name="truth-rel-gap",
             feature=truth_rel_gap,
             reference=_ref_numbers,
             prior_travel_per_unit=GAP_TRAVEL_PER_MM,
             regressor=scalar_regressor,
             description="floor: the true arch gap change",
-            **common,
         )
     )
     register_method(
-        Method(
+        floor(
             name="truth-rel-profile",
             feature=truth_rel_profile,
             reference=_ref_numbers,
             regressor=ridge_regressor,
             description="floor: the true profile change (+ top, gap)",
-            **common,
         )
     )
     register_method(
-        Method(
+        floor(
             name="truth-centerline-icp",
             feature=truth_centerline_icp,
             reference=truth_centerline_reference,
             regressor=scalar_regressor,
             description="floor: centerline ICP of the true centerlines",
-            **common,
         )
     )
 

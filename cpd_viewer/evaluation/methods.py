@@ -242,7 +242,7 @@ def _to_template(result: Any, points: np.ndarray) -> np.ndarray:
     from cpd_viewer.types import transform_points
 
     T = np.asarray(result.registration.T_scan_template, dtype=np.float64)
-    return transform_points(np.linalg.inv(T), points)
+    return transform_points(np.asarray(np.linalg.inv(T), dtype=np.float64), points)
 
 
 ROI_SOURCE_VOXEL_MM = 3.0

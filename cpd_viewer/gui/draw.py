@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 from dataclasses import dataclass, field
 from functools import singledispatch
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +31,11 @@ from cpd_viewer.core.registration import RegistrationResult
 from cpd_viewer.pipeline import STAGES, PipelineResult
 from cpd_viewer.scan import Scan
 from cpd_viewer.types import Points, Transform, invert_transform
+
+PointShape = Literal["square", "diamond", "circle", "rounded", "sparkle"]
+"""viser's point shapes (``SceneApi.add_point_cloud(point_shape=...)``)."""
+Precision = Literal["float16", "float32"]
+"""The dtype a point cloud is sent in."""
 
 
 @dataclass(frozen=True)
@@ -116,7 +121,7 @@ class DrawContext:
     """'layer' (solid layer colours), 'variation' (rod by surface variation), 'distance'
     (centerline by its distance to the bolt-top plane)."""
     point_size_mm: float = 0.5
-    point_shape: str = "circle"
+    point_shape: PointShape = "circle"
     """viser point shape; 'circle' renders several times faster than 'rounded'/'square' in software WebGL."""
     pipeline: PipelineResult | None = None
     """The run being drawn (drawers of one stage read the inputs they need from it)."""
@@ -165,7 +170,7 @@ most 0.5 mm at the edge, 0.03 mm within 64 mm of the centre): half the bytes of 
 exact points stay on the server (``DrawContext.shown``): picking and measuring use them."""
 
 
-def compact_points(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+def compact_points(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, Precision]:
     """(points to send, their offset, precision): centred on the box middle (rounded to 1 mm)
     and float16 when they fit ``F16_MAX_MM``, else float32 as they are."""
     pts = np.asarray(points)
@@ -218,10 +223,10 @@ def _cloud(
         pts,
         col,
         point_size=size or ctx.point_size_mm,
-        precision=precision,  # type: ignore[arg-type]
+        precision=precision,
         point_shape=ctx.point_shape,
         position=tuple(offset),
-    )  # type: ignore[arg-type]
+    )
     ctx.shown[key] = (exact, node)
     ctx.counts[key] = (len(pts), len(points))
 
@@ -323,7 +328,7 @@ def _(res: CropResult, ctx: DrawContext) -> None:
         precision=precision,
         point_shape=ctx.point_shape,
         position=tuple(offset),
-    )  # type: ignore[arg-type]
+    )
 
 
 def _draw_rod(res: CropResult, ctx: DrawContext) -> None:
@@ -458,12 +463,12 @@ def draw_arch_gap(desc: Any, res: PipelineResult, block_top_box: dict | None, ct
     T = res.registration.T_scan_template
     x, y = g.arch_xy_mm
     z0, z1, z2 = g.block_top_z_mm, g.block_top_z_mm + g.gap_mm, g.arch_axis_z_mm
-    segs_t = [[(x, y, z0), (x, y, z1)], [(x, y, z1), (x, y, z2)]]
+    seg_list = [[(x, y, z0), (x, y, z1)], [(x, y, z1), (x, y, z2)]]
     if block_top_box is not None:
         lo, hi = np.asarray(block_top_box["min"], float), np.asarray(block_top_box["max"], float)
         c = [(lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1])]
-        segs_t += [[(*c[i], z0), (*c[(i + 1) % 4], z0)] for i in range(4)]
-    segs_t = np.asarray(segs_t, float)
+        seg_list += [[(*c[i], z0), (*c[(i + 1) % 4], z0)] for i in range(4)]
+    segs_t = np.asarray(seg_list, float)
     segs = transform_points(T, segs_t.reshape(-1, 3)).reshape(-1, 2, 3).astype(np.float32)
     color = LAYER_BY_KEY[key].color
     colors = np.tile(np.asarray(color, np.uint8), (len(segs), 2, 1))

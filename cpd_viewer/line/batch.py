@@ -67,6 +67,11 @@ class BatchError(CpdError):
     """The batch cannot start (no model, no scheduler)."""
 
 
+def _n_features(entry: CacheEntry) -> int | None:
+    """The length of an entry's feature vector (None: it has none)."""
+    return None if entry.features is None else len(entry.features)
+
+
 def state_of(angle_deg: float) -> int:
     """The state 1-7 nearest an estimated angle (0 deg -> 1, 270 deg -> 7; clipped)."""
     return int(np.clip(np.rint(float(angle_deg) / 45.0), 0, 6)) + 1
@@ -468,11 +473,7 @@ class _Writer:
                         self.models.refs[ref.fastener_id] = (ref, np.asarray(e.features, np.float64))
             # predictions of the feature-set vectors, in one call per model
             n_in = self.models.n_features
-            ok = [
-                d.index
-                for d in pending
-                if fs_entry[d.index].features is not None and len(fs_entry[d.index].features) == n_in
-            ]  # type: ignore[arg-type]
+            ok = [d.index for d in pending if _n_features(fs_entry[d.index]) == n_in]
             X = np.stack([np.asarray(fs_entry[i].features, np.float64) for i in ok]) if ok else np.zeros((0, n_in))
             absolute, relative = self.models.predict(X, [fids.get(sid[i]) for i in ok])
             pred = {i: (a, r) for i, a, r in zip(ok, absolute, relative, strict=True)}
@@ -536,16 +537,14 @@ class _Writer:
                 flags=flags,
             )
         absolute, relative = pred
-        rel = (
-            {}
-            if relative is None
-            else {
+        rel: dict[str, Any] = {}
+        if relative is not None and self.models.relative is not None:  # a relative estimate needs a relative model
+            rel = {
                 "reference_scan_id": relative[2],
                 "relative_angle_deg": relative[0],
                 "relative_std_deg": relative[1],
                 "relative_method": f"{self.models.relative[2]} v{self.models.relative[0]}",
             }
-        )  # type: ignore[index]
         if absolute is not None:
             return ScanEstimate(scan_id, v, fk, True, angle_deg=absolute[0], std_deg=absolute[1], flags=flags, **rel)
         if relative is not None:  # only a relative model: its estimate is the estimate

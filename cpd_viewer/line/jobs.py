@@ -51,7 +51,7 @@ def init_line_worker(template_dir: str | None, cfg_json: str, feature_set: str) 
     )
 
 
-class LineWorkerPlugin(_WorkerPlugin):  # type: ignore[misc,valid-type]
+class LineWorkerPlugin(_WorkerPlugin):
     """Sets up each dask worker for one batch config (``init_line_worker``).
 
     Args:

@@ -55,8 +55,11 @@ class BatchModels:
     @property
     def n_features(self) -> int:
         """Inputs the models take."""
-        m = self.absolute[1] if self.absolute is not None else self.relative[1]  # type: ignore[index]
-        return int(m.n_features_in_)
+        if self.absolute is not None:
+            return int(self.absolute[1].n_features_in_)
+        if self.relative is not None:
+            return int(self.relative[1].n_features_in_)
+        raise ModelError(f"batch models of v{self.version} hold no model")
 
     def predict(
         self, X: np.ndarray, fastener_ids: list[str | None]

@@ -110,7 +110,7 @@ class EnsembleRegressor(_Estimator):
             if callback is not None:
 
                 def member_cb(info: TrainInfo, _i: int = i) -> bool | None:
-                    return callback(replace(info, member=_i, n_members=int(self.n_members)))  # type: ignore[misc]
+                    return callback(replace(info, member=_i, n_members=int(self.n_members)))
 
             member.fit(Xi, yi, groups=gi, sample_weight=wi, callback=member_cb)
             members.append(member)

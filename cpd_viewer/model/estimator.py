@@ -147,6 +147,13 @@ def _training_set_id(X: FloatArray, y: FloatArray, groups: Any, w: FloatArray | 
 class _Estimator:
     """``get_params`` / ``set_params`` from the ``__init__`` signature, and the derived outputs."""
 
+    metrics_: dict[str, Any]
+    """Fit metrics (training and validation RMSE, fit time, ...), or a model file's."""
+    training_set_id_: str | None
+    """Hash of the training arrays (None when a model file does not record it)."""
+    metadata_: dict[str, Any]
+    """The JSON sidecar of the model file it was loaded from (``load_model``)."""
+
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         """Hyperparameters as passed to ``__init__``."""
         names = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
@@ -216,8 +223,12 @@ class _Estimator:
         Returns:
             The weights path.
         """
+        from cpd_viewer.model.ensemble import EnsembleRegressor
         from cpd_viewer.model.persist import save_model
+        from cpd_viewer.model.regressor import AngleRegressor
 
+        if not isinstance(self, AngleRegressor | EnsembleRegressor):
+            raise TypeError(f"{type(self).__name__} has no model file format")
         return save_model(self, Path(path), config=config, metadata=metadata)
 
 

@@ -234,18 +234,19 @@ class SampleSpaceSystem:
     def grad_norm(self) -> float:
         """``|J^T r + lam theta|`` from the sample-space matrix: ``r^T (J J^T) r + ...``, no pass over X."""
         sq = float(self.r @ (self.JJt @ self.r))
-        if self.lam != 0:
+        if self.lam != 0 and self.Jtheta is not None:  # Jtheta is None exactly when lam == 0
             theta = self.params.flat()
-            sq += 2 * self.lam * float(self.Jtheta @ self.r) + self.lam**2 * float(theta @ theta)  # type: ignore[operator]
+            sq += 2 * self.lam * float(self.Jtheta @ self.r) + self.lam**2 * float(theta @ theta)
         return math.sqrt(max(sq, 0.0))
 
     def _solve(self, c: float) -> torch.Tensor | None:
         """(N,) ``(J J^T + c I)^-1 (r - (lam / c) J theta)``; None when singular."""
         if self.krylov:
             parts = [k.solve(c) for k in self.krylov]
-            if all(x is not None for x in parts):
-                u = parts[0]
-                return u if len(parts) == 1 else u - (self.lam / c) * parts[1]  # type: ignore[operator]
+            solved = [x for x in parts if x is not None]
+            if len(solved) == len(parts):
+                u = solved[0]
+                return u if len(solved) == 1 else u - (self.lam / c) * solved[1]
         self.n_cholesky += 1
         diag = self.JJt.diagonal()
         saved = diag.clone()

@@ -37,6 +37,13 @@ FLAG_FIELDS = "id, scan_id, flag, clears, reason, annotator, created_at"
 MODEL_FIELDS = "version, created_at, config_hash, trainer, n_labels, metrics, path, training_set_id, note"
 
 
+def inserted_id(cur: sqlite3.Cursor) -> int:
+    """The row id an ``INSERT`` just made (``lastrowid`` is None only after other statements)."""
+    if cur.lastrowid is None:
+        raise StoreError("an INSERT reported no row id")
+    return int(cur.lastrowid)
+
+
 def prefixed(alias: str, names: str) -> str:
     """``"a, b"`` -> ``"l.a, l.b"`` for ``alias="l"``."""
     return ", ".join(f"{alias}.{n.strip()}" for n in names.split(","))
@@ -44,7 +51,8 @@ def prefixed(alias: str, names: str) -> str:
 
 def scan_of(row: Sequence[Any]) -> Scan:
     """A ``Scan`` from the ``SCAN_COLS`` columns."""
-    return Scan(*row[:9], meta=json.loads(row[9]))
+    sid, path, sha, fastener_id, fastener_type, units, n_points, added_at, source, meta = row[:10]
+    return Scan(sid, path, sha, fastener_id, fastener_type, units, n_points, added_at, source, meta=json.loads(meta))
 
 
 def label_of(row: Sequence[Any]) -> LabelEvent:

@@ -16,6 +16,7 @@ from ._base import (
     check_direction,
     check_name,
     check_opt_float,
+    inserted_id,
     label_of,
 )
 from ._sqlite import utc_now
@@ -76,7 +77,7 @@ class EventsMixin(StoreBase):
                    VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 'label')""",
                 row,
             )
-        return int(cur.lastrowid)
+        return inserted_id(cur)
 
     def _current_label(self, db: sqlite3.Connection, scan_id: int) -> LabelEvent | None:
         row = db.execute(f"SELECT {LABEL_FIELDS} FROM current_labels WHERE scan_id = ?", (int(scan_id),)).fetchone()
@@ -156,7 +157,7 @@ class EventsMixin(StoreBase):
                 "VALUES (?, ?, ?, ?, ?, ?)",
                 row,
             )
-        return int(cur.lastrowid)
+        return inserted_id(cur)
 
     def current_flags(self, scan_id: int) -> dict[str, FlagEvent]:
         """The flags raised and not cleared: flag -> the event that raised it last."""

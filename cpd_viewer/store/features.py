@@ -207,7 +207,8 @@ class FeatureCache:
 
     def put_many(self, entries: Iterable[CacheEntry]) -> int:
         """Store several entries in one transaction (all or none). Returns how many."""
-        rows = []
+        # sha256, config_hash, ok, n, failed_stage, message, diagnostics, created_at, features
+        rows: list[tuple[str, str, int, int, str | None, str | None, str, str, bytes | None]] = []
         now = utc_now()
         for e in entries:
             _check_key(e.sha256, e.config_hash)
@@ -355,13 +356,18 @@ class FeatureCache:
         """
         keys = list(dict.fromkeys(sha256s))
         entries = self.get_many(keys, config_hash)
-        kept, rows, failed, missing = [], [], {}, []
+        kept: list[str] = []
+        rows: list[np.ndarray] = []
+        failed: dict[str, str] = {}
+        missing: list[str] = []
         for k in keys:
             e = entries.get(k)
             if e is None:
                 missing.append(k)
             elif not e.ok:
                 failed[k] = f"{e.failed_stage}: {e.message}"
+            elif e.features is None:  # cannot happen: an ok entry is stored with its vector
+                raise StoreError(f"{self.path}: entry {k} under config {config_hash} is ok but has no features")
             else:
                 kept.append(k)
                 rows.append(e.features)

@@ -15,6 +15,7 @@ from ._base import (
     StoreBase,
     check_name,
     check_opt_float,
+    inserted_id,
     model_of,
 )
 from ._sqlite import utc_now
@@ -84,7 +85,7 @@ class ModelsMixin(StoreBase):
                    VALUES (?, ?, ?, ?, ?, ?, ?, ?)""",
                 row,
             )
-            version = int(cur.lastrowid)
+            version = inserted_id(cur)
             if activate:
                 self._set_setting(db, ACTIVE_MODEL_KEY, str(version))
         return version

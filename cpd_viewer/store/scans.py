@@ -12,6 +12,7 @@ from ._base import (
     SCAN_COLS,
     StoreBase,
     check_sha,
+    inserted_id,
     label_of,
     prefixed,
     scan_of,
@@ -87,7 +88,7 @@ class ScansMixin(StoreBase):
                                           added_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)""",
                     (*r, now),
                 )
-                ids.append(int(cur.lastrowid))
+                ids.append(inserted_id(cur))
         return ids
 
     def get_scan(self, scan_id: int) -> Scan | None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +32,9 @@ import trimesh
 from cpd_viewer.synth.config import ScannerConfig
 from cpd_viewer.synth.geometry import PART_ID, PARTS
 from cpd_viewer.types import Points, Transform, invert_transform
+
+if TYPE_CHECKING:
+    import open3d as o3d
 
 
 @dataclass(frozen=True)
@@ -102,7 +106,7 @@ class _SceneArrays:
             for m in lst:
                 v = np.asarray(m.vertices, np.float32)
                 f = np.asarray(m.faces, np.uint32)
-                gid = self.scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(f))
+                gid = self.scene.add_triangles(_tensor(v), _tensor(f))
                 if gid != len(labels):
                     raise RuntimeError("open3d geometry ids are not sequential")
                 labels.append(PART_ID[name])
@@ -124,6 +128,13 @@ def _rotate(p: np.ndarray, R: np.ndarray) -> np.ndarray:
     return p[:, 0:1] * R[:, 0] + p[:, 1:2] * R[:, 1] + p[:, 2:3] * R[:, 2]
 
 
+def _tensor(a: np.ndarray) -> o3d.core.Tensor:
+    """An open3d tensor holding a copy of ``a`` (same dtype and shape)."""
+    import open3d as o3d  # ray casting only
+
+    return o3d.core.Tensor(a)  # type: ignore[call-overload]  # the stub lacks the numpy constructor pybind has
+
+
 def _closest_on_segments(p: np.ndarray, seg_i: np.ndarray, centerline: Points) -> tuple[np.ndarray, np.ndarray]:
     """Closest points of ``p`` on the polyline, searching segments ``seg_i - 1 .. seg_i + 1``.
 
@@ -134,19 +145,20 @@ def _closest_on_segments(p: np.ndarray, seg_i: np.ndarray, centerline: Points) -
     seg = np.diff(centerline, axis=0)
     len2 = np.maximum(_dot(seg, seg), 1e-300)
     n_seg = len(seg)
-    q_best = d2_best = None
-    for k in (-1, 0, 1):
+
+    def closest(k: int) -> tuple[np.ndarray, np.ndarray]:  # on segment seg_i + k: points, squared distances
         j = np.clip(seg_i + k, 0, n_seg - 1)
         w = np.clip(_dot(p - a0[j], seg[j]) / len2[j], 0.0, 1.0)
         q = a0[j] + w[:, None] * seg[j]
         diff = p - q
-        d2 = _dot(diff, diff)
-        if q_best is None:
-            q_best, d2_best = q, d2
-        else:
-            better = d2 < d2_best
-            q_best[better] = q[better]
-            d2_best[better] = d2[better]
+        return q, _dot(diff, diff)
+
+    q_best, d2_best = closest(-1)
+    for k in (0, 1):
+        q, d2 = closest(k)
+        better = d2 < d2_best
+        q_best[better] = q[better]
+        d2_best[better] = d2[better]
     return q_best, np.sqrt(d2_best)
 
 
@@ -267,7 +279,6 @@ def render(
     Returns:
         The organized scan and its per-pixel truth.
     """
-    import open3d as o3d  # ray casting only
 
     clock = [time.perf_counter()]
     timings: dict[str, float] = {}
@@ -293,7 +304,7 @@ def render(
     rays = np.empty((npx, 6), np.float32)
     rays[:, :3] = o
     rays[:, 3:] = d
-    ans = sc.scene.cast_rays(o3d.core.Tensor(rays), nthreads=RAYCAST_THREADS)
+    ans = sc.scene.cast_rays(_tensor(rays), nthreads=RAYCAST_THREADS)
     t32 = ans["t_hit"].numpy()
     lap("cast")
     hi = np.flatnonzero(np.isfinite(t32))
@@ -337,7 +348,7 @@ def render(
         prays[:, :3] = p_h
         prays[:, 3:] = u
         occ = (
-            sc.scene.test_occlusions(o3d.core.Tensor(prays), tnear=0.05, tfar=float("inf"), nthreads=RAYCAST_THREADS)
+            sc.scene.test_occlusions(_tensor(prays), tnear=0.05, tfar=float("inf"), nthreads=RAYCAST_THREADS)
             .numpy()
             .astype(bool)
         )

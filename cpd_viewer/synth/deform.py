@@ -225,6 +225,8 @@ class Fastener:
         T_template_clip = make_transform(_rz(v.clip_yaw_deg), [v.clip_dx_mm, v.clip_dy_mm, 0.0])
         pts = transform_points(T_template_clip, cl.points)
         self.s = cl.s
+        if cl.knot_s is None:  # clip_centerline always records where its knots are
+            raise RuntimeError("clip_centerline returned no knot positions")
         self._apex_guess = int(np.argmin(np.abs(cl.s - cl.knot_s[self._ctrl_idx["apex"]])))
         pts = self._seat_toes(pts)
         self.sections = self._find_sections(pts)

@@ -414,8 +414,8 @@ class Centerline:
 
 def smootherstep(u: npt.ArrayLike) -> np.ndarray:
     """C2 ramp 6u^5 - 15u^4 + 10u^3 on [0, 1] (0 below, 1 above); zero slope and curvature at both ends."""
-    u = np.clip(np.asarray(u, float), 0.0, 1.0)
-    return u * u * u * (u * (6.0 * u - 15.0) + 10.0)
+    v = np.clip(np.asarray(u, float), 0.0, 1.0)
+    return v * v * v * (v * (6.0 * v - 15.0) + 10.0)
 
 
 def height_profile(

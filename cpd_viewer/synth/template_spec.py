@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -209,7 +209,14 @@ def synth_template(
     )
 
 
-def scanner_for_template(scanner: ScannerConfig) -> dict[str, float]:
+class ScannerKeywords(TypedDict):
+    """``synth_template``'s scanner keyword arguments."""
+
+    standoff_mm: float
+    projector_baseline_mm: float
+
+
+def scanner_for_template(scanner: ScannerConfig) -> ScannerKeywords:
     """The scanner settings a template depends on (``synth_template`` keyword arguments)."""
     return {"standoff_mm": scanner.standoff_mm, "projector_baseline_mm": scanner.projector_baseline_mm}
 

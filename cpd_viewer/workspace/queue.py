@@ -65,26 +65,28 @@ def next_useful(
             if r.label is not None:
                 counts[r.label.angle_deg] = counts.get(r.label.angle_deg, 0) + 1
     if model is not None:
-        preds = [r for r in rows if r.prediction is not None]
+        preds = [(r.scan.id, r.prediction) for r in rows if r.prediction is not None]
         if preds:
             lacking = [a for a in ANGLES_DEG if counts[a] < min_per_state]
             if lacking:
                 target = min(lacking, key=lambda a: (counts[a], a))
-                best = min(preds, key=lambda r: (abs(r.prediction.angle_deg - target), r.scan.id))
-                if abs(best.prediction.angle_deg - target) <= 45:
-                    return best.scan.id
-            return max(preds, key=lambda r: (r.prediction.std_deg or 0.0, -r.scan.id)).scan.id
+                best_id, best = min(preds, key=lambda ip: (abs(ip[1].angle_deg - target), ip[0]))
+                if abs(best.angle_deg - target) <= 45:
+                    return best_id
+            return max(preds, key=lambda ip: (ip[1].std_deg or 0.0, -ip[0]))[0]
     # Cold start: spread over the feature summary.
     entries = cache.get_many([r.scan.sha256 for r in all_rows], config_hash)
 
     def summary(sha: str) -> float | None:
         e = entries.get(sha)
-        return None if e is None or not e.ok else float(np.median(e.features))
+        return None if e is None or not e.ok or e.features is None else float(np.median(e.features))
 
-    have = [summary(r.scan.sha256) for r in all_rows if r.label is not None]
-    have = [v for v in have if v is not None]
-    cand = [(r, summary(r.scan.sha256)) for r in rows]
-    with_f = [(r, v) for r, v in cand if v is not None]
+    have = [v for v in (summary(r.scan.sha256) for r in all_rows if r.label is not None) if v is not None]
+    with_f = []
+    for r in rows:
+        v = summary(r.scan.sha256)
+        if v is not None:
+            with_f.append((r, v))
     if with_f:
         if not have:
             vals = np.array([v for _, v in with_f])

@@ -93,7 +93,11 @@ class LabelPanel:
             self.history_md = g.add_markdown("")
         g.add_markdown(HOTKEYS)
         u = session.user
-        self.angle_group.on_click(lambda e: self.label(int(self.angle_group.value)))
+
+        def label(_: Any) -> None:  # viser callbacks return None
+            self.label(int(self.angle_group.value))
+
+        self.angle_group.on_click(label)
         self.undo_btn.on_click(lambda e: self.undo())
         self.bad_btn.on_click(lambda e: self.flag_bad(self.bad_reason.value))
         self.clear_btn.on_click(lambda e: self.clear_flags())
@@ -108,7 +112,11 @@ class LabelPanel:
         commands = []
         for i, a in enumerate(ANGLES_DEG):
             c = g.add_command(f"Label {a}°", hotkey=str(i), description=f"state {i + 1}")  # type: ignore[arg-type]
-            c.on_trigger(lambda e, a=a: self.label(a))
+
+            def label_as(_: Any, a: int = a) -> None:  # viser callbacks return None
+                self.label(a)
+
+            c.on_trigger(label_as)
             commands.append(c)
         for label, key, fn in (
             ("Next scan", "N", lambda e: s.browser.next()),
@@ -125,7 +133,7 @@ class LabelPanel:
 
     # -- small helpers ---------------------------------------------------------------------
     def _toggle_direction(self) -> None:
-        self.direction_dd.value = "loosen" if self.direction_dd.value == "tighten" else "tighten"
+        self.direction_dd.value = "loosen" if self.direction_dd.value == "tighten" else "tighten"  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
 
     def _remember_annotator(self) -> None:
         if self.s.client is not None and self.annotator:
@@ -144,7 +152,7 @@ class LabelPanel:
     def show_flags(self, flags: tuple[str, ...]) -> None:
         """The Unsure checkbox follows the shown scan's flag."""
         with self.s.quiet():
-            self.unsure_cb.value = "unsure" in flags
+            self.unsure_cb.value = "unsure" in flags  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
 
     def show_history(self, scan_id: int) -> None:
         """The scan's label and flag events, newest first, and other annotators' different labels."""
@@ -275,7 +283,7 @@ class LabelPanel:
                 return None
             self.revealed = True
             with s.quiet():
-                self.note_text.value = ""
+                self.note_text.value = ""  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         s.emit(EventKind.LABELS)
         msg = f"#{sid}: {angle_deg}° {self.direction_dd.value}"
         if prev is not None and prev.angle_deg != int(angle_deg):
@@ -397,7 +405,7 @@ class LabelPanel:
         s.ws.store.add_flag(sid, "bad_scan", who, reason)
         self.undo_stack.append(("flag", sid, "bad_scan"))
         with s.quiet():
-            self.bad_reason.value = ""
+            self.bad_reason.value = ""  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         s.emit(EventKind.LABELS)
         s.notify("Flagged", f"#{sid} flagged bad scan: {reason}", color="orange", auto_close=3)
 

@@ -35,7 +35,11 @@ class LayersTab:
         with g.add_folder("Show layers", expand_by_default=True):
             for layer in LAYERS:
                 cb = g.add_checkbox(layer.label, layer.visible, hint=layer.description)
-                cb.on_update(lambda e, k=layer.key: u(self.set_layer, k))
+
+                def set_layer(_: Any, k: str = layer.key) -> None:
+                    u(self.set_layer, k)
+
+                cb.on_update(set_layer)
                 self.layer_cbs[layer.key] = cb
         self.color_dd = g.add_dropdown("Colour by", tuple(COLOR_MODES), initial_value="Layer colours")
         self.budget_num = g.add_number(

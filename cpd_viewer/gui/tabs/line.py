@@ -95,7 +95,7 @@ class LineTab:
         cur = self.inspection_dd.value
         with self.s.quiet():
             self.inspection_dd.options = options
-            self.inspection_dd.value = cur if cur in ins else options[-1]
+            self.inspection_dd.value = cur if cur in ins else options[-1]  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         self.refresh()
 
     def refresh(self) -> None:
@@ -117,13 +117,13 @@ class LineTab:
         with self.s.quiet():
             self.zoom.min, self.zoom.max = lo, hi
             self.zoom.step = max((hi - lo) / 1000.0, 1e-6)
-            self.zoom.value = (lo, hi)
+            self.zoom.value = (lo, hi)  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         self.redraw()
 
     def reset_zoom(self) -> None:
         """Show the whole line."""
         with self.s.quiet():
-            self.zoom.value = self.km_range
+            self.zoom.value = self.km_range  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         self.redraw()
 
     # -- drawing -------------------------------------------------------------------------------

@@ -105,7 +105,7 @@ class ModelTab:
         running = st.running
         self.retrain_btn.disabled = running
         self.retrain_btn.label = "Training…" if running else "Retrain"
-        self.train_bar.value = 100.0 * st.fraction
+        self.train_bar.value = 100.0 * st.fraction  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         self.train_bar.animated = running
         self.train_md.content = (f"**{st.message}**" if st.message else "") + (
             f" — {st.curve_label}" if running and st.curve_label else ""
@@ -282,10 +282,10 @@ class ModelTab:
         opts = tuple(panels.model_option(r, s.ws.model_feature_set(r)) for r in reversed(recs)) or ("(none)",)
         with s.quiet():
             if self.features_dd.value != fs:
-                self.features_dd.value = fs
+                self.features_dd.value = fs  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
             self.model_dd.options = opts
             if active is not None:
-                self.model_dd.value = panels.model_option(active, fs)
+                self.model_dd.value = panels.model_option(active, fs)  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         self.features_md.content = panels.feature_set_markdown(fs)
         self.model_md.content = (
             panels.model_markdown(active) if active is not None else panels.no_model_markdown(fs, len(recs))

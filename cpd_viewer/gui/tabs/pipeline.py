@@ -9,7 +9,7 @@ to a widget's practical span and gives the step.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 import viser
@@ -39,7 +39,15 @@ widget's practical span *within* the config field's own range (``config.field_sp
 source of what is allowed); None takes the field's bound (``normals.k``: its 3..64)."""
 
 
-def _rng(key: str) -> dict[str, float]:
+class _Range(TypedDict):
+    """A number widget's ``min``/``max``/``step`` keyword arguments."""
+
+    min: float
+    max: float
+    step: float
+
+
+def _rng(key: str) -> _Range:
     from cpd_viewer.config import field_spec
 
     spec = field_spec(PipelineConfig, key)
@@ -144,7 +152,7 @@ class PipelineTab:
             crop=replace(c.crop, voxel_size_mm=float(self.voxel_num.value)),
             registration=replace(
                 c.registration,
-                method=str(self.reg_method_dd.value),
+                method=self.reg_method_dd.value,  # type: ignore[arg-type]  # viser types dropdown values str
                 scan_voxel_mm=float(self.scan_voxel_num.value),
                 max_correspondence_mm=float(self.icp_dist_num.value),
                 max_iterations=int(self.icp_iter_num.value),
@@ -206,15 +214,15 @@ class PipelineTab:
     def _show_config(self, cfg: PipelineConfig) -> None:
         s = self.s
         with s.quiet():
-            self.k_slider.value = cfg.normals.k
-            self.p_slider.value = cfg.features.p
-            self.voxel_num.value = cfg.crop.voxel_size_mm
-            self.reg_method_dd.value = cfg.registration.method
-            self.scan_voxel_num.value = cfg.registration.scan_voxel_mm
-            self.radius_num.value = cfg.centerline.rod_radius_mm or s.ws.template.rod_radius_mm
-            self.icp_dist_num.value = cfg.registration.max_correspondence_mm
-            self.icp_iter_num.value = cfg.registration.max_iterations
-            self.msac_num.value = cfg.plane.threshold_mm
+            self.k_slider.value = cfg.normals.k  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.p_slider.value = cfg.features.p  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.voxel_num.value = cfg.crop.voxel_size_mm  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.reg_method_dd.value = cfg.registration.method  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.scan_voxel_num.value = cfg.registration.scan_voxel_mm  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.radius_num.value = cfg.centerline.rod_radius_mm or s.ws.template.rod_radius_mm  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.icp_dist_num.value = cfg.registration.max_correspondence_mm  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.icp_iter_num.value = cfg.registration.max_iterations  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.msac_num.value = cfg.plane.threshold_mm  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
 
     def reset_config(self) -> None:
         """Back to the workspace's config."""

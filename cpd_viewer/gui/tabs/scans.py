@@ -92,10 +92,10 @@ class ScanBrowser:
             with s.quiet():
                 if titles:
                     self.scan_dd.options = tuple(titles) if current else ("(not in this filter)", *titles)
-                    self.scan_dd.value = current or "(not in this filter)"
+                    self.scan_dd.value = current or "(not in this filter)"  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
                 else:
                     self.scan_dd.options = ("(no scans)",)
-                    self.scan_dd.value = "(no scans)"
+                    self.scan_dd.value = "(no scans)"  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
             self.refresh_counts()
             if s.scan_id is not None:
                 s.row = next((r for r in rows if r.scan.id == s.scan_id), None) or s.row_of(s.scan_id)

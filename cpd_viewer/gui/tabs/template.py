@@ -103,9 +103,17 @@ class TemplateTab:
             h.on_update(lambda e: u(self.widgets_changed))
         self.gizmo_cb.on_update(lambda e: u(self._place_gizmo))
         self.source_dd.on_update(lambda e: u(self.request_check))
-        self.ref_btn.on_upload(lambda e: self.load_reference(self.ref_btn.value.name, self.ref_btn.value.content))
+
+        def load_reference(_: Any) -> None:  # viser callbacks return None
+            self.load_reference(self.ref_btn.value.name, self.ref_btn.value.content)
+
+        self.ref_btn.on_upload(load_reference)
         self.reset_btn.on_click(lambda e: self.reset_region())
-        self.save_btn.on_click(lambda e: self.save_version())
+
+        def save_version(_: Any) -> None:
+            self.save_version()
+
+        self.save_btn.on_click(save_version)
 
     # -- the template and its regions ------------------------------------------------------------
     def _template(self):
@@ -150,7 +158,7 @@ class TemplateTab:
             with self.s.quiet():
                 names = self.region_names()
                 self.region_dd.options = names
-                self.region_dd.value = names[0]
+                self.region_dd.value = names[0]  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
             self._sync_widgets()
         self.info_md.content = self._info()
         self.request_check(result)
@@ -173,9 +181,9 @@ class TemplateTab:
             self.edits.get(i, (np.eye(3), np.zeros(3), 0.0)) if i is not None else (np.eye(3), np.zeros(3), 0.0)
         )
         with self.s.quiet():
-            self.move_vec.value = tuple(float(v) for v in t)
-            self.yaw_num.value = round(math.degrees(math.atan2(R[1, 0], R[0, 0])), 3)
-            self.grow_num.value = float(grow)
+            self.move_vec.value = (float(t[0]), float(t[1]), float(t[2]))  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.yaw_num.value = round(math.degrees(math.atan2(R[1, 0], R[0, 0])), 3)  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            self.grow_num.value = float(grow)  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
 
     # -- edits -----------------------------------------------------------------------------------
     def widgets_changed(self) -> None:
@@ -239,7 +247,7 @@ class TemplateTab:
             return
         self.reference_name = name
         with self.s.quiet():
-            self.source_dd.value = SOURCES[1]
+            self.source_dd.value = SOURCES[1]  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         self.request_check()
 
     def _scan(self):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
@@ -49,11 +49,28 @@ class ToolsTab:
         self.upload_btn = g.add_upload_button("Upload scan", icon=viser.Icon.UPLOAD, hint="PLY, PCD, XYZ, NPY, LAS…")
         self.pick_dd.on_update(lambda e: u(self.clear_picks))
         self.clear_picks_btn.on_click(lambda e: self.clear_picks())
-        self.shot_btn.on_click(lambda e: self.screenshot(*self.shot_size()))
-        self.csv_btn.on_click(lambda e: self.export_csv())
-        self.viser_btn.on_click(lambda e: self.export_scene("viser"))
-        self.html_btn.on_click(lambda e: self.export_scene("html"))
-        self.upload_btn.on_upload(lambda e: self.upload(self.upload_btn.value.name, self.upload_btn.value.content))
+
+        # viser callbacks return None: these drop what the actions return (for tests and scripts)
+        def shot(_: Any) -> None:
+            self.screenshot(*self.shot_size())
+
+        def export_csv(_: Any) -> None:
+            self.export_csv()
+
+        def export_viser(_: Any) -> None:
+            self.export_scene("viser")
+
+        def export_html(_: Any) -> None:
+            self.export_scene("html")
+
+        def upload(_: Any) -> None:
+            self.upload(self.upload_btn.value.name, self.upload_btn.value.content)
+
+        self.shot_btn.on_click(shot)
+        self.csv_btn.on_click(export_csv)
+        self.viser_btn.on_click(export_viser)
+        self.html_btn.on_click(export_html)
+        self.upload_btn.on_upload(upload)
 
     # -- measuring -----------------------------------------------------------------------------
     def on_scene_click(self, event: viser.SceneClickEvent) -> None:
@@ -249,7 +266,8 @@ class ToolsTab:
         if res.errors:
             self._upload_notice(toast, "Upload failed", user_message(res.errors[0], name, stored), color="red")
             return None
-        sid = (res.added or res.existing or [None])[0]
+        ids = res.added or res.existing
+        sid = ids[0] if ids else None
         s.emit(EventKind.LABELS)
         self._upload_notice(toast, "Uploaded", f"{name}: {res.summary()}", color="green", auto_close=4)
         if sid is not None:
