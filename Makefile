@@ -1,10 +1,10 @@
-# The two commands of the README: `make demo` and `make test`. Each sets itself up first.
+# The two commands of the README: `make demo` and `make test` (lint, then the suite). Each sets itself up first.
 PY := .venv/bin/python
 HOST ?= 127.0.0.1
 PORT ?= 8080
 DEMO ?= demo_workspace
 
-.PHONY: demo test setup setup-browser bench clean
+.PHONY: demo test lint setup setup-browser bench clean
 
 setup:
 	./scripts/setup.sh
@@ -15,8 +15,14 @@ setup-browser:
 demo: setup
 	$(PY) -m cpd_viewer demo --workspace $(DEMO) --host $(HOST) --port $(PORT)
 
-test: setup-browser
+test: setup-browser lint
 	$(PY) -m pytest -q
+
+# ruff (lint + format) and mypy, configured in pyproject.toml; `make test` runs them first.
+lint: setup
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
+	$(PY) -m mypy
 
 bench: setup
 	$(PY) bench/bench_pipeline.py
@@ -24,4 +30,4 @@ bench: setup
 	$(PY) bench/bench_train.py
 
 clean:
-	rm -rf .venv .pytest_cache
+	rm -rf .venv .pytest_cache .mypy_cache .ruff_cache
