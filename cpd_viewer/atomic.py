@@ -42,8 +42,9 @@ FILE_MODE: int = 0o666 & ~UMASK
 """Mode of every file written through this module."""
 
 
-def _fsync_dir(directory: Path) -> None:
-    """Make the rename durable: fsync the directory entry (a no-op where the OS refuses it)."""
+def fsync_dir(directory: str | os.PathLike[str]) -> None:
+    """Make a rename into ``directory`` durable: fsync the directory entry (a no-op where the OS
+    refuses it). The writers here call it; so does anything that renames a whole directory."""
     try:
         fd = os.open(directory, os.O_RDONLY)
     except OSError:
@@ -82,12 +83,28 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "wb", *, mkdir: bool 
 
 
 @contextmanager
-def _atomic(path: Path, mode: str, mkdir: bool) -> Iterator[IO[Any]]:
+def _beside(path: Path, suffix: str, mkdir: bool) -> Iterator[tuple[int, str]]:
+    """A temporary file beside ``path`` (its open descriptor and name) for the body to fill and
+    fsync; then it gets ``FILE_MODE``, is renamed to ``path`` and the directory is fsynced. On an
+    exception it is removed and ``path`` is untouched."""
     parent = path.parent
     if mkdir:
         parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=parent)
     try:
+        yield fd, tmp
+        os.chmod(tmp, FILE_MODE)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    fsync_dir(parent)
+
+
+@contextmanager
+def _atomic(path: Path, mode: str, mkdir: bool) -> Iterator[IO[Any]]:
+    with _beside(path, ".tmp", mkdir) as (fd, _):
         if mode == "w":
             fh: IO[Any] = os.fdopen(fd, "w", encoding="utf-8", newline="\n")
         else:
@@ -96,13 +113,6 @@ def _atomic(path: Path, mode: str, mkdir: bool) -> Iterator[IO[Any]]:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(parent)
 
 
 def write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
@@ -132,23 +142,11 @@ def atomic_path(path: str | os.PathLike[str], *, suffix: str = "", mkdir: bool =
     sqlite's backup, ``np.save``): it is renamed to ``path`` on a clean exit (fsynced, normal
     permissions), removed on an exception. ``suffix`` keeps writers that look at the extension
     happy (``".png"``)."""
-    path = Path(path)
-    parent = path.parent
-    if mkdir:
-        parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or ".tmp", dir=parent)
-    os.close(fd)
-    try:
+    with _beside(Path(path), suffix or ".tmp", mkdir) as (fd, tmp):
+        os.close(fd)  # the writer opens the name itself
         yield Path(tmp)
         fd = os.open(tmp, os.O_RDONLY)
         try:
             os.fsync(fd)
         finally:
             os.close(fd)
-        os.chmod(tmp, FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(parent)

@@ -35,7 +35,7 @@ from pathlib import Path, PurePosixPath
 from typing import IO, Any
 
 from cpd_viewer import __version__
-from cpd_viewer.atomic import atomic_write, write_bytes
+from cpd_viewer.atomic import atomic_write, fsync_dir, write_bytes
 from cpd_viewer.errors import CpdError, one_line
 from cpd_viewer.store import DB_FILE, FeatureCache, LabelStore
 from cpd_viewer.store.features import CACHE_FILE
@@ -274,22 +274,8 @@ def restore_workspace(archive: str | os.PathLike[str], dest: str | os.PathLike[s
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    _fsync_dir(target.parent)
+    fsync_dir(target.parent)
     return target
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Make the directory rename durable (a no-op where the OS refuses to fsync a directory)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _extract(src: Path, tmp: Path) -> None:
