@@ -13,7 +13,6 @@ workers that join later. Each task is a module-level function, so a remote worke
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
@@ -33,22 +32,10 @@ except ImportError:  # pragma: no cover - only without the declared dependency
 
 def init_line_worker(template_dir: str | None, cfg_json: str, feature_set: str) -> None:
     """``start_worker`` init: the template, config, feature set and cache keys of this process."""
-    from cpd_viewer.config import config_from_dict, config_hash
-    from cpd_viewer.template import load_template
-    from cpd_viewer.workspace.settings import feature_key, template_fingerprint
+    from cpd_viewer.workspace.extraction import worker_setup
 
-    cfg = config_from_dict(json.loads(cfg_json))
-    h = config_hash(cfg)
-    worker_state().update(
-        template=load_template(template_dir),
-        cfg=cfg,
-        feature_set=feature_set,
-        keys=(h, feature_key(h, feature_set)),
-        line_setup=(template_dir, cfg_json, feature_set),
-        type_dirs={},
-        type_templates={},
-        fingerprints={None: template_fingerprint(template_dir)},
-    )
+    state = worker_setup(template_dir, cfg_json, feature_set)
+    worker_state().update(state, line_setup=(template_dir, cfg_json, feature_set))
 
 
 class LineWorkerPlugin(_WorkerPlugin):

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy import ndimage
@@ -40,6 +40,9 @@ from cpd_viewer.types import (
 
 from .tube import distance_to_polyline, order_polyline
 from .visibility import MAX_INCIDENCE_DEG
+
+if TYPE_CHECKING:
+    from cpd_viewer.template import Template
 
 TEMPLATE_PARTS = ("bolt", "base_plate", "insulation_block")
 
@@ -296,6 +299,40 @@ def _refine_pose(
     return T1, info
 
 
+def _scan_template(
+    name: str,
+    consts: dict[str, Any],
+    T: Transform,
+    parts: dict[str, Points],
+    roi: Box,
+    crop: tuple[Region, ...],
+    top: Region,
+    midpoint_gap: dict[str, Any],
+    *,
+    rod_radius_mm: float | None = None,
+) -> Template:
+    """A template of this route: ``parts`` (template frame) placed by ``T`` = ``T_scan_template``,
+    the given regions, and the constants (``rod_radius_mm`` overrides the constants' radius)."""
+    from cpd_viewer.template import Template
+
+    radius = consts.get("rod_radius_mm", 6.5) if rod_radius_mm is None else rod_radius_mm
+    return Template(
+        name=name,
+        rod_radius_mm=float(radius),
+        thread_pitch_mm=float(consts.get("thread_pitch_mm", 3.0)),
+        max_angle_deg=float(consts.get("max_angle_deg", 270.0)),
+        nominal_T_scan_template=T,
+        parts=parts,
+        registration_parts=TEMPLATE_PARTS,
+        roi=roi,
+        crop_boxes=crop,
+        bolt_top_box=top,
+        midpoint_gap=midpoint_gap,
+        axis_part="bolt",
+        plane_part="base_plate",
+    )
+
+
 def template_from_scan(
     scan,
     *,
@@ -334,7 +371,6 @@ def template_from_scan(
     from cpd_viewer.core.normals import estimate_normals
     from cpd_viewer.pipeline import run_pipeline
     from cpd_viewer.synth.template_parts import DEFAULT_VOXEL_MM
-    from cpd_viewer.template import Template
 
     cfg = cfg or PipelineConfig()
     vox = {**DEFAULT_VOXEL_MM, **(voxel_mm or {})}
@@ -367,21 +403,7 @@ def template_from_scan(
 
         def tpl_at(parts: dict[str, Points], T: Transform) -> Template:  # the bootstrap template
             _check_parts(parts)
-            return Template(
-                name=name,
-                rod_radius_mm=float(consts.get("rod_radius_mm", 6.5)),
-                thread_pitch_mm=float(consts.get("thread_pitch_mm", 3.0)),
-                max_angle_deg=float(consts.get("max_angle_deg", 270.0)),
-                nominal_T_scan_template=T,
-                parts=parts,
-                registration_parts=TEMPLATE_PARTS,
-                roi=roi,
-                crop_boxes=crop,
-                bolt_top_box=top,
-                midpoint_gap=mg,
-                axis_part="bolt",
-                plane_part="base_plate",
-            )
+            return _scan_template(name, consts, T, parts, roi, crop, top, mg)
 
         T, info["pose_refinement"] = _refine_pose(
             scan, tpl_at, roi, T_nom if T_guess is None else T_guess, cfg, by_part, vox
@@ -395,21 +417,7 @@ def template_from_scan(
     parts = parts_in_regions(clean, T, by_part, vox, roi)
     _check_parts(parts)
     radius = float(rod_radius_mm if rod_radius_mm is not None else consts.get("rod_radius_mm", 6.5))
-    base = Template(
-        name=name,
-        rod_radius_mm=radius,
-        thread_pitch_mm=float(consts.get("thread_pitch_mm", 3.0)),
-        max_angle_deg=float(consts.get("max_angle_deg", 270.0)),
-        nominal_T_scan_template=T,
-        parts=parts,
-        registration_parts=TEMPLATE_PARTS,
-        roi=roi,
-        crop_boxes=crop,
-        bolt_top_box=top,
-        midpoint_gap=mg,
-        axis_part="bolt",
-        plane_part="base_plate",
-    )
+    base = _scan_template(name, consts, T, parts, roi, crop, top, mg, rod_radius_mm=radius)
     if centerline is None:
         res = run_pipeline(scan, base, cfg, stop_after="centerline")
         if res.centerline is None or res.registration is None:

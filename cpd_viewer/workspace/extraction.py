@@ -144,28 +144,38 @@ class ScanOutcome:
     features: FeatureOutcome
 
 
-def init_scan_worker(
-    template_dir: str | None, cfg_json: str, feature_set: str, cache_root: str, templates_json: str = "{}"
-) -> None:
-    """``run_jobs`` init: the templates (the default one, and per fastener type, loaded on first
-    use), config, keys and cache of this process."""
-    from cpd_viewer.store import FeatureCache
+def worker_setup(
+    template_dir: str | None, cfg_json: str, feature_set: str, type_dirs: dict[str, str] | None = None
+) -> dict[str, Any]:
+    """The state an extraction worker process starts from (``worker_state().update(...)``): the
+    default template, the config, its cache keys (CPD, feature set), the template directories per
+    fastener type (loaded on first use into ``type_templates``) and the templates' fingerprints."""
     from cpd_viewer.template import load_template
 
     from .settings import template_fingerprint
 
     cfg = config_from_dict(json.loads(cfg_json))
     h = config_hash(cfg)
-    worker_state().update(
-        template=load_template(template_dir),
-        cfg=cfg,
-        feature_set=feature_set,
-        keys=(h, feature_key(h, feature_set)),
-        cache=FeatureCache(cache_root),
-        type_dirs=json.loads(templates_json),
-        type_templates={},
-        fingerprints={None: template_fingerprint(template_dir)},
-    )
+    return {
+        "template": load_template(template_dir),
+        "cfg": cfg,
+        "feature_set": feature_set,
+        "keys": (h, feature_key(h, feature_set)),
+        "type_dirs": dict(type_dirs or {}),
+        "type_templates": {},
+        "fingerprints": {None: template_fingerprint(template_dir)},
+    }
+
+
+def init_scan_worker(
+    template_dir: str | None, cfg_json: str, feature_set: str, cache_root: str, templates_json: str = "{}"
+) -> None:
+    """``run_jobs`` init: the templates (the default one, and per fastener type, loaded on first
+    use), config, keys and cache of this process."""
+    from cpd_viewer.store import FeatureCache
+
+    state = worker_setup(template_dir, cfg_json, feature_set, json.loads(templates_json))
+    worker_state().update(state, cache=FeatureCache(cache_root))
 
 
 def _job_template(state: dict[str, Any], fastener_type: str | None) -> tuple[Any, str | None]:
