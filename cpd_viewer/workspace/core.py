@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import threading
-import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -24,13 +23,12 @@ from cpd_viewer.store import FeatureCache, LabelStore, TrainingArrays
 from . import export as _export
 from . import extraction as _extraction
 from . import importing as _importing
+from . import modelling as _modelling
 from . import models as _models
 from . import queue as _queue
 from . import relative as _relative
-from . import training as _training
 from .extraction import FeatureOutcome, FeaturesReport
 from .importing import ImportResult
-from .learning import learning_report
 from .models import Suggestion
 from .settings import (
     DEFAULT_FEATURES,
@@ -506,45 +504,7 @@ class Workspace(FastenerTypesMixin):
     def suggestion(self, scan_id: int, features: np.ndarray | None = None) -> Suggestion | None:
         """The active model's estimate: stored prediction, else computed from ``features`` (the
         model feature set's vector; the cached one when None). None without a usable model."""
-        rec = self.active_model()
-        if rec is None:
-            return None
-        pred = self.store.get_prediction(scan_id, rec.version)
-        if pred is not None:
-            ref = self.reference_of(scan_id) if is_relative(self.model_features) else None
-            return Suggestion(
-                pred.angle_deg, pred.std_deg, rec.version, relative_to=None if ref is None else ref.scan_id
-            )
-        if features is None:
-            features = self.features_of(scan_id)
-        if features is None:
-            return None
-        if not is_relative(self.model_features):
-            features = np.r_[np.asarray(features, np.float64), self.type_columns([scan_id])[0]]
-        try:
-            model = self.load_model(rec.version)
-        except ModelError as err:
-            import logging
-
-            logging.getLogger(__name__).warning("%s", err)
-            return None
-        if model is None or model.n_features_in_ != len(features):
-            return None
-        if is_relative(self.model_features):
-            s = self.store.get_scan(scan_id)
-            rel = _relative.relative_input(
-                self.store, self.cache, self.feature_key, s.fastener_id if s else None, np.asarray(features, np.float64)
-            )
-            if isinstance(rel, str):
-                return Suggestion(float("nan"), None, rec.version, note=rel)
-            x_rel, ref = rel
-            mean, std = model.predict_with_uncertainty(x_rel)
-            mean = float(mean) + ref.angle_deg
-            self.store.put_predictions(rec.version, [(scan_id, mean, float(std))])
-            return Suggestion(mean, float(std), rec.version, relative_to=ref.scan_id)
-        mean, std = model.predict_with_uncertainty(np.asarray(features, np.float64))
-        self.store.put_predictions(rec.version, [(scan_id, float(mean), float(std))])
-        return Suggestion(float(mean), float(std), rec.version)
+        return _modelling.suggestion(self, scan_id, features)
 
     def predict_all(self, version: int | None = None) -> int:
         """Store predictions of a model for every scan with cached features; returns how many."""
@@ -588,97 +548,7 @@ class Workspace(FastenerTypesMixin):
             WorkspaceError: too few labels (a message a person can act on).
             TrainingCancelled: ``cancel`` was set.
         """
-        from cpd_viewer.model import TrainingCancelled
-
-        st = settings or self.settings.training
-        t0 = time.perf_counter()
-
-        def report(phase: str, frac: float, msg: str, info: Any = None) -> None:
-            if progress is not None:
-                progress(Progress(phase, float(min(max(frac, 0.0), 1.0)), msg, info))
-
-        # 1. Features of the labelled scans (5 % of the bar).
-        fs, cfg, h, fk = self.model_features, self.cfg, self.config_hash, self.feature_key
-        labelled = [r.scan_id for r in self.store.training_set(fk)]
-        if is_relative(fs):  # the references need features too
-            labelled = sorted({*labelled, *(ref.scan_id for ref in self.store.references().values())})
-        if len(labelled) < 2:
-            raise WorkspaceError(f"need at least 2 labelled scans to train, have {len(labelled)}")
-        report("features", 0.0, f"features for {len(labelled)} labelled scans")
-        self.compute_features(
-            labelled, progress=lambda d, n: report("features", 0.05 * d / max(n, 1), f"features {d}/{n}"), cancel=cancel
-        )
-        if cancel is not None and cancel.is_set():
-            raise TrainingCancelled("retrain cancelled")
-        if fs != self.model_features:
-            raise WorkspaceError(
-                f"the feature set changed to {self.model_features!r} during the retrain; retrain again"
-            )
-        ta = self.training_arrays()
-        X, y, groups = ta.X.astype(np.float64), ta.y, ta.groups
-        n = len(y)
-        if n < 2:
-            why = ""
-            if ta.excluded:
-                first = next(iter(ta.excluded.values()))
-                why = f"; {len(ta.excluded)} labelled scans have no {fs} features, e.g. {first}"
-            raise WorkspaceError(f"need at least 2 labelled scans with {fs} features, have {n}{why}")
-        states = sorted({int(a) for a in y})
-        if len(states) < 2:
-            raise WorkspaceError(f"all {n} labels are {states[0]} deg: label at least two different states first")
-
-        # 2.-3. Grouped CV, then the final ensemble.
-        fit = _training.fit_with_cv(
-            X,
-            y,
-            groups,
-            settings=st,
-            feature_set=fs,
-            pitch_mm=float(self.template.thread_pitch_mm),
-            report=report,
-            cancel=cancel,
-        )
-        metrics = {
-            "cv": fit.cv, "cv_folds": fit.folds, "cv_scans": int(np.isfinite(fit.y_cv).sum()), "train": fit.train,
-            "n_labels": n, "n_fasteners": int(len(np.unique(groups))), "states": states,
-            "excluded": len(ta.excluded), "trainer": st.trainer, "n_members": st.n_members,
-            "n_hidden": fit.n_hidden, "feature_set": fs, "feature_key": fk, "p": int(X.shape[1]),
-            "k": int(cfg.normals.k), "fastener_types": list(self.fastener_types),
-            "cv_predictions": {  # for the parity plot of this version
-                "scan_id": [int(i) for i in ta.scan_ids],
-                "group": [str(g) for g in groups],
-                "y_true": [float(v) for v in y],
-                "y_cv": [None if not np.isfinite(v) else round(float(v), 4) for v in fit.y_cv],
-            },
-        }  # fmt: skip
-        metrics["learning_curve"] = learning_report(
-            X, y, groups, fs, float(self.template.thread_pitch_mm), seed=st.seed
-        )
-        report("final", 0.96, "saving the model")
-        version, path = _models.save_and_register(
-            self.store, self.root, fit.model, cfg=cfg, config_hash=h, feature_set=fs, feature_key=fk,
-            trainer=st.trainer, metrics=metrics, training_set_id=ta.training_set_id,
-            workspace_name=self.settings.name, activate=fs == self.model_features,
-            fastener_types=list(self.fastener_types),
-        )  # fmt: skip
-        with self._lock:
-            self._models[version] = fit.model
-        # 4. Predictions for every scan with features (the uncertainty queue).
-        report("predict", 0.98, "predicting every scan")
-        self.predict_all(version)
-        report("done", 1.0, f"model v{version} ready")
-        return RetrainResult(
-            version,
-            metrics,
-            y.copy(),
-            fit.y_cv,
-            groups.copy(),
-            ta.scan_ids.copy(),
-            n,
-            path,
-            dict(ta.excluded),
-            time.perf_counter() - t0,
-        )
+        return _modelling.retrain(self, progress=progress, cancel=cancel, settings=settings)
 
     # -- the "next most useful scan" queue -------------------------------------------------
     def next_useful(self, *, exclude: Iterable[int] = (), min_per_state: int = 2) -> int | None:
