@@ -1,8 +1,10 @@
-"""Shared fixtures: the real-data folder beside the repository, a seeded rng, the template."""
+"""Shared fixtures: the real-data folder beside the repository, a seeded rng, the template, and a
+small synthetic workspace (built once, copied per test: ``ws_dir``, ``ws``)."""
 
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -40,3 +42,50 @@ def family_template(world_name: str, scale: float = 0.5):
             w.fastener, name=w.family, scale=scale, **scanner_for_template(w.scanner)
         )
     return _FAMILY_TEMPLATES[key]
+
+
+SCALE = 0.25
+"""Synthetic camera scale of the test scans: 320 x 256 pixels, ~75k points (browser tests stay fast)."""
+
+
+def build_synthetic_workspace(root: Path) -> Path:
+    """The demo builder on a small scale: 3 synthetic fasteners x 14 states, 2 labelled, p = 200."""
+    from cpd_viewer.commands.demo import build_demo
+    from cpd_viewer.config import PipelineConfig, config_with
+    from cpd_viewer.workspace import TrainingSettings
+
+    return build_demo(
+        root,
+        fasteners=3,
+        labelled=2,
+        repeats=1,
+        scale=SCALE,
+        seed=7,
+        cfg=config_with(PipelineConfig(), ["features.p=200"]),
+        training=TrainingSettings(n_members=2, cv_folds=3, max_iter=60),
+        log=lambda m: None,
+        progress=False,
+    )
+
+
+@pytest.fixture(scope="session")
+def ws_template(tmp_path_factory) -> Path:
+    """A built synthetic workspace with features and a trained model (read only: use ``ws_dir``)."""
+    return build_synthetic_workspace(tmp_path_factory.mktemp("gui") / "ws")
+
+
+@pytest.fixture
+def ws_dir(ws_template, tmp_path) -> Path:
+    """A private copy of the built workspace (tests write labels to it)."""
+    dest = tmp_path / "ws"
+    shutil.copytree(ws_template, dest)
+    return dest
+
+
+@pytest.fixture
+def ws(ws_dir):
+    from cpd_viewer.workspace import Workspace
+
+    w = Workspace.open(ws_dir)
+    yield w
+    w.close()
