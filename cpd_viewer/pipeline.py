@@ -15,22 +15,23 @@ from __future__ import annotations
 import hashlib
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.jsonable import jsonable
 from cpd_viewer.config import PipelineConfig, RegistrationConfig, config_hash
 from cpd_viewer.core.centerline import CenterlineResult, extract_centerline
 from cpd_viewer.core.checks import ChecksResult, Limits, check_plausibility
 from cpd_viewer.core.crop import CropBox, CropResult, crop
-from cpd_viewer.core.regions import Region
 from cpd_viewer.core.diagnostics import Diagnostics
 from cpd_viewer.core.features import FeaturesResult, cpd_features
 from cpd_viewer.core.normals import NormalsResult, estimate_normals
 from cpd_viewer.core.plane import PlaneResult, fit_plane_msac
 from cpd_viewer.core.preprocess import PreprocessResult, preprocess
+from cpd_viewer.core.regions import Region
 from cpd_viewer.core.registration import RegistrationModel, RegistrationResult, prepare_model, register
+from cpd_viewer.jsonable import jsonable
 from cpd_viewer.scan import Scan
 from cpd_viewer.template import Template
 from cpd_viewer.types import Points, Transform, as_points
@@ -142,9 +143,14 @@ def registration_model(template: Template, cfg: RegistrationConfig) -> Registrat
     axis = template.axis_part or ("bolt" if "bolt" in parts else None)
     plane = template.plane_part or ("base_plate" if "base_plate" in parts else None)
     model = prepare_model(
-        parts, template.registration_parts, axis_part=axis, plane_part=plane,
+        parts,
+        template.registration_parts,
+        axis_part=axis,
+        plane_part=plane,
         axis_travel_mm=template.thread_pitch_mm * template.max_angle_deg / 360.0,
-        template_points=cfg.template_points, bolt_top_box=(template.bolt_top_box.min, template.bolt_top_box.max))
+        template_points=cfg.template_points,
+        bolt_top_box=(template.bolt_top_box.min, template.bolt_top_box.max),
+    )
     if len(_MODELS) > 8:
         _MODELS.clear()
     _MODELS[key] = (template, model)
@@ -162,7 +168,9 @@ def plausibility_limits(template: Template) -> Limits:
         return hit[1]
     parts = template.parts
     travel = template.thread_pitch_mm * template.max_angle_deg / 360.0 + 0.5  # + preload / setting error
-    fixed = {n: np.asarray(parts[n], float) for n in ("insulation_block", "base_plate", "bolt") if n in parts}
+    fixed: dict[str, Points] = {
+        n: np.asarray(parts[n], float) for n in ("insulation_block", "base_plate", "bolt") if n in parts
+    }
     axis = template.axis_part or ("bolt" if "bolt" in parts else None)
     top = float(np.max(parts[axis][:, 2])) if axis is not None and axis in parts and len(parts[axis]) else None
     nominal = parts.get("rod_centerline")
@@ -180,8 +188,14 @@ def plausibility_limits(template: Template) -> Limits:
             above = float((nominal[:, 2] > top).mean())
     else:
         nominal = None
-    lim = Limits(part_points=fixed, travel_mm=travel, bolt_top_z_mm=top, nominal_centerline=nominal,
-                 expected_coverage=expected_cov, expected_above_top=above)
+    lim = Limits(
+        part_points=fixed,
+        travel_mm=travel,
+        bolt_top_z_mm=top,
+        nominal_centerline=nominal,
+        expected_coverage=expected_cov,
+        expected_above_top=above,
+    )
     if len(_LIMITS) > 8:
         _LIMITS.clear()
     _LIMITS[id(template)] = (template, lim)
@@ -228,17 +242,30 @@ def run_pipeline(
     reusable = previous is not None and previous.scan_fingerprint == fp and previous.template_name == template.name
 
     def same(stage: str) -> bool:
-        return bool(reusable) and all(getattr(previous.config, s) == getattr(cfg, s) for s in _DEPENDS[stage]) \
+        return (
+            previous is not None
+            and reusable
+            and all(getattr(previous.config, s) == getattr(cfg, s) for s in _DEPENDS[stage])
             and getattr(previous, stage) is not None
+        )
 
-    out: dict[str, object] = {}
+    # stage name -> that stage's result: the types are PipelineResult's fields of the same names
+    out: dict[str, Any] = {}
     timings: dict[str, float] = {}
     reused: list[str] = []
     roi, boxes, top = _boxes(template)
 
     def finish(failed: str | None = None, error: str | None = None) -> PipelineResult:
-        return PipelineResult(config=cfg, template_name=template.name, scan_fingerprint=fp, failed_stage=failed,
-                              error=error, timings_ms=timings, reused=tuple(reused), **out)  # type: ignore[arg-type]
+        return PipelineResult(
+            config=cfg,
+            template_name=template.name,
+            scan_fingerprint=fp,
+            failed_stage=failed,
+            error=error,
+            timings_ms=timings,
+            reused=tuple(reused),
+            **out,
+        )
 
     for stage in STAGES:
         if same(stage):
@@ -247,43 +274,70 @@ def run_pipeline(
             timings[stage] = 0.0
         else:
             t0 = time.perf_counter()
+            res: Any
             if stage == "preprocess":
-                res = preprocess(pts, roi.min, roi.max, template.nominal_T_scan_template, cfg.preprocess,
-                                 organized_shape=shape, pixel_index=pix, sample_points=cfg.registration.scan_points)
+                res = preprocess(
+                    pts,
+                    roi.min,
+                    roi.max,
+                    template.nominal_T_scan_template,
+                    cfg.preprocess,
+                    organized_shape=shape,
+                    pixel_index=pix,
+                    sample_points=cfg.registration.scan_points,
+                )
             elif stage == "registration":
-                pre = out["preprocess"]  # type: ignore[assignment]
-                res = register(pre.thinned(cfg.registration.scan_points), registration_model(template, cfg.registration),
-                               template.nominal_T_scan_template, cfg.registration)
+                pre: PreprocessResult = out["preprocess"]
+                res = register(
+                    pre.thinned(cfg.registration.scan_points),
+                    registration_model(template, cfg.registration),
+                    template.nominal_T_scan_template,
+                    cfg.registration,
+                )
             elif stage == "crop":
-                pre: PreprocessResult = out["preprocess"]  # type: ignore[assignment]
-                res = crop(pre.source, out["registration"].T_scan_template,  # type: ignore[union-attr]
-                           roi, boxes, top, cfg.crop, index=pre.index)
+                pre = out["preprocess"]
+                reg: RegistrationResult = out["registration"]
+                res = crop(pre.source, reg.T_scan_template, roi, boxes, top, cfg.crop, index=pre.index)
             elif stage == "normals":
-                rod = out["crop"].rod_points  # type: ignore[union-attr]
+                cropped: CropResult = out["crop"]
                 cache = None
-                if previous is not None and previous.normals is not None and previous.crop is out["crop"]:
+                if previous is not None and previous.normals is not None and previous.crop is cropped:
                     cache = previous.normals.neighbors
-                res = estimate_normals(rod, cfg.normals, neighbors=cache)
+                res = estimate_normals(cropped.rod_points, cfg.normals, neighbors=cache)
             elif stage == "centerline":
-                nres: NormalsResult = out["normals"]  # type: ignore[assignment]
-                res = extract_centerline(out["crop"].rod_points, nres.normals,  # type: ignore[union-attr]
-                                         template.rod_radius_mm, cfg.centerline, neighbors=nres.neighbors, k=nres.k)
+                cropped = out["crop"]
+                nres: NormalsResult = out["normals"]
+                res = extract_centerline(
+                    cropped.rod_points,
+                    nres.normals,
+                    template.rod_radius_mm,
+                    cfg.centerline,
+                    neighbors=nres.neighbors,
+                    k=nres.k,
+                )
             elif stage == "plane":
-                T = out["registration"].T_scan_template  # type: ignore[union-attr]
-                res = fit_plane_msac(out["crop"].bolt_top_points, cfg.plane, up=T[:3, 2])  # type: ignore[union-attr]
+                reg, cropped = out["registration"], out["crop"]
+                res = fit_plane_msac(cropped.bolt_top_points, cfg.plane, up=reg.T_scan_template[:3, 2])
             elif stage == "features":
-                res = cpd_features(out["centerline"].points, out["plane"], cfg.features)  # type: ignore[union-attr,arg-type]
+                cl: CenterlineResult = out["centerline"]
+                res = cpd_features(cl.points, out["plane"], cfg.features)
             else:
-                T = out["registration"].T_scan_template  # type: ignore[union-attr]
-                feats: FeaturesResult = out["features"]  # type: ignore[assignment]
+                reg, cropped, cl = out["registration"], out["crop"], out["centerline"]
+                plane: PlaneResult = out["plane"]
+                feats: FeaturesResult = out["features"]
+                T = reg.T_scan_template
                 res = check_plausibility(
-                    out["crop"].rod_points, out["centerline"].points, T,  # type: ignore[union-attr]
-                    bolt_top_height(T, out["plane"]),  # type: ignore[arg-type]
+                    cropped.rod_points,
+                    cl.points,
+                    T,
+                    bolt_top_height(T, plane),
                     float((feats.distances < 0).mean()) if len(feats.distances) else 0.0,
-                    out["crop"].removed, plausibility_limits(template))  # type: ignore[union-attr]
+                    cropped.removed,
+                    plausibility_limits(template),
+                )
             timings[stage] = (time.perf_counter() - t0) * 1e3
             out[stage] = res
-        d: Diagnostics = out[stage].diagnostics  # type: ignore[union-attr]
+        d: Diagnostics = out[stage].diagnostics
         if d.status == "fail":
             return finish(stage, "; ".join(d.messages) or f"{stage} failed")
         if stop_after == stage:

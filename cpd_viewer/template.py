@@ -62,7 +62,10 @@ class Template:
             "format": FORMAT,
             "name": self.name,
             "units": "mm",
-            "frame": "origin on the bolt axis at the base plate top; +z up the bolt axis; +x along the rail; +y towards the rail",
+            "frame": (
+                "origin on the bolt axis at the base plate top; +z up the bolt axis; +x along the rail; "
+                "+y towards the rail"
+            ),
             "rod_radius_mm": self.rod_radius_mm,
             "thread_pitch_mm": self.thread_pitch_mm,
             "max_angle_deg": self.max_angle_deg,
@@ -102,7 +105,7 @@ def _region(d: Any, name: str, where: str, parts: dict[str, Points]) -> Region:
     try:
         r = region_from_json(d, name)
         if hasattr(r, "bound"):
-            r = r.bound(parts)  # type: ignore[attr-defined]
+            r = r.bound(parts)
         return r
     except ValueError as err:
         raise TemplateError(f"{where}: {err}") from err
@@ -115,7 +118,9 @@ def load_template(path: str | os.PathLike[str] | None = None) -> Template:
     root = Path(path) if path is not None else DEFAULT_TEMPLATE_DIR
     jpath = root if root.suffix == ".json" else root / "template.json"
     if not jpath.is_file():
-        raise TemplateError(f"{jpath}: no template.json (a template is a directory with template.json and part PLY files)")
+        raise TemplateError(
+            f"{jpath}: no template.json (a template is a directory with template.json and part PLY files)"
+        )
     try:
         spec = json.loads(jpath.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as err:
@@ -148,8 +153,10 @@ def load_template(path: str | os.PathLike[str] | None = None) -> Template:
             parts=parts,
             registration_parts=reg,
             roi=_box(spec["roi"], "roi", str(jpath)),
-            crop_boxes=tuple(_region(b, b.get("name", f"box{i}") if isinstance(b, dict) else f"box{i}", str(jpath),
-                                     parts) for i, b in enumerate(spec["crop_boxes"])),
+            crop_boxes=tuple(
+                _region(b, b.get("name", f"box{i}") if isinstance(b, dict) else f"box{i}", str(jpath), parts)
+                for i, b in enumerate(spec["crop_boxes"])
+            ),
             bolt_top_box=_region(spec["bolt_top_box"], "bolt_top_box", str(jpath), parts),
             midpoint_gap=dict(spec.get("midpoint_gap", {})),
             path=jpath.parent,

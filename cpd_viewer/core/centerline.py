@@ -3,8 +3,9 @@
 With outward normals n_i on a round bar of radius r, ``c_i = p_i - r n_i`` lies on the bar's
 axis. Beyond the paper, ``refine_iterations`` re-estimate each normal as the direction from
 the mean of its neighbours' centerline points to the point, which removes the bias PCA has
-where a neighbourhood is one-sided (the rod's visible edges). Points whose normal was poor land off the axis, scattered: a voxel-occupancy count
-(``outlier_voxel_mm``) drops the ones in sparsely filled voxels.
+where a neighbourhood is one-sided (the rod's visible edges). Points whose normal was poor land
+off the axis, scattered: a voxel-occupancy count (``outlier_voxel_mm``) drops the ones in sparsely
+filled voxels.
 """
 
 from __future__ import annotations
@@ -34,8 +35,9 @@ class CenterlineResult:
     diagnostics: Diagnostics
 
 
-def refine_reference(rod_points: Points, normals: Points, neighbors: npt.NDArray[np.int32], r: float,
-                     iterations: int) -> tuple[Points, Points]:
+def refine_reference(
+    rod_points: Points, normals: Points, neighbors: npt.NDArray[np.int32], r: float, iterations: int
+) -> tuple[Points, Points]:
     """numpy reference of ``kernels.refine_centerline``: (shifted points, refined normals)."""
     shifted = rod_points - r * normals
     n_ref = normals
@@ -77,8 +79,13 @@ def extract_centerline(
     kk = 0 if neighbors is None else (neighbors.shape[1] if k is None else min(int(k), neighbors.shape[1]))
     if cfg.refine_iterations and neighbors is not None and kk >= 2:
         shifted, n_ref = kernels.refine_centerline(
-            np.ascontiguousarray(rod_points, dtype=np.float64), np.ascontiguousarray(normals, dtype=np.float64),
-            np.ascontiguousarray(neighbors), kk, float(r), int(cfg.refine_iterations))
+            np.ascontiguousarray(rod_points, dtype=np.float64),
+            np.ascontiguousarray(normals, dtype=np.float64),
+            np.ascontiguousarray(neighbors),
+            kk,
+            float(r),
+            int(cfg.refine_iterations),
+        )
         cosang = np.einsum("ij,ij->i", n_ref, normals)
         diag.metric(refine_median_change_deg=float(np.degrees(np.arccos(np.clip(np.median(cosang), -1, 1)))))
     occ = voxel_occupancy(shifted, cfg.outlier_voxel_mm)

@@ -63,8 +63,9 @@ class PreprocessResult:
         if self.sample is not None and self.sample_points == max_points:
             return self.sample
         if self.pixel_index is not None and self.width > 0:
-            return kernels.lattice_points(self.source, self.index, self.pixel_index, self.width,
-                                          kernels.lattice_step_for(self.n_roi, max_points))
+            return kernels.lattice_points(
+                self.source, self.index, self.pixel_index, self.width, kernels.lattice_step_for(self.n_roi, max_points)
+            )
         sel = np.ascontiguousarray(self.index[:: -(-n // max(1, max_points))])
         return kernels.take_rows(self.source, sel)
 
@@ -83,9 +84,7 @@ def _scratch(name: str, size: int, dtype: type) -> np.ndarray:
     return buf
 
 
-def flying_pixel_mask(
-    depth: npt.NDArray[np.float64], threshold_mm: float, min_neighbors: int
-) -> npt.NDArray[np.bool_]:
+def flying_pixel_mask(depth: npt.NDArray[np.float64], threshold_mm: float, min_neighbors: int) -> npt.NDArray[np.bool_]:
     """(H, W) True where a valid pixel has >= ``min_neighbors`` 8-neighbours within ``threshold_mm``.
 
     Depths and their differences are float32 (as in ``kernels.roi_flying_pixels``: the image is
@@ -95,7 +94,7 @@ def flying_pixel_mask(
         depth: (H, W) depth (mm) with NaN for invalid pixels.
     """
     depth = np.asarray(depth, dtype=np.float32)
-    threshold_mm = np.float32(threshold_mm)
+    threshold = np.float32(threshold_mm)
     h, w = depth.shape
     pad = np.full((h + 2, w + 2), np.nan, dtype=np.float32)
     pad[1:-1, 1:-1] = depth
@@ -106,13 +105,18 @@ def flying_pixel_mask(
                 if dr == 0 and dc == 0:
                     continue
                 nb = pad[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
-                count += np.abs(nb - depth) < threshold_mm
+                count += np.abs(nb - depth) < threshold
     return np.isfinite(depth) & (count >= min_neighbors)
 
 
 def preprocess_reference(
-    points: Points, lo: npt.NDArray[np.float64], hi: npt.NDArray[np.float64], T: Transform, cfg: PreprocessConfig,
-    organized_shape: tuple[int, int] | None, pixel_index: npt.NDArray[np.int64] | None,
+    points: Points,
+    lo: npt.NDArray[np.float64],
+    hi: npt.NDArray[np.float64],
+    T: Transform,
+    cfg: PreprocessConfig,
+    organized_shape: tuple[int, int] | None,
+    pixel_index: npt.NDArray[np.int64] | None,
 ) -> npt.NDArray[np.int64]:
     """numpy reference of the kernels ``preprocess`` uses: indices kept (box already grown)."""
     p_t = to_frame(T, points)
@@ -169,10 +173,24 @@ def preprocess(
     if organized_shape is not None and pixel_index is not None:
         h, w = int(organized_shape[0]), int(organized_shape[1])
         idx, n_roi, sample = kernels.roi_flying_pixels(
-            pts, np.ascontiguousarray(pixel_index, dtype=np.int64), h, w, Rc, tc, lo, hi, smin, smax, exact,
-            float(cfg.flying_pixel_threshold_mm), int(cfg.flying_pixel_min_neighbors), int(sample_points),
-            _scratch("depth", (h + 2) * (w + 2), np.float32), _scratch("roi", len(pts), np.int32),
-            _scratch("q", len(pts), np.int32))
+            pts,
+            np.ascontiguousarray(pixel_index, dtype=np.int64),
+            h,
+            w,
+            Rc,
+            tc,
+            lo,
+            hi,
+            smin,
+            smax,
+            exact,
+            float(cfg.flying_pixel_threshold_mm),
+            int(cfg.flying_pixel_min_neighbors),
+            int(sample_points),
+            _scratch("depth", (h + 2) * (w + 2), np.float32),
+            _scratch("roi", len(pts), np.int32),
+            _scratch("q", len(pts), np.int32),
+        )
         n_roi = int(n_roi)
         n_flying = n_roi - len(idx)
         if len(idx) <= sample_points:

@@ -7,6 +7,7 @@ notices through ``notifier``, start retrains on ``training``; they never hold th
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 from collections.abc import Callable
@@ -40,8 +41,16 @@ class Notifier:
         self.log: list[tuple[str, str, str | None]] = []
         """Every notification shown (title, body, colour): what tests read."""
 
-    def notify(self, title: str, body: str, *, color: str | None = None, client: viser.ClientHandle | None = None,
-               broadcast: bool = False, auto_close: float | None = 6.0) -> None:
+    def notify(
+        self,
+        title: str,
+        body: str,
+        *,
+        color: str | None = None,
+        client: viser.ClientHandle | None = None,
+        broadcast: bool = False,
+        auto_close: float | None = 6.0,
+    ) -> None:
         """Show a notification.
 
         Args:
@@ -57,10 +66,8 @@ class Notifier:
             self.log.append((title, body, color))
         targets = [client] if client is not None and not broadcast else self._targets()
         for c in targets:
-            try:
+            with contextlib.suppress(Exception):  # the tab went away
                 c.add_notification(title, body, color=color, auto_close_seconds=auto_close)  # type: ignore[arg-type]
-            except Exception:  # noqa: BLE001 - the tab went away
-                pass
         if not targets:
             log.info("%s: %s", title, body)
 

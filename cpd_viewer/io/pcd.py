@@ -93,7 +93,9 @@ class _PcdHeader:
     @property
     def record(self) -> np.dtype:
         """One point's structured dtype (binary layout)."""
-        return np.dtype([(k, b) if c == 1 else (k, b, (c,)) for k, b, c in zip(self.keys, self.base, self.counts)])
+        return np.dtype(
+            [(k, b) if c == 1 else (k, b, (c,)) for k, b, c in zip(self.keys, self.base, self.counts, strict=True)]
+        )
 
 
 def _parse_pcd_header(f: IO[bytes]) -> _PcdHeader:
@@ -155,9 +157,12 @@ def _parse_pcd_header(f: IO[bytes]) -> _PcdHeader:
     for i, nm in enumerate(lower):
         keys.append(nm if nm not in seen else f"{nm}#{i}")
         seen.add(keys[-1])
-    meta: dict[str, Any] = {"pcd_fields": names, "pcd_version": " ".join(hdr.get("VERSION", [])),
-                            "viewpoint": " ".join(hdr.get("VIEWPOINT", []))}
-    base = [_pcd_dtype(t, s) for t, s in zip(types, sizes)]
+    meta: dict[str, Any] = {
+        "pcd_fields": names,
+        "pcd_version": " ".join(hdr.get("VERSION", [])),
+        "viewpoint": " ".join(hdr.get("VIEWPOINT", [])),
+    }
+    base = [_pcd_dtype(t, s) for t, s in zip(types, sizes, strict=True)]
     return _PcdHeader(data, keys, base, counts, width, height, npts, len(lines), data_offset, meta)
 
 
@@ -176,8 +181,10 @@ def _decode_compressed(f: IO[bytes], size: int, h: _PcdHeader) -> Callable[[str]
     csize, usize = (int(v) for v in np.frombuffer(f.read(8), dtype="<u4"))
     check_bytes(size - h.data_offset - 8, csize, "a compressed block")
     if usize != need:
-        raise FormatError(f"corrupt compressed PCD: block decompresses to {usize:,} bytes, "
-                          f"the header needs {need:,} for {npts:,} points")
+        raise FormatError(
+            f"corrupt compressed PCD: block decompresses to {usize:,} bytes, "
+            f"the header needs {need:,} for {npts:,} points"
+        )
     if need > 100 * csize + 1024:  # LZF expands at most ~88x: the header count is impossible
         raise FormatError(f"corrupt compressed PCD: {npts:,} points cannot come from {csize:,} compressed bytes")
     try:
@@ -187,7 +194,7 @@ def _decode_compressed(f: IO[bytes], size: int, h: _PcdHeader) -> Callable[[str]
     # binary_compressed stores each field for all points in turn (column-major)
     cols: dict[str, np.ndarray] = {}
     off = 0
-    for k, b, c in zip(h.keys, h.base, h.counts):
+    for k, b, c in zip(h.keys, h.base, h.counts, strict=True):
         arr = np.frombuffer(raw, dtype=b, count=npts * c, offset=off)
         cols[k] = arr.reshape(npts, c) if c > 1 else arr
         off += npts * b.itemsize * c
@@ -357,4 +364,3 @@ def write_pcd(
                 blocks.append(inten.astype(np.float64).reshape(-1, 1))
             np.savetxt(f, np.hstack(blocks), fmt=fmts, delimiter=" ")
     return Path(path)
-

@@ -45,7 +45,8 @@ def batch_records(rows: Iterable[BatchRow]) -> list[dict[str, Any]]:
             "inspection": it.inspection, "inspected_at": it.inspected_at, "fastener": it.fastener_key,
             **_position(it.position), "scan_id": r.scan_id, "scan": it.path, "sha256": r.sha256,
             "status": "ok" if good is not None else "failed", "failed_stage": r.failed_stage, "message": r.message,
-            "model_version": None if e is None else e.model_version, "feature_key": None if e is None else e.feature_key,
+            "model_version": None if e is None else e.model_version,
+            "feature_key": None if e is None else e.feature_key,
             "angle_deg": None if good is None else good.angle_deg, "std_deg": None if good is None else good.std_deg,
             "state": None if good is None else state_of(shown_angle(good)),
             "flags": "; ".join(e.flags) if e is not None else None,
@@ -68,7 +69,8 @@ def status_records(statuses: Iterable[FastenerStatus], inspected_at: str | None 
             **_position(r.fastener.position), "scan_id": r.scan_id, "scan": r.scan_path, "sha256": r.sha256,
             "status": "ok" if good is not None else ("failed" if e is not None else "pending"),
             "failed_stage": None if e is None else e.failed_stage, "message": None if e is None else e.message,
-            "model_version": None if e is None else e.model_version, "feature_key": None if e is None else e.feature_key,
+            "model_version": None if e is None else e.model_version,
+            "feature_key": None if e is None else e.feature_key,
             "angle_deg": None if good is None else good.angle_deg, "std_deg": None if good is None else good.std_deg,
             "state": s.state,
             "flags": "; ".join(e.flags) if e is not None else None, "previous_state": s.previous_state,
@@ -105,8 +107,9 @@ def csv_text(records: Sequence[Mapping[str, Any]], columns: Sequence[str] = COLU
     return buf.getvalue()
 
 
-def write_csv(path: str | os.PathLike[str], records: Sequence[Mapping[str, Any]],
-              columns: Sequence[str] = COLUMN_NAMES) -> Path:
+def write_csv(
+    path: str | os.PathLike[str], records: Sequence[Mapping[str, Any]], columns: Sequence[str] = COLUMN_NAMES
+) -> Path:
     """Write the records as CSV (atomically); returns the path."""
     return write_text(path, csv_text(records, columns))
 
@@ -131,5 +134,13 @@ def write_tables(stem: str | os.PathLike[str], records: Sequence[Mapping[str, An
     return [write_csv(s.with_name(s.name + ".csv"), records), write_parquet(s.with_name(s.name + ".parquet"), records)]
 
 
-__all__ = ["COLUMNS", "COLUMN_NAMES", "batch_records", "csv_text", "status_records", "write_csv", "write_parquet",
-           "write_tables"]
+__all__ = [
+    "COLUMNS",
+    "COLUMN_NAMES",
+    "batch_records",
+    "csv_text",
+    "status_records",
+    "write_csv",
+    "write_parquet",
+    "write_tables",
+]

@@ -13,7 +13,6 @@ workers that join later. Each task is a module-level function, so a remote worke
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
@@ -33,18 +32,13 @@ except ImportError:  # pragma: no cover - only without the declared dependency
 
 def init_line_worker(template_dir: str | None, cfg_json: str, feature_set: str) -> None:
     """``start_worker`` init: the template, config, feature set and cache keys of this process."""
-    from cpd_viewer.config import config_from_dict, config_hash
-    from cpd_viewer.template import load_template
-    from cpd_viewer.workspace.settings import feature_key, template_fingerprint
+    from cpd_viewer.workspace.extraction import worker_setup
 
-    cfg = config_from_dict(json.loads(cfg_json))
-    h = config_hash(cfg)
-    worker_state().update(template=load_template(template_dir), cfg=cfg, feature_set=feature_set,
-                          keys=(h, feature_key(h, feature_set)), line_setup=(template_dir, cfg_json, feature_set),
-                          type_dirs={}, type_templates={}, fingerprints={None: template_fingerprint(template_dir)})
+    state = worker_setup(template_dir, cfg_json, feature_set)
+    worker_state().update(state, line_setup=(template_dir, cfg_json, feature_set))
 
 
-class LineWorkerPlugin(_WorkerPlugin):  # type: ignore[misc,valid-type]
+class LineWorkerPlugin(_WorkerPlugin):
     """Sets up each dask worker for one batch config (``init_line_worker``).
 
     Args:
@@ -137,9 +131,17 @@ def scan_task(path: str, units: str, known: frozenset[str] | set[str]) -> HashRe
     if h.sha256 is None or h.sha256 in known:
         return h
     c = compute_scan(path, h.sha256, units)
-    return ComputeResult(c.path, c.sha256, c.entries, c.seconds + h.seconds, c.worker_pid,
-                         c.cpu_seconds + h.cpu_seconds)
+    return ComputeResult(
+        c.path, c.sha256, c.entries, c.seconds + h.seconds, c.worker_pid, c.cpu_seconds + h.cpu_seconds
+    )
 
 
-__all__ = ["ComputeResult", "HashResult", "LineWorkerPlugin", "compute_scan", "hash_scan", "init_line_worker",
-           "scan_task"]
+__all__ = [
+    "ComputeResult",
+    "HashResult",
+    "LineWorkerPlugin",
+    "compute_scan",
+    "hash_scan",
+    "init_line_worker",
+    "scan_task",
+]

@@ -55,11 +55,15 @@ class BatchModels:
     @property
     def n_features(self) -> int:
         """Inputs the models take."""
-        m = self.absolute[1] if self.absolute is not None else self.relative[1]  # type: ignore[index]
-        return int(m.n_features_in_)
+        if self.absolute is not None:
+            return int(self.absolute[1].n_features_in_)
+        if self.relative is not None:
+            return int(self.relative[1].n_features_in_)
+        raise ModelError(f"batch models of v{self.version} hold no model")
 
-    def predict(self, X: np.ndarray, fastener_ids: list[str | None]
-                ) -> tuple[list[tuple[float, float] | None], list[tuple[float, float, int] | None]]:
+    def predict(
+        self, X: np.ndarray, fastener_ids: list[str | None]
+    ) -> tuple[list[tuple[float, float] | None], list[tuple[float, float, int] | None]]:
         """Per row of ``X`` (cached base vectors): the absolute (angle, std) and the relative
         (angle, std, reference scan id) estimates, None where there is none."""
         n = len(X)
@@ -69,13 +73,13 @@ class BatchModels:
             return absolute, relative
         if self.absolute is not None:
             mean, std = self.absolute[1].predict_with_uncertainty(X)
-            absolute = [(float(a), float(s)) for a, s in zip(np.atleast_1d(mean), np.atleast_1d(std))]
+            absolute = [(float(a), float(s)) for a, s in zip(np.atleast_1d(mean), np.atleast_1d(std), strict=True)]
         if self.relative is not None:
             rows = [i for i, f in enumerate(fastener_ids) if f is not None and f in self.refs]
             if rows:
                 Xr = np.stack([X[i] - self.refs[fastener_ids[i]][1] for i in rows])  # type: ignore[index]
                 mean, std = self.relative[1].predict_with_uncertainty(Xr)
-                for i, a, s in zip(rows, np.atleast_1d(mean), np.atleast_1d(std)):
+                for i, a, s in zip(rows, np.atleast_1d(mean), np.atleast_1d(std), strict=True):
                     ref = self.refs[fastener_ids[i]][0]  # type: ignore[index]
                     relative[i] = (float(ref.angle_deg + a), float(s), int(ref.scan_id))
         return absolute, relative
@@ -93,8 +97,10 @@ def batch_models(ws: Workspace) -> BatchModels:
 
     rec = ws.active_model()
     if rec is None:
-        raise CpdError(f"{ws.root}: no model for feature set {ws.model_features!r} under config {ws.config_hash}: "
-                       "label and retrain first (cpd-viewer serve), then run the batch")
+        raise CpdError(
+            f"{ws.root}: no model for feature set {ws.model_features!r} under config {ws.config_hash}: "
+            "label and retrain first (cpd-viewer serve), then run the batch"
+        )
     model = ws.load_model(rec.version)
     if model is None:
         raise ModelError(f"{ws.root}: model v{rec.version} has no file")
@@ -102,10 +108,15 @@ def batch_models(ws: Workspace) -> BatchModels:
     out = BatchModels(rec.version, fs)
     if is_relative(fs):
         out.relative = (rec.version, model, fs)
-        want = lambda name: name == base_feature_set(fs)
+
+        def want(name: str) -> bool:  # the absolute partner of a relative model
+            return name == base_feature_set(fs)
     else:
         out.absolute = (rec.version, model)
-        want = lambda name: is_relative(name) and base_feature_set(name) == fs
+
+        def want(name: str) -> bool:  # the relative partner of an absolute model
+            return is_relative(name) and base_feature_set(name) == fs
+
     for r in reversed(ws.store.list_models()):  # the newest partner whose files are whole
         name = model_feature_set(r)
         if r.config_hash != h or not want(name) or r.path is None:

@@ -34,6 +34,8 @@ DEFAULT_MAX_ITER = {"lm": 100, "lbfgs": 1000, "adam": 300}
 default is 1000, reached only when validation keeps improving."""
 DEFAULT_PATIENCE = {"lm": 6, "lbfgs": 20, "adam": 20}
 """Early-stopping patience per trainer when ``patience`` is None (LM: MATLAB's ``max_fail = 6``)."""
+
+
 def angle_to_state(angle_deg: npt.ArrayLike) -> FloatArray:
     """Continuous tightness state ``1 + angle / 45`` (0 deg -> 1, 270 deg -> 7); not clipped."""
     return 1.0 + np.asarray(angle_deg, dtype=np.float64) / DEG_PER_STATE
@@ -145,6 +147,13 @@ def _training_set_id(X: FloatArray, y: FloatArray, groups: Any, w: FloatArray | 
 class _Estimator:
     """``get_params`` / ``set_params`` from the ``__init__`` signature, and the derived outputs."""
 
+    metrics_: dict[str, Any]
+    """Fit metrics (training and validation RMSE, fit time, ...), or a model file's."""
+    training_set_id_: str | None
+    """Hash of the training arrays (None when a model file does not record it)."""
+    metadata_: dict[str, Any]
+    """The JSON sidecar of the model file it was loaded from (``load_model``)."""
+
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         """Hyperparameters as passed to ``__init__``."""
         names = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
@@ -171,7 +180,9 @@ class _Estimator:
     def __repr__(self) -> str:
         sig = inspect.signature(type(self).__init__).parameters
         args = [
-            f"{k}={v!r}" for k, v in self.get_params(deep=False).items() if sig[k].default is inspect.Parameter.empty or v != sig[k].default
+            f"{k}={v!r}"
+            for k, v in self.get_params(deep=False).items()
+            if sig[k].default is inspect.Parameter.empty or v != sig[k].default
         ]
         return f"{type(self).__name__}({', '.join(args)})"
 
@@ -212,8 +223,12 @@ class _Estimator:
         Returns:
             The weights path.
         """
+        from cpd_viewer.model.ensemble import EnsembleRegressor
         from cpd_viewer.model.persist import save_model
+        from cpd_viewer.model.regressor import AngleRegressor
 
+        if not isinstance(self, AngleRegressor | EnsembleRegressor):
+            raise TypeError(f"{type(self).__name__} has no model file format")
         return save_model(self, Path(path), config=config, metadata=metadata)
 
 

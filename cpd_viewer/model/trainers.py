@@ -172,7 +172,15 @@ class _Monitor:
             self.best_train, self.best_epoch = tl, epoch
             self.best_params = params.clone()
         self.history.append(
-            {"epoch": epoch, "train_loss": tl, "val_loss": vl, "mu": mu, "lr": lr, "trials": trials, "cholesky": cholesky}
+            {
+                "epoch": epoch,
+                "train_loss": tl,
+                "val_loss": vl,
+                "mu": mu,
+                "lr": lr,
+                "trials": trials,
+                "cholesky": cholesky,
+            }
         )
         if self.callback is not None:
             ys = self.data.y_std
@@ -274,10 +282,7 @@ def train_lm(
         trials = 0
         while mu <= mu_max:
             trials += 1
-            if use_sample:
-                delta = system.step(mu)
-            else:
-                delta = lm.lm_step_weight_space(J, r, theta, mu, lam)
+            delta = system.step(mu) if use_sample else lm.lm_step_weight_space(J, r, theta, mu, lam)
             if delta is not None:
                 new_params = Params.from_flat(theta + delta, n, p)
                 new_lin, new_r, new_obj = evaluate(new_params)

@@ -18,7 +18,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TypeVar
 
@@ -33,7 +33,7 @@ Migrations = Sequence[Sequence[str]]
 
 def utc_now() -> str:
     """Current UTC time, ISO 8601 with milliseconds and a ``Z`` suffix: ``2026-05-09T07:35:25.123Z``."""
-    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    return datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 class Database:
@@ -135,7 +135,9 @@ class Database:
         version = db.execute("PRAGMA user_version").fetchone()[0]
         n_objects = db.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
         if app_id != application_id and (app_id != 0 or version != 0 or n_objects != 0):
-            raise StoreError(f"{self.path}: a SQLite file, but not a cpd_viewer {self.kind} (application_id {app_id:#x})")
+            raise StoreError(
+                f"{self.path}: a SQLite file, but not a cpd_viewer {self.kind} (application_id {app_id:#x})"
+            )
         if version > current:
             raise StoreError(
                 f"{self.path}: schema v{version} is newer than this cpd_viewer understands (v{current}); "

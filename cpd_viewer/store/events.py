@@ -16,6 +16,7 @@ from ._base import (
     check_direction,
     check_name,
     check_opt_float,
+    inserted_id,
     label_of,
 )
 from ._sqlite import utc_now
@@ -64,7 +65,8 @@ class EventsMixin(StoreBase):
         row = (
             int(scan_id), check_angle(angle_deg), check_direction(direction), check_name(annotator, "annotator"),
             utc_now(), check_name(config_hash, "config_hash"), None if model_version is None else int(model_version),
-            check_opt_float(suggestion_deg, "suggestion_deg"), check_opt_float(suggestion_std_deg, "suggestion_std_deg", nonneg=True),
+            check_opt_float(suggestion_deg, "suggestion_deg"),
+            check_opt_float(suggestion_std_deg, "suggestion_std_deg", nonneg=True),
             int(bool(blind)), note,
         )  # fmt: skip
         with self._db.transaction() as db:
@@ -75,7 +77,7 @@ class EventsMixin(StoreBase):
                    VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 'label')""",
                 row,
             )
-        return int(cur.lastrowid)
+        return inserted_id(cur)
 
     def _current_label(self, db: sqlite3.Connection, scan_id: int) -> LabelEvent | None:
         row = db.execute(f"SELECT {LABEL_FIELDS} FROM current_labels WHERE scan_id = ?", (int(scan_id),)).fetchone()
@@ -151,10 +153,11 @@ class EventsMixin(StoreBase):
         with self._db.transaction() as db:
             self._require_scan(db, scan_id)
             cur = db.execute(
-                "INSERT INTO flag_events (scan_id, flag, clears, reason, annotator, created_at) VALUES (?, ?, ?, ?, ?, ?)",
+                "INSERT INTO flag_events (scan_id, flag, clears, reason, annotator, created_at) "
+                "VALUES (?, ?, ?, ?, ?, ?)",
                 row,
             )
-        return int(cur.lastrowid)
+        return inserted_id(cur)
 
     def current_flags(self, scan_id: int) -> dict[str, FlagEvent]:
         """The flags raised and not cleared: flag -> the event that raised it last."""

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cpd_viewer.jsonable import dumps
 from cpd_viewer.errors import StoreError
+from cpd_viewer.jsonable import dumps
 
 from ._sqlite import Database, utc_now
 
@@ -207,17 +207,20 @@ class FeatureCache:
 
     def put_many(self, entries: Iterable[CacheEntry]) -> int:
         """Store several entries in one transaction (all or none). Returns how many."""
-        rows = []
+        # sha256, config_hash, ok, n, failed_stage, message, diagnostics, created_at, features
+        rows: list[tuple[str, str, int, int, str | None, str | None, str, str, bytes | None]] = []
         now = utc_now()
         for e in entries:
             _check_key(e.sha256, e.config_hash)
             if e.failed_stage is None:
                 vec = self._vector(e.features)
-                rows.append((e.sha256, e.config_hash, 1, vec.size, None, None, dumps_json(e.diagnostics), now,
-                             vec.tobytes()))
+                rows.append(
+                    (e.sha256, e.config_hash, 1, vec.size, None, None, dumps_json(e.diagnostics), now, vec.tobytes())
+                )
             else:
-                rows.append((e.sha256, e.config_hash, 0, 0, e.failed_stage, e.message, dumps_json(e.diagnostics),
-                             now, None))
+                rows.append(
+                    (e.sha256, e.config_hash, 0, 0, e.failed_stage, e.message, dumps_json(e.diagnostics), now, None)
+                )
         with self._db.transaction() as db:
             db.executemany(
                 """INSERT INTO entries (sha256, config_hash, ok, n, failed_stage, message, diagnostics,
@@ -308,7 +311,8 @@ class FeatureCache:
                 present.update(
                     r[0]
                     for r in db.execute(
-                        f"SELECT sha256 FROM entries WHERE config_hash = ? AND sha256 IN ({marks})", (config_hash, *chunk)
+                        f"SELECT sha256 FROM entries WHERE config_hash = ? AND sha256 IN ({marks})",
+                        (config_hash, *chunk),
                     )
                 )
         return [k for k in keys if k not in present]
@@ -352,13 +356,18 @@ class FeatureCache:
         """
         keys = list(dict.fromkeys(sha256s))
         entries = self.get_many(keys, config_hash)
-        kept, rows, failed, missing = [], [], {}, []
+        kept: list[str] = []
+        rows: list[np.ndarray] = []
+        failed: dict[str, str] = {}
+        missing: list[str] = []
         for k in keys:
             e = entries.get(k)
             if e is None:
                 missing.append(k)
             elif not e.ok:
                 failed[k] = f"{e.failed_stage}: {e.message}"
+            elif e.features is None:  # cannot happen: an ok entry is stored with its vector
+                raise StoreError(f"{self.path}: entry {k} under config {config_hash} is ok but has no features")
             else:
                 kept.append(k)
                 rows.append(e.features)

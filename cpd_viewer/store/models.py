@@ -15,6 +15,7 @@ from ._base import (
     StoreBase,
     check_name,
     check_opt_float,
+    inserted_id,
     model_of,
 )
 from ._sqlite import utc_now
@@ -84,7 +85,7 @@ class ModelsMixin(StoreBase):
                    VALUES (?, ?, ?, ?, ?, ?, ?, ?)""",
                 row,
             )
-            version = int(cur.lastrowid)
+            version = inserted_id(cur)
             if activate:
                 self._set_setting(db, ACTIVE_MODEL_KEY, str(version))
         return version
@@ -99,7 +100,6 @@ class ModelsMixin(StoreBase):
         """Every registered model, oldest first."""
         with self._db.read() as db:
             return [model_of(r) for r in db.execute(f"SELECT {MODEL_FIELDS} FROM models ORDER BY version")]
-
 
     def set_active_model(self, version: int | None) -> None:
         """Choose the model used for suggestions (None: no model).
@@ -148,7 +148,8 @@ class ModelsMixin(StoreBase):
             if unknown:
                 raise StoreError(f"{self.path}: predictions for unknown scan id(s) {unknown[:5]}")
             db.executemany(
-                """INSERT INTO predictions (scan_id, model_version, angle_deg, std_deg, created_at) VALUES (?, ?, ?, ?, ?)
+                """INSERT INTO predictions (scan_id, model_version, angle_deg, std_deg, created_at)
+                   VALUES (?, ?, ?, ?, ?)
                    ON CONFLICT (scan_id, model_version) DO UPDATE SET angle_deg = excluded.angle_deg,
                        std_deg = excluded.std_deg, created_at = excluded.created_at""",
                 rows,
@@ -160,7 +161,8 @@ class ModelsMixin(StoreBase):
         with self._db.read() as db:
             mv = self._active_version(db) if model_version is None else int(model_version)
             rows = db.execute(
-                "SELECT scan_id, model_version, angle_deg, std_deg, created_at FROM predictions WHERE model_version = ?",
+                "SELECT scan_id, model_version, angle_deg, std_deg, created_at FROM predictions "
+                "WHERE model_version = ?",
                 (mv,),
             ).fetchall()
         return {r[0]: Prediction(*r) for r in rows}

@@ -83,7 +83,7 @@ class FastenerVariation:
     """Clip deflection already present at 0 degrees (mm)."""
 
     @classmethod
-    def draw(cls, rng: np.random.Generator, cfg: FastenerConfig) -> "FastenerVariation":
+    def draw(cls, rng: np.random.Generator, cfg: FastenerConfig) -> FastenerVariation:
         """Draw a fastener's variation from ``rng`` (the order of draws is part of the format)."""
 
         def u(tol: float) -> float:
@@ -113,7 +113,7 @@ class FastenerVariation:
         )
 
     @classmethod
-    def nominal(cls, cfg: FastenerConfig) -> "FastenerVariation":
+    def nominal(cls, cfg: FastenerConfig) -> FastenerVariation:
         """No variation: every value at its nominal (mid-range) value."""
         mid = lambda r: 0.5 * (r[0] + r[1])  # noqa: E731
         return cls(
@@ -214,7 +214,7 @@ class Fastener:
         self.T_template_block = self._place_block()
         self.block_top_z = g.BLOCK_MAX[2] + v.block_height_mm
         # A flange is part of the bolt: centred on its axis. A separate washer sits in its clearance.
-        self.washer_center = (np.zeros(2) if cfg.washer == "flange" else np.array([v.washer_dx_mm, v.washer_dy_mm]))
+        self.washer_center = np.zeros(2) if cfg.washer == "flange" else np.array([v.washer_dx_mm, v.washer_dy_mm])
         # --- the free clip ----------------------------------------------------------------------
         t_max = cfg.max_travel_mm
         self.free_gap_mm = v.arch_lambda * (t_max + v.preload_mm) + v.arch_gap_at_max_mm
@@ -225,6 +225,8 @@ class Fastener:
         T_template_clip = make_transform(_rz(v.clip_yaw_deg), [v.clip_dx_mm, v.clip_dy_mm, 0.0])
         pts = transform_points(T_template_clip, cl.points)
         self.s = cl.s
+        if cl.knot_s is None:  # clip_centerline always records where its knots are
+            raise RuntimeError("clip_centerline returned no knot positions")
         self._apex_guess = int(np.argmin(np.abs(cl.s - cl.knot_s[self._ctrl_idx["apex"]])))
         pts = self._seat_toes(pts)
         self.sections = self._find_sections(pts)
@@ -496,8 +498,12 @@ class Fastener:
         out_meshes: dict[str, list[trimesh.Trimesh]] = {}
         if meshes:
             side, caps = g.tube_meshes(pts, r, cfg.tube_segments)
-            out_meshes = {**self.static_meshes, **self._bolt_meshes(washer_bottom, bolt_top), "rod": [side],
-                          "rod_end": [caps]}
+            out_meshes = {
+                **self.static_meshes,
+                **self._bolt_meshes(washer_bottom, bolt_top),
+                "rod": [side],
+                "rod_end": [caps],
+            }
         return FastenerState(
             true_angle_deg=float(true_angle_deg),
             direction=direction,

@@ -30,12 +30,12 @@ import tarfile
 import tempfile
 import time
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path, PurePosixPath
 from typing import IO, Any
 
 from cpd_viewer import __version__
-from cpd_viewer.atomic import atomic_write, write_bytes
+from cpd_viewer.atomic import atomic_write, fsync_dir, write_bytes
 from cpd_viewer.errors import CpdError, one_line
 from cpd_viewer.store import DB_FILE, FeatureCache, LabelStore
 from cpd_viewer.store.features import CACHE_FILE
@@ -71,8 +71,10 @@ class BackupReport:
 
     def summary(self) -> str:
         """One line for the CLI."""
-        s = (f"{self.path}: {self.files} files, {self.bytes / 1e6:.1f} MB; {self.scans} scans, {self.labels} labels, "
-             f"{self.models} models")
+        s = (
+            f"{self.path}: {self.files} files, {self.bytes / 1e6:.1f} MB; {self.scans} scans, {self.labels} labels, "
+            f"{self.models} models"
+        )
         if self.features:
             s += ", feature cache"
         if self.scan_files:
@@ -164,7 +166,8 @@ def backup_workspace(
             p = Path(row.scan.path)
             full = (p if p.is_absolute() else rootp / p).resolve()
             if not full.is_relative_to(rootp) or not full.is_file():
-                rep.skipped.append(f"scan {row.scan.id}: {row.scan.path} is {'missing' if full.is_relative_to(rootp) else 'outside the workspace'}")
+                why = "missing" if full.is_relative_to(rootp) else "outside the workspace"
+                rep.skipped.append(f"scan {row.scan.id}: {row.scan.path} is {why}")
                 continue
             members.append((full.relative_to(rootp).as_posix(), full))
             rep.scan_files += 1
@@ -174,7 +177,7 @@ def backup_workspace(
             files[arc] = {"sha256": sha, "size": size}
         rep.files, rep.bytes = len(files), sum(f["size"] for f in files.values())
         manifest = {
-            "format": BACKUP_FORMAT, "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "format": BACKUP_FORMAT, "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "cpd_viewer_version": __version__, "workspace": str(rootp), "name": settings.name,
             "scans": rep.scans, "labels": rep.labels, "models": rep.models, "features": rep.features,
             "scan_files": rep.scan_files, "skipped": rep.skipped, "files": files,
@@ -198,7 +201,7 @@ class _BytesReader:
     def read(self, n: int = -1) -> bytes:
         """Up to ``n`` bytes (all that is left when negative)."""
         end = len(self._data) if n < 0 else self._pos + n
-        out = self._data[self._pos:end]
+        out = self._data[self._pos : end]
         self._pos += len(out)
         return out
 
@@ -250,8 +253,16 @@ def restore_workspace(archive: str | os.PathLike[str], dest: str | os.PathLike[s
     try:
         try:
             _extract(src, tmp)
-        except (OSError, EOFError, tarfile.TarError, json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError,
-                ValueError) as err:
+        except (
+            OSError,
+            EOFError,
+            tarfile.TarError,
+            json.JSONDecodeError,
+            UnicodeDecodeError,
+            KeyError,
+            TypeError,
+            ValueError,
+        ) as err:
             raise WorkspaceError(f"{src}: not a readable cpd_viewer backup ({one_line(err)})") from err
         _verify(tmp)
         for sub in SUBDIRS:
@@ -263,22 +274,8 @@ def restore_workspace(archive: str | os.PathLike[str], dest: str | os.PathLike[s
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    _fsync_dir(target.parent)
+    fsync_dir(target.parent)
     return target
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Make the directory rename durable (a no-op where the OS refuses to fsync a directory)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _extract(src: Path, tmp: Path) -> None:

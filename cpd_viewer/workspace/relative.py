@@ -46,8 +46,11 @@ def relative_arrays(ta: TrainingArrays, store: LabelStore, cache: FeatureCache, 
     for i, g in enumerate(ta.groups):
         hit = refs.get(str(g))
         if hit is None:
-            why = ("its reference scan has no features yet" if str(g) in all_refs
-                   else f"fastener {g} has no reference scan (mark one)")
+            why = (
+                "its reference scan has no features yet"
+                if str(g) in all_refs
+                else f"fastener {g} has no reference scan (mark one)"
+            )
             excluded[int(ta.scan_ids[i])] = why
             continue
         ref, xr = hit
@@ -55,13 +58,20 @@ def relative_arrays(ta: TrainingArrays, store: LabelStore, cache: FeatureCache, 
         X.append(np.asarray(ta.X[i], np.float64) - xr)
         y.append(float(ta.y[i]) - ref.angle_deg)
     idx = np.asarray(keep, np.int64)
-    return replace(ta, X=np.asarray(X, np.float64).reshape(len(keep), ta.X.shape[1] if ta.X.ndim == 2 else 0),
-                   y=np.asarray(y, np.float64), groups=ta.groups[idx], directions=ta.directions[idx],
-                   scan_ids=ta.scan_ids[idx], excluded=dict(sorted(excluded.items())))
+    return replace(
+        ta,
+        X=np.asarray(X, np.float64).reshape(len(keep), ta.X.shape[1] if ta.X.ndim == 2 else 0),
+        y=np.asarray(y, np.float64),
+        groups=ta.groups[idx],
+        directions=ta.directions[idx],
+        scan_ids=ta.scan_ids[idx],
+        excluded=dict(sorted(excluded.items())),
+    )
 
 
-def relative_input(store: LabelStore, cache: FeatureCache, key: str, fastener_id: str | None,
-                   x: np.ndarray) -> tuple[np.ndarray, Reference] | str:
+def relative_input(
+    store: LabelStore, cache: FeatureCache, key: str, fastener_id: str | None, x: np.ndarray
+) -> tuple[np.ndarray, Reference] | str:
     """(x - the reference's vector, the reference) for one scan, or why there is none."""
     if not fastener_id:
         return "the scan has no fastener id, so no reference"
@@ -84,7 +94,7 @@ def predict_all_relative(store: LabelStore, cache: FeatureCache, model, version:
     refs = reference_vectors(store, cache, key)
     row_of = {r.scan.sha256: r.scan for r in scans}
     rows, Xr, base = [], [], []
-    for sha, x in zip(m.sha256, m.X):
+    for sha, x in zip(m.sha256, m.X, strict=True):
         s = row_of[sha]
         hit = refs.get(str(s.fastener_id)) if s.fastener_id else None
         if hit is None:
@@ -95,7 +105,9 @@ def predict_all_relative(store: LabelStore, cache: FeatureCache, model, version:
     if not rows:
         return 0
     mean, std = model.predict_with_uncertainty(np.asarray(Xr, np.float64))
-    return store.put_predictions(version, [(i, float(b + a), float(sd)) for i, b, a, sd in zip(rows, base, mean, std)])
+    return store.put_predictions(
+        version, [(i, float(b + a), float(sd)) for i, b, a, sd in zip(rows, base, mean, std, strict=True)]
+    )
 
 
 __all__ = ["predict_all_relative", "reference_vectors", "relative_arrays", "relative_input"]

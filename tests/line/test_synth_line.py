@@ -28,7 +28,7 @@ def test_plan_is_deterministic_and_has_the_promised_mix():
     assert {s["direction"] for s in first if s["angle_deg"] < 270} == {"loosen"}
     drops = [s["loosened_states"] for s in second if s["loosened_states"]]
     assert len(drops) == 8 and 1 in drops and any(d > 1 for d in drops)
-    for a, b in zip(first, second):  # only the loosened ones changed, by their drop
+    for a, b in zip(first, second, strict=True):  # only the loosened ones changed, by their drop
         if b["loosened_states"]:
             assert a["angle_deg"] == 270 and b["angle_deg"] == 270 - 45 * b["loosened_states"] and not b["failure"]
             assert not a["failure"]
@@ -42,8 +42,14 @@ def test_plan_is_deterministic_and_has_the_promised_mix():
 
 def test_positions_and_names():
     spec = LineSpec(sleepers=2, km0=100.0)
-    assert position_of(spec, 5) == {"line": "L1", "track": "1", "km": 100.0006, "sleeper": 1, "side": "left",
-                                    "position": "gauge"}
+    assert position_of(spec, 5) == {
+        "line": "L1",
+        "track": "1",
+        "km": 100.0006,
+        "sleeper": 1,
+        "side": "left",
+        "position": "gauge",
+    }
     assert scan_name(spec, 7, "pcd") == "L1_km100.000600_s0001_right_field.pcd"
     with pytest.raises(ValueError, match="sleepers"):
         LineSpec(sleepers=0)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
@@ -86,7 +86,8 @@ def test_undo_walks_back_and_redo_is_a_new_label(store: LabelStore) -> None:
 
     history = store.label_history(s)
     assert [(e.kind, e.angle_deg, e.retracts) for e in history] == [
-        ("label", 90, None), ("label", 135, None), ("retract", 135, second), ("retract", 90, first), ("label", 180, None),
+        ("label", 90, None), ("label", 135, None), ("retract", 135, second), ("retract", 90, first),
+        ("label", 180, None),
     ]  # fmt: skip
     assert [e.id for e in history] == sorted(e.id for e in history)
     assert [_utc(e.created_at) for e in history] == sorted(_utc(e.created_at) for e in history)
@@ -258,7 +259,10 @@ def test_configs(store: LabelStore) -> None:
 def test_training_set_excludes_bad_and_failed(small) -> None:
     rows = small.store.training_set()
     assert [small.s.index(r.scan_id) for r in rows] == [0, 1, 3, 6]  # s2 is bad_scan
-    assert [(r.angle_deg, r.direction, r.fastener_id) for r in rows][:2] == [(90, "tighten", "f0"), (180, "loosen", "f0")]
+    assert [(r.angle_deg, r.direction, r.fastener_id) for r in rows][:2] == [
+        (90, "tighten", "f0"),
+        (180, "loosen", "f0"),
+    ]
     assert [small.s.index(r.scan_id) for r in small.store.training_set(CFG)] == [0, 1, 6]  # s3 failed under CFG
     assert [small.s.index(r.scan_id) for r in small.store.training_set(CFG, include_unsure=False)] == [0, 6]
     a = LabelStore.training_set_id(rows)
@@ -278,4 +282,4 @@ def test_stage_status(small) -> None:
 def test_timestamps_are_utc_iso8601(small) -> None:
     store = small.store
     for e in store.label_history(small.s[0]) + store.flag_history(small.s[1]):
-        assert abs((datetime.now(timezone.utc) - _utc(e.created_at)).total_seconds()) < 600
+        assert abs((datetime.now(UTC) - _utc(e.created_at)).total_seconds()) < 600

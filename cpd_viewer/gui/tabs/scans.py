@@ -87,15 +87,15 @@ class ScanBrowser:
             lo = max(0, min(pos - MAX_OPTIONS // 2, len(rows) - MAX_OPTIONS))
             window = rows[lo : lo + MAX_OPTIONS]
             titles = [panels.scan_title(r) for r in window]
-            self.option_ids = dict(zip(titles, (r.scan.id for r in window)))
+            self.option_ids = dict(zip(titles, (r.scan.id for r in window), strict=True))
             current = next((t for t, i in self.option_ids.items() if i == s.scan_id), None)
             with s.quiet():
                 if titles:
                     self.scan_dd.options = tuple(titles) if current else ("(not in this filter)", *titles)
-                    self.scan_dd.value = current or "(not in this filter)"
+                    self.scan_dd.value = current or "(not in this filter)"  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
                 else:
                     self.scan_dd.options = ("(no scans)",)
-                    self.scan_dd.value = "(no scans)"
+                    self.scan_dd.value = "(no scans)"  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
             self.refresh_counts()
             if s.scan_id is not None:
                 s.row = next((r for r in rows if r.scan.id == s.scan_id), None) or s.row_of(s.scan_id)
@@ -113,8 +113,10 @@ class ScanBrowser:
         """The scan header (id, file, fastener, label, flags)."""
         info = panels.scan_info_markdown(row, n_points, units)
         if self.s.context.template_changed:
-            info = ("⚠ **The fastener template changed since this workspace was made**: cached features and "
-                    "models may be stale (re-extract, retrain).\n\n") + info
+            info = (
+                "⚠ **The fastener template changed since this workspace was made**: cached features and "
+                "models may be stale (re-extract, retrain).\n\n"
+            ) + info
         self.info_md.content = info
 
     def _scan_chosen(self) -> None:
@@ -130,8 +132,9 @@ class ScanBrowser:
         else:
             self.next_useful()
 
-    def neighbour(self, step: int, of: int | None = None, *, wrap: bool = False,
-                  exclude: set[int] | frozenset[int] = frozenset()) -> int | None:
+    def neighbour(
+        self, step: int, of: int | None = None, *, wrap: bool = False, exclude: set[int] | frozenset[int] = frozenset()
+    ) -> int | None:
         """The scan ``step`` places from ``of`` (default: the current scan) in the filter, or None.
 
         Args:
