@@ -27,7 +27,9 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
           "description": str, "spec": {"method", "k", "p"}, "n_features": int,
           "n_scans_valid": int, "n_scans_failed": int,
           "big_errors": {"threshold_states": 2, "n": predictions more than 2 states off, "unflagged":
-                         those whose scan carried no plausibility flag, "n_flagged_predictions",
+                         those with no flag of any kind (the scan's plausibility flags, a
+                         low-confidence model, an ambiguous feature value), "n_flagged_predictions",
+                         "n_low_confidence_predictions", "n_ambiguous_predictions",
                          "unflagged_examples": [str]},
           "failures": {"count", "by_stage": {stage: n}, "examples": [str]},
           "summary": {metric: {"mean", "std", "min", "max"}} for rmse_states, rmse_deg, rmse_mm,
@@ -46,7 +48,8 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
                           model's stated uncertainty (mean over repetitions) or null,
                           "uncertainty_deg_mean"},
           "predictions": {"columns": ["rep", "scan_id", "fastener", "angle_deg", "direction",
-                                      "repeat", "pred_deg", "true_angle_deg", "low_confidence"],
+                                      "repeat", "pred_deg", "true_angle_deg", "low_confidence",
+                                      "ambiguous", "neighbour_spread_deg"],
                           "rows": [[...]]}
       }},
       "paper": {"table4_rmse_states": {...}, "table3_rmse_states": {...}}
@@ -67,6 +70,7 @@ from typing import Any
 import numpy as np
 
 from cpd_viewer.config import PipelineConfig
+from cpd_viewer.evaluation.ambiguity import ambiguous, neighbour_label_spread
 from cpd_viewer.evaluation.extract import FeatureSpec, FeatureTable
 from cpd_viewer.evaluation.methods import get_method
 from cpd_viewer.evaluation.metrics import ANGLES_DEG, compute_metrics
@@ -271,6 +275,11 @@ def evaluate_method(
             )
         low_conf = sigma is not None and sigma > LOW_CONFIDENCE_STATES * 45.0
         rec["low_confidence"] = bool(low_conf)
+        # A feature value the training set saw at states far apart (a folded signal) is flagged
+        # per prediction, whatever the model's overall confidence (``ambiguity``).
+        spread = neighbour_label_spread(X[pos[tr]], angle[tr], X[pos[te]])
+        amb = ambiguous(spread)
+        rec["n_ambiguous"] = int(amb.sum())
         reps.append(rec)
         for j, i in enumerate(te):
             rows.append(
@@ -284,6 +293,8 @@ def evaluate_method(
                     float(pred[j]),
                     None if not math.isfinite(true_angle[i]) else float(true_angle[i]),
                     bool(low_conf),
+                    bool(amb[j]),
+                    round(float(spread[j]), 2),
                 ]
             )
         if on_fit is not None:
@@ -342,7 +353,7 @@ def evaluate_method(
     flagged_items = table.flags.get(entry.spec, {})
     big = [row for row in rows if abs(row[6] - row[3]) > BIG_ERROR_STATES * 45.0]
     item_of = {it.scan_id: i for i, it in enumerate(items)}
-    unflagged = [row for row in big if item_of[row[1]] not in flagged_items and not row[8]]
+    unflagged = [row for row in big if item_of[row[1]] not in flagged_items and not row[8] and not row[9]]
     covs = [rp["coverage_2sigma"] for rp in reps if rp.get("coverage_2sigma") is not None]
     big_errors = {
         "threshold_states": BIG_ERROR_STATES,
@@ -350,6 +361,7 @@ def evaluate_method(
         "unflagged": len(unflagged),
         "n_flagged_predictions": sum(1 for row in rows if item_of[row[1]] in flagged_items),
         "n_low_confidence_predictions": sum(1 for row in rows if row[8]),
+        "n_ambiguous_predictions": sum(1 for row in rows if row[9]),
         "unflagged_examples": [f"{row[1]}: label {row[3]:.0f}, predicted {row[6]:.1f} deg" for row in unflagged[:5]],
     }
     return _nan_to_none(
@@ -386,6 +398,8 @@ def evaluate_method(
                     "pred_deg",
                     "true_angle_deg",
                     "low_confidence",
+                    "ambiguous",
+                    "neighbour_spread_deg",
                 ],
                 "rows": rows,
             },

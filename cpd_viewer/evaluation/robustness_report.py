@@ -61,6 +61,30 @@ def robustness_markdown_table(result: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def big_errors_markdown_table(result: dict[str, Any]) -> str:
+    """Markdown: method x world, 'predictions > 2 states off / those with no flag', and per
+    world the predictions flagged (scan plausibility, low-confidence model, ambiguous value)."""
+    methods, worlds, cells = robustness_rows(result)
+    rows = ["| method | " + " | ".join(worlds) + " |", "|---|" + "---:|" * len(worlds)]
+    for m in methods:
+        out = []
+        for w in worlds:
+            big = (cells.get((m, w)) or {}).get("big_errors")
+            if not big:
+                out.append("-")
+                continue
+            n_pred = (cells[(m, w)].get("pooled") or {}).get("n") or 0
+            flags = [
+                ("scan", big.get("n_flagged_predictions", 0)),
+                ("low-conf", big.get("n_low_confidence_predictions", 0)),
+                ("ambiguous", big.get("n_ambiguous_predictions", 0)),
+            ]
+            shown = ", ".join(f"{k} {v}" for k, v in flags if v)
+            out.append(f"{big['n']} / **{big['unflagged']}**" + (f" ({shown} of {n_pred})" if shown else ""))
+        rows.append(f"| {m} | " + " | ".join(out) + " |")
+    return "\n".join(rows)
+
+
 def cross_markdown_table(result: dict[str, Any]) -> str:
     """Markdown: train world -> test world, RMSE states per method."""
     if not result.get("cross"):
@@ -78,7 +102,12 @@ def cross_markdown_table(result: dict[str, Any]) -> str:
         vals = []
         for r in result["cross"]:
             c = r["methods"].get(m, {})
-            vals.append(_f(c.get("metrics", {}).get("rmse_states")) if "metrics" in c else "skipped")
+            if "metrics" not in c:
+                vals.append("skipped")
+                continue
+            big = c.get("big_errors") or {}
+            warn = f" ({big['unflagged']} unflagged > 2 states)" if big.get("unflagged") else ""
+            vals.append(_f(c["metrics"].get("rmse_states")) + warn)
         rows.append(f"| {m} | " + " | ".join(vals) + " |")
     return "\n".join(rows)
 
@@ -191,9 +220,20 @@ def write_robustness_report(result: dict[str, Any], out_dir: str | os.PathLike[s
         "",
         "Fastener-grouped held-out splits; in brackets the floor: the same regression on a perfect "
         "measurement of the method's feature (synthetic truth). 'unflagged > 2 states': predictions more "
-        "than two states off whose scan carried no plausibility flag.",
+        "than two states off that carried no flag (below).",
         "",
         robustness_markdown_table(result),
+        "",
+    ]
+    lines += [
+        "## Big errors and their flags",
+        "",
+        "Predictions more than two states off / **those that carried no flag** (a confident wrong "
+        "number); in brackets how many of the method's held-out predictions carried each flag: a "
+        "scan plausibility check (`scan`), a model that cannot tell neighbouring states apart "
+        "(`low-conf`), a feature value the training set saw at states far apart (`ambiguous`).",
+        "",
+        big_errors_markdown_table(result),
         "",
     ]
     if result.get("cross"):

@@ -36,8 +36,16 @@ from typing import Any
 import numpy as np
 
 from cpd_viewer.config import PipelineConfig
+from cpd_viewer.evaluation.ambiguity import ambiguous, neighbour_label_spread
 from cpd_viewer.evaluation.datasets import SynthDataset
-from cpd_viewer.evaluation.evaluate import BIG_ERROR_STATES, MethodEntry, Protocol, evaluate_table
+from cpd_viewer.evaluation.evaluate import (
+    BIG_ERROR_STATES,
+    LOW_CONFIDENCE_STATES,
+    MethodEntry,
+    Protocol,
+    evaluate_table,
+    model_uncertainty_deg,
+)
 from cpd_viewer.evaluation.extract import FeatureSpec, FeatureTable, extract_features
 from cpd_viewer.evaluation.floors import FLOOR_OF
 from cpd_viewer.evaluation.learning import fasteners_for, learning_curve
@@ -120,14 +128,23 @@ def cross_evaluate(
     pred = np.asarray(model.predict(Xb), np.float64).reshape(-1)
     pitch = test.dataset.pitch_mm
     flagged = test.flags.get(spec_test, {})
+    sigma = model_uncertainty_deg(model)
+    low_conf = sigma is not None and sigma > LOW_CONFIDENCE_STATES * 45.0
+    amb = ambiguous(neighbour_label_spread(Xa, ya, Xb))
     big = np.abs(pred - yb) > BIG_ERROR_STATES * 45.0
-    unflagged = int(sum(1 for j, i in enumerate(ib) if big[j] and i not in flagged))
+    unflagged = int(sum(1 for j, i in enumerate(ib) if big[j] and i not in flagged and not amb[j] and not low_conf))
     return {
         "n_train": int(len(ia)),
         "n_test": int(len(ib)),
         "metrics": compute_metrics(yb, pred, pitch_mm=pitch).to_dict(),
         "vs_true_angle": compute_metrics(tb, pred, pitch_mm=pitch).to_dict() if np.isfinite(tb).all() else None,
-        "big_errors": {"threshold_states": BIG_ERROR_STATES, "n": int(big.sum()), "unflagged": unflagged},
+        "big_errors": {
+            "threshold_states": BIG_ERROR_STATES,
+            "n": int(big.sum()),
+            "unflagged": unflagged,
+            "low_confidence": bool(low_conf),
+            "n_ambiguous_predictions": int(amb.sum()),
+        },
     }
 
 

@@ -48,6 +48,8 @@ def test_every_method_has_its_floor_and_the_floor_is_a_perfect_measurement(robus
         # the absolute top height carries the fasteners' head/washer/clip tolerances: worse
         assert ms["top"]["summary"]["rmse_states"]["mean"] > ms["rel-top"]["summary"]["rmse_states"]["mean"]
         assert ms["gap-plus"]["big_errors"]["unflagged"] == 0
+        # each prediction is checked for an ambiguous feature value (a monotonic signal: never)
+        assert ms["rel-top"]["big_errors"]["n_ambiguous_predictions"] == 0
 
 
 def test_train_on_one_world_test_on_another(robustness):
