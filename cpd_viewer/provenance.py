@@ -74,11 +74,31 @@ def git_info(path: str | os.PathLike[str] | None = None, *, paths: tuple[str, ..
         return {"commit": "unknown (not a git checkout)", "dirty": None}
 
 
+def _code_of(source: bytes) -> bytes:
+    """What a module computes, without its layout: the syntax tree without docstrings or other
+    bare string statements (comments, formatting and documentation do not change a scan or a
+    feature, so they must not invalidate a cache). Source that does not parse is taken as is."""
+    import ast
+
+    class _NoDocs(ast.NodeTransformer):
+        def visit_Expr(self, node: ast.Expr) -> ast.AST | None:
+            if isinstance(node.value, ast.Constant) and isinstance(node.value.value, str):
+                return None
+            return node
+
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return source
+    return ast.dump(_NoDocs().visit(tree), annotate_fields=False, include_attributes=False).encode()
+
+
 def source_fingerprint(*modules: str) -> str:
-    """16 hex digits over the source text of Python packages/modules (e.g. ``cpd_viewer.synth``).
+    """16 hex digits over the code of Python packages/modules (e.g. ``cpd_viewer.synth``).
 
     Keys of cached data include it, so a code change that could change scans or features never
-    serves stale results.
+    serves stale results; a change of formatting, comments or docstrings alone keeps the
+    fingerprint (it hashes each file's syntax tree without docstrings, ``_code_of``).
 
     Raises:
         ValueError: A module is not importable.
@@ -95,7 +115,7 @@ def source_fingerprint(*modules: str) -> str:
         for f in files:
             rel = f.relative_to(origin.parent).as_posix() if origin.name == "__init__.py" else f.name
             h.update(f"{name}/{rel}\0".encode())
-            h.update(f.read_bytes())
+            h.update(_code_of(f.read_bytes()))
     return h.hexdigest()[:16]
 
 
