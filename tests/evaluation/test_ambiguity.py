@@ -61,3 +61,19 @@ def test_edge_cases():
         neighbour_label_spread(np.ones((4, 1)), np.ones(3), np.ones((1, 1)))
     with pytest.raises(ValueError, match="features"):
         neighbour_label_spread(np.ones((4, 1)), np.ones(4), np.ones((1, 2)))
+
+
+def test_a_scan_unlike_every_training_scan_is_novel():
+    from cpd_viewer.evaluation.ambiguity import neighbour_check
+
+    rng = np.random.default_rng(3)
+    y = np.repeat(ANGLES, 20)
+    X = np.c_[y / 120 + rng.normal(0, 0.05, len(y)), rng.normal(0, 0.05, len(y))]
+    inside = np.c_[ANGLES / 120, np.zeros(len(ANGLES))]
+    other_type = inside + [0.0, 1.0]  # the same angles on a fastener whose second feature is offset
+    chk = neighbour_check(X, y, np.r_[inside, other_type])
+    assert not chk.novel[: len(ANGLES)].any()
+    assert chk.novel[len(ANGLES) :].all()
+    assert chk.novelty[len(ANGLES) :].min() > 4.0
+    # a training scan itself is not novel
+    assert not neighbour_check(X, y, X).novel.any()

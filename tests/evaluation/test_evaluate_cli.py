@@ -86,9 +86,9 @@ def test_json_has_the_documented_schema(first_run, capsys):
         assert set(m["per_direction"]) == {"tighten", "loosen"}
         assert len(m["repetitions"]) == 3 and all("metrics" in r and "regressor" in r for r in m["repetitions"])
         assert m["predictions"]["columns"][:3] == ["rep", "scan_id", "fastener"]
-        assert m["predictions"]["columns"][-2:] == ["ambiguous", "neighbour_spread_deg"]
+        assert m["predictions"]["columns"][-3:] == ["ambiguous", "neighbour_spread_deg", "novel"]
         assert all(len(row) == len(m["predictions"]["columns"]) for row in m["predictions"]["rows"])
-        amb = [row[-2] for row in m["predictions"]["rows"]]
+        amb = [row[-3] for row in m["predictions"]["rows"]]
         assert m["big_errors"]["n_ambiguous_predictions"] == sum(amb)
         assert len(m["predictions"]["rows"]) == m["n_scans_valid"]  # lofo: each scan once
         assert m["summary"]["best_repetition"] in (0, 1, 2)

@@ -59,6 +59,10 @@ def test_train_on_one_world_test_on_another(robustness):
     rel = row["methods"]["rel-top"]
     assert rel["n_train"] == 39 and rel["n_test"] == 39
     assert rel["metrics"]["rmse_states"] < 0.1  # the travel is the travel, whatever the head
+    # CPD's sorted distances of another fastener type are unlike anything trained on: flagged novel
+    cr = row["methods"]["cpd-ridge"]
+    assert cr["big_errors"]["n_novel_predictions"] >= 0.5 * cr["n_test"]
+    assert rel["big_errors"]["n_novel_predictions"] == 0  # the bolt travel is the same kind of number
 
 
 def test_world_templates(robustness, tmp_path):
