@@ -27,7 +27,9 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
           "description": str, "spec": {"method", "k", "p"}, "n_features": int,
           "n_scans_valid": int, "n_scans_failed": int,
           "big_errors": {"threshold_states": 2, "n": predictions more than 2 states off, "unflagged":
-                         those whose scan carried no plausibility flag, "n_flagged_predictions",
+                         those with no flag of any kind (the scan's plausibility flags, a
+                         low-confidence model, an ambiguous feature value), "n_flagged_predictions",
+                         "n_low_confidence_predictions", "n_ambiguous_predictions",
                          "unflagged_examples": [str]},
           "failures": {"count", "by_stage": {stage: n}, "examples": [str]},
           "summary": {metric: {"mean", "std", "min", "max"}} for rmse_states, rmse_deg, rmse_mm,
@@ -46,7 +48,8 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
                           model's stated uncertainty (mean over repetitions) or null,
                           "uncertainty_deg_mean"},
           "predictions": {"columns": ["rep", "scan_id", "fastener", "angle_deg", "direction",
-                                      "repeat", "pred_deg", "true_angle_deg", "low_confidence"],
+                                      "repeat", "pred_deg", "true_angle_deg", "low_confidence",
+                                      "ambiguous", "neighbour_spread_deg"],
                           "rows": [[...]]}
       }},
       "paper": {"table4_rmse_states": {...}, "table3_rmse_states": {...}}
@@ -67,6 +70,7 @@ from typing import Any
 import numpy as np
 
 from cpd_viewer.config import PipelineConfig
+from cpd_viewer.evaluation.ambiguity import ambiguous, neighbour_label_spread
 from cpd_viewer.evaluation.extract import FeatureSpec, FeatureTable
 from cpd_viewer.evaluation.methods import get_method
 from cpd_viewer.evaluation.metrics import ANGLES_DEG, compute_metrics
@@ -95,14 +99,21 @@ def model_uncertainty_deg(model: Any) -> float | None:
             sigma = m["val_rmse_deg"] if m.get("grouped_validation") else None
     return None if sigma is None or not math.isfinite(float(sigma)) else float(sigma)
 
+
 PAPER_TABLE4_STATES = {"cpd": 0.2196, "icp": 1.4355, "gap": 0.8673, "centerline-icp": 0.9271}
 """Table 4 of the paper (printed with 'mm' there, but CPD's 0.2196 matches Table 3's state RMSE
 at p = 4000, k = 16 (0.2201), so we read them as state units)."""
 
 PAPER_TABLE3_STATES = {
-    (2000, 6): 0.9031, (2000, 16): 0.3054, (2000, 32): 0.3579,
-    (4000, 6): 0.8653, (4000, 16): 0.2201, (4000, 32): 0.2657,
-    (7000, 6): 0.8835, (7000, 16): 0.3081, (7000, 32): 0.3543,
+    (2000, 6): 0.9031,
+    (2000, 16): 0.3054,
+    (2000, 32): 0.3579,
+    (4000, 6): 0.8653,
+    (4000, 16): 0.2201,
+    (4000, 32): 0.2657,
+    (7000, 6): 0.8835,
+    (7000, 16): 0.3081,
+    (7000, 32): 0.3543,
 }
 """Table 3 of the paper: CPD RMSE (states) per (p, k)."""
 
@@ -131,8 +142,11 @@ class Protocol:
     def splits(self, groups: Sequence[str]) -> list[tuple[np.ndarray, np.ndarray]]:
         """(train, test) item-index pairs over all scans."""
         if self.split == "holdout":
-            kw: dict[str, Any] = {"n_test_groups": self.n_test_fasteners, "repetitions": self.repetitions,
-                                  "seed": self.seed}
+            kw: dict[str, Any] = {
+                "n_test_groups": self.n_test_fasteners,
+                "repetitions": self.repetitions,
+                "seed": self.seed,
+            }
         elif self.split == "kfold":
             kw = {"n_splits": self.k_folds, "seed": self.seed}
         else:
@@ -169,8 +183,12 @@ def _stats(v: Sequence[float]) -> dict[str, float]:
     a = np.asarray([x for x in v if x is not None and math.isfinite(x)], dtype=np.float64)
     if len(a) == 0:
         return {"mean": float("nan"), "std": float("nan"), "min": float("nan"), "max": float("nan")}
-    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if len(a) > 1 else 0.0,
-            "min": float(a.min()), "max": float(a.max())}
+    return {
+        "mean": float(a.mean()),
+        "std": float(a.std(ddof=1)) if len(a) > 1 else 0.0,
+        "min": float(a.min()),
+        "max": float(a.max()),
+    }
 
 
 def _regressor_info(model: Any) -> dict[str, Any]:
@@ -210,11 +228,20 @@ def evaluate_method(
     for r, (tr_all, te_all) in enumerate(splits):
         tr = tr_all[valid[tr_all]]
         te = te_all[valid[te_all]]
-        rec: dict[str, Any] = {"rep": r, "test_fasteners": sorted(set(fast[te_all].tolist())),
-                               "n_train": int(len(tr)), "n_test": int(len(te))}
+        rec: dict[str, Any] = {
+            "rep": r,
+            "test_fasteners": sorted(set(fast[te_all].tolist())),
+            "n_train": int(len(tr)),
+            "n_test": int(len(te)),
+        }
         if len(tr) < 2 or len(te) == 0:
-            rec.update(metrics=compute_metrics([], []).to_dict(), per_state={}, per_direction={}, fit_seconds=0.0,
-                       regressor={"skipped": f"{len(tr)} training / {len(te)} test scans"})
+            rec.update(
+                metrics=compute_metrics([], []).to_dict(),
+                per_state={},
+                per_direction={},
+                fit_seconds=0.0,
+                regressor={"skipped": f"{len(tr)} training / {len(te)} test scans"},
+            )
             reps.append(rec)
             continue
         t0 = time.perf_counter()
@@ -227,23 +254,49 @@ def evaluate_method(
         rec["metrics"] = met.to_dict()
         e = pred - angle[te]
         at, dt = angle[te], direction[te]
-        rec["per_state"] = {str(int(a)): {"n": int((at == a).sum()), "rmse_states": _rmse(e[at == a]) / 45}
-                            for a in ANGLES_DEG if (at == a).any()}
-        rec["per_direction"] = {d: {"n": int((dt == d).sum()), "rmse_states": _rmse(e[dt == d]) / 45}
-                                for d in ("tighten", "loosen") if (dt == d).any()}
+        rec["per_state"] = {
+            str(int(a)): {"n": int((at == a).sum()), "rmse_states": _rmse(e[at == a]) / 45}
+            for a in ANGLES_DEG
+            if (at == a).any()
+        }
+        rec["per_direction"] = {
+            d: {"n": int((dt == d).sum()), "rmse_states": _rmse(e[dt == d]) / 45}
+            for d in ("tighten", "loosen")
+            if (dt == d).any()
+        }
         sigma = model_uncertainty_deg(model)
         rec["uncertainty_deg"] = sigma
         if sigma is not None:
             rec["coverage_2sigma"] = float(np.mean(np.abs(pred - angle[te]) <= 2.0 * sigma))
-            rec["coverage_2sigma_vs_true"] = (float(np.mean(np.abs(pred - true_angle[te]) <= 2.0 * sigma))
-                                              if np.isfinite(true_angle[te]).all() else None)
+            rec["coverage_2sigma_vs_true"] = (
+                float(np.mean(np.abs(pred - true_angle[te]) <= 2.0 * sigma))
+                if np.isfinite(true_angle[te]).all()
+                else None
+            )
         low_conf = sigma is not None and sigma > LOW_CONFIDENCE_STATES * 45.0
         rec["low_confidence"] = bool(low_conf)
+        # A feature value the training set saw at states far apart (a folded signal) is flagged
+        # per prediction, whatever the model's overall confidence (``ambiguity``).
+        spread = neighbour_label_spread(X[pos[tr]], angle[tr], X[pos[te]])
+        amb = ambiguous(spread)
+        rec["n_ambiguous"] = int(amb.sum())
         reps.append(rec)
         for j, i in enumerate(te):
-            rows.append([r, items[i].scan_id, items[i].fastener, float(angle[i]), items[i].direction, items[i].repeat,
-                         float(pred[j]), None if not math.isfinite(true_angle[i]) else float(true_angle[i]),
-                         bool(low_conf)])
+            rows.append(
+                [
+                    r,
+                    items[i].scan_id,
+                    items[i].fastener,
+                    float(angle[i]),
+                    items[i].direction,
+                    items[i].repeat,
+                    float(pred[j]),
+                    None if not math.isfinite(true_angle[i]) else float(true_angle[i]),
+                    bool(low_conf),
+                    bool(amb[j]),
+                    round(float(spread[j]), 2),
+                ]
+            )
         if on_fit is not None:
             on_fit(entry.name, r, len(splits))
 
@@ -269,53 +322,90 @@ def evaluate_method(
         sel = P[:, 0] == a
         per_rep = [rp["per_state"][str(a)]["rmse_states"] for rp in scored if str(a) in rp["per_state"]]
         st = _stats(per_rep)
-        per_state.append({"state": a // 45 + 1, "angle_deg": a, "n": int(sel.sum()),
-                          "rmse_states_pooled": _rmse(err[sel]) / 45, "rmse_deg_pooled": _rmse(err[sel]),
-                          "rmse_states_mean": st["mean"], "rmse_states_std": st["std"],
-                          "bias_deg_pooled": float(err[sel].mean()) if sel.any() else float("nan")})
+        per_state.append(
+            {
+                "state": a // 45 + 1,
+                "angle_deg": a,
+                "n": int(sel.sum()),
+                "rmse_states_pooled": _rmse(err[sel]) / 45,
+                "rmse_deg_pooled": _rmse(err[sel]),
+                "rmse_states_mean": st["mean"],
+                "rmse_states_std": st["std"],
+                "bias_deg_pooled": float(err[sel].mean()) if sel.any() else float("nan"),
+            }
+        )
     per_direction = {}
     for d in ("tighten", "loosen"):
         sel = dirs == d
         if not sel.any():
             continue
         st = _stats([rp["per_direction"][d]["rmse_states"] for rp in scored if d in rp["per_direction"]])
-        per_direction[d] = {"n": int(sel.sum()), "rmse_states_pooled": _rmse(err[sel]) / 45,
-                            "rmse_deg_pooled": _rmse(err[sel]), "rmse_states_mean": st["mean"],
-                            "rmse_states_std": st["std"], "bias_deg_pooled": float(err[sel].mean())}
+        per_direction[d] = {
+            "n": int(sel.sum()),
+            "rmse_states_pooled": _rmse(err[sel]) / 45,
+            "rmse_deg_pooled": _rmse(err[sel]),
+            "rmse_states_mean": st["mean"],
+            "rmse_states_std": st["std"],
+            "bias_deg_pooled": float(err[sel].mean()),
+        }
     # Large errors and whether the scan carried a flag: a confident wrong number is the failure
     # that matters in the field (a flagged one is looked at).
     flagged_items = table.flags.get(entry.spec, {})
     big = [row for row in rows if abs(row[6] - row[3]) > BIG_ERROR_STATES * 45.0]
     item_of = {it.scan_id: i for i, it in enumerate(items)}
-    unflagged = [row for row in big if item_of[row[1]] not in flagged_items and not row[8]]
+    unflagged = [row for row in big if item_of[row[1]] not in flagged_items and not row[8] and not row[9]]
     covs = [rp["coverage_2sigma"] for rp in reps if rp.get("coverage_2sigma") is not None]
-    big_errors = {"threshold_states": BIG_ERROR_STATES, "n": len(big), "unflagged": len(unflagged),
-                  "n_flagged_predictions": sum(1 for row in rows if item_of[row[1]] in flagged_items),
-                  "n_low_confidence_predictions": sum(1 for row in rows if row[8]),
-                  "unflagged_examples": [f"{row[1]}: label {row[3]:.0f}, predicted {row[6]:.1f} deg"
-                                         for row in unflagged[:5]]}
-    return _nan_to_none({
-        "description": m.description,
-        "big_errors": big_errors,
-        "calibration": {"coverage_2sigma_mean": float(np.mean(covs)) if covs else None,
-                        "uncertainty_deg_mean": float(np.mean([rp["uncertainty_deg"] for rp in reps
-                                                               if rp.get("uncertainty_deg") is not None]))
-                        if covs else None},
-        "spec": {"method": entry.spec.method, "k": entry.cfg.normals.k, "p": entry.cfg.features.p},
-        "n_features": int(X.shape[1]) if X.size else 0,
-        "n_scans_valid": int(valid.sum()),
-        "n_scans_failed": int(len(items) - valid.sum()),
-        "failures": fails.to_dict(),
-        "summary": summary,
-        "pooled": pooled,
-        "pooled_vs_true_angle": pooled_true,
-        "per_state": per_state,
-        "per_direction": per_direction,
-        "repetitions": reps,
-        "predictions": {"columns": ["rep", "scan_id", "fastener", "angle_deg", "direction", "repeat", "pred_deg",
-                                    "true_angle_deg", "low_confidence"], "rows": rows},
-        "paper_rmse_states": m.paper_rmse_states,
-    })
+    big_errors = {
+        "threshold_states": BIG_ERROR_STATES,
+        "n": len(big),
+        "unflagged": len(unflagged),
+        "n_flagged_predictions": sum(1 for row in rows if item_of[row[1]] in flagged_items),
+        "n_low_confidence_predictions": sum(1 for row in rows if row[8]),
+        "n_ambiguous_predictions": sum(1 for row in rows if row[9]),
+        "unflagged_examples": [f"{row[1]}: label {row[3]:.0f}, predicted {row[6]:.1f} deg" for row in unflagged[:5]],
+    }
+    return _nan_to_none(
+        {
+            "description": m.description,
+            "big_errors": big_errors,
+            "calibration": {
+                "coverage_2sigma_mean": float(np.mean(covs)) if covs else None,
+                "uncertainty_deg_mean": float(
+                    np.mean([rp["uncertainty_deg"] for rp in reps if rp.get("uncertainty_deg") is not None])
+                )
+                if covs
+                else None,
+            },
+            "spec": {"method": entry.spec.method, "k": entry.cfg.normals.k, "p": entry.cfg.features.p},
+            "n_features": int(X.shape[1]) if X.size else 0,
+            "n_scans_valid": int(valid.sum()),
+            "n_scans_failed": int(len(items) - valid.sum()),
+            "failures": fails.to_dict(),
+            "summary": summary,
+            "pooled": pooled,
+            "pooled_vs_true_angle": pooled_true,
+            "per_state": per_state,
+            "per_direction": per_direction,
+            "repetitions": reps,
+            "predictions": {
+                "columns": [
+                    "rep",
+                    "scan_id",
+                    "fastener",
+                    "angle_deg",
+                    "direction",
+                    "repeat",
+                    "pred_deg",
+                    "true_angle_deg",
+                    "low_confidence",
+                    "ambiguous",
+                    "neighbour_spread_deg",
+                ],
+                "rows": rows,
+            },
+            "paper_rmse_states": m.paper_rmse_states,
+        }
+    )
 
 
 def evaluate_table(
@@ -335,9 +425,13 @@ def evaluate_table(
     splits = protocol.splits(groups)
     fast = np.asarray(groups)
     out = {
-        "protocol": {**asdict(protocol), "repetitions": len(splits),
-                     "splits": [{"rep": r, "test_fasteners": sorted(set(fast[te].tolist()))}
-                                for r, (_, te) in enumerate(splits)]},
+        "protocol": {
+            **asdict(protocol),
+            "repetitions": len(splits),
+            "splits": [
+                {"rep": r, "test_fasteners": sorted(set(fast[te].tolist()))} for r, (_, te) in enumerate(splits)
+            ],
+        },
         "regression": settings.regression_json(),
         "methods": {},
     }
@@ -346,5 +440,12 @@ def evaluate_table(
     return out
 
 
-__all__ = ["FORMAT", "MethodEntry", "PAPER_TABLE3_STATES", "PAPER_TABLE4_STATES", "Protocol", "evaluate_method",
-           "evaluate_table"]
+__all__ = [
+    "FORMAT",
+    "MethodEntry",
+    "PAPER_TABLE3_STATES",
+    "PAPER_TABLE4_STATES",
+    "Protocol",
+    "evaluate_method",
+    "evaluate_table",
+]

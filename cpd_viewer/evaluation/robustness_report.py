@@ -28,11 +28,15 @@ def robustness_rows(result: dict[str, Any]) -> tuple[list[str], list[str], dict[
     worlds = list(result["worlds"])
     methods: list[str] = []
     for w in worlds:
-        for m, v in result["worlds"][w]["methods"].items():
+        for m in result["worlds"][w]["methods"]:
             if not m.startswith("truth-") and m not in methods:
                 methods.append(m)
-    cells = {(m, w): result["worlds"][w]["methods"][m] for w in worlds for m in methods
-             if m in result["worlds"][w]["methods"]}
+    cells = {
+        (m, w): result["worlds"][w]["methods"][m]
+        for w in worlds
+        for m in methods
+        if m in result["worlds"][w]["methods"]
+    }
     return methods, worlds, cells
 
 
@@ -57,6 +61,30 @@ def robustness_markdown_table(result: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def big_errors_markdown_table(result: dict[str, Any]) -> str:
+    """Markdown: method x world, 'predictions > 2 states off / those with no flag', and per
+    world the predictions flagged (scan plausibility, low-confidence model, ambiguous value)."""
+    methods, worlds, cells = robustness_rows(result)
+    rows = ["| method | " + " | ".join(worlds) + " |", "|---|" + "---:|" * len(worlds)]
+    for m in methods:
+        out = []
+        for w in worlds:
+            big = (cells.get((m, w)) or {}).get("big_errors")
+            if not big:
+                out.append("-")
+                continue
+            n_pred = (cells[(m, w)].get("pooled") or {}).get("n") or 0
+            flags = [
+                ("scan", big.get("n_flagged_predictions", 0)),
+                ("low-conf", big.get("n_low_confidence_predictions", 0)),
+                ("ambiguous", big.get("n_ambiguous_predictions", 0)),
+            ]
+            shown = ", ".join(f"{k} {v}" for k, v in flags if v)
+            out.append(f"{big['n']} / **{big['unflagged']}**" + (f" ({shown} of {n_pred})" if shown else ""))
+        rows.append(f"| {m} | " + " | ".join(out) + " |")
+    return "\n".join(rows)
+
+
 def cross_markdown_table(result: dict[str, Any]) -> str:
     """Markdown: train world -> test world, RMSE states per method."""
     if not result.get("cross"):
@@ -66,13 +94,20 @@ def cross_markdown_table(result: dict[str, Any]) -> str:
         for m in row["methods"]:
             if m not in methods:
                 methods.append(m)
-    rows = ["| method | " + " | ".join(f"{r['train']} -> {r['test']}" for r in result["cross"]) + " |",
-            "|---|" + "---:|" * len(result["cross"])]
+    rows = [
+        "| method | " + " | ".join(f"{r['train']} -> {r['test']}" for r in result["cross"]) + " |",
+        "|---|" + "---:|" * len(result["cross"]),
+    ]
     for m in methods:
         vals = []
         for r in result["cross"]:
             c = r["methods"].get(m, {})
-            vals.append(_f(c.get("metrics", {}).get("rmse_states")) if "metrics" in c else "skipped")
+            if "metrics" not in c:
+                vals.append("skipped")
+                continue
+            big = c.get("big_errors") or {}
+            warn = f" ({big['unflagged']} unflagged > 2 states)" if big.get("unflagged") else ""
+            vals.append(_f(c["metrics"].get("rmse_states")) + warn)
         rows.append(f"| {m} | " + " | ".join(vals) + " |")
     return "\n".join(rows)
 
@@ -87,27 +122,34 @@ def learning_markdown_table(result: dict[str, Any]) -> str:
             continue
         sizes = sorted({int(n) for c in curves.values() for n in c["points"]})
         lines.append(f"**{w}**\n")
-        lines.append("| method | " + " | ".join(f"{n}" for n in sizes) + " | 2-sigma coverage | fasteners for 0.2 / 0.1 states |")
+        lines.append(
+            "| method | " + " | ".join(f"{n}" for n in sizes) + " | 2-sigma coverage | fasteners for 0.2 / 0.1 states |"
+        )
         lines.append("|---|" + "---:|" * len(sizes) + "---:|---:|")
         for m, c in curves.items():
             pts = c["points"]
             cov = pts[str(max(int(n) for n in pts))].get("coverage_2sigma") if pts else None
             need = c.get("fasteners_for", {})
 
-            def nf(t: str) -> str:
+            def nf(t: str, need: dict = need) -> str:
                 d = need.get(t) or {}
                 return "-" if d.get("n") is None else (f"{d['n']}" + ("*" if d.get("how") == "extrapolated" else ""))
 
-            lines.append(f"| {m} | " + " | ".join(_f(pts.get(str(n), {}).get("rmse_states_mean")) for n in sizes)
-                         + f" | {_f(cov, 2)} | {nf('0.2')} / {nf('0.1')} |")
+            lines.append(
+                f"| {m} | "
+                + " | ".join(_f(pts.get(str(n), {}).get("rmse_states_mean")) for n in sizes)
+                + f" | {_f(cov, 2)} | {nf('0.2')} / {nf('0.1')} |"
+            )
         lines.append("")
     return "\n".join(lines)
 
 
 def format_robustness(result: dict[str, Any]) -> str:
     """The terminal summary."""
-    parts = ["held-out RMSE in states [floor: the same regression on a perfect measurement of the feature]",
-             robustness_markdown_table(result)]
+    parts = [
+        "held-out RMSE in states [floor: the same regression on a perfect measurement of the feature]",
+        robustness_markdown_table(result),
+    ]
     if result.get("cross"):
         parts += ["", "trained on one world, tested on another (RMSE states):", cross_markdown_table(result)]
     lt = learning_markdown_table(result)
@@ -126,7 +168,7 @@ def _learning_figure(result: dict[str, Any], path: Path) -> Path | None:
     if not worlds:
         return None
     fig, axes = plt.subplots(1, len(worlds), figsize=(4.2 * len(worlds), 3.6), squeeze=False, sharey=True)
-    for ax, w in zip(axes[0], worlds):
+    for ax, w in zip(axes[0], worlds, strict=True):
         for m, c in result["worlds"][w]["learning"].items():
             ns = sorted(int(n) for n in c["points"])
             mean = [c["points"][str(n)]["rmse_states_mean"] for n in ns]
@@ -154,30 +196,68 @@ def write_robustness_report(result: dict[str, Any], out_dir: str | os.PathLike[s
     out.mkdir(parents=True, exist_ok=True)
     fig = _learning_figure(result, out / "learning_curves.png")
     ws = result["worlds"]
-    lines = ["# Robustness: every method on several synthetic worlds, next to its floor", "",
-             f"Command: `{result.get('command', '')}`  ", f"Commit: `{result.get('commit', '')}`"
-             + (" (dirty)" if result.get("dirty") else "") + f"; created {result.get('created_at', '')}  ",
-             f"Machine: {result.get('machine', {}).get('cpu', '?')}, {result.get('machine', {}).get('cores', '?')} cores", "",
-             "## Worlds", ""]
+    lines = [
+        "# Robustness: every method on several synthetic worlds, next to its floor",
+        "",
+        f"Command: `{result.get('command', '')}`  ",
+        f"Commit: `{result.get('commit', '')}`"
+        + (" (dirty)" if result.get("dirty") else "")
+        + f"; created {result.get('created_at', '')}  ",
+        f"Machine: {result.get('machine', {}).get('cpu', '?')}, {result.get('machine', {}).get('cores', '?')} cores",
+        "",
+        "## Worlds",
+        "",
+    ]
     for w, wr in ws.items():
         d = wr["world"]
-        lines.append(f"- **{w}** ({wr['dataset'].get('n_scans')} scans, {wr['dataset'].get('n_fasteners')} fasteners; "
-                     f"template {wr['template']}): fastener {d['fastener'] or 'defaults'}; scanner {d['scanner'] or 'defaults'}")
-    lines += ["", "## Held-out RMSE (states) [floor]", "",
-              "Fastener-grouped held-out splits; in brackets the floor: the same regression on a perfect "
-              "measurement of the method's feature (synthetic truth). 'unflagged > 2 states': predictions more "
-              "than two states off whose scan carried no plausibility flag.", "", robustness_markdown_table(result), ""]
+        lines.append(
+            f"- **{w}** ({wr['dataset'].get('n_scans')} scans, {wr['dataset'].get('n_fasteners')} fasteners; "
+            f"template {wr['template']}): fastener {d['fastener'] or 'defaults'}; scanner {d['scanner'] or 'defaults'}"
+        )
+    lines += [
+        "",
+        "## Held-out RMSE (states) [floor]",
+        "",
+        "Fastener-grouped held-out splits; in brackets the floor: the same regression on a perfect "
+        "measurement of the method's feature (synthetic truth). 'unflagged > 2 states': predictions more "
+        "than two states off that carried no flag (below).",
+        "",
+        robustness_markdown_table(result),
+        "",
+    ]
+    lines += [
+        "## Big errors and their flags",
+        "",
+        "Predictions more than two states off / **those that carried no flag** (a confident wrong "
+        "number); in brackets how many of the method's held-out predictions carried each flag: a "
+        "scan plausibility check (`scan`), a model that cannot tell neighbouring states apart "
+        "(`low-conf`), a feature value the training set saw at states far apart (`ambiguous`).",
+        "",
+        big_errors_markdown_table(result),
+        "",
+    ]
     if result.get("cross"):
         lines += ["## Trained on one world, tested on another (RMSE states)", "", cross_markdown_table(result), ""]
     lt = learning_markdown_table(result)
     if lt:
-        lines += ["## Learning curves", "", "Held-out RMSE (states) against the number of labelled fasteners "
-                  "(mean over repetitions); 2-sigma coverage: share of held-out predictions within twice the "
-                  "regressor's stated uncertainty (its inner-CV RMSE); * extrapolated.", "", lt]
+        lines += [
+            "## Learning curves",
+            "",
+            "Held-out RMSE (states) against the number of labelled fasteners "
+            "(mean over repetitions); 2-sigma coverage: share of held-out predictions within twice the "
+            "regressor's stated uncertainty (its inner-CV RMSE); * extrapolated.",
+            "",
+            lt,
+        ]
         if fig is not None:
             lines += [f"![learning curves]({fig.name})", ""]
     return write_text(out / "robustness.md", "\n".join(lines) + "\n")
 
 
-__all__ = ["cross_markdown_table", "format_robustness", "learning_markdown_table", "robustness_markdown_table",
-           "write_robustness_report"]
+__all__ = [
+    "cross_markdown_table",
+    "format_robustness",
+    "learning_markdown_table",
+    "robustness_markdown_table",
+    "write_robustness_report",
+]

@@ -36,8 +36,16 @@ from typing import Any
 import numpy as np
 
 from cpd_viewer.config import PipelineConfig
+from cpd_viewer.evaluation.ambiguity import ambiguous, neighbour_label_spread
 from cpd_viewer.evaluation.datasets import SynthDataset
-from cpd_viewer.evaluation.evaluate import BIG_ERROR_STATES, MethodEntry, Protocol, evaluate_table
+from cpd_viewer.evaluation.evaluate import (
+    BIG_ERROR_STATES,
+    LOW_CONFIDENCE_STATES,
+    MethodEntry,
+    Protocol,
+    evaluate_table,
+    model_uncertainty_deg,
+)
 from cpd_viewer.evaluation.extract import FeatureSpec, FeatureTable, extract_features
 from cpd_viewer.evaluation.floors import FLOOR_OF
 from cpd_viewer.evaluation.learning import fasteners_for, learning_curve
@@ -67,16 +75,23 @@ def world_template(world: Any, cache_root: str | Path, *, scale: float = 1.0) ->
             return shipped
         key_src = {"shipped": "wj8", "standoff_mm": world.scanner.standoff_mm}
     else:
-        key_src = {"fastener": asdict(world.fastener), "standoff_mm": world.scanner.standoff_mm,
-                   "projector_baseline_mm": world.scanner.projector_baseline_mm, "scale": scale,
-                   "synth": source_fingerprint("cpd_viewer.synth", "cpd_viewer.core")}
+        key_src = {
+            "fastener": asdict(world.fastener),
+            "standoff_mm": world.scanner.standoff_mm,
+            "projector_baseline_mm": world.scanner.projector_baseline_mm,
+            "scale": scale,
+            "synth": source_fingerprint("cpd_viewer.synth", "cpd_viewer.core"),
+        }
     key = hashlib.sha256(json.dumps(key_src, sort_keys=True, default=list).encode()).hexdigest()[:16]
     out = Path(cache_root) / "templates" / f"{world.family}-{key}"
     if (out / "template.json").is_file():
         return load_template(out)
     if world.family == "wj8":
-        tpl = replace(load_template(), nominal_T_scan_template=nominal_T_scan_template(world.scanner.standoff_mm),
-                      name=f"WJ-8 ({world.scanner.standoff_mm:g} mm standoff)")
+        tpl = replace(
+            load_template(),
+            nominal_T_scan_template=nominal_T_scan_template(world.scanner.standoff_mm),
+            name=f"WJ-8 ({world.scanner.standoff_mm:g} mm standoff)",
+        )
     else:
         from cpd_viewer.synth.template_spec import scanner_for_template, synth_template
 
@@ -89,8 +104,15 @@ def _strip(method_result: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in method_result.items() if k != "predictions"}
 
 
-def cross_evaluate(train: FeatureTable, test: FeatureTable, spec_train: FeatureSpec, spec_test: FeatureSpec,
-                   cfg: PipelineConfig, settings: TrainingSettings, seed: int = 0) -> dict[str, Any]:
+def cross_evaluate(
+    train: FeatureTable,
+    test: FeatureTable,
+    spec_train: FeatureSpec,
+    spec_test: FeatureSpec,
+    cfg: PipelineConfig,
+    settings: TrainingSettings,
+    seed: int = 0,
+) -> dict[str, Any]:
     """Fit ``spec``'s method on every valid scan of ``train``; score it on every valid scan of ``test``."""
     m = get_method(spec_train.method)
     Xa, ia = train.inputs(spec_train, cfg)
@@ -106,12 +128,24 @@ def cross_evaluate(train: FeatureTable, test: FeatureTable, spec_train: FeatureS
     pred = np.asarray(model.predict(Xb), np.float64).reshape(-1)
     pitch = test.dataset.pitch_mm
     flagged = test.flags.get(spec_test, {})
+    sigma = model_uncertainty_deg(model)
+    low_conf = sigma is not None and sigma > LOW_CONFIDENCE_STATES * 45.0
+    amb = ambiguous(neighbour_label_spread(Xa, ya, Xb))
     big = np.abs(pred - yb) > BIG_ERROR_STATES * 45.0
-    unflagged = int(sum(1 for j, i in enumerate(ib) if big[j] and i not in flagged))
-    return {"n_train": int(len(ia)), "n_test": int(len(ib)),
-            "metrics": compute_metrics(yb, pred, pitch_mm=pitch).to_dict(),
-            "vs_true_angle": compute_metrics(tb, pred, pitch_mm=pitch).to_dict() if np.isfinite(tb).all() else None,
-            "big_errors": {"threshold_states": BIG_ERROR_STATES, "n": int(big.sum()), "unflagged": unflagged}}
+    unflagged = int(sum(1 for j, i in enumerate(ib) if big[j] and i not in flagged and not amb[j] and not low_conf))
+    return {
+        "n_train": int(len(ia)),
+        "n_test": int(len(ib)),
+        "metrics": compute_metrics(yb, pred, pitch_mm=pitch).to_dict(),
+        "vs_true_angle": compute_metrics(tb, pred, pitch_mm=pitch).to_dict() if np.isfinite(tb).all() else None,
+        "big_errors": {
+            "threshold_states": BIG_ERROR_STATES,
+            "n": int(big.sum()),
+            "unflagged": unflagged,
+            "low_confidence": bool(low_conf),
+            "n_ambiguous_predictions": int(amb.sum()),
+        },
+    }
 
 
 def with_floors(methods: Sequence[str]) -> list[str]:
@@ -186,8 +220,11 @@ def evaluate_worlds(
             fr = body["methods"].get(f) if f else None
             fmean = fr["summary"]["rmse_states"]["mean"] if fr else None
             mean = r["summary"]["rmse_states"]["mean"]
-            r.update(floor=f, floor_rmse_states=fmean,
-                     above_floor_states=(mean - fmean) if mean is not None and fmean is not None else None)
+            r.update(
+                floor=f,
+                floor_rmse_states=fmean,
+                above_floor_states=(mean - fmean) if mean is not None and fmean is not None else None,
+            )
             res[m] = r
         for f in all_methods:
             if f not in res:
@@ -195,14 +232,27 @@ def evaluate_worlds(
         curves: dict[str, Any] = {}
         for lm in learning:
             spec = next(sp for sp in specs if sp.method == lm)
-            c = learning_curve(table, spec, cfg, settings, sizes=learning_sizes, n_test=protocol.n_test_fasteners,
-                               repetitions=learning_repetitions, seed=protocol.seed)
+            c = learning_curve(
+                table,
+                spec,
+                cfg,
+                settings,
+                sizes=learning_sizes,
+                n_test=protocol.n_test_fasteners,
+                repetitions=learning_repetitions,
+                seed=protocol.seed,
+            )
             c["fasteners_for"] = {str(t): fasteners_for(c, t) for t in learning_targets}
             curves[lm] = c
             log(f"world {name}: learning curve of {lm} done")
-        out["worlds"][name] = {"world": describe(w), "dataset": ds.describe(), "template": tpl.name,
-                               "extraction": {**rep.to_dict(), "seconds": round(time.perf_counter() - t0, 1)},
-                               "methods": res, "learning": curves}
+        out["worlds"][name] = {
+            "world": describe(w),
+            "dataset": ds.describe(),
+            "template": tpl.name,
+            "extraction": {**rep.to_dict(), "seconds": round(time.perf_counter() - t0, 1)},
+            "methods": res,
+            "learning": curves,
+        }
         if "protocol" not in out:
             out["protocol"], out["regression"] = body["protocol"], body["regression"]
     for a, b in cross:
