@@ -28,8 +28,8 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
           "n_scans_valid": int, "n_scans_failed": int,
           "big_errors": {"threshold_states": 2, "n": predictions more than 2 states off, "unflagged":
                          those with no flag of any kind (the scan's plausibility flags, a
-                         low-confidence model, an ambiguous feature value), "n_flagged_predictions",
-                         "n_low_confidence_predictions", "n_ambiguous_predictions",
+                         low-confidence model, an ambiguous feature value, a novel scan), "n_flagged_predictions",
+                         "n_low_confidence_predictions", "n_ambiguous_predictions", "n_novel_predictions",
                          "unflagged_examples": [str]},
           "failures": {"count", "by_stage": {stage: n}, "examples": [str]},
           "summary": {metric: {"mean", "std", "min", "max"}} for rmse_states, rmse_deg, rmse_mm,
@@ -49,7 +49,7 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
                           "uncertainty_deg_mean"},
           "predictions": {"columns": ["rep", "scan_id", "fastener", "angle_deg", "direction",
                                       "repeat", "pred_deg", "true_angle_deg", "low_confidence",
-                                      "ambiguous", "neighbour_spread_deg"],
+                                      "ambiguous", "neighbour_spread_deg", "novel"],
                           "rows": [[...]]}
       }},
       "paper": {"table4_rmse_states": {...}, "table3_rmse_states": {...}}
@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 
 from cpd_viewer.config import PipelineConfig
-from cpd_viewer.evaluation.ambiguity import ambiguous, neighbour_label_spread
+from cpd_viewer.evaluation.ambiguity import neighbour_check
 from cpd_viewer.evaluation.extract import FeatureSpec, FeatureTable
 from cpd_viewer.evaluation.methods import get_method
 from cpd_viewer.evaluation.metrics import ANGLES_DEG, compute_metrics
@@ -275,11 +275,12 @@ def evaluate_method(
             )
         low_conf = sigma is not None and sigma > LOW_CONFIDENCE_STATES * 45.0
         rec["low_confidence"] = bool(low_conf)
-        # A feature value the training set saw at states far apart (a folded signal) is flagged
-        # per prediction, whatever the model's overall confidence (``ambiguity``).
-        spread = neighbour_label_spread(X[pos[tr]], angle[tr], X[pos[te]])
-        amb = ambiguous(spread)
-        rec["n_ambiguous"] = int(amb.sum())
+        # Per prediction, whatever the model's overall confidence (``ambiguity``): a feature value
+        # the training set saw at states far apart (a folded signal), or a scan unlike every
+        # training scan (another fastener type or vehicle).
+        chk = neighbour_check(X[pos[tr]], angle[tr], X[pos[te]])
+        amb, novel = chk.ambiguous, chk.novel
+        rec["n_ambiguous"], rec["n_novel"] = int(amb.sum()), int(novel.sum())
         reps.append(rec)
         for j, i in enumerate(te):
             rows.append(
@@ -294,7 +295,8 @@ def evaluate_method(
                     None if not math.isfinite(true_angle[i]) else float(true_angle[i]),
                     bool(low_conf),
                     bool(amb[j]),
-                    round(float(spread[j]), 2),
+                    round(float(chk.spread_deg[j]), 2),
+                    bool(novel[j]),
                 ]
             )
         if on_fit is not None:
@@ -353,7 +355,7 @@ def evaluate_method(
     flagged_items = table.flags.get(entry.spec, {})
     big = [row for row in rows if abs(row[6] - row[3]) > BIG_ERROR_STATES * 45.0]
     item_of = {it.scan_id: i for i, it in enumerate(items)}
-    unflagged = [row for row in big if item_of[row[1]] not in flagged_items and not row[8] and not row[9]]
+    unflagged = [row for row in big if item_of[row[1]] not in flagged_items and not any(row[k] for k in (8, 9, 11))]
     covs = [rp["coverage_2sigma"] for rp in reps if rp.get("coverage_2sigma") is not None]
     big_errors = {
         "threshold_states": BIG_ERROR_STATES,
@@ -362,6 +364,7 @@ def evaluate_method(
         "n_flagged_predictions": sum(1 for row in rows if item_of[row[1]] in flagged_items),
         "n_low_confidence_predictions": sum(1 for row in rows if row[8]),
         "n_ambiguous_predictions": sum(1 for row in rows if row[9]),
+        "n_novel_predictions": sum(1 for row in rows if row[11]),
         "unflagged_examples": [f"{row[1]}: label {row[3]:.0f}, predicted {row[6]:.1f} deg" for row in unflagged[:5]],
     }
     return _nan_to_none(
@@ -400,6 +403,7 @@ def evaluate_method(
                     "low_confidence",
                     "ambiguous",
                     "neighbour_spread_deg",
+                    "novel",
                 ],
                 "rows": rows,
             },

@@ -78,6 +78,7 @@ def big_errors_markdown_table(result: dict[str, Any]) -> str:
                 ("scan", big.get("n_flagged_predictions", 0)),
                 ("low-conf", big.get("n_low_confidence_predictions", 0)),
                 ("ambiguous", big.get("n_ambiguous_predictions", 0)),
+                ("novel", big.get("n_novel_predictions", 0)),
             ]
             shown = ", ".join(f"{k} {v}" for k, v in flags if v)
             out.append(f"{big['n']} / **{big['unflagged']}**" + (f" ({shown} of {n_pred})" if shown else ""))
@@ -231,7 +232,8 @@ def write_robustness_report(result: dict[str, Any], out_dir: str | os.PathLike[s
         "Predictions more than two states off / **those that carried no flag** (a confident wrong "
         "number); in brackets how many of the method's held-out predictions carried each flag: a "
         "scan plausibility check (`scan`), a model that cannot tell neighbouring states apart "
-        "(`low-conf`), a feature value the training set saw at states far apart (`ambiguous`).",
+        "(`low-conf`), a feature value the training set saw at states far apart (`ambiguous`), a scan "
+        "unlike every training scan (`novel`).",
         "",
         big_errors_markdown_table(result),
         "",

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from cpd_viewer.config import PipelineConfig
-from cpd_viewer.evaluation.ambiguity import ambiguous, neighbour_label_spread
+from cpd_viewer.evaluation.ambiguity import neighbour_check
 from cpd_viewer.evaluation.datasets import SynthDataset
 from cpd_viewer.evaluation.evaluate import (
     BIG_ERROR_STATES,
@@ -130,9 +130,12 @@ def cross_evaluate(
     flagged = test.flags.get(spec_test, {})
     sigma = model_uncertainty_deg(model)
     low_conf = sigma is not None and sigma > LOW_CONFIDENCE_STATES * 45.0
-    amb = ambiguous(neighbour_label_spread(Xa, ya, Xb))
+    chk = neighbour_check(Xa, ya, Xb)
+    amb, novel = chk.ambiguous, chk.novel
     big = np.abs(pred - yb) > BIG_ERROR_STATES * 45.0
-    unflagged = int(sum(1 for j, i in enumerate(ib) if big[j] and i not in flagged and not amb[j] and not low_conf))
+    unflagged = int(
+        sum(1 for j, i in enumerate(ib) if big[j] and i not in flagged and not amb[j] and not novel[j] and not low_conf)
+    )
     return {
         "n_train": int(len(ia)),
         "n_test": int(len(ib)),
@@ -144,6 +147,7 @@ def cross_evaluate(
             "unflagged": unflagged,
             "low_confidence": bool(low_conf),
             "n_ambiguous_predictions": int(amb.sum()),
+            "n_novel_predictions": int(novel.sum()),
         },
     }
 
