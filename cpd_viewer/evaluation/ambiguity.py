@@ -61,21 +61,80 @@ class NeighbourCheck:
         return self.novelty > NOVEL_FACTOR
 
 
-def _space(Xt: np.ndarray, Xq: np.ndarray, max_dims: int) -> tuple[np.ndarray, np.ndarray]:
-    """Both sets standardised by the training set (non-finite values -> its mean), projected on
-    its first ``max_dims`` principal components when wider."""
-    mu = np.nanmean(np.where(np.isfinite(Xt), Xt, np.nan), axis=0)
-    mu = np.where(np.isfinite(mu), mu, 0.0)
-    Xt = np.where(np.isfinite(Xt), Xt, mu)
-    Xq = np.where(np.isfinite(Xq), Xq, mu)
-    sd = Xt.std(axis=0)
-    scale = np.where(sd > 1e-12, sd, np.inf)
-    Zt, Zq = (Xt - mu) / scale, (Xq - mu) / scale
-    if Zt.shape[1] > max_dims:
-        _, _, vt = np.linalg.svd(Zt, full_matrices=False)
-        basis = vt[:max_dims].T
-        Zt, Zq = Zt @ basis, Zq @ basis
-    return Zt, Zq
+class NeighbourIndex:
+    """The training set, standardised (and projected when wide), ready for ``check``.
+
+    Args:
+        X_train: (n, d) training features.
+        y_train: (n,) training labels (degrees).
+        k: Neighbours per query for the spread (at most n).
+        max_dims: Above this many dimensions the features are projected on the training set's
+            first ``max_dims`` principal components (a nearest-neighbour query in thousands of
+            standardised dimensions measures noise).
+
+    Features are standardised by the training set's mean and standard deviation (a constant
+    feature counts for nothing); non-finite values are taken as the training mean.
+
+    Raises:
+        ValueError: The shapes do not agree.
+    """
+
+    def __init__(self, X_train: npt.ArrayLike, y_train: npt.ArrayLike, *, k: int = NEIGHBOURS,
+                 max_dims: int = MAX_DIMS) -> None:  # fmt: skip
+        Xt = np.asarray(X_train, np.float64)
+        Xt = Xt.reshape(len(Xt), -1) if Xt.ndim != 2 else Xt
+        y = np.asarray(y_train, np.float64).reshape(-1)
+        if len(Xt) != len(y):
+            raise ValueError(f"{len(Xt)} training rows but {len(y)} labels")
+        self.n_features = int(Xt.shape[1])
+        self.y = y
+        self.k = int(min(max(k, 1), max(len(y), 1)))
+        mu = np.nanmean(np.where(np.isfinite(Xt), Xt, np.nan), axis=0) if len(Xt) else np.zeros(self.n_features)
+        self.mu = np.where(np.isfinite(mu), mu, 0.0)
+        Xt = np.where(np.isfinite(Xt), Xt, self.mu)
+        sd = Xt.std(axis=0) if len(Xt) else np.ones(self.n_features)
+        self.scale = np.where(sd > 1e-12, sd, np.inf)
+        self.basis: np.ndarray | None = None
+        Zt = (Xt - self.mu) / self.scale
+        if Zt.shape[1] > max_dims and len(Zt) >= 2:
+            _, _, vt = np.linalg.svd(Zt, full_matrices=False)
+            self.basis = vt[:max_dims].T
+            Zt = Zt @ self.basis
+        self.Z = Zt
+        own = np.empty(len(Zt))
+        for s in range(0, len(Zt), 512):
+            d2 = _sq_dists(Zt[s : s + 512], Zt)
+            d2[np.arange(len(d2)), np.arange(s, s + len(d2))] = np.inf
+            own[s : s + 512] = np.sqrt(d2.min(axis=1)) if len(Zt) >= 2 else 0.0
+        self.typical = float(np.quantile(own, 0.99)) if len(own) >= 2 else 0.0
+
+    def _project(self, X: np.ndarray) -> np.ndarray:
+        Z = (np.where(np.isfinite(X), X, self.mu) - self.mu) / self.scale
+        return Z if self.basis is None else Z @ self.basis
+
+    def check(self, X_query: npt.ArrayLike) -> NeighbourCheck:
+        """Label spread and novelty of each query row (``NeighbourCheck``); zeros when the
+        training set has fewer than two rows.
+
+        Raises:
+            ValueError: The query has another number of features.
+        """
+        Xq = np.asarray(X_query, np.float64)
+        Xq = Xq.reshape(len(Xq), self.n_features if Xq.size == 0 else -1) if Xq.ndim != 2 else Xq
+        if Xq.shape[1] != self.n_features:
+            raise ValueError(f"query has {Xq.shape[1]} features, training {self.n_features}")
+        if len(self.y) < 2 or len(Xq) == 0:
+            return NeighbourCheck(np.zeros(len(Xq)), np.zeros(len(Xq)))
+        Zq = self._project(Xq)
+        spread, nearest = np.empty(len(Zq)), np.empty(len(Zq))
+        for s in range(0, len(Zq), 512):
+            d2 = _sq_dists(Zq[s : s + 512], self.Z)
+            nn = np.argpartition(d2, self.k - 1, axis=1)[:, : self.k]
+            spread[s : s + 512] = self.y[nn].std(axis=1)
+            nearest[s : s + 512] = np.sqrt(d2.min(axis=1))
+        t = self.typical
+        novelty = nearest / t if t > 1e-12 else np.where(nearest > 1e-12, np.inf, 0.0)
+        return NeighbourCheck(spread, novelty)
 
 
 def _sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -90,52 +149,25 @@ def neighbour_check(
     k: int = NEIGHBOURS,
     max_dims: int = MAX_DIMS,
 ) -> NeighbourCheck:
-    """Label spread and novelty of each query row against the training rows.
-
-    Args:
-        X_train: (n, d) training features.
-        y_train: (n,) training labels (degrees).
-        X_query: (m, d) features to check.
-        k: Neighbours per query for the spread (at most n).
-        max_dims: Above this many dimensions the features are projected on the training set's
-            first ``max_dims`` principal components (a nearest-neighbour query in thousands of
-            standardised dimensions measures noise).
-
-    Returns:
-        ``NeighbourCheck``; spreads zero and novelty zero when there are fewer than two training
-        rows. Features are standardised by the training set's mean and standard deviation (a
-        constant feature counts for nothing); non-finite values are taken as the training mean.
+    """Label spread and novelty of each query row against the training rows
+    (``NeighbourIndex(X_train, y_train, k=k, max_dims=max_dims).check(X_query)``).
 
     Raises:
         ValueError: The shapes do not agree.
     """
-    Xt = np.asarray(X_train, np.float64)
-    Xq = np.asarray(X_query, np.float64)
-    y = np.asarray(y_train, np.float64).reshape(-1)
-    Xt = Xt.reshape(len(Xt), -1) if Xt.ndim != 2 else Xt
-    Xq = Xq.reshape(len(Xq), Xt.shape[1] if Xq.size == 0 else -1) if Xq.ndim != 2 else Xq
-    if len(Xt) != len(y):
-        raise ValueError(f"{len(Xt)} training rows but {len(y)} labels")
-    if Xq.shape[1] != Xt.shape[1]:
-        raise ValueError(f"query has {Xq.shape[1]} features, training {Xt.shape[1]}")
-    if len(Xt) < 2 or len(Xq) == 0:
-        return NeighbourCheck(np.zeros(len(Xq)), np.zeros(len(Xq)))
-    Zt, Zq = _space(Xt, Xq, max_dims)
-    own = np.empty(len(Zt))
-    for s in range(0, len(Zt), 512):
-        d2 = _sq_dists(Zt[s : s + 512], Zt)
-        d2[np.arange(len(d2)), np.arange(s, s + len(d2))] = np.inf
-        own[s : s + 512] = np.sqrt(d2.min(axis=1))
-    typical = float(np.quantile(own, 0.99))
-    kk = int(min(max(k, 1), len(Zt)))
-    spread, nearest = np.empty(len(Zq)), np.empty(len(Zq))
-    for s in range(0, len(Zq), 512):
-        d2 = _sq_dists(Zq[s : s + 512], Zt)
-        nn = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
-        spread[s : s + 512] = y[nn].std(axis=1)
-        nearest[s : s + 512] = np.sqrt(d2.min(axis=1))
-    novelty = nearest / typical if typical > 1e-12 else np.where(nearest > 1e-12, np.inf, 0.0)
-    return NeighbourCheck(spread, novelty)
+    return NeighbourIndex(X_train, y_train, k=k, max_dims=max_dims).check(X_query)
+
+
+def flag_messages(chk: NeighbourCheck, i: int = 0) -> tuple[str, ...]:
+    """The flags of query ``i`` as a reader sees them (empty when neither applies)."""
+    out = []
+    if chk.ambiguous[i]:
+        out.append(
+            f"ambiguous: training scans with features like this one differ by {chk.spread_deg[i] / 45:.1f} states"
+        )
+    if chk.novel[i]:
+        out.append(f"novel: unlike every training scan ({chk.novelty[i]:.1f}x the usual distance)")
+    return tuple(out)
 
 
 def neighbour_label_spread(
@@ -162,7 +194,9 @@ __all__ = [
     "NEIGHBOURS",
     "NOVEL_FACTOR",
     "NeighbourCheck",
+    "NeighbourIndex",
     "ambiguous",
+    "flag_messages",
     "neighbour_check",
     "neighbour_label_spread",
 ]

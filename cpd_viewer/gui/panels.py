@@ -176,10 +176,12 @@ def suggestion_markdown(
     reason: str = "",
     relative_to: int | None = None,
     relative_model: bool = False,
+    flags: tuple[str, ...] = (),
 ) -> str:
     """The model's estimate as an annotator reads it: the nearest state with its hotkey, the angle
     clipped to the 0-270 degree scale, the uncertainty in states (the ensemble spread / 45 deg),
-    and whether it is relative to the fastener's reference scan or absolute."""
+    whether it is relative to the fastener's reference scan or absolute, and a warning line per
+    flag (an ambiguous feature value, a scan unlike the training set)."""
     if version is None:
         return "_No model yet: label a few scans per state, then Retrain._"
     if hidden:
@@ -199,6 +201,7 @@ def suggestion_markdown(
         f"Model v{version} suggests **{ANGLES_DEG[key]}° (key {key})** · estimate {shown:.0f}°{unc}"
         + (" (at the end of the scale)" if shown != float(angle_deg) else "")
         + kind
+        + "".join(f"\n\n⚠ **Check by eye**: {html.escape(f)}" for f in flags)
     )
 
 

@@ -303,8 +303,8 @@ class Session:
             self.scan_id = scan_id
             self.row = self.row_of(scan_id)
         self.browser.refresh()
+        self.request_update("scan")  # the load starts first; the suggestion is read meanwhile
         self.labelling.refresh_suggestion()
-        self.request_update("scan")
 
     def refresh_scan_panels(self) -> None:
         """The scan header and its label history."""

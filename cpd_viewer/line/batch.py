@@ -477,10 +477,12 @@ class _Writer:
             X = np.stack([np.asarray(fs_entry[i].features, np.float64) for i in ok]) if ok else np.zeros((0, n_in))
             absolute, relative = self.models.predict(X, [fids.get(sid[i]) for i in ok])
             pred = {i: (a, r) for i, a, r in zip(ok, absolute, relative, strict=True)}
+            nflags = dict(zip(ok, self.models.flags(X, [fids.get(sid[i]) for i in ok]), strict=True))
             ests, served = [], []
             for d in pending:
                 e = fs_entry[d.index]
                 flags = tuple((e.diagnostics or {}).get("flags") or _status_flags(e.diagnostics))
+                flags += nflags.get(d.index, ())  # ambiguous / novel against the training set
                 est = self._estimate(sid[d.index], e, pred.get(d.index), flags, fids.get(sid[d.index]))
                 ests.append(est)
                 served_relative = self.models.relative is not None and self.models.relative[0] == self.version

@@ -42,6 +42,9 @@ class BatchModels:
     """(version, model, feature set) of the relative estimate."""
     refs: dict[str, tuple[Reference, np.ndarray]] = field(default_factory=dict)
     """Fastener id -> (its reference, the reference scan's cached base vector)."""
+    indexes: dict[str, Any] = field(default_factory=dict)
+    """'absolute' / 'relative' -> the model's training set (``evaluation.ambiguity.NeighbourIndex``,
+    ``workspace.neighbours``), where the model has one."""
 
     def describe(self) -> str:
         """``model v3 (gap-plus); relative: v4 (rel-gap)``."""
@@ -84,6 +87,25 @@ class BatchModels:
                     relative[i] = (float(ref.angle_deg + a), float(s), int(ref.scan_id))
         return absolute, relative
 
+    def flags(self, X: np.ndarray, fastener_ids: list[str | None]) -> list[tuple[str, ...]]:
+        """Per row of ``X``: what the models' training sets say about it (ambiguous / novel,
+        ``evaluation.ambiguity.flag_messages``); empty tuples where the models have none."""
+        from cpd_viewer.evaluation.ambiguity import flag_messages
+
+        out: list[tuple[str, ...]] = [() for _ in range(len(X))]
+        idx = self.indexes.get("absolute")
+        if idx is not None and len(X) and idx.n_features == X.shape[1]:
+            chk = idx.check(X)
+            out = [flag_messages(chk, i) for i in range(len(X))]
+        idx = self.indexes.get("relative")
+        rows = [i for i, f in enumerate(fastener_ids) if f is not None and f in self.refs]
+        if idx is not None and rows and idx.n_features == X.shape[1]:
+            Xr = np.stack([X[i] - self.refs[fastener_ids[i]][1] for i in rows])  # type: ignore[index]
+            chk = idx.check(Xr)
+            for j, i in enumerate(rows):
+                out[i] = tuple(dict.fromkeys(out[i] + tuple(f"relative {m}" for m in flag_messages(chk, j))))
+        return out
+
 
 def batch_models(ws: Workspace) -> BatchModels:
     """The active model and its partner (module docstring).
@@ -93,7 +115,8 @@ def batch_models(ws: Workspace) -> BatchModels:
         ModelError: A model's files are missing or corrupt.
     """
     from cpd_viewer.featuresets import base_feature_set, is_relative
-    from cpd_viewer.workspace.models import model_feature_set, read_model
+    from cpd_viewer.workspace.models import model_feature_set, model_path, read_model
+    from cpd_viewer.workspace.neighbours import index_for
 
     rec = ws.active_model()
     if rec is None:
@@ -106,6 +129,10 @@ def batch_models(ws: Workspace) -> BatchModels:
         raise ModelError(f"{ws.root}: model v{rec.version} has no file")
     fs, h = ws.model_features, ws.config_hash
     out = BatchModels(rec.version, fs)
+    weights = model_path(ws.root, rec)
+    own = None if weights is None else index_for(weights)
+    if own is not None:
+        out.indexes["relative" if is_relative(fs) else "absolute"] = own
     if is_relative(fs):
         out.relative = (rec.version, model, fs)
 
@@ -131,6 +158,10 @@ def batch_models(ws: Workspace) -> BatchModels:
             out.relative = (r.version, m, name)
         else:
             out.absolute = (r.version, m)
+        partner = model_path(ws.root, r)
+        pidx = None if partner is None else index_for(partner)
+        if pidx is not None:
+            out.indexes["relative" if is_relative(name) else "absolute"] = pidx
         break
     if out.relative is not None:
         from cpd_viewer.workspace.relative import reference_vectors

@@ -17,6 +17,7 @@ from cpd_viewer.errors import ModelError
 from cpd_viewer.featuresets import is_relative
 
 from . import models as _models
+from . import neighbours as _neighbours
 from . import relative as _relative
 from . import training as _training
 from .learning import learning_report
@@ -103,7 +104,7 @@ def retrain(
         ws.store, ws.root, fit.model, cfg=cfg, config_hash=h, feature_set=fs, feature_key=fk,
         trainer=st.trainer, metrics=metrics, training_set_id=ta.training_set_id,
         workspace_name=ws.settings.name, activate=fs == ws.model_features,
-        fastener_types=list(ws.fastener_types),
+        fastener_types=list(ws.fastener_types), training_set=(X, y),
     )  # fmt: skip
     with ws._lock:
         ws._models[version] = fit.model
@@ -130,16 +131,31 @@ def suggestion(ws: Workspace, scan_id: int, features: np.ndarray | None = None) 
     rec = ws.active_model()
     if rec is None:
         return None
+    weights = _models.model_path(ws.root, rec)
+    relative = is_relative(ws.model_features)
     pred = ws.store.get_prediction(scan_id, rec.version)
-    if pred is not None:
-        ref = ws.reference_of(scan_id) if is_relative(ws.model_features) else None
-        return Suggestion(pred.angle_deg, pred.std_deg, rec.version, relative_to=None if ref is None else ref.scan_id)
     if features is None:
         features = ws.features_of(scan_id)
+    if pred is not None and features is None:
+        ref = ws.reference_of(scan_id) if relative else None
+        return Suggestion(pred.angle_deg, pred.std_deg, rec.version, relative_to=None if ref is None else ref.scan_id)
     if features is None:
         return None
-    if not is_relative(ws.model_features):
+    if not relative:
         features = np.r_[np.asarray(features, np.float64), ws.type_columns([scan_id])[0]]
+    x = np.asarray(features, np.float64)
+    ref_id: int | None = None
+    ref_angle = 0.0
+    if relative:
+        s = ws.store.get_scan(scan_id)
+        rel = _relative.relative_input(ws.store, ws.cache, ws.feature_key, s.fastener_id if s else None, x)
+        if isinstance(rel, str):
+            return Suggestion(float("nan"), None, rec.version, note=rel)
+        x, ref = rel
+        ref_id, ref_angle = ref.scan_id, float(ref.angle_deg)
+    flags = _neighbours.flags_for(weights, x)
+    if pred is not None:  # stored by predict_all or an earlier call: only the flags are new
+        return Suggestion(pred.angle_deg, pred.std_deg, rec.version, relative_to=ref_id, flags=flags)
     try:
         model = ws.load_model(rec.version)
     except ModelError as err:
@@ -147,20 +163,9 @@ def suggestion(ws: Workspace, scan_id: int, features: np.ndarray | None = None) 
 
         logging.getLogger(__name__).warning("%s", err)
         return None
-    if model is None or model.n_features_in_ != len(features):
+    if model is None or model.n_features_in_ != len(x):
         return None
-    if is_relative(ws.model_features):
-        s = ws.store.get_scan(scan_id)
-        rel = _relative.relative_input(
-            ws.store, ws.cache, ws.feature_key, s.fastener_id if s else None, np.asarray(features, np.float64)
-        )
-        if isinstance(rel, str):
-            return Suggestion(float("nan"), None, rec.version, note=rel)
-        x_rel, ref = rel
-        mean, std = model.predict_with_uncertainty(x_rel)
-        mean = float(mean) + ref.angle_deg
-        ws.store.put_predictions(rec.version, [(scan_id, mean, float(std))])
-        return Suggestion(mean, float(std), rec.version, relative_to=ref.scan_id)
-    mean, std = model.predict_with_uncertainty(np.asarray(features, np.float64))
-    ws.store.put_predictions(rec.version, [(scan_id, float(mean), float(std))])
-    return Suggestion(float(mean), float(std), rec.version)
+    mean, std = model.predict_with_uncertainty(x)
+    angle = float(mean) + ref_angle
+    ws.store.put_predictions(rec.version, [(scan_id, angle, float(std))])
+    return Suggestion(angle, float(std), rec.version, relative_to=ref_id, flags=flags)

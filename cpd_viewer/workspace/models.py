@@ -43,6 +43,10 @@ class Suggestion:
     """The reference scan a reference-relative estimate is relative to (None: absolute)."""
     note: str | None = None
     """Why there is no estimate (``angle_deg`` is NaN), e.g. the fastener has no reference."""
+    flags: tuple[str, ...] = ()
+    """What the model's training set says about this input (``workspace.neighbours``): an
+    ambiguous feature value, a novel scan; empty when neither (or the model has no training set
+    file)."""
 
     @property
     def relative(self) -> bool:
@@ -181,8 +185,12 @@ def save_and_register(
     workspace_name: str,
     activate: bool,
     fastener_types: list[str] | None = None,
+    training_set: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[int, Path]:
     """Write the model's files into ``root/models/`` and register it (files first, then the row).
+
+    ``training_set``: the model's inputs and labels, written beside the weights
+    (``workspace.neighbours``) so its suggestions can say when they are ambiguous or novel.
 
     ``fastener_types``: with more than one, the model's inputs end with their one-hot indicator
     (``workspace.types``), recorded in the file's metadata.
@@ -211,6 +219,10 @@ def save_and_register(
     else:  # the model file's config check wants features.p inputs: record the config beside it
         meta.update(pipeline_config=config_to_dict(cfg), pipeline_config_hash=config_hash)
         model.save(path, metadata=meta)
+    if training_set is not None:
+        from cpd_viewer.workspace.neighbours import save_training_set
+
+        save_training_set(path, *training_set)
     version = store.register_model(
         config_hash=config_hash, trainer=trainer, n_labels=int(metrics.get("n_labels", 0)), metrics=metrics,
         path=str(path.relative_to(root)), training_set_id=training_set_id, activate=activate,

@@ -110,6 +110,7 @@ def test_a_click_on_a_mark_opens_its_scan_in_the_browser(browser, server, line_w
         assert target != s.scan_id
         marks.nth(5).click()
         wait_until(lambda: s.scan_id == target, timeout=30, what="the clicked mark's scan opened")
+        wait_until(lambda: s.loaded_id == target, timeout=60, what="the clicked mark's scan loaded")
         assert s.wait_idle(60) and s.loaded_id == target and s.line.opened == [target]
         pg.context.close()
     finally:

@@ -106,6 +106,9 @@ def test_panels_text():
     assert "hidden" in panels.suggestion_markdown(90.0, 5.0, 1, hidden=True)
     assert "90°" in panels.suggestion_markdown(90.0, 5.0, 1, hidden=False)
     assert "No model" in panels.suggestion_markdown(None, None, None, hidden=False)
+    flagged = panels.suggestion_markdown(90.0, 5.0, 1, hidden=False, flags=("novel: unlike every training scan <x>",))
+    assert "Check by eye" in flagged and "novel: unlike" in flagged and "<x>" not in flagged  # escaped
+    assert "Check by eye" not in panels.suggestion_markdown(90.0, 5.0, 1, hidden=False)
     assert panels.fmt(0.123456) == "0.123" and panels.fmt(12345) == "12,345" and panels.fmt(float("inf")) == "n/a"
 
 

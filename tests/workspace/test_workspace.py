@@ -303,3 +303,31 @@ def test_stage_status_has_one_writer_the_cache_sync(tmp_path, tpl_dir, monkeypat
     ws.record_result(good, run_pipeline(ws.load_scan(good), ws.template, ws.cfg))
     assert ws.has_features(good) and ws.store.get_stage_status(good, ws.config_hash).ok
     ws.close()
+
+
+def test_suggestions_say_when_a_scan_is_unlike_the_training_set(tmp_path, built):
+    import shutil
+
+    from cpd_viewer.workspace.neighbours import neighbours_path
+
+    dest = tmp_path / "copy"
+    shutil.copytree(built, dest)
+    ws = Workspace.open(dest)
+    try:
+        res = ws.retrain()
+        assert neighbours_path(res.model_path).is_file()  # the training set beside the weights
+        labelled = [r.scan_id for r in ws.store.training_set(ws.feature_key)]
+        sid = labelled[0]
+        normal = ws.suggestion(sid)
+        assert normal is not None and not any(f.startswith("novel") for f in normal.flags)
+        x = np.asarray(ws.features_of(sid), np.float64)
+        odd = ws.suggestion(sid, features=x + 5.0 * np.abs(x).max())  # nothing like it was trained on
+        assert odd is not None and any(f.startswith("novel") for f in odd.flags), odd
+        # the stored prediction keeps its number, and the flags are computed afresh
+        assert odd.angle_deg == normal.angle_deg
+        # a model without the file still suggests, without these flags
+        neighbours_path(res.model_path).unlink()
+        plain = ws.suggestion(sid, features=x + 5.0 * np.abs(x).max())
+        assert plain is not None and plain.flags == ()
+    finally:
+        ws.close()

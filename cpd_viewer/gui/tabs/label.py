@@ -200,6 +200,7 @@ class LabelPanel:
             reason=reason,
             relative_to=None if sg is None else sg.relative_to,
             relative_model=relative_model,
+            flags=() if sg is None else sg.flags,
         )
         self.show_reference(sid)
 
