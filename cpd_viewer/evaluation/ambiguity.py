@@ -170,21 +170,8 @@ def flag_messages(chk: NeighbourCheck, i: int = 0) -> tuple[str, ...]:
     return tuple(out)
 
 
-def neighbour_label_spread(
-    X_train: npt.ArrayLike,
-    y_train: npt.ArrayLike,
-    X_query: npt.ArrayLike,
-    *,
-    k: int = NEIGHBOURS,
-    max_dims: int = MAX_DIMS,
-) -> np.ndarray:
-    """The standard deviation (label units) of the labels of each query row's ``k`` nearest
-    training rows (``neighbour_check(...).spread_deg``)."""
-    return neighbour_check(X_train, y_train, X_query, k=k, max_dims=max_dims).spread_deg
-
-
 def ambiguous(spread_deg: npt.ArrayLike, *, states: float = AMBIGUOUS_STATES) -> np.ndarray:
-    """Which spreads (degrees, ``neighbour_label_spread``) mark a prediction ambiguous."""
+    """Which spreads (degrees, ``NeighbourCheck.spread_deg``) mark a prediction ambiguous."""
     return np.asarray(spread_deg, np.float64) > states * 45.0
 
 
@@ -198,5 +185,4 @@ __all__ = [
     "ambiguous",
     "flag_messages",
     "neighbour_check",
-    "neighbour_label_spread",
 ]

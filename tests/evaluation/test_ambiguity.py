@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cpd_viewer.evaluation.ambiguity import ambiguous, neighbour_label_spread
+from cpd_viewer.evaluation.ambiguity import ambiguous, neighbour_check
+
+
+def neighbour_label_spread(X_train, y_train, X_query, **kw):
+    return neighbour_check(X_train, y_train, X_query, **kw).spread_deg
+
 
 ANGLES = np.arange(0, 271, 45, dtype=float)
 
@@ -64,8 +69,6 @@ def test_edge_cases():
 
 
 def test_a_scan_unlike_every_training_scan_is_novel():
-    from cpd_viewer.evaluation.ambiguity import neighbour_check
-
     rng = np.random.default_rng(3)
     y = np.repeat(ANGLES, 20)
     X = np.c_[y / 120 + rng.normal(0, 0.05, len(y)), rng.normal(0, 0.05, len(y))]
