@@ -19,6 +19,8 @@ def test_moving_a_region_in_the_template_tab_changes_the_rod_points(browser, cli
             time.sleep(0.05)
         s = next(iter(client_app.sessions.values()))
         tab = s.template_tab
+        assert s.wait_idle(60) and not tab.live and tab.last is None  # off until asked for
+        tab.live_cb.value = True  # "Show and check live" (synced to the page)
         assert s.wait_idle(60) and tab.worker.wait_idle(60) and tab.last is not None
         pg.wait_for_function(JS_HAS_NODE, arg="/scan/template_edit/regions", timeout=30_000)
         rod0 = tab.last.metrics["rod"]["points_full"]

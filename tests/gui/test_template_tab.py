@@ -18,6 +18,8 @@ def wait(tab, s):
 def test_moving_a_region_changes_the_rod_and_the_verdict(app):
     s = app.shared
     tab = s.template_tab
+    assert s.wait_idle(60) and tab.last is None  # off by default: nothing checked or drawn
+    tab.live_cb.value = True
     first = wait(tab, s)
     assert first is not None and tab.base.name == "WJ-8"
     rod0 = first.metrics["rod"]["points_full"]
@@ -47,6 +49,8 @@ def test_moving_a_region_changes_the_rod_and_the_verdict(app):
 def test_save_as_a_new_version(app, ws):
     s = app.shared
     tab = s.template_tab
+    assert s.wait_idle(60) and tab.last is None  # off by default: nothing checked or drawn
+    tab.live_cb.value = True
     wait(tab, s)
     shipped = tab.base.path
     before = (shipped / "template.json").read_text()
@@ -71,3 +75,21 @@ def test_save_as_a_new_version(app, ws):
     tab.grow_num.value = 0.25
     wait(tab, s)
     assert tab.save_version() == ws.root / "templates" / "WJ-8-v2" and out.is_dir()
+
+
+def test_the_tab_costs_nothing_until_turned_on_and_an_edit_turns_it_on(app):
+    s = app.shared
+    tab = s.template_tab
+    assert s.wait_idle(60) and tab.worker.wait_idle(60)
+    assert not tab.live and tab.last is None and tab.checks == 0 and tab.gizmo is None
+    s.next()
+    assert s.wait_idle(60) and tab.worker.wait_idle(60) and tab.checks == 0  # another scan: still nothing
+    tab.region_dd.value = "insulation_block"  # choosing a region to edit turns it on
+    assert tab.live
+    wait(tab, s)
+    assert tab.checks == 1 and tab.last is not None and tab.gizmo is not None
+    tab.live_cb.value = False  # off again: the gizmo goes, nothing more is checked
+    assert tab.gizmo is None
+    n = tab.checks
+    s.next()
+    assert s.wait_idle(60) and tab.worker.wait_idle(60) and tab.checks == n

@@ -70,6 +70,12 @@ class TemplateTab:
         self.worker = LatestWorker(f"cpd-template-{session.id}", on_error=self._error)
         g = session.gui
         u = session.user
+        self.live_cb = g.add_checkbox(
+            "Show and check live",
+            False,
+            hint="draw the regions, rod and leaked points over the scan and re-check on every change "
+            "(off: nothing of this tab is drawn or computed; an edit turns it on)",
+        )
         self.info_md = g.add_markdown("_The template of the scan shown._")
         self.source_dd = g.add_dropdown("Check on", SOURCES, initial_value=SOURCES[0])
         self.ref_btn = g.add_upload_button(
@@ -102,7 +108,8 @@ class TemplateTab:
         for h in (self.move_vec, self.yaw_num, self.grow_num):
             h.on_update(lambda e: u(self.widgets_changed))
         self.gizmo_cb.on_update(lambda e: u(self._place_gizmo))
-        self.source_dd.on_update(lambda e: u(self.request_check))
+        self.live_cb.on_update(lambda e: u(self.live_changed))
+        self.source_dd.on_update(lambda e: u(self._source_changed))
 
         def load_reference(_: Any) -> None:  # viser callbacks return None
             self.load_reference(self.ref_btn.value.name, self.ref_btn.value.content)
@@ -161,7 +168,40 @@ class TemplateTab:
                 self.region_dd.value = names[0]  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
             self._sync_widgets()
         self.info_md.content = self._info()
-        self.request_check(result)
+        if self.live:
+            self.request_check(result)
+
+    @property
+    def live(self) -> bool:
+        """Whether the tab draws and checks (``live_cb``)."""
+        return bool(self.live_cb.value)
+
+    def _go_live(self) -> None:
+        """An edit in the tab turns it on and checks the draft (the caller draws its edit)."""
+        if not self.live:
+            with self.s.quiet():
+                self.live_cb.value = True  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+            s = self.s
+            self.request_check(s.result if s.loaded_id == s.scan_id else None)
+
+    def _source_changed(self) -> None:
+        self._go_live()
+        self.request_check()
+
+    def live_changed(self) -> None:
+        """On: draw and check the current draft; off: remove what the tab drew, check nothing."""
+        if self.live:
+            self._place_gizmo()
+            s = self.s
+            self.request_check(s.result if s.loaded_id == s.scan_id else None)
+            return
+        with contextlib.suppress(Exception):
+            if self.gizmo is not None:
+                self.gizmo.remove()
+        self.gizmo = None
+        with contextlib.suppress(Exception):
+            self.s.scene.remove_by_name(ROOT)
+        self.check_md.content = "_Turn on 'Show and check live' to see the check._"
 
     def _info(self) -> str:
         t = self.base
@@ -170,7 +210,8 @@ class TemplateTab:
         return f"**{t.name}** ({len(t.crop_boxes)} removal regions) -- `{where}`" + (f", version `{fp}`" if fp else "")
 
     def select(self, label: str) -> None:
-        """Choose the region to edit."""
+        """Choose the region to edit (turns the tab on)."""
+        self._go_live()
         self._sync_widgets()
         self._place_gizmo()
         self._draw_regions()
@@ -191,6 +232,7 @@ class TemplateTab:
         i = self.selected
         if i is None:
             return
+        self._go_live()
         R = _yaw_rotation(float(self.yaw_num.value))
         self.set_edit(i, R, np.asarray(self.move_vec.value, float), float(self.grow_num.value))
         self._place_gizmo()
@@ -246,6 +288,7 @@ class TemplateTab:
             self.s.notify("Reference scan not loaded", f"{name}: {one_line(err)}", color="red")
             return
         self.reference_name = name
+        self._go_live()
         with self.s.quiet():
             self.source_dd.value = SOURCES[1]  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         self.request_check()
@@ -259,7 +302,7 @@ class TemplateTab:
         """Check the current draft on the scan (latest request wins); ``result``: the session's
         run of the unedited template on the current scan, reused when it applies."""
         scan, name = self._scan()
-        if scan is None or self.base is None or self.s.closed:
+        if not self.live or scan is None or self.base is None or self.s.closed:
             return None
         reuse = (
             result
@@ -319,7 +362,7 @@ class TemplateTab:
         return r.registration.T_scan_template if r is not None and r.registration is not None else None
 
     def _draw_regions(self) -> None:
-        if self.base is None:
+        if self.base is None or not self.live:
             return
         self._frame(self._T())
         d = self.draft()
@@ -337,6 +380,8 @@ class TemplateTab:
             )
 
     def _draw_check(self, c: ScanCheck) -> None:
+        if not self.live:
+            return
         self._frame(self._T())
         self._draw_regions()
         v = c.view
@@ -370,7 +415,9 @@ class TemplateTab:
             if self.gizmo is not None:
                 self.gizmo.remove()
         self.gizmo = None
-        if i is None or not self.gizmo_cb.value or self.base is None or not movable(self._base_region(i)):
+        if not self.live or i is None or not self.gizmo_cb.value or self.base is None:
+            return
+        if not movable(self._base_region(i)):
             return
         self._frame(self._T())
         R, t, _ = self.edits.get(i, (np.eye(3), np.zeros(3), 0.0))
