@@ -78,14 +78,20 @@ class BatchModels:
             mean, std = self.absolute[1].predict_with_uncertainty(X)
             absolute = [(float(a), float(s)) for a, s in zip(np.atleast_1d(mean), np.atleast_1d(std), strict=True)]
         if self.relative is not None:
-            rows = [i for i, f in enumerate(fastener_ids) if f is not None and f in self.refs]
+            rows, Xr = self._changes(X, fastener_ids)
             if rows:
-                Xr = np.stack([X[i] - self.refs[fastener_ids[i]][1] for i in rows])  # type: ignore[index]
                 mean, std = self.relative[1].predict_with_uncertainty(Xr)
                 for i, a, s in zip(rows, np.atleast_1d(mean), np.atleast_1d(std), strict=True):
                     ref = self.refs[fastener_ids[i]][0]  # type: ignore[index]
                     relative[i] = (float(ref.angle_deg + a), float(s), int(ref.scan_id))
         return absolute, relative
+
+    def _changes(self, X: np.ndarray, fastener_ids: list[str | None]) -> tuple[list[int], np.ndarray]:
+        """The rows whose fastener has a reference, and their change since it (the relative input)."""
+        rows = [i for i, f in enumerate(fastener_ids) if f is not None and f in self.refs]
+        if not rows:
+            return rows, np.zeros((0, X.shape[1] if X.ndim == 2 else 0))
+        return rows, np.stack([X[i] - self.refs[fastener_ids[i]][1] for i in rows])  # type: ignore[index]
 
     def flags(self, X: np.ndarray, fastener_ids: list[str | None]) -> list[tuple[str, ...]]:
         """Per row of ``X``: what the models' training sets say about it (ambiguous / novel,
@@ -98,9 +104,8 @@ class BatchModels:
             chk = idx.check(X)
             out = [flag_messages(chk, i) for i in range(len(X))]
         idx = self.indexes.get("relative")
-        rows = [i for i, f in enumerate(fastener_ids) if f is not None and f in self.refs]
+        rows, Xr = self._changes(X, fastener_ids)
         if idx is not None and rows and idx.n_features == X.shape[1]:
-            Xr = np.stack([X[i] - self.refs[fastener_ids[i]][1] for i in rows])  # type: ignore[index]
             chk = idx.check(Xr)
             for j, i in enumerate(rows):
                 out[i] = tuple(dict.fromkeys(out[i] + tuple(f"relative {m}" for m in flag_messages(chk, j))))

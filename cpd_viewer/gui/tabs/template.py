@@ -176,13 +176,15 @@ class TemplateTab:
         """Whether the tab draws and checks (``live_cb``)."""
         return bool(self.live_cb.value)
 
-    def _go_live(self) -> None:
-        """An edit in the tab turns it on and checks the draft (the caller draws its edit)."""
+    def _go_live(self, *, check: bool = True) -> None:
+        """An edit in the tab turns it on and checks the draft (``check=False``: the caller's edit
+        requests the check itself; the caller draws its edit)."""
         if not self.live:
             with self.s.quiet():
                 self.live_cb.value = True  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
             s = self.s
-            self.request_check(s.result if s.loaded_id == s.scan_id else None)
+            if check:
+                self.request_check(s.result if s.loaded_id == s.scan_id else None)
 
     def _source_changed(self) -> None:
         self._go_live()
@@ -232,7 +234,7 @@ class TemplateTab:
         i = self.selected
         if i is None:
             return
-        self._go_live()
+        self._go_live(check=False)  # set_edit checks
         R = _yaw_rotation(float(self.yaw_num.value))
         self.set_edit(i, R, np.asarray(self.move_vec.value, float), float(self.grow_num.value))
         self._place_gizmo()
