@@ -12,7 +12,7 @@ from typing import Any
 
 from cpd_viewer.gui.draw import LAYERS, Layer
 from cpd_viewer.pipeline import STAGES, PipelineResult
-from cpd_viewer.store import ANGLES_DEG, Counts, FlagEvent, LabelEvent, ModelRecord, ScanRow
+from cpd_viewer.store import ANGLES_DEG, Counts, FlagEvent, LabelEvent, ModelRecord, ScanRow, nearest_state_deg
 
 STATUS_ICON = {"pass": "✓ pass", "warn": "⚠ warn", "fail": "✗ FAIL", "skipped": "– skipped"}
 STATUS_COLOR = {"pass": "#2b8a3e", "warn": "#e67700", "fail": "#c92a2a", "skipped": "#868e96"}
@@ -114,8 +114,11 @@ def legend_html(
     return '<div style="padding:2px 0">' + "".join(rows) + "</div>"
 
 
-def counts_markdown(c: Counts, *, position: tuple[int, int] | None = None, filter_name: str = "") -> str:
-    """Progress and per-state counts of the whole workspace."""
+def counts_markdown(
+    c: Counts, *, position: tuple[int, int] | None = None, filter_name: str = "", hint: str = ""
+) -> str:
+    """Progress and per-state counts of the whole workspace, the position in the filter, and a
+    hint when the filter is empty for a reason the user can fix."""
     pct = 100.0 * c.labelled / c.total if c.total else 0.0
     head = f"**{c.labelled:,} / {c.total:,} labelled** ({pct:.0f} %) · {c.unlabelled:,} to go"
     if c.flagged:
@@ -128,7 +131,11 @@ def counts_markdown(c: Counts, *, position: tuple[int, int] | None = None, filte
     pos = ""
     if position is not None:
         i, n = position
-        pos = f"\n\nScan **{i} of {n}** in _{filter_name}_" if n else f"\n\n_No scans match {filter_name}._"
+        pos = (
+            f"\n\nScan **{i} of {n}** in _{filter_name}_"
+            if n
+            else f"\n\n_No scans match {filter_name}{f' ({hint})' if hint else ''}._"
+        )
     return head + "\n\n" + table + pos
 
 
@@ -195,7 +202,7 @@ def suggestion_markdown(
     )
     lo, hi = ANGLES_DEG[0], ANGLES_DEG[-1]
     shown = min(max(float(angle_deg), lo), hi)
-    key = min(range(len(ANGLES_DEG)), key=lambda i: abs(ANGLES_DEG[i] - shown))
+    key = ANGLES_DEG.index(nearest_state_deg(shown))
     unc = f" ± {std_deg / 45.0:.2f} states" if std_deg is not None else ""
     return (
         f"Model v{version} suggests **{ANGLES_DEG[key]}° (key {key})** · estimate {shown:.0f}°{unc}"

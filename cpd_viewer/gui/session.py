@@ -302,6 +302,7 @@ class Session:
             leases.claim(self.ws.store, scan_id, self.holder, force=True)  # shown here: not served to others
             self.scan_id = scan_id
             self.row = self.row_of(scan_id)
+            self.labelling.preset_direction(scan_id)
         self.browser.refresh()
         self.request_update("scan")  # the load starts first; the suggestion is read meanwhile
         self.labelling.refresh_suggestion()

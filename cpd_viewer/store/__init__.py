@@ -44,5 +44,6 @@ from .schema import DIRECTIONS as DIRECTIONS
 from .schema import FLAGS as FLAGS
 from .schema import MIGRATIONS as MIGRATIONS
 from .schema import SCHEMA_VERSION as SCHEMA_VERSION
+from .schema import nearest_state_deg as nearest_state_deg
 from .stage_status import SyncReport as SyncReport
 from .training import TrainingArrays as TrainingArrays

@@ -9,6 +9,7 @@ that was not retracted) and the ``golden_scans`` table (schema v3). No GUI.
 from __future__ import annotations
 
 import itertools
+import json
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -17,7 +18,7 @@ import numpy as np
 
 from cpd_viewer.store._sqlite import utc_now
 from cpd_viewer.store.labels import LabelStore
-from cpd_viewer.store.schema import ANGLES_DEG
+from cpd_viewer.store.schema import ANGLES_DEG, DIRECTIONS
 
 N_STATES = len(ANGLES_DEG)
 
@@ -283,8 +284,6 @@ def sequence_check(store: LabelStore, *, max_jump_states: int = 2) -> list[Seque
             "SELECT s.id, s.fastener_id, s.meta, c.angle_deg, c.direction FROM scans s "
             "JOIN current_labels c ON c.scan_id = s.id WHERE s.fastener_id IS NOT NULL"
         ).fetchall()
-    import json
-
     by: dict[str, list[tuple[float, int, int, str]]] = defaultdict(list)
     for sid, fid, meta, angle, direction in rows:
         m = json.loads(meta) if meta else {}
@@ -309,6 +308,47 @@ def sequence_check(store: LabelStore, *, max_jump_states: int = 2) -> list[Seque
     return issues
 
 
+def likely_direction(store: LabelStore, scan_id: int) -> tuple[str, str] | None:
+    """The direction (tighten / loosen) a new label of ``scan_id`` most likely has, and why.
+
+    The direction cannot be seen in a scan; it comes from the capture procedure. In order: the
+    scan's current label; the direction recorded at import (a manifest's ``direction`` column,
+    kept as ``meta["direction"]`` or ``meta["true_direction"]``); the label of the same
+    fastener's nearest labelled scan along the capture sequence (the one before it first).
+
+    Returns:
+        ``(direction, reason)``, or None when nothing says.
+    """
+    cur = store.current_label(scan_id)
+    if cur is not None:
+        return cur.direction, "its label"
+    scan = store.get_scan(scan_id)
+    if scan is None:
+        return None
+    for key in ("direction", "true_direction"):
+        d = scan.meta.get(key)
+        if d in DIRECTIONS:
+            return str(d), "recorded at import"
+    if scan.fastener_id is None:
+        return None
+    with store.transaction() as db:
+        rows = db.execute(
+            "SELECT s.id, s.meta, c.direction FROM scans s JOIN current_labels c ON c.scan_id = s.id "
+            "WHERE s.fastener_id = ? AND s.id != ?",
+            (scan.fastener_id, int(scan_id)),
+        ).fetchall()
+    if not rows:
+        return None
+
+    def seq_key(sid: int, meta: str | None) -> float:
+        seq = (json.loads(meta) if meta else {}).get("sequence")
+        return float(seq) if isinstance(seq, (int, float)) else float(sid)
+
+    here = seq_key(int(scan_id), json.dumps(scan.meta))
+    best = min(rows, key=lambda r: (abs(seq_key(r[0], r[1]) - here), seq_key(r[0], r[1]) > here))
+    return str(best[2]), f"#{best[0]} of the same fastener"
+
+
 __all__ = [
     "AgreementReport",
     "AnnotatorStats",
@@ -320,6 +360,7 @@ __all__ = [
     "annotator_stats",
     "conflicts",
     "golden",
+    "likely_direction",
     "other_label",
     "plant_golden",
     "quadratic_weighted_kappa",

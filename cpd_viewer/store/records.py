@@ -178,6 +178,9 @@ class ScanFilter:
     """True: only scans with a current label; False: only unlabelled ones."""
     state_deg: int | None = None
     """Only scans whose current label is this angle."""
+    predicted_state_deg: int | None = None
+    """Only scans whose prediction (by ``model_version``) is nearest this state, the estimate
+    clipped to the 0-270 degree scale first (as ``nearest_state_deg``; ties go to the lower state)."""
     direction: Direction | None = None
     """Only scans whose current label has this direction."""
     flagged: bool | None = None
@@ -205,6 +208,8 @@ class ScanFilter:
     def __post_init__(self) -> None:
         if self.state_deg is not None and self.state_deg not in ANGLES_DEG:
             raise ValueError(f"state_deg must be one of {ANGLES_DEG}, got {self.state_deg}")
+        if self.predicted_state_deg is not None and self.predicted_state_deg not in ANGLES_DEG:
+            raise ValueError(f"predicted_state_deg must be one of {ANGLES_DEG}, got {self.predicted_state_deg}")
         if self.direction is not None and self.direction not in DIRECTIONS:
             raise ValueError(f"direction must be one of {DIRECTIONS}, got {self.direction!r}")
         if self.flag is not None and self.flag not in FLAGS:

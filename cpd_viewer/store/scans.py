@@ -20,7 +20,7 @@ from ._base import (
 from ._sqlite import utc_now
 from .features import dumps_json, sha256_file
 from .records import Counts, Prediction, Scan, ScanFilter, ScanRow
-from .schema import ANGLES_DEG, DIRECTIONS, FLAGS
+from .schema import ANGLES_DEG, DIRECTIONS, FLAGS, STATE_HALF_WIDTH_DEG
 
 
 class ScansMixin(StoreBase):
@@ -136,6 +136,13 @@ class ScansMixin(StoreBase):
         if flt.state_deg is not None:
             where.append("l.angle_deg = ?")
             args.append(flt.state_deg)
+        if flt.predicted_state_deg is not None:  # as nearest_state_deg: clip, then (X - 22.5, X + 22.5]
+            lo, hi = ANGLES_DEG[0], ANGLES_DEG[-1]
+            where.append(
+                f"p.angle_deg IS NOT NULL AND min(max(p.angle_deg, {lo}), {hi}) - ? > -{STATE_HALF_WIDTH_DEG}"
+                f" AND min(max(p.angle_deg, {lo}), {hi}) - ? <= {STATE_HALF_WIDTH_DEG}"
+            )
+            args += [flt.predicted_state_deg, flt.predicted_state_deg]
         if flt.direction is not None:
             where.append("l.direction = ?")
             args.append(flt.direction)

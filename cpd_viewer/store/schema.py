@@ -41,6 +41,17 @@ from __future__ import annotations
 
 APPLICATION_ID = 0x43504456  # "CPDV" in PRAGMA application_id: this file is a cpd_viewer workspace
 ANGLES_DEG: tuple[int, ...] = (0, 45, 90, 135, 180, 225, 270)
+STATE_HALF_WIDTH_DEG = 22.5
+"""Half the spacing of the states: an estimate within this of a state is read as that state."""
+
+
+def nearest_state_deg(angle_deg: float) -> int:
+    """The state an estimate is read as: clipped to the 0-270 degree scale, then the nearest
+    state (a tie half-way between two goes to the lower one)."""
+    shown = min(max(float(angle_deg), ANGLES_DEG[0]), ANGLES_DEG[-1])
+    return min(ANGLES_DEG, key=lambda a: abs(a - shown))
+
+
 """The labelled bolt angles (degrees; 0 = fully loose, 270 = fully tight): states 1..7."""
 DIRECTIONS: tuple[str, ...] = ("tighten", "loosen")
 FLAGS: tuple[str, ...] = ("unsure", "bad_scan")

@@ -205,6 +205,66 @@ def test_filters_state_and_navigation(app):
     wait(s)
 
 
+def test_state_filter_on_unlabelled_scans_is_the_models_suggestion(app):
+    """Found by a hotkey drive: 'Unlabelled' + a state listed labelled scans (the state was the
+    label's), so auto-advance wrapped back to scans already labelled."""
+    from cpd_viewer.store import nearest_state_deg
+
+    s, store = app.shared, app.ws.store
+    s.browser.filter_dd.value = "Unlabelled"
+    unlabelled = set(s.browser.filter_ids)
+    assert unlabelled
+    seen: set[int] = set()
+    for st in ("0°", "45°", "90°", "135°", "180°", "225°", "270°"):
+        s.browser.state_dd.value = st
+        ids = s.browser.filter_ids
+        assert set(ids) <= unlabelled, st
+        for i in ids:
+            assert nearest_state_deg(s.row_of(i).prediction.angle_deg) == int(st.rstrip("°"))
+        seen |= set(ids)
+        if ids:
+            assert f"Unlabelled · model suggests {st}" in s.browser.counts_md.content
+    assert seen == {i for i in unlabelled if s.row_of(i).prediction is not None} and seen
+    # Auto-advance after labelling inside such a filter never lands on a labelled scan.
+    st = next(f"{a}°" for a in (0, 45, 90, 135, 180, 225, 270)
+              if len(store.scan_ids(ScanFilter.preset("unlabelled", predicted_state_deg=a))) >= 2)  # fmt: skip
+    s.browser.state_dd.value = st
+    first, second = s.browser.filter_ids[:2]
+    s.go_to(first)
+    s.label(int(st.rstrip("°")))
+    assert s.scan_id == second and store.current_label(second) is None
+    assert first not in s.browser.filter_ids
+    s.browser.filter_dd.value = "Labelled"  # there the state is the label's
+    assert s.browser.filter_ids and all(
+        store.current_label(i).angle_deg == int(st.rstrip("°")) for i in s.browser.filter_ids
+    )
+    assert f"Labelled · labelled {st}" in s.browser.counts_md.content
+    s.browser.state_dd.value = "any state"
+    s.browser.filter_dd.value = "All scans"
+
+
+def test_direction_follows_the_shown_scan(app):
+    """Found by a hotkey drive: a 0° scan of a loosening sequence was labelled 'tighten' (the
+    dropdown's default) and conflicted with the import's record."""
+    s, store = app.shared, app.ws.store
+    loosen = next(i for i in store.scan_ids("unlabelled") if store.get_scan(i).meta.get("direction") == "loosen")
+    tighten = next(i for i in store.scan_ids("unlabelled") if store.get_scan(i).meta.get("direction") == "tighten")
+    s.go_to(loosen)
+    assert s.labelling.direction_dd.value == "loosen"
+    s.go_to(tighten)
+    assert s.labelling.direction_dd.value == "tighten"
+    s.labelling.auto_cb.value = False
+    s.go_to(loosen)
+    s.labelling.direction_dd.value = "tighten"  # the annotator overrides it: their choice is stored
+    s.label(0)
+    assert store.current_label(loosen).direction == "tighten"
+    s.go_to(tighten)
+    s.go_to(loosen)
+    assert s.labelling.direction_dd.value == "tighten"  # a labelled scan shows its label's direction
+    s.labelling.auto_cb.value = True
+    wait(s)
+
+
 def test_jump_by_id_and_name(app):
     s = app.shared
     s.browser.jump_text.value = "3"

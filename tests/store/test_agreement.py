@@ -132,3 +132,23 @@ def test_sequence_check(store, scans):
     ]
     assert issues[1].previous_scan_id == s[3] and "2 states apart" in issues[1].detail
     assert ag.sequence_check(store, max_jump_states=3)[1].kind == "up while loosening"
+
+
+def test_likely_direction_label_then_import_record_then_the_fasteners_nearest_label(store: LabelStore):
+    a = [store.add_scan(f"f1_{i}.pcd", sha(f"ld{i}"), fastener_id="f1") for i in range(5)]
+    lone = store.add_scan("lone.pcd", sha("lone"))
+    rec = store.add_scan("rec.pcd", sha("rec"), fastener_id="f1", meta={"direction": "loosen"})
+    assert ag.likely_direction(store, a[2]) is None  # nothing labelled on f1 yet
+    assert ag.likely_direction(store, lone) is None and ag.likely_direction(store, 999) is None
+    store.add_label(a[0], 0, "tighten", "ann", CFG)
+    store.add_label(a[4], 90, "loosen", "ann", CFG)
+    assert ag.likely_direction(store, a[1]) == ("tighten", f"#{a[0]} of the same fastener")
+    assert ag.likely_direction(store, a[3]) == ("loosen", f"#{a[4]} of the same fastener")
+    store.add_label(a[3], 135, "loosen", "ann", CFG)
+    # a[3] (loosen) is now the nearest labelled scan of a[2]
+    assert ag.likely_direction(store, a[2]) == ("loosen", f"#{a[3]} of the same fastener")
+    store.add_label(a[1], 45, "tighten", "ann", CFG)
+    # equally near a[1] and a[3]: the one before it in the sequence wins
+    assert ag.likely_direction(store, a[2]) == ("tighten", f"#{a[1]} of the same fastener")
+    assert ag.likely_direction(store, a[3]) == ("loosen", "its label")
+    assert ag.likely_direction(store, rec) == ("loosen", "recorded at import")

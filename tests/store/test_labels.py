@@ -185,6 +185,33 @@ def test_disagree_filter(small) -> None:
     assert ids(small, ScanFilter.preset("disagree", model_version=99)) == []  # no such predictions
 
 
+def test_predicted_state_filter(small) -> None:
+    # predictions: s0 95, s1 100, s2 268, s3 50, s4 120, s5 200, s7 10; s6 none.
+    assert ids(small, ScanFilter(predicted_state_deg=90)) == [0, 1]
+    assert ids(small, ScanFilter(predicted_state_deg=270)) == [2]
+    assert ids(small, ScanFilter(predicted_state_deg=180)) == [5]
+    assert ids(small, ScanFilter.preset("unlabelled", predicted_state_deg=135)) == [4]
+    assert ids(small, ScanFilter.preset("unlabelled", predicted_state_deg=0)) == [7]
+    assert ids(small, ScanFilter.preset("unlabelled", predicted_state_deg=90)) == []  # s0, s1 are labelled
+    assert ids(small, ScanFilter(predicted_state_deg=90, model_version=99)) == []
+    with pytest.raises(ValueError, match="predicted_state_deg"):
+        ScanFilter(predicted_state_deg=100)
+
+
+def test_predicted_state_filter_reads_estimates_as_nearest_state_deg(store: LabelStore) -> None:
+    from cpd_viewer.store import nearest_state_deg
+
+    estimates = [-30.0, 0.0, 22.4, 22.5, 22.6, 67.5, 112.49, 157.5, 247.6, 270.0, 300.0]
+    sids = [store.add_scan(f"s{i}.pcd", sha(f"e{i}")) for i in range(len(estimates))]
+    v = store.register_model(config_hash=CFG, trainer="lm", n_labels=1, metrics={}, activate=True)
+    store.put_predictions(v, [(i, a, 1.0) for i, a in zip(sids, estimates, strict=True)])
+    assert [nearest_state_deg(a) for a in estimates] == [0, 0, 0, 0, 45, 45, 90, 135, 270, 270, 270]
+    for state in ANGLES_DEG:
+        want = [i for i, a in zip(sids, estimates, strict=True) if nearest_state_deg(a) == state]
+        got = [r.scan.id for r in store.list_scans(ScanFilter(predicted_state_deg=state))]
+        assert got == want, state
+
+
 def test_uncertain_first_and_queue(small) -> None:
     # std: s4 30, s2 20, s1/s3/s7 10 (a tie, kept in id order), s5 5, s0 3; s6 no prediction: last.
     assert ids(small, "uncertain") == [4, 2, 1, 3, 7, 5, 0, 6]

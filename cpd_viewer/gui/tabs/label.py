@@ -14,7 +14,7 @@ from cpd_viewer.featuresets import is_relative
 from cpd_viewer.gui import panels
 from cpd_viewer.gui.events import EventKind
 from cpd_viewer.store import ANGLES_DEG
-from cpd_viewer.store.agreement import annotator_labels_of, other_label
+from cpd_viewer.store.agreement import annotator_labels_of, likely_direction, other_label
 
 if TYPE_CHECKING:
     from cpd_viewer.gui.session import Session
@@ -148,6 +148,14 @@ class LabelPanel:
     def scan_changed(self) -> None:
         """A different scan is shown: its suggestion is hidden again in blind mode."""
         self.revealed = False
+
+    def preset_direction(self, scan_id: int) -> None:
+        """The Direction follows the shown scan (its label, its import record, or its fastener's
+        nearest labelled scan: ``likely_direction``); unchanged when nothing says."""
+        got = likely_direction(self.s.ws.store, scan_id)
+        if got is not None and got[0] != self.direction_dd.value:
+            with self.s.quiet():
+                self.direction_dd.value = got[0]  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
 
     def show_flags(self, flags: tuple[str, ...]) -> None:
         """The Unsure checkbox follows the shown scan's flag."""
@@ -315,7 +323,7 @@ class LabelPanel:
             if self.auto_cb.value:
                 s.notify(
                     "Nothing left here",
-                    f"No other scan in '{s.browser.filter_dd.value}' and none unlabelled: choose another filter.",
+                    f"No other scan in '{s.browser.filter_title}' and none unlabelled: choose another filter.",
                     color="green",
                     auto_close=6,
                 )

@@ -24,6 +24,8 @@ FILTERS: dict[str, str] = {
     "Flagged (unsure / bad)": "flagged",
     "Disagreements (review)": "review",
 }
+SUGGESTED_STATE_FILTERS = frozenset({"unlabelled", "queue", "uncertain"})
+"""Filters whose State choice is the model's suggested state (their scans are mostly unlabelled)."""
 STATE_OPTIONS = ("any state", *(f"{a}°" for a in ANGLES_DEG))
 MAX_OPTIONS = 400
 """Scans listed in the scan dropdown (a window around the current one)."""
@@ -69,10 +71,23 @@ class ScanBrowser:
             kw["config_hash"] = self.s.ws.config_hash
         st = self.state_dd.value
         if st != "any state":
-            kw["state_deg"] = int(st.rstrip("°"))
-            if name in ("unlabelled", "queue"):
-                name = "all"  # a state filter implies labelled scans
+            # Unlabelled scans have no label state: there the state is the model's suggestion.
+            kw["predicted_state_deg" if self.state_is_suggested else "state_deg"] = int(st.rstrip("°"))
         return ScanFilter.preset(name, **kw)
+
+    @property
+    def state_is_suggested(self) -> bool:
+        """Whether the State filter reads the model's suggestion (filters of unlabelled scans) rather
+        than the label."""
+        return self.filter_key in SUGGESTED_STATE_FILTERS
+
+    @property
+    def filter_title(self) -> str:
+        """The filter as the counts line says it: ``Unlabelled · model suggests 90°``."""
+        st = self.state_dd.value
+        if st == "any state" or self.filter_key == "review":
+            return self.filter_dd.value
+        return f"{self.filter_dd.value} · {'model suggests' if self.state_is_suggested else 'labelled'} {st}"
 
     def refresh(self) -> None:
         """Re-query the filtered list, the dropdown and the counts (after any write, any browser)."""
@@ -107,7 +122,10 @@ class ScanBrowser:
         c = s.ws.store.counts(config_hash=s.ws.config_hash)
         n = len(self.filter_ids)
         i = self.filter_ids.index(s.scan_id) + 1 if s.scan_id in self.filter_ids else 0
-        self.counts_md.content = panels.counts_markdown(c, position=(i, n), filter_name=self.filter_dd.value)
+        hint = ""
+        if not n and self.state_is_suggested and self.state_dd.value != "any state" and s.ws.active_model() is None:
+            hint = "no model yet: the State filter on unlabelled scans uses the model's suggestion"
+        self.counts_md.content = panels.counts_markdown(c, position=(i, n), filter_name=self.filter_title, hint=hint)
 
     def show_info(self, row: ScanRow | None, n_points: int | None, units: str | None) -> None:
         """The scan header (id, file, fastener, label, flags)."""
@@ -170,9 +188,9 @@ class ScanBrowser:
         if sid is None:
             sid = self.neighbour(+1, wrap=True, exclude=busy)
             if sid is None:
-                self.s.notify("End of list", f"No other scan in '{self.filter_dd.value}'.", auto_close=3)
+                self.s.notify("End of list", f"No other scan in '{self.filter_title}'.", auto_close=3)
                 return
-            self.s.notify("From the start", f"Back to the first scan of '{self.filter_dd.value}'.", auto_close=2)
+            self.s.notify("From the start", f"Back to the first scan of '{self.filter_title}'.", auto_close=2)
         self.s.go_to(sid)
 
     def previous(self) -> None:
@@ -183,9 +201,9 @@ class ScanBrowser:
         if sid is None:
             sid = self.neighbour(-1, wrap=True, exclude=busy)
             if sid is None:
-                self.s.notify("Start of list", f"No other scan in '{self.filter_dd.value}'.", auto_close=3)
+                self.s.notify("Start of list", f"No other scan in '{self.filter_title}'.", auto_close=3)
                 return
-            self.s.notify("From the end", f"On to the last scan of '{self.filter_dd.value}'.", auto_close=2)
+            self.s.notify("From the end", f"On to the last scan of '{self.filter_title}'.", auto_close=2)
         self.s.go_to(sid)
 
     def next_useful(self) -> None:
@@ -215,4 +233,4 @@ class ScanBrowser:
         s.go_to(sid)
 
 
-__all__ = ["FILTERS", "MAX_OPTIONS", "STATE_OPTIONS", "ScanBrowser"]
+__all__ = ["FILTERS", "MAX_OPTIONS", "STATE_OPTIONS", "SUGGESTED_STATE_FILTERS", "ScanBrowser"]
