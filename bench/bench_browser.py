@@ -83,6 +83,12 @@ def main() -> int:
     ap.add_argument("--workspace", help="a demo workspace to copy (default: build one, as `make demo` does)")
     ap.add_argument("--labels", type=int, default=20, help="label keypresses measured")
     ap.add_argument("--bursts", type=int, default=5, help="k-slider bursts measured")
+    ap.add_argument("--budget", type=int, default=None, help="display budget (default: the app's default)")
+    ap.add_argument(
+        "--software-budget",
+        default="app",
+        help="budget for a software-WebGL browser: a number, 'none' (keep --budget) or 'app' (the app's default)",
+    )
     ap.add_argument("--out", default=str(RESULTS / "browser.json"))
     args = ap.parse_args()
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -105,7 +111,10 @@ def main() -> int:
     ws = Workspace.open(root)
     with contextlib.redirect_stdout(io.StringIO()):
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    app = ViewerApp(server, ws, per_client=True, annotator="bench")
+    kw: dict = {"budget": args.budget} if args.budget else {}
+    if args.software_budget != "app":
+        kw["software_budget"] = None if args.software_budget == "none" else int(args.software_budget)
+    app = ViewerApp(server, ws, per_client=True, annotator="bench", **kw)
     received: list[int] = []
     out: dict = {}
 
@@ -126,6 +135,7 @@ def main() -> int:
         while not app.sessions and time.monotonic() - t0 < 60:
             time.sleep(0.05)
         s = next(iter(app.sessions.values()))
+        time.sleep(1.0)  # the renderer probe's answer (a software renderer lowers the budget)
         assert s.wait_idle(120)
         say(f"session on scan #{s.scan_id}")
         page.wait_for_function(
@@ -170,6 +180,7 @@ def main() -> int:
             "labels": len(drawn_ms),
             "prefetch_hits": s.prefetch_hits - hits0,
             "display_budget": s.ctx.budget,
+            "renderer_note": s.layers.renderer_md.content,
             "points_shown_raw": s.ctx.counts.get("raw", (0, 0))[0],
         }
         # Slider bursts: ten quick presses on the focused k slider.

@@ -28,8 +28,9 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
           "n_scans_valid": int, "n_scans_failed": int,
           "big_errors": {"threshold_states": 2, "n": predictions more than 2 states off, "unflagged":
                          those with no flag of any kind (the scan's plausibility flags, a
-                         low-confidence model, an ambiguous feature value, a novel scan), "n_flagged_predictions",
-                         "n_low_confidence_predictions", "n_ambiguous_predictions", "n_novel_predictions",
+                         low-confidence model, an ambiguous feature value, a novel scan, an unbounded
+                         model: ``error_bound``), "n_flagged_predictions", "n_low_confidence_predictions",
+                         "n_ambiguous_predictions", "n_novel_predictions", "n_unbounded_predictions",
                          "unflagged_examples": [str]},
           "failures": {"count", "by_stage": {stage: n}, "examples": [str]},
           "summary": {metric: {"mean", "std", "min", "max"}} for rmse_states, rmse_deg, rmse_mm,
@@ -42,6 +43,7 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
                             "rmse_states_mean", "rmse_states_std", "bias_deg_pooled"}},
           "repetitions": [{"rep", "test_fasteners", "n_train", "n_test", "fit_seconds", "uncertainty_deg",
                            "coverage_2sigma", "coverage_2sigma_vs_true", "low_confidence",
+                           "error_bound_deg", "unbounded",
                            "metrics": Metrics, "per_state": {angle: {"n", "rmse_states"}},
                            "per_direction": {dir: {"n", "rmse_states"}}, "regressor": {...}}],
           "calibration": {"coverage_2sigma_mean": share of held-out predictions within twice the
@@ -49,7 +51,7 @@ JSON schema (``format: "cpd_viewer.evaluation/1"``; what ``cpd-viewer evaluate -
                           "uncertainty_deg_mean"},
           "predictions": {"columns": ["rep", "scan_id", "fastener", "angle_deg", "direction",
                                       "repeat", "pred_deg", "true_angle_deg", "low_confidence",
-                                      "ambiguous", "neighbour_spread_deg", "novel"],
+                                      "ambiguous", "neighbour_spread_deg", "novel", "unbounded"],
                           "rows": [[...]]}
       }},
       "paper": {"table4_rmse_states": {...}, "table3_rmse_states": {...}}
@@ -71,6 +73,7 @@ import numpy as np
 
 from cpd_viewer.config import PipelineConfig
 from cpd_viewer.evaluation.ambiguity import neighbour_check
+from cpd_viewer.evaluation.error_bound import BIG_ERROR_STATES, model_error_bound_deg
 from cpd_viewer.evaluation.extract import FeatureSpec, FeatureTable
 from cpd_viewer.evaluation.methods import get_method
 from cpd_viewer.evaluation.metrics import ANGLES_DEG, compute_metrics
@@ -79,8 +82,6 @@ from cpd_viewer.model.settings import TrainingSettings
 
 FORMAT = "cpd_viewer.evaluation/1"
 
-BIG_ERROR_STATES = 2.0
-"""A prediction this many states off its label is a large error (``big_errors``)."""
 
 LOW_CONFIDENCE_STATES = 0.5
 """A fitted model whose stated uncertainty (``uncertainty_deg_``: its inner fastener-grouped CV
@@ -275,6 +276,9 @@ def evaluate_method(
             )
         low_conf = sigma is not None and sigma > LOW_CONFIDENCE_STATES * 45.0
         rec["low_confidence"] = bool(low_conf)
+        bound = model_error_bound_deg(model)
+        unbounded = bound is not None and bound > BIG_ERROR_STATES * 45.0
+        rec["error_bound_deg"], rec["unbounded"] = bound, bool(unbounded)
         # Per prediction, whatever the model's overall confidence (``ambiguity``): a feature value
         # the training set saw at states far apart (a folded signal), or a scan unlike every
         # training scan (another fastener type or vehicle).
@@ -297,6 +301,7 @@ def evaluate_method(
                     bool(amb[j]),
                     round(float(chk.spread_deg[j]), 2),
                     bool(novel[j]),
+                    bool(unbounded),
                 ]
             )
         if on_fit is not None:
@@ -355,7 +360,7 @@ def evaluate_method(
     flagged_items = table.flags.get(entry.spec, {})
     big = [row for row in rows if abs(row[6] - row[3]) > BIG_ERROR_STATES * 45.0]
     item_of = {it.scan_id: i for i, it in enumerate(items)}
-    unflagged = [row for row in big if item_of[row[1]] not in flagged_items and not any(row[k] for k in (8, 9, 11))]
+    unflagged = [row for row in big if item_of[row[1]] not in flagged_items and not any(row[k] for k in (8, 9, 11, 12))]
     covs = [rp["coverage_2sigma"] for rp in reps if rp.get("coverage_2sigma") is not None]
     big_errors = {
         "threshold_states": BIG_ERROR_STATES,
@@ -365,6 +370,7 @@ def evaluate_method(
         "n_low_confidence_predictions": sum(1 for row in rows if row[8]),
         "n_ambiguous_predictions": sum(1 for row in rows if row[9]),
         "n_novel_predictions": sum(1 for row in rows if row[11]),
+        "n_unbounded_predictions": sum(1 for row in rows if row[12]),
         "unflagged_examples": [f"{row[1]}: label {row[3]:.0f}, predicted {row[6]:.1f} deg" for row in unflagged[:5]],
     }
     return _nan_to_none(
@@ -404,6 +410,7 @@ def evaluate_method(
                     "ambiguous",
                     "neighbour_spread_deg",
                     "novel",
+                    "unbounded",
                 ],
                 "rows": rows,
             },

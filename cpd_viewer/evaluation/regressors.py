@@ -162,7 +162,9 @@ class SelectedRegressor:
         seed: Seeds the inner folds and the net.
 
     Fitted attributes: ``chosen_`` (candidate name), ``cv_rmse_deg_`` (candidate -> inner-CV
-    RMSE, degrees), ``model_`` (the chosen candidate refitted on all training samples).
+    RMSE, degrees), ``cv_abs_errors_deg_`` and ``cv_groups_`` (the chosen candidate's out-of-fold
+    absolute errors on the training scans and their fasteners; None without an inner CV),
+    ``model_`` (the chosen candidate refitted on all training samples).
     """
 
     def __init__(self, settings: TrainingSettings, *, seed: int = 0) -> None:
@@ -189,16 +191,22 @@ class SelectedRegressor:
         g = np.asarray(groups) if groups is not None else np.arange(len(Xa)) % max(2, self.settings.inner_folds)
         n_groups = len(np.unique(g))
         self.cv_rmse_deg_: dict[str, float] = {}
+        self.cv_abs_errors_deg_: np.ndarray | None = None
+        self.cv_groups_: np.ndarray | None = None
         if len(cands) > 1 and n_groups >= 2:
             folds = grouped_kfold(g, min(self.settings.inner_folds, n_groups), seed=self.seed)
+            oof: dict[str, np.ndarray] = {}
             for name in cands:
                 pred = np.empty(len(ya))
                 for tr, te in folds:
                     m = _candidate(name, self.settings, self.seed, self.prior)
                     m.fit(Xa[tr], ya[tr], groups=g[tr])
                     pred[te] = m.predict(Xa[te])
+                oof[name] = pred
                 self.cv_rmse_deg_[name] = float(np.sqrt(np.mean((pred - ya) ** 2)))
             self.chosen_ = min(cands, key=lambda n: (self.cv_rmse_deg_[n], cands.index(n)))
+            self.cv_abs_errors_deg_ = np.abs(oof[self.chosen_] - ya)
+            self.cv_groups_ = g
         elif n_groups < 2:
             self.chosen_ = "prior" if self.prior is not None else "linear"
         else:
@@ -263,17 +271,23 @@ class RidgeCV:
         # With one training fastener nothing can be held out: the strongest penalty (the
         # smallest departure from the mean) is the safe choice, not the weakest.
         best = (np.inf, self.alphas[-1])
+        self.cv_abs_errors_deg_: np.ndarray | None = None
+        """The chosen penalty's out-of-fold absolute errors (degrees) on the training scans."""
+        self.cv_groups_: np.ndarray | None = g
         if len(np.unique(g)) >= 2 and len(self.alphas) > 1:
             folds = grouped_kfold(g, self.inner_folds, seed=self.seed)
             for a in self.alphas:
                 err = []
+                oof = np.empty(len(y))
                 for tr, te in folds:
                     sub = RidgeCV((a,), seed=self.seed)
                     sub._fit_alpha(X[tr], y[tr], a)
-                    err.append(np.mean((sub.predict(X[te]) - y[te]) ** 2))
+                    oof[te] = sub.predict(X[te])
+                    err.append(np.mean((oof[te] - y[te]) ** 2))
                 e = float(np.mean(err))
                 if e < best[0]:
                     best = (e, a)
+                    self.cv_abs_errors_deg_ = np.abs(oof - y)
         self.alpha_ = best[1]
         self.uncertainty_deg_ = float(np.sqrt(best[0])) if np.isfinite(best[0]) else None
         """The chosen penalty's inner-CV RMSE (degrees): a fastener not seen is typically this far

@@ -63,7 +63,8 @@ def robustness_markdown_table(result: dict[str, Any]) -> str:
 
 def big_errors_markdown_table(result: dict[str, Any]) -> str:
     """Markdown: method x world, 'predictions > 2 states off / those with no flag', and per
-    world the predictions flagged (scan plausibility, low-confidence model, ambiguous value)."""
+    world the predictions flagged (scan plausibility, low-confidence model, ambiguous value,
+    novel scan, unbounded model)."""
     methods, worlds, cells = robustness_rows(result)
     rows = ["| method | " + " | ".join(worlds) + " |", "|---|" + "---:|" * len(worlds)]
     for m in methods:
@@ -79,6 +80,7 @@ def big_errors_markdown_table(result: dict[str, Any]) -> str:
                 ("low-conf", big.get("n_low_confidence_predictions", 0)),
                 ("ambiguous", big.get("n_ambiguous_predictions", 0)),
                 ("novel", big.get("n_novel_predictions", 0)),
+                ("unbounded", big.get("n_unbounded_predictions", 0)),
             ]
             shown = ", ".join(f"{k} {v}" for k, v in flags if v)
             out.append(f"{big['n']} / **{big['unflagged']}**" + (f" ({shown} of {n_pred})" if shown else ""))
@@ -233,7 +235,8 @@ def write_robustness_report(result: dict[str, Any], out_dir: str | os.PathLike[s
         "number); in brackets how many of the method's held-out predictions carried each flag: a "
         "scan plausibility check (`scan`), a model that cannot tell neighbouring states apart "
         "(`low-conf`), a feature value the training set saw at states far apart (`ambiguous`), a scan "
-        "unlike every training scan (`novel`).",
+        "unlike every training scan (`novel`), a model whose own cross-validation bounds its worst "
+        "error on an unseen fastener above two states (`unbounded`, `cpd_viewer/evaluation/error_bound.py`).",
         "",
         big_errors_markdown_table(result),
         "",

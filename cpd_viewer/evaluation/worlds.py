@@ -38,6 +38,7 @@ import numpy as np
 from cpd_viewer.config import PipelineConfig
 from cpd_viewer.evaluation.ambiguity import neighbour_check
 from cpd_viewer.evaluation.datasets import SynthDataset
+from cpd_viewer.evaluation.error_bound import model_error_bound_deg
 from cpd_viewer.evaluation.evaluate import (
     BIG_ERROR_STATES,
     LOW_CONFIDENCE_STATES,
@@ -130,11 +131,18 @@ def cross_evaluate(
     flagged = test.flags.get(spec_test, {})
     sigma = model_uncertainty_deg(model)
     low_conf = sigma is not None and sigma > LOW_CONFIDENCE_STATES * 45.0
+    bound = model_error_bound_deg(model)
+    unbounded = bound is not None and bound > BIG_ERROR_STATES * 45.0
     chk = neighbour_check(Xa, ya, Xb)
     amb, novel = chk.ambiguous, chk.novel
     big = np.abs(pred - yb) > BIG_ERROR_STATES * 45.0
+    model_flag = low_conf or unbounded
     unflagged = int(
-        sum(1 for j, i in enumerate(ib) if big[j] and i not in flagged and not amb[j] and not novel[j] and not low_conf)
+        sum(
+            1
+            for j, i in enumerate(ib)
+            if big[j] and i not in flagged and not amb[j] and not novel[j] and not model_flag
+        )
     )
     return {
         "n_train": int(len(ia)),
@@ -146,6 +154,8 @@ def cross_evaluate(
             "n": int(big.sum()),
             "unflagged": unflagged,
             "low_confidence": bool(low_conf),
+            "error_bound_deg": bound,
+            "unbounded": bool(unbounded),
             "n_ambiguous_predictions": int(amb.sum()),
             "n_novel_predictions": int(novel.sum()),
         },

@@ -44,6 +44,8 @@ class ViewerApp:
             session that every browser shares (a demo screen); tests use ``open_session(None)``.
         annotator: The annotator name of every session (None: each browser is asked).
         budget: Default display budget (points per cloud).
+        software_budget: The budget of a browser whose WebGL renders in software (detected per
+            browser, shown in its Layers tab); None: ``budget`` everywhere.
         access: Access tokens (default: none needed).
         limits: Upload size and scan-count limits.
         storage_timeout_s: How long sign-in waits for a browser's localStorage answers.
@@ -57,6 +59,7 @@ class ViewerApp:
         per_client: bool = True,
         annotator: str | None = None,
         budget: int = 150_000,
+        software_budget: int | None = 40_000,
         access: AccessPolicy | None = None,
         limits: UploadLimits | None = None,
         storage_timeout_s: float = 3.0,
@@ -79,6 +82,7 @@ class ViewerApp:
             access=access or AccessPolicy.open(),
             limits=limits or UploadLimits(),
             budget=budget,
+            software_budget=software_budget,
             annotator=annotator,
             template_changed=workspace.template_changed,
         )

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 
 import viser
 from viser import _messages as vm
@@ -18,6 +19,11 @@ log = logging.getLogger(__name__)
 
 STORAGE_PREFIX = "viser-user:"
 """What viser's client puts before the keys of ``client.local_storage``."""
+RENDERER_KEY = "cpd_viewer.renderer"
+"""``client.local_storage`` key under which ``renderer_probe_js`` leaves the browser's WebGL renderer."""
+SOFTWARE_RENDERER = re.compile(r"swiftshader|llvmpipe|softpipe|lavapipe|software|basic render driver", re.I)
+"""WebGL renderers that draw on the CPU (no GPU, a VM, a remote desktop): each frame costs
+hundreds of milliseconds for a few hundred thousand points."""
 
 
 def run_js(client: viser.ClientHandle, source: str) -> None:
@@ -40,6 +46,28 @@ def url_param_to_storage_js(param: str, key: str) -> str:
   const rest = q.toString();
   window.history.replaceState(null, document.title, window.location.pathname + (rest ? "?" + rest : ""));
 }} catch (e) {{ console.warn("cpd_viewer:", e); }} }})();"""
+
+
+def renderer_probe_js(key: str = RENDERER_KEY) -> str:
+    """A script that writes the browser's WebGL renderer name (unmasked where the browser allows)
+    into ``client.local_storage[key]`` ('none' without WebGL)."""
+    return f"""(() => {{ try {{
+  const c = document.createElement("canvas");
+  const gl = c.getContext("webgl2") || c.getContext("webgl");
+  let name = "none";
+  if (gl) {{
+    const ext = gl.getExtension("WEBGL_debug_renderer_info");
+    name = String(gl.getParameter(ext ? ext.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+    const lose = gl.getExtension("WEBGL_lose_context");
+    if (lose) lose.loseContext();
+  }}
+  window.localStorage.setItem({json.dumps(STORAGE_PREFIX + key)}, name);
+}} catch (e) {{ console.warn("cpd_viewer:", e); }} }})();"""
+
+
+def is_software_renderer(name: str | None) -> bool:
+    """Whether a WebGL renderer name (``renderer_probe_js``) is a CPU rasteriser."""
+    return bool(name) and SOFTWARE_RENDERER.search(name or "") is not None
 
 
 def keyboard_js(enter_buttons: dict[str, str]) -> str:
@@ -81,4 +109,13 @@ def keyboard_js(enter_buttons: dict[str, str]) -> str:
 }})();"""
 
 
-__all__ = ["STORAGE_PREFIX", "keyboard_js", "run_js", "url_param_to_storage_js"]
+__all__ = [
+    "RENDERER_KEY",
+    "SOFTWARE_RENDERER",
+    "STORAGE_PREFIX",
+    "is_software_renderer",
+    "keyboard_js",
+    "renderer_probe_js",
+    "run_js",
+    "url_param_to_storage_js",
+]

@@ -85,6 +85,9 @@ class AppContext:
     limits: UploadLimits
     budget: int = 150_000
     """Default display budget (points per cloud) of new sessions."""
+    software_budget: int | None = 40_000
+    """The display budget of a browser that renders WebGL in software (no GPU: a frame of the
+    default budget takes ~0.4 s there); None keeps ``budget`` everywhere."""
     annotator: str | None = None
     """The annotator given on the command line (None: each browser is asked)."""
     template_changed: bool = False

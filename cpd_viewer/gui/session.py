@@ -138,6 +138,7 @@ class Session:
             self.side.set_width(400)
         if client is not None:
             run_js(client, keyboard_js({"Jump to (id or name)": "Jump"}))
+            self.layers.detect_renderer()
         self.browser.refresh()
         self.model.refresh_models()
         self.model.show_training(context.training.state)
@@ -157,6 +158,9 @@ class Session:
     def _build_scene(self) -> None:
         se3 = vtf.SE3.from_matrix(self.T_world_scan)
         self.scene.set_up_direction("+z")
+        # No shadows: a point cloud's shadow on the grid says nothing, and the shadow map renders
+        # the whole scene a second time every frame (in software WebGL ~100 ms of a ~450 ms frame).
+        self.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self.scene.add_grid(
             "/grid",
             width=400.0,
@@ -166,6 +170,7 @@ class Session:
             position=(0.0, 0.0, -28.0),
             cell_color=(220, 220, 220),
             section_color=(170, 170, 170),
+            shadow_opacity=0.0,
         )
         self.scene.add_frame("/scan", show_axes=False, wxyz=se3.rotation().wxyz, position=se3.translation())
         self.layer_nodes = {}
@@ -414,23 +419,34 @@ class Session:
         h, scan, res = got
         return scan, (res if h == config_hash(cfg) else None)
 
+    def _draw_new_scan(self, scan: Any) -> None:
+        """Clear the last scan's layers and picks, draw the new scan's cloud (inside ``_atomic``)."""
+        clear(self.ctx)
+        for n in PICK_NODES:
+            with contextlib.suppress(Exception):
+                self.scene.remove_by_name(n)
+        draw(scan, self.ctx)
+
     def _job(self, ticket: Ticket, scan_id: int, cfg: PipelineConfig, reason: str, t_request: float) -> None:
         from cpd_viewer.pipeline import run_pipeline
 
         t0 = time.perf_counter()
         new_scan = self.loaded_id != scan_id
+        tpl = self.ws.template_of(scan_id)  # the scan's fastener type's
         ready = None
+        fresh = None  # a new scan whose result is ready: drawn with it in one client update
         if new_scan:
             hit = self._take_prefetched(scan_id, cfg)
             scan, ready = hit if hit is not None else (self.ws.load_scan(scan_id), None)
+            if ready is not None and ready.template_name != tpl.name:
+                ready = None
             if ticket.stale or self.closed:
                 return
-            with self._atomic():
-                clear(self.ctx)
-                for n in PICK_NODES:
-                    with contextlib.suppress(Exception):
-                        self.scene.remove_by_name(n)
-                draw(scan, self.ctx)
+            if ready is None:  # the scan now, its stages when they are computed
+                with self._atomic():
+                    self._draw_new_scan(scan)
+            else:
+                fresh = scan
             self.scan, self.loaded_id, self.result = scan, scan_id, None
         elif reason in ("display", "layer"):
             assert self.scan is not None
@@ -439,8 +455,7 @@ class Session:
         scan = self.scan
         assert scan is not None
         t_load = time.perf_counter()
-        tpl = self.ws.template_of(scan_id)  # the scan's fastener type's
-        if ready is not None and ready.template_name == tpl.name:
+        if ready is not None:
             res = ready
         else:
             res = run_pipeline(scan, tpl, cfg, previous=self.result if tpl is self.template_used else None)
@@ -451,6 +466,9 @@ class Session:
             return
         gap_desc = self._arch_gap(res) if self.layers.layer_visible.get("gap") else None
         with self._atomic():
+            # One update, so software WebGL renders the new scan once, not once per message batch.
+            if fresh is not None:
+                self._draw_new_scan(fresh)
             draw(res, self.ctx)
             self.pipeline.draw_profile(res)
             if gap_desc is not None:

@@ -45,6 +45,9 @@ class BatchModels:
     indexes: dict[str, Any] = field(default_factory=dict)
     """'absolute' / 'relative' -> the model's training set (``evaluation.ambiguity.NeighbourIndex``,
     ``workspace.neighbours``), where the model has one."""
+    model_flags: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """'absolute' / 'relative' -> what the model's own cross-validation says about every one of
+    its estimates (``workspace.modelling.model_flags``: an unbounded model)."""
 
     def describe(self) -> str:
         """``model v3 (gap-plus); relative: v4 (rel-gap)``."""
@@ -103,12 +106,16 @@ class BatchModels:
         if idx is not None and len(X) and idx.n_features == X.shape[1]:
             chk = idx.check(X)
             out = [flag_messages(chk, i) for i in range(len(X))]
+        if self.absolute is not None:
+            out = [f + self.model_flags.get("absolute", ()) for f in out]
         idx = self.indexes.get("relative")
         rows, Xr = self._changes(X, fastener_ids)
         if idx is not None and rows and idx.n_features == X.shape[1]:
             chk = idx.check(Xr)
             for j, i in enumerate(rows):
                 out[i] = tuple(dict.fromkeys(out[i] + tuple(f"relative {m}" for m in flag_messages(chk, j))))
+        for i in rows if self.relative is not None else ():
+            out[i] = out[i] + tuple(f"relative {m}" for m in self.model_flags.get("relative", ()))
         return out
 
 
@@ -120,6 +127,7 @@ def batch_models(ws: Workspace) -> BatchModels:
         ModelError: A model's files are missing or corrupt.
     """
     from cpd_viewer.featuresets import base_feature_set, is_relative
+    from cpd_viewer.workspace.modelling import model_flags
     from cpd_viewer.workspace.models import model_feature_set, model_path, read_model
     from cpd_viewer.workspace.neighbours import index_for
 
@@ -138,6 +146,7 @@ def batch_models(ws: Workspace) -> BatchModels:
     own = None if weights is None else index_for(weights)
     if own is not None:
         out.indexes["relative" if is_relative(fs) else "absolute"] = own
+    out.model_flags["relative" if is_relative(fs) else "absolute"] = model_flags(rec)
     if is_relative(fs):
         out.relative = (rec.version, model, fs)
 
@@ -163,6 +172,7 @@ def batch_models(ws: Workspace) -> BatchModels:
             out.relative = (r.version, m, name)
         else:
             out.absolute = (r.version, m)
+        out.model_flags["relative" if is_relative(name) else "absolute"] = model_flags(r)
         partner = model_path(ws.root, r)
         pidx = None if partner is None else index_for(partner)
         if pidx is not None:

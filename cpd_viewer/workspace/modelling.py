@@ -6,6 +6,7 @@ arrays is ``training.fit_with_cv``; this module is the workspace's side of both.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cpd_viewer.errors import ModelError
+from cpd_viewer.evaluation.error_bound import BIG_ERROR_STATES, bound_message, worst_error_bound_deg
 from cpd_viewer.featuresets import is_relative
 
 from . import models as _models
@@ -26,6 +28,8 @@ from .settings import TrainingSettings, WorkspaceError
 from .training import Progress, RetrainResult
 
 if TYPE_CHECKING:
+    from cpd_viewer.store import ModelRecord
+
     from .core import Workspace
 
 
@@ -98,6 +102,8 @@ def retrain(
             "y_cv": [None if not np.isfinite(v) else round(float(v), 4) for v in fit.y_cv],
         },
     }  # fmt: skip
+    cv_ok = np.isfinite(fit.y_cv)
+    metrics["error_bound_deg"] = worst_error_bound_deg(np.abs(fit.y_cv - y)[cv_ok], groups[cv_ok])
     metrics["learning_curve"] = learning_report(X, y, groups, fs, float(ws.template.thread_pitch_mm), seed=st.seed)
     report("final", 0.96, "saving the model")
     version, path = _models.save_and_register(
@@ -124,6 +130,15 @@ def retrain(
         dict(ta.excluded),
         time.perf_counter() - t0,
     )
+
+
+def model_flags(rec: ModelRecord) -> tuple[str, ...]:
+    """What a model's own cross-validation says about every one of its estimates: its bound of the
+    worst error on an unseen fastener above two states (``evaluation.error_bound``)."""
+    b = (rec.metrics or {}).get("error_bound_deg")
+    if isinstance(b, (int, float)) and math.isfinite(b) and b > BIG_ERROR_STATES * 45.0:
+        return (bound_message(float(b)) + "; labelling more fasteners narrows it",)
+    return ()
 
 
 def suggestion(ws: Workspace, scan_id: int, features: np.ndarray | None = None) -> Suggestion | None:
@@ -153,7 +168,7 @@ def suggestion(ws: Workspace, scan_id: int, features: np.ndarray | None = None) 
             return Suggestion(float("nan"), None, rec.version, note=rel)
         x, ref = rel
         ref_id, ref_angle = ref.scan_id, float(ref.angle_deg)
-    flags = _neighbours.flags_for(weights, x)
+    flags = _neighbours.flags_for(weights, x) + model_flags(rec)
     if pred is not None:  # stored by predict_all or an earlier call: only the flags are new
         return Suggestion(pred.angle_deg, pred.std_deg, rec.version, relative_to=ref_id, flags=flags)
     try:

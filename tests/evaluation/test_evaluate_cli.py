@@ -86,10 +86,16 @@ def test_json_has_the_documented_schema(first_run, capsys):
         assert set(m["per_direction"]) == {"tighten", "loosen"}
         assert len(m["repetitions"]) == 3 and all("metrics" in r and "regressor" in r for r in m["repetitions"])
         assert m["predictions"]["columns"][:3] == ["rep", "scan_id", "fastener"]
-        assert m["predictions"]["columns"][-3:] == ["ambiguous", "neighbour_spread_deg", "novel"]
+        assert m["predictions"]["columns"][-4:] == ["ambiguous", "neighbour_spread_deg", "novel", "unbounded"]
         assert all(len(row) == len(m["predictions"]["columns"]) for row in m["predictions"]["rows"])
-        amb = [row[-3] for row in m["predictions"]["rows"]]
+        amb = [row[-4] for row in m["predictions"]["rows"]]
         assert m["big_errors"]["n_ambiguous_predictions"] == sum(amb)
+        unb = [row[-1] for row in m["predictions"]["rows"]]
+        assert m["big_errors"]["n_unbounded_predictions"] == sum(unb)
+        for r in m["repetitions"]:  # the bound is the same for every prediction of one fit
+            rows = [row for row in m["predictions"]["rows"] if row[0] == r["rep"]]
+            assert all(row[-1] == r.get("unbounded") for row in rows)
+            assert r.get("unbounded") == (r.get("error_bound_deg") is not None and r["error_bound_deg"] > 90.0)
         assert len(m["predictions"]["rows"]) == m["n_scans_valid"]  # lofo: each scan once
         assert m["summary"]["best_repetition"] in (0, 1, 2)
     assert res["methods"]["icp"]["repetitions"][0]["regressor"]["chosen"] in ("net", "linear", "isotonic")

@@ -328,6 +328,28 @@ def test_suggestions_say_when_a_scan_is_unlike_the_training_set(tmp_path, built)
         # a model without the file still suggests, without these flags
         neighbours_path(res.model_path).unlink()
         plain = ws.suggestion(sid, features=x + 5.0 * np.abs(x).max())
-        assert plain is not None and plain.flags == ()
+        assert plain is not None and not any(f.startswith(("novel", "ambiguous")) for f in plain.flags)
+    finally:
+        ws.close()
+
+
+def test_the_retrain_records_its_error_bound_and_an_unbounded_model_flags_every_suggestion(built):
+    from dataclasses import replace
+
+    from cpd_viewer.evaluation.error_bound import worst_error_bound_deg
+    from cpd_viewer.workspace.modelling import model_flags
+
+    ws = Workspace.open(built)
+    try:
+        rec = ws.store.get_active_model()
+        cv = rec.metrics["cv_predictions"]
+        y, y_cv = np.array(cv["y_true"]), np.array([np.nan if v is None else v for v in cv["y_cv"]], float)
+        ok = np.isfinite(y_cv)
+        want = worst_error_bound_deg(np.abs(y_cv - y)[ok], np.array(cv["group"])[ok])
+        assert rec.metrics["error_bound_deg"] == pytest.approx(want)
+        assert model_flags(replace(rec, metrics={**rec.metrics, "error_bound_deg": 60.0})) == ()
+        (msg,) = model_flags(replace(rec, metrics={**rec.metrics, "error_bound_deg": 135.0}))
+        assert msg.startswith("unbounded model") and "3.0 states" in msg
+        assert model_flags(replace(rec, metrics={k: v for k, v in rec.metrics.items() if k != "error_bound_deg"})) == ()
     finally:
         ws.close()

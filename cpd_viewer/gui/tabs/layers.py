@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import html
+import threading
 from typing import TYPE_CHECKING, Any
 
 import viser
 
 from cpd_viewer.gui import panels
+from cpd_viewer.gui.client_js import RENDERER_KEY, SOFTWARE_RENDERER, renderer_probe_js, run_js
 from cpd_viewer.gui.draw import LAYERS
 
 if TYPE_CHECKING:
@@ -45,6 +48,7 @@ class LayersTab:
         self.budget_num = g.add_number(
             "Display budget (points)", session.ctx.budget, min=1000, max=5_000_000, step=1000
         )
+        self.renderer_md = g.add_markdown("")
         self.exact_cb = g.add_checkbox("Exact (send every point)", False)
         self.size_sl = g.add_slider("Point size (mm)", 0.1, 3.0, 0.1, 0.5)
         self.camera_btn = g.add_button("Reset camera", icon=viser.Icon.CAMERA)
@@ -81,6 +85,44 @@ class LayersTab:
         ctx.color_mode = COLOR_MODES.get(self.color_dd.value, "layer")
         ctx.point_size_mm = float(self.size_sl.value)
         self.s.request_update("display")
+
+    def detect_renderer(self, timeout_s: float = 5.0) -> None:
+        """Ask the browser which WebGL renderer it has (in a thread: the answer takes a round trip);
+        on a software renderer, lower this browser's display budget (``use_renderer``)."""
+        client = self.s.client
+        if client is None or self.s.context.software_budget is None:
+            return
+
+        def ask() -> None:
+            run_js(client, renderer_probe_js())
+            try:
+                name = client.local_storage.get_item(RENDERER_KEY, timeout=timeout_s)
+            except Exception:  # noqa: BLE001 - the tab went away or never answers
+                return
+            if not self.s.closed:
+                self.use_renderer(name)
+
+        threading.Thread(target=ask, name=f"cpd-renderer-{self.s.id}", daemon=True).start()
+
+    def use_renderer(self, name: str | None) -> bool:
+        """Fit the display budget to the browser's WebGL renderer: a software one gets the app's
+        ``software_budget`` (unless the budget was already changed here) and a note saying so.
+        Returns whether the budget was lowered."""
+        s = self.s
+        low = s.context.software_budget
+        found = SOFTWARE_RENDERER.search(name or "")
+        if low is None or found is None or s.ctx.budget != s.context.budget or low >= s.ctx.budget:
+            return False
+        s.ctx.budget = low
+        with s.quiet():
+            self.budget_num.value = low  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
+        self.renderer_md.content = (
+            f"_This browser draws 3D in software ({html.escape(found.group(0))}, no GPU): the display "
+            f"budget is {low:,} points per cloud so the next scan shows fast. Raise it here for more detail._"
+        )
+        if s.loaded_id is not None:
+            s.request_update("display")
+        return True
 
     def reset_camera(self) -> None:
         """Put this browser's camera back to the default view."""
