@@ -284,6 +284,14 @@ def model_markdown(rec: ModelRecord | None) -> str:
             f"| RMSE bolt travel mm | {fmt(cv.get('rmse_mm'))} |\n| within half a state | "
             f"{fmt(100 * cv['within_half_state']) + ' %' if cv.get('within_half_state') is not None else 'n/a'} |"
         )
+        b = m.get("error_bound_deg")
+        if isinstance(b, (int, float)):
+            lines[-1] += f"\n| worst error on an unseen fastener (bound), states | {fmt(b / 45.0)} |"
+            if b > 90.0:
+                lines.append(
+                    "\n⚠ **Unbounded**: a fastener this model has not seen could be off by more than two states; "
+                    "every suggestion says so. Label more fasteners."
+                )
     else:
         lines.append("\n_No cross-validation (needs labels from at least 2 fasteners)._")
     return "\n".join(lines)

@@ -179,3 +179,22 @@ def test_worker_settle_runs_a_burst_once_with_its_last_value():
     w.submit(lambda t, v: ran.append(v), 10)  # no settle: at once
     assert w.wait_idle(5) and ran == [9, 10]
     w.close()
+
+
+def test_model_panel_states_the_error_bound():
+    from cpd_viewer.store import ModelRecord
+
+    def rec(bound):
+        m = {"cv": {"rmse_deg": 9.0, "rmse_states": 0.2, "rmse_mm": 0.07, "within_half_state": 0.9}, "cv_folds": 5}
+        if bound is not None:
+            m["error_bound_deg"] = bound
+        return ModelRecord(
+            version=3, created_at="2026-12-17T10:00:00Z", config_hash="h", trainer="lm", n_labels=70,
+            metrics=m, path="m.pt", training_set_id=None, note=None,
+        )  # fmt: skip
+
+    ok = panels.model_markdown(rec(40.5))
+    assert "worst error on an unseen fastener (bound), states | 0.900 |" in ok and "Unbounded" not in ok
+    bad = panels.model_markdown(rec(121.5))
+    assert "| 2.700 |" in bad and "**Unbounded**" in bad
+    assert "bound" not in panels.model_markdown(rec(None))
