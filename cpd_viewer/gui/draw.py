@@ -116,6 +116,10 @@ class DrawContext:
     """Normals drawn as segments (a deterministic sample)."""
     projections_budget: int = 80
     """Projection lines drawn (a sample of the centerline)."""
+    centerline_budget: int = 5000
+    """Centerline points drawn (an even sample; ``exact`` sends all). The centerline is a curve:
+    its ~20k points overdraw each pixel many times, which software WebGL pays for every frame
+    (~80 ms of a ~200 ms frame), and 5k show the same band."""
     normal_length_mm: float = 3.0
     color_mode: str = "layer"
     """'layer' (solid layer colours), 'variation' (rod by surface variation), 'distance'
@@ -200,8 +204,10 @@ def _cloud(
     name: str = "points",
     colors: Any = None,
     size: float | None = None,
-    budget: bool = False,
+    budget: bool | int = False,
 ) -> None:
+    """Send one layer's cloud: ``budget`` True decimates to the display budget, a number to at
+    most that many points (and the display budget)."""
     layer = LAYER_BY_KEY[key]
     if _hidden(ctx, key):
         with contextlib.suppress(Exception):  # not there
@@ -209,7 +215,8 @@ def _cloud(
         ctx.shown.pop(key, None)
         ctx.counts[key] = (0, len(points))
         return
-    sel = decimate(len(points), ctx.budget, ctx.exact) if budget else slice(None)
+    limit = ctx.budget if budget is True else min(int(budget), ctx.budget) if budget else 0
+    sel = decimate(len(points), limit, ctx.exact) if budget else slice(None)
     exact = np.asarray(points[sel], dtype=np.float64)
     pts, offset, precision = compact_points(exact)
     col = (
@@ -385,7 +392,7 @@ def _(res: CenterlineResult, ctx: DrawContext) -> None:
         and len(p.features.distances) == len(res.points)
     ):
         colors = colormap(p.features.distances)
-    _cloud(ctx, "centerline", res.points, colors=colors, size=ctx.point_size_mm * 1.8)
+    _cloud(ctx, "centerline", res.points, colors=colors, size=ctx.point_size_mm * 1.8, budget=ctx.centerline_budget)
 
 
 @draw.register

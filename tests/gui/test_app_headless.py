@@ -156,9 +156,14 @@ def test_display_budget_exact_and_colour(app):
     s.layers.budget_num.value = 5000
     wait(s)
     assert s.ctx.counts["raw"] == (5000, n)
+    nc = len(s.result.centerline.points)
+    assert s.ctx.counts["centerline"] == (min(nc, s.ctx.centerline_budget), nc)
+    s.layers.budget_num.value = 1000  # the display budget caps the centerline too
+    wait(s)
+    assert s.ctx.counts["centerline"] == (min(nc, 1000), nc)
     s.layers.exact_cb.value = True
     wait(s)
-    assert s.ctx.counts["raw"] == (n, n)
+    assert s.ctx.counts["raw"] == (n, n) and s.ctx.counts["centerline"] == (nc, nc)
     s.layers.color_dd.value = "Rod by surface variation"
     wait(s)
     s.layers.color_dd.value = "Centerline by plane distance"
