@@ -6,7 +6,8 @@ config, the fastener's reference scan first) both run their jobs through :func:`
 
 * **Processes**: a ``spawn`` pool (no fork after Open3D/TBB threads exist) of ``workers``
   processes (default 2, both cores), each single-threaded (``OMP_NUM_THREADS=1`` ...: two
-  processes on two cores, not two x N threads). ``workers <= 1`` or a single job runs in this
+  processes on two cores, not two x N threads), with glibc's allocator told to keep scan-sized
+  buffers (:func:`tune_malloc`). ``workers <= 1`` or a single job runs in this
   process, with the same code path.
 * **Worker state**: ``init(*initargs)`` runs once per process and fills :func:`worker_state`
   (the template, an open ``FeatureCache``, the dataset ...). If it raises, every job of that
@@ -50,6 +51,12 @@ THREAD_ENV = (
 """Thread-count variables set to 1 for the worker processes."""
 MESSAGE_CHARS = 500
 """Failure messages stored in the cache are cut to this length."""
+MALLOC_MMAP_THRESHOLD = 32 * 2**20
+"""Worker processes (glibc): allocations below this come from the heap, not a fresh ``mmap``
+(glibc's largest allowed value on 64-bit; a full-resolution scan's (N, 3) float64 array is ~29 MB)."""
+MALLOC_TRIM_THRESHOLD = 256 * 2**20
+"""Worker processes (glibc): free memory at the top of the heap is given back to the system only
+above this, so the next scan reuses the previous one's pages instead of faulting in new ones."""
 
 
 class ExtractionError(CpdError):
@@ -86,11 +93,45 @@ def report_progress(n: int = 1) -> None:
         _PROGRESS.put(n)
 
 
+def tune_malloc() -> bool:
+    """Make glibc's allocator keep a worker's scan-sized buffers for the next scan.
+
+    A scan allocates and frees ~30 MB arrays dozens of times. With glibc's defaults some of them
+    are ``mmap``-ed and given back at every ``free`` (every new one then page-faults), and a
+    dask.distributed worker starts with ``MALLOC_TRIM_THRESHOLD_=65536`` (its nanny's
+    ``pre-spawn-environ``), which also turns off glibc's adaptive threshold: every large array
+    is mapped, faulted in and unmapped, ~50-70 ms of system time per full-resolution scan. Sets
+    ``M_MMAP_THRESHOLD`` (``MALLOC_MMAP_THRESHOLD``) and ``M_TRIM_THRESHOLD``
+    (``MALLOC_TRIM_THRESHOLD``) for this process; values computed are unchanged, only where the
+    memory comes from. Called in every worker process (``run_jobs``'s pool, ``start_worker``).
+
+    Returns:
+        True when both were set (glibc), False elsewhere (nothing changed).
+    """
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        mallopt = ctypes.CDLL(name).mallopt
+    except (OSError, AttributeError):  # not glibc (musl, macOS, Windows): nothing to tune
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
+    ok_mmap = mallopt(m_mmap_threshold, MALLOC_MMAP_THRESHOLD) == 1
+    ok_trim = mallopt(m_trim_threshold, MALLOC_TRIM_THRESHOLD) == 1
+    return ok_mmap and ok_trim
+
+
 def _start(init: Callable[..., None] | None, initargs: tuple[Any, ...], progress: Any, worker: bool = True) -> None:
     global _PROGRESS, _IN_WORKER
     _STATE.clear()
     _PROGRESS = progress
     _IN_WORKER = worker
+    if worker:
+        tune_malloc()
     if init is None:
         return
     try:
@@ -296,7 +337,7 @@ def failure_entry(
 
 
 __all__ = [
-    "MESSAGE_CHARS", "THREAD_ENV", "ExtractionError", "RunStats", "failure_entry", "in_worker_process",
-    "report_progress", "run_jobs",
-    "single_threaded_children", "start_worker", "vector_entry", "worker_state",
+    "MALLOC_MMAP_THRESHOLD", "MALLOC_TRIM_THRESHOLD", "MESSAGE_CHARS", "THREAD_ENV", "ExtractionError", "RunStats",
+    "failure_entry", "in_worker_process", "report_progress", "run_jobs",
+    "single_threaded_children", "start_worker", "tune_malloc", "vector_entry", "worker_state",
 ]  # fmt: skip

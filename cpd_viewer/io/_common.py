@@ -163,10 +163,10 @@ def channels_to_uint8(chans: list[np.ndarray]) -> np.ndarray:
 
 
 def xyz_from_fields(get: Callable[[str], np.ndarray], names: tuple[str, str, str], n: int) -> np.ndarray:
-    """Stack three (N,) fields into a C-contiguous (N, 3) float64 array.
-
-    When the three are adjacent fields of one record array with the same dtype (the usual
-    ``x y z`` at the start of a PLY/PCD record), one strided view is cast in a single pass.
+    """Three (N,) fields as one (N, 3) array: a new C-contiguous float64 array, or, when they are
+    adjacent native float32 fields of one record array (the usual ``x y z`` at the start of a
+    PLY/PCD record), a read-only strided float32 view of it (``load_scan`` converts it to float64
+    in its one pass over the points).
     """
     cols = [get(name) for name in names]
     a = cols[0]
@@ -179,7 +179,7 @@ def xyz_from_fields(get: Callable[[str], np.ndarray], names: tuple[str, str, str
         and cols[2].__array_interface__["data"][0] - a.__array_interface__["data"][0] == 2 * a.itemsize
     ):
         view = np.lib.stride_tricks.as_strided(a, shape=(n, 3), strides=(a.strides[0], a.itemsize), writeable=False)
-        return view.astype(np.float64)
+        return view if view.dtype == np.float32 and view.flags.aligned else view.astype(np.float64)
     out = np.empty((n, 3), dtype=np.float64)
     for k, c in enumerate(cols):
         out[:, k] = c

@@ -95,14 +95,13 @@ def _finish(path: Path, raw: Raw, units: str) -> Scan:
     n_input = len(pts)
     if n_input == 0:
         raise ScanLoadError(f"{path}: no points (empty cloud)")
-    pts = np.asarray(pts, dtype=np.float64)
-    if np.isfinite(pts).all():  # fast path: one pass over the flat array
-        finite = None
-        n_ok = n_input
-    else:
-        # per-column tests: ~6x faster than isfinite(pts).all(axis=1) on an (N, 3) array
+    from cpd_viewer.io._kernels import float64_finite_bounds  # numba: imported on the first read
+
+    # one pass: float64 (a float32 reader's view converted in it), finite rows, their bounding box
+    pts, n_ok, lo, hi = float64_finite_bounds(pts)
+    finite = None  # all finite; else per-column tests (~6x faster than isfinite(pts).all(axis=1) on (N, 3))
+    if n_ok != n_input:
         finite = np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1]) & np.isfinite(pts[:, 2])
-        n_ok = int(np.count_nonzero(finite))
     if n_ok == 0:
         raise ScanLoadError(f"{path}: all {n_input:,} points are NaN/inf")
     colors, intensity, pixel_index = raw.colors, raw.intensity, None
@@ -115,7 +114,7 @@ def _finish(path: Path, raw: Raw, units: str) -> Scan:
             pixel_index = keep.astype(np.int64, copy=False)
     elif raw.organized_shape is not None:
         pixel_index = np.arange(n_input, dtype=np.int64)
-    unit, scale, reason = decide_units(pts, units)
+    unit, scale, reason = decide_units(pts, units, largest_side=float((hi - lo).max()))
     if scale != 1.0:  # in place when the reader's array is ours to change (np.frombuffer views are not)
         try:
             with np.errstate(over="raise"):  # the FP flag check after the multiply: no extra pass

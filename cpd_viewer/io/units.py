@@ -25,19 +25,21 @@ def extent(points: np.ndarray) -> float:
     return max(float(points[:, k].max() - points[:, k].min()) for k in range(3))
 
 
-def decide_units(points: np.ndarray, units: str) -> tuple[str, float, str]:
+def decide_units(points: np.ndarray, units: str, *, largest_side: float | None = None) -> tuple[str, float, str]:
     """The unit of a file's coordinates and the factor to millimetres.
 
     Args:
         points: (N, 3) finite coordinates in file units.
         units: ``'auto'`` or a key of ``UNITS``.
+        largest_side: ``extent(points)`` when the caller has it already (``load_scan`` gets it
+            in its one pass over the points), else computed here.
 
     Returns:
         ``(units_in_file, scale_to_mm, reason)``.
     """
     if units != "auto":
         return units, UNITS[units], f"given: {units}"
-    ext = extent(points)
+    ext = extent(points) if largest_side is None else largest_side
     if ext < AUTO_METRES_BELOW:
         return "m", UNITS["m"], f"auto: largest extent {ext:.4g} (< {AUTO_METRES_BELOW:g}) -> metres"
     return "mm", 1.0, f"auto: largest extent {ext:.4g} (>= {AUTO_METRES_BELOW:g}) -> millimetres"

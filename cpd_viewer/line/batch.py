@@ -193,7 +193,11 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> 
     n = int(workers or os.cpu_count() or 1)
     if n < 1:
         raise BatchError(f"--workers must be >= 1, got {n}")
-    with single_threaded_children():  # spawned workers inherit one BLAS/OpenMP/numba thread each
+    import dask
+
+    # spawned workers inherit one BLAS/OpenMP/numba thread each, and run without dask's statistical
+    # profiler (a thread sampling the task's stack every 10 ms: ~5-10 ms of CPU per scan)
+    with single_threaded_children(), dask.config.set({"distributed.worker.profile.enabled": False}):
         cluster = LocalCluster(
             n_workers=n,
             threads_per_worker=1,

@@ -1,0 +1,104 @@
+"""Worker processes keep scan-sized buffers on the heap (``extraction.tune_malloc``), also inside a
+dask worker whose nanny starts it with ``MALLOC_TRIM_THRESHOLD_=65536``; the batch's LocalCluster
+runs single-threaded workers without dask's statistical profiler."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+glibc = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt/mallinfo2 are glibc's")
+
+_PROBE = r"""
+import ctypes, json, sys
+import numpy as np
+
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                               "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+libc = ctypes.CDLL(None)
+libc.mallinfo2.restype = MallInfo2
+
+def mapped_for(nbytes):
+    before = libc.mallinfo2().hblkhd
+    a = np.ones(nbytes // 8)
+    during = libc.mallinfo2().hblkhd
+    del a
+    return during - before
+
+out = {"untuned": mapped_for(20 * 2**20)}
+if sys.argv[1] == "tune":
+    from cpd_viewer.extraction import tune_malloc
+    out["tuned_ok"] = tune_malloc()
+    out["tuned"] = mapped_for(20 * 2**20)
+print(json.dumps(out))
+"""
+
+
+def _probe(mode: str) -> dict:
+    env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536", PYTHONPATH=str(REPO))  # as dask's nanny starts a worker
+    out = subprocess.run(
+        [sys.executable, "-c", _PROBE, mode], env=env, cwd=REPO, capture_output=True, text=True, check=True
+    )
+    return json.loads(out.stdout)
+
+
+@glibc
+def test_tune_malloc_keeps_a_scan_sized_array_off_mmap():
+    got = _probe("tune")
+    # dask's setting: a 20 MB array is mapped on allocation (and unmapped, its pages lost, on free)
+    assert got["untuned"] >= 20 * 2**20
+    # tuned: it comes from the heap, whose freed pages the next scan reuses
+    assert got["tuned_ok"] is True and got["tuned"] == 0
+
+
+@glibc
+def test_dask_workers_of_a_batch_are_tuned_single_threaded_and_not_profiled():
+    from cpd_viewer.config import PipelineConfig, config_to_dict
+    from cpd_viewer.line.batch import dask_client
+    from cpd_viewer.line.jobs import LineWorkerPlugin
+
+    def probe() -> dict:
+        import ctypes
+
+        import dask
+        import numpy as np
+
+        from cpd_viewer.extraction import worker_state
+
+        class MallInfo2(ctypes.Structure):
+            _fields_ = [
+                (n, ctypes.c_size_t)
+                for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks")
+                + ("fordblks", "keepcost")
+            ]
+
+        libc = ctypes.CDLL(None)
+        libc.mallinfo2.restype = MallInfo2
+        before = libc.mallinfo2().hblkhd
+        a = np.ones(20 * 2**20 // 8)
+        mapped = libc.mallinfo2().hblkhd - before
+        del a
+        return {
+            "mapped": int(mapped),
+            "set_up": "template" in worker_state(),
+            "profile": bool(dask.config.get("distributed.worker.profile.enabled")),
+            "trim_env": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+            "omp": os.environ.get("OMP_NUM_THREADS"),
+        }
+
+    with dask_client(None, workers=1) as client:
+        client.register_plugin(LineWorkerPlugin(None, json.dumps(config_to_dict(PipelineConfig())), "gap-plus"))
+        (got,) = client.run(probe).values()
+    assert got["set_up"] and got["omp"] == "1"
+    assert got["trim_env"] == "65536"  # the nanny's setting is there ...
+    assert got["mapped"] == 0  # ... and overridden by the worker's set-up
+    assert got["profile"] is False
