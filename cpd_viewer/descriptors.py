@@ -19,11 +19,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import cKDTree
 
 from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
-from cpd_viewer.core.geometry import to_frame
+from cpd_viewer.core.geometry import knn_at, to_frame
 from cpd_viewer.types import Points
 
 
@@ -58,7 +57,7 @@ def estimate_rod_radius(
     if n < 50:
         return RodRadiusEstimate(nan, nan, 0)
     k = min(neighborhood, n)
-    _, nb = cKDTree(rod_points).query(rod_points[::stride], k=k)
+    nb = knn_at(rod_points, np.arange(0, n, stride), k)  # cKDTree's neighbours, without building a tree
     Q = rod_points[nb]
     M = normals[nb]
     # Batched matrix products (matmul), not einsum: the same sums, ~10x faster on (m, k, 3).
@@ -235,7 +234,13 @@ def clip_profile(
     """
     seg = np.linalg.norm(np.diff(nominal_polyline_t, axis=0), axis=1)
     s_nom = np.r_[0.0, np.cumsum(seg)]
-    dist, idx = cKDTree(nominal_polyline_t).query(centerline_t)
+    # the nearest nominal point within max_offset_mm (a grid of that cell size: cKDTree's answer)
+    dist, idx = kernels.nearest_within(
+        np.ascontiguousarray(centerline_t, np.float64),
+        np.ascontiguousarray(nominal_polyline_t, np.float64),
+        float(max_offset_mm),
+        float(max_offset_mm),
+    )
     near = dist < max_offset_mm
     b = np.minimum((s_nom[idx[near]] / s_nom[-1] * n_bins).astype(np.int64), n_bins - 1)
     cnt = np.bincount(b, minlength=n_bins)

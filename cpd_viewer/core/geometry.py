@@ -73,6 +73,24 @@ def knn(points: Points, k: int) -> npt.NDArray[np.int32]:
     return kernels.knn_grid(p, k_eff, h)
 
 
+def knn_at(points: Points, query_index: npt.NDArray[np.int64], k: int) -> npt.NDArray[np.int64]:
+    """(M, k) indices of the k nearest neighbours of ``points[query_index]`` among ``points``,
+    sorted by distance (the query itself first unless duplicated): exact, what
+    ``cKDTree(points).query(points[query_index], k)`` gives, a numba grid search with the cell
+    at about the k-th neighbour distance (~2x faster than building and querying the tree for a
+    few hundred queries at k = 150). ``k <= len(points)``."""
+    n = len(points)
+    if not 0 < k <= n:
+        raise ValueError(f"knn_at needs 0 < k <= {n} points, got k={k}")
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    span = p.max(axis=0) - p.min(axis=0)
+    ext = float(np.max(span)) if n > 1 else 1.0
+    h0 = max(ext / 64.0, 1e-9)
+    r_k = float(kernels.kth_distance_sample(p, k, 64, h0)) if n > 64 else ext
+    h = max(r_k, 1e-9, float(np.cbrt(np.prod(span + 1e-9) / 8e6)))  # no more than ~8 M cells
+    return kernels.knn_at(p, np.ascontiguousarray(query_index, dtype=np.int64), k, h)
+
+
 def knn_reference(points: Points, k: int) -> npt.NDArray[np.int32]:
     """``cKDTree`` reference of ``knn``."""
     from scipy.spatial import cKDTree

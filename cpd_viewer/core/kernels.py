@@ -674,6 +674,97 @@ def knn_grid(points, k, h):
 
 
 @nb.njit(**_JIT)
+def knn_at(points, qidx, k, h):
+    """(M, k) int64 indices of the k nearest points of each ``points[qidx[j]]`` (itself included),
+    sorted by distance, exact (the set and order ``cKDTree.query`` gives; equal distances: the
+    one met first). For few queries with a large k (no per-point lists of every point).
+
+    A uniform grid of cell size h (about the k-th neighbour distance): the candidates of the
+    query's 3x3x3 block, their k-th smallest squared distance by selection; when it exceeds the
+    radius the block guarantees, the next larger block. Then the k within it, sorted (stable)."""
+    lo, nx, ny, nz, start, order = _grid(points, h)
+    m = qidx.shape[0]
+    out = np.empty((m, k), np.int64)
+    cap = 1024
+    d = np.empty(cap)
+    ci = np.empty(cap, np.int64)
+    sd = np.empty(k)
+    si = np.empty(k, np.int64)
+    big = 1e300
+    inv = 1.0 / h
+    for j in range(m):
+        i = qidx[j]
+        px = points[i, 0]
+        py = points[i, 1]
+        pz = points[i, 2]
+        cx = min(int((px - lo[0]) * inv), nx - 1)
+        cy = min(int((py - lo[1]) * inv), ny - 1)
+        cz = min(int((pz - lo[2]) * inv), nz - 1)
+        R = 1
+        while True:
+            cnt = 0
+            for ax in range(max(cx - R, 0), min(cx + R + 1, nx)):
+                for ay in range(max(cy - R, 0), min(cy + R + 1, ny)):
+                    base = (ax * ny + ay) * nz
+                    t0 = start[base + max(cz - R, 0)]
+                    t1 = start[base + min(cz + R + 1, nz)]
+                    if cnt + (t1 - t0) > cap:
+                        cap = 2 * (cnt + (t1 - t0))
+                        d2 = np.empty(cap)
+                        d2[:cnt] = d[:cnt]
+                        d = d2
+                        c2 = np.empty(cap, np.int64)
+                        c2[:cnt] = ci[:cnt]
+                        ci = c2
+                    for tt in range(t0, t1):
+                        q = order[tt]
+                        dx = points[q, 0] - px
+                        dy = points[q, 1] - py
+                        dz = points[q, 2] - pz
+                        d[cnt] = dx * dx + dy * dy + dz * dz
+                        ci[cnt] = q
+                        cnt += 1
+            # Radius the searched (2R+1)^3 block guarantees (a side at the grid edge is complete).
+            g = big
+            if cx - R > 0:
+                g = min(g, px - (lo[0] + (cx - R) * h))
+            if cx + R + 1 < nx:
+                g = min(g, lo[0] + (cx + R + 1) * h - px)
+            if cy - R > 0:
+                g = min(g, py - (lo[1] + (cy - R) * h))
+            if cy + R + 1 < ny:
+                g = min(g, lo[1] + (cy + R + 1) * h - py)
+            if cz - R > 0:
+                g = min(g, pz - (lo[2] + (cz - R) * h))
+            if cz + R + 1 < nz:
+                g = min(g, lo[2] + (cz + R + 1) * h - pz)
+            if cnt >= k:
+                kth = np.partition(d[:cnt], k - 1)[k - 1]
+                if kth <= g * g or g >= big:
+                    c = 0
+                    for t in range(cnt):
+                        if d[t] < kth:
+                            sd[c] = d[t]
+                            si[c] = ci[t]
+                            c += 1
+                    for t in range(cnt):
+                        if c < k and d[t] == kth:
+                            sd[c] = d[t]
+                            si[c] = ci[t]
+                            c += 1
+                    srt = np.argsort(sd, kind="mergesort")
+                    for r in range(k):
+                        out[j, r] = si[srt[r]]
+                    break
+            elif g >= big:  # fewer than k points in the whole grid: k <= n is the caller's
+                for r in range(k):
+                    out[j, r] = -1
+                break
+            R += 1
+    return out
+
+
+@nb.njit(**_JIT)
 def nearest_within(points_q, tree_points, h, max_dist):
     """(M,) distance and index of each query's nearest ``tree_points`` point within ``max_dist``
     (inf and -1 beyond): a grid of cell size h >= max_dist, 3x3x3 cells."""
@@ -1285,6 +1376,7 @@ def warm_up() -> None:
     kth_distance_sample(p, 4, 8, 1.0)
     nbrs = knn_grid(p, 8, 1.0)
     nearest_within(p, p, 1.0, 0.5)
+    knn_at(p, idx[:4], 8, 1.0)
     nr, _ = pca_normals(p, nbrs, 8)
     orient_to_viewpoint(nr, p, np.zeros(3))
     sign_consistency(nr, nbrs, 8, 2)

@@ -8,7 +8,8 @@ scheme: a seed facing the camera, then the sign is carried along a minimum spann
 kNN graph, flipping a normal whose inner product with its parent's is negative.
 
 The neighbour lists of ``max(k, K_CACHE)`` neighbours are kept in the result, so a k slider
-re-runs only the covariance and eigen solve (milliseconds).
+re-runs only the covariance and eigen solve (milliseconds); a batch worker keeps only k
+(``keep_neighbours``).
 """
 
 from __future__ import annotations
@@ -28,6 +29,20 @@ from cpd_viewer.types import Points
 
 K_CACHE = 32
 """Neighbours kept per point so that any k <= 32 re-runs without a new neighbour search."""
+
+_KEEP = {"k": K_CACHE}
+
+
+def keep_neighbours(k: int) -> int:
+    """Set how many neighbours per point ``estimate_normals`` searches and keeps in this process
+    (at least the config's k; ``K_CACHE`` by default, for the app's k slider). A batch worker,
+    which never re-runs a scan with another k, sets 0: only k are searched (the first k columns
+    of a longer search are the same lists, so every value is unchanged; ~25 % of the kNN time
+    at k = 16). Returns the previous setting."""
+    if k < 0:
+        raise ValueError(f"keep_neighbours needs k >= 0, got {k}")
+    prev, _KEEP["k"] = _KEEP["k"], int(k)
+    return prev
 
 
 @dataclass(frozen=True)
@@ -159,7 +174,7 @@ def estimate_normals(
             empty, empty, np.zeros((n, 3)), np.zeros(n), 0.0, 0.0, np.zeros((n, 0), np.int32), k, diag.build()
         )
     if neighbors is None or neighbors.shape[0] != n or neighbors.shape[1] < k:
-        neighbors = knn(points, max(k, K_CACHE))
+        neighbors = knn(points, max(k, _KEEP["k"]))
     nb = neighbors[:, :k]
     raw, eig = kernels.pca_normals(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(neighbors), k)
     view = np.asarray(cfg.viewpoint, dtype=np.float64)

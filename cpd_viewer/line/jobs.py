@@ -31,9 +31,12 @@ except ImportError:  # pragma: no cover - only without the declared dependency
 
 
 def init_line_worker(template_dir: str | None, cfg_json: str, feature_set: str) -> None:
-    """``start_worker`` init: the template, config, feature set and cache keys of this process."""
+    """``start_worker`` init: the template, config, feature set and cache keys of this process;
+    the normals keep only the config's k neighbours (a batch never re-runs a scan with another k)."""
+    from cpd_viewer.core.normals import keep_neighbours
     from cpd_viewer.workspace.extraction import worker_setup
 
+    keep_neighbours(0)
     state = worker_setup(template_dir, cfg_json, feature_set)
     worker_state().update(state, line_setup=(template_dir, cfg_json, feature_set))
 

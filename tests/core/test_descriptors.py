@@ -44,6 +44,42 @@ def test_clip_profile_bins_follow_the_nominal_polyline():
     assert np.isnan(prof2[4:6]).all() and np.isfinite(prof2[:4]).all()
 
 
+def test_clip_profile_and_rod_radius_equal_their_kdtree_versions(rng):
+    """The grid searches give cKDTree's neighbours, so the values are the same bit for bit."""
+    from scipy.spatial import cKDTree
+
+    from cpd_viewer import descriptors
+    from cpd_viewer.core import kernels
+
+    pts, _, _ = arc_tube(rng, radius=6.5)
+    pts, _ = voxel_downsample(pts, 0.5)
+    n = estimate_normals(pts, NormalsConfig(k=16)).normals
+    s = np.linspace(0, 120, 121)
+    nominal = np.c_[s, 10 * np.sin(s / 20), np.zeros_like(s)]
+    cl = nominal[rng.integers(0, len(s), 3000)] + rng.normal(0, 3.0, (3000, 3))  # some beyond 8 mm
+
+    def tree_knn_at(points, q, k):
+        return cKDTree(points).query(points[q], k=k)[1]
+
+    class TreeKernels:
+        @staticmethod
+        def nearest_within(q, tree_points, h, max_dist):
+            return cKDTree(tree_points).query(q)
+
+        def __getattr__(self, name):
+            return getattr(kernels, name)
+
+    ours = estimate_rod_radius(pts, n), clip_profile(cl, nominal)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(descriptors, "knn_at", tree_knn_at)
+        mp.setattr(descriptors, "kernels", TreeKernels())
+        ref = estimate_rod_radius(pts, n), clip_profile(cl, nominal)
+    assert ours[0] == ref[0]
+    np.testing.assert_array_equal(ours[1][0], ref[1][0])
+    np.testing.assert_array_equal(ours[1][1], ref[1][1])
+    assert 0 < ours[1][1].sum() < len(cl)  # points beyond max_offset_mm are left out in both
+
+
 @pytest.mark.slow
 def test_descriptors_on_synthetic_scans_track_truth():
     from cpd_viewer.pipeline import run_pipeline

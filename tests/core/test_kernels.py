@@ -12,6 +12,7 @@ from cpd_viewer.core.centerline import refine_reference
 from cpd_viewer.core.crop import CropBox, classify_reference, crop
 from cpd_viewer.core.geometry import (
     knn,
+    knn_at,
     knn_reference,
     voxel_downsample,
     voxel_downsample_reference,
@@ -55,6 +56,29 @@ def test_knn_with_duplicates_and_tiny_inputs(rng):
     d_ref = np.linalg.norm(p[knn_reference(p, 5)] - p[:, None], axis=2)
     np.testing.assert_allclose(d, d_ref, atol=1e-12)
     assert knn(p[:3], 8).shape == (3, 3)
+
+
+@pytest.mark.parametrize("kind", ["tube", "uniform", "clusters"])
+@pytest.mark.parametrize("k", [1, 16, 150])
+def test_knn_at_equals_ckdtree(rng, kind, k):
+    p = _cloud(rng, kind)
+    q = np.r_[np.arange(0, len(p), 37), len(p) - 1]
+    ours = knn_at(p, q, k)
+    _, ref = cKDTree(p).query(p[q], k=k)
+    assert ours.shape == (len(q), k) and ours.dtype == np.int64
+    np.testing.assert_array_equal(ours, np.asarray(ref).reshape(len(q), k))  # the same lists, in order
+
+
+def test_knn_at_with_duplicates_and_k_up_to_n(rng):
+    p = np.repeat(rng.normal(size=(50, 3)), 3, axis=0)
+    q = np.arange(0, 150, 7)
+    d = np.linalg.norm(p[knn_at(p, q, 5)] - p[q, None], axis=2)
+    d_ref, _ = cKDTree(p).query(p[q], k=5)
+    np.testing.assert_allclose(d, d_ref, atol=1e-12)  # ties in any order, the same distances
+    every = knn_at(p[:10], np.arange(10), 10)
+    assert sorted(every[3].tolist()) == list(range(10))
+    with pytest.raises(ValueError, match="k <= 10"):
+        knn_at(p[:10], np.arange(3), 11)
 
 
 def test_voxel_downsample_and_occupancy_match_numpy(rng):

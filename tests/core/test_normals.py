@@ -62,6 +62,32 @@ def test_normals_k_cache_gives_identical_result(rng):
     np.testing.assert_allclose(b.normals, c.normals, atol=1e-9)
 
 
+def test_keeping_only_k_neighbours_changes_no_value(rng):
+    from cpd_viewer.core.normals import K_CACHE, keep_neighbours
+
+    pts, _, _ = arc_tube(rng)
+    pts, _ = voxel_downsample(pts, 0.5)
+    cfg = NormalsConfig(k=16)
+    full = estimate_normals(pts, cfg)
+    prev = keep_neighbours(0)
+    try:
+        assert prev == K_CACHE
+        only = estimate_normals(pts, cfg)
+    finally:
+        keep_neighbours(prev)
+    assert full.neighbors.shape[1] == K_CACHE and only.neighbors.shape[1] == 16
+    np.testing.assert_array_equal(only.neighbors, full.neighbors[:, :16])
+    for name in ("normals", "raw_normals", "eigenvalues", "surface_variation"):
+        np.testing.assert_array_equal(getattr(only, name), getattr(full, name))
+    assert (only.consistency, only.flipped_fraction, only.diagnostics) == (
+        full.consistency,
+        full.flipped_fraction,
+        full.diagnostics,
+    )
+    with pytest.raises(ValueError):
+        keep_neighbours(-1)
+
+
 @pytest.mark.parametrize("k", [6, 16, 32])
 def test_normals_all_k(rng, k):
     pts, _, _ = arc_tube(rng)
