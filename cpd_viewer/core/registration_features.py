@@ -338,8 +338,11 @@ def _plate_planes(
         if not len(nrm_all):
             break
         d_all = np.einsum("ij,ij->i", nrm_all, first)
-        res = p @ nrm_all.T - d_all
-        cost = np.minimum(res * res, thr * thr).sum(axis=0)
+        res = p @ nrm_all.T  # (points, hypotheses); in place from here: no 16 MB temporaries
+        res -= d_all
+        np.multiply(res, res, out=res)
+        np.minimum(res, thr * thr, out=res)
+        cost = res.sum(axis=0)
         b = int(np.argmin(cost))
         nrm, d = nrm_all[b], float(d_all[b])
         keep = np.abs(p @ nrm - d) < thr

@@ -334,17 +334,19 @@ def run_batch(
         try:
             for fut in ac:
                 kind, i = inflight.pop(fut)
+                # one fetch of the result from its worker (every .result() call is a gather)
+                res: Any = None if fut.cancelled() or fut.status == "error" else fut.result()
                 if fut.cancelled():
                     rep.cancelled += 1
                 elif fut.status == "error":
                     writer.fail(i, "worker", f"{type(fut.exception()).__name__}: {one_line(fut.exception())}")
-                elif kind == "scan" and isinstance(fut.result(), ComputeResult):  # hashed and computed
-                    cr = fut.result()
+                elif kind == "scan" and isinstance(res, ComputeResult):  # hashed and computed
+                    cr = res
                     rep.worker_seconds["compute"] = rep.worker_seconds.get("compute", 0.0) + cr.seconds
                     rep.worker_seconds["compute_cpu"] = rep.worker_seconds.get("compute_cpu", 0.0) + cr.cpu_seconds
                     writer.add(_Done(i, cr.sha256, cr.entries, computed=True))
                 elif kind == "scan":  # hashed only: the content is in the cache (or unreadable)
-                    hr = fut.result()
+                    hr = res
                     rep.worker_seconds["hash"] = rep.worker_seconds.get("hash", 0.0) + hr.seconds
                     if hr.sha256 is None:
                         writer.fail(i, "load", hr.error or "cannot read")
@@ -359,7 +361,7 @@ def run_batch(
                             inflight[c] = ("compute", i)
                             ac.add(c)
                 else:
-                    cr = fut.result()
+                    cr = res
                     rep.worker_seconds["compute"] = rep.worker_seconds.get("compute", 0.0) + cr.seconds
                     writer.add(_Done(i, cr.sha256, cr.entries, computed=True))
                 if cancel is not None and cancel.is_set() and todo:
