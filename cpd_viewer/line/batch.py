@@ -168,6 +168,24 @@ def dashboard_available() -> bool:
     return importlib.util.find_spec("bokeh") is not None
 
 
+LOCAL_WORKER_CONFIG: dict[str, Any] = {
+    # no statistical profiler (a thread sampling the running task's stack every 10 ms: ~5-10 ms
+    # of a worker's CPU per scan)
+    "distributed.worker.profile.enabled": False,
+    # no spilling or pausing (a task's result is a few kB, gone to the parent at once), so no
+    # worker memory monitor every 100 ms; the nanny still restarts a worker past 95 % memory
+    "distributed.worker.memory.target": False,
+    "distributed.worker.memory.spill": False,
+    "distributed.worker.memory.pause": False,
+    # the system monitor (psutil counters, ~1 ms a sample) feeds only the dashboard
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.system-monitor.disk": False,
+}
+"""dask settings of the batch's ``LocalCluster`` (scheduler, nannies, workers): what costs CPU per
+second or per task and does nothing for a batch (an idle cluster of 2 went from ~4.5 % to ~3 % of
+a core in the parent and in the workers)."""
+
+
 @contextmanager
 def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> Iterator[Client]:
     """A ``distributed.Client``: of an existing scheduler, or of a new ``LocalCluster`` of
@@ -195,9 +213,8 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> 
         raise BatchError(f"--workers must be >= 1, got {n}")
     import dask
 
-    # spawned workers inherit one BLAS/OpenMP/numba thread each, and run without dask's statistical
-    # profiler (a thread sampling the task's stack every 10 ms: ~5-10 ms of CPU per scan)
-    with single_threaded_children(), dask.config.set({"distributed.worker.profile.enabled": False}):
+    # spawned workers inherit one BLAS/OpenMP/numba thread each
+    with single_threaded_children(), dask.config.set(LOCAL_WORKER_CONFIG):
         cluster = LocalCluster(
             n_workers=n,
             threads_per_worker=1,
@@ -589,6 +606,7 @@ def _status_flags(diag: dict[str, Any] | None) -> list[str]:
 __all__ = [
     "FLUSH_ROWS",
     "FLUSH_SECONDS",
+    "LOCAL_WORKER_CONFIG",
     "BatchError",
     "BatchReport",
     "BatchRow",

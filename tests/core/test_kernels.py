@@ -11,6 +11,7 @@ from cpd_viewer.core import kernels
 from cpd_viewer.core.centerline import refine_reference
 from cpd_viewer.core.crop import CropBox, classify_reference, crop
 from cpd_viewer.core.geometry import (
+    bounds,
     knn,
     knn_at,
     knn_reference,
@@ -48,6 +49,14 @@ def test_knn_matches_ckdtree(rng, kind, k):
     d_ref = np.linalg.norm(p[ref] - p[:, None], axis=2)
     np.testing.assert_allclose(d_ours, d_ref, rtol=0, atol=1e-12)  # same distances, sorted
     assert (ours[:, 0] == np.arange(len(p))).all()  # no duplicates: itself first
+
+
+def test_bounds_equal_numpy(rng):
+    p = rng.normal(0, 100, (5000, 3))
+    for q in (p, p[:1], np.asfortranarray(p), p[::7]):
+        lo, hi = bounds(q)
+        np.testing.assert_array_equal(lo, q.min(axis=0))
+        np.testing.assert_array_equal(hi, q.max(axis=0))
 
 
 def test_knn_with_duplicates_and_tiny_inputs(rng):

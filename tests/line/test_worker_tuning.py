@@ -66,7 +66,7 @@ def test_dask_workers_of_a_batch_are_tuned_single_threaded_and_not_profiled():
     from cpd_viewer.line.batch import dask_client
     from cpd_viewer.line.jobs import LineWorkerPlugin
 
-    def probe() -> dict:
+    def probe(dask_worker) -> dict:
         import ctypes
 
         import dask
@@ -91,6 +91,7 @@ def test_dask_workers_of_a_batch_are_tuned_single_threaded_and_not_profiled():
             "mapped": int(mapped),
             "set_up": "template" in worker_state(),
             "profile": bool(dask.config.get("distributed.worker.profile.enabled")),
+            "callbacks": sorted(dask_worker.periodic_callbacks),
             "trim_env": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
             "omp": os.environ.get("OMP_NUM_THREADS"),
         }
@@ -102,3 +103,4 @@ def test_dask_workers_of_a_batch_are_tuned_single_threaded_and_not_profiled():
     assert got["trim_env"] == "65536"  # the nanny's setting is there ...
     assert got["mapped"] == 0  # ... and overridden by the worker's set-up
     assert got["profile"] is False
+    assert "memory_monitor" not in got["callbacks"] and "heartbeat" in got["callbacks"]
