@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
 from cpd_viewer.core.geometry import to_frame
 from cpd_viewer.types import Points, Transform
@@ -134,8 +135,12 @@ def centerline_coverage(centerline_t: Points, limits: Limits) -> float:
         return 1.0
     if len(centerline_t) == 0:
         return 0.0
-    d, _ = cKDTree(centerline_t).query(limits.nominal_centerline, k=1, distance_upper_bound=COVERAGE_NEAR_MM)
-    return float(np.isfinite(d).mean())
+    near = kernels.count_within(
+        np.ascontiguousarray(limits.nominal_centerline, np.float64),
+        np.ascontiguousarray(centerline_t, np.float64),
+        float(COVERAGE_NEAR_MM),
+    )  # cKDTree's answer without building a tree of the centerline every scan
+    return float(near / len(limits.nominal_centerline))
 
 
 def check_plausibility(

@@ -805,6 +805,47 @@ def nearest_within(points_q, tree_points, h, max_dist):
     return dist, idx
 
 
+@nb.njit(**_JIT)
+def count_within(points_q, tree_points, r):
+    """How many queries have a ``tree_points`` point at a distance strictly below ``r`` (the
+    finite answers of ``cKDTree(tree_points).query(points_q, distance_upper_bound=r)``, which
+    compares squared distances with r**2): a grid of cell size r, 3x3x3 cells, no tree."""
+    lo, nx, ny, nz, start, order = _grid(tree_points, r)
+    inv = 1.0 / r
+    r2 = r * r
+    hits = 0
+    for i in range(points_q.shape[0]):
+        px = points_q[i, 0]
+        py = points_q[i, 1]
+        pz = points_q[i, 2]
+        cx = int(np.floor((px - lo[0]) * inv))
+        cy = int(np.floor((py - lo[1]) * inv))
+        cz = int(np.floor((pz - lo[2]) * inv))
+        found = False
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                base = (ax * ny + ay) * nz
+                z0 = max(cz - 1, 0)
+                z1 = min(cz + 2, nz)
+                if z1 <= z0:
+                    continue
+                for tt in range(start[base + z0], start[base + z1]):
+                    q = order[tt]
+                    dx = tree_points[q, 0] - px
+                    dy = tree_points[q, 1] - py
+                    dz = tree_points[q, 2] - pz
+                    if dx * dx + dy * dy + dz * dz < r2:
+                        found = True
+                        break
+                if found:
+                    break
+            if found:
+                break
+        if found:
+            hits += 1
+    return hits
+
+
 # --- normals: covariance and the closed-form 3x3 eigen solve, per point -------------------
 
 
@@ -1377,6 +1418,7 @@ def warm_up() -> None:
     nbrs = knn_grid(p, 8, 1.0)
     nearest_within(p, p, 1.0, 0.5)
     knn_at(p, idx[:4], 8, 1.0)
+    count_within(p[:4], p, 0.5)
     nr, _ = pca_normals(p, nbrs, 8)
     orient_to_viewpoint(nr, p, np.zeros(3))
     sign_consistency(nr, nbrs, 8, 2)

@@ -51,6 +51,17 @@ def test_knn_matches_ckdtree(rng, kind, k):
     assert (ours[:, 0] == np.arange(len(p))).all()  # no duplicates: itself first
 
 
+def test_count_within_equals_ckdtree(rng):
+    pts = rng.uniform(-20, 20, (3000, 3))
+    q = np.concatenate([rng.uniform(-30, 30, (500, 3)), pts[:5] + [4.0, 0.0, 0.0], pts[5:10] + [0.0, 0.0, 3.0]])
+    for r in (0.5, 3.0, 4.0):
+        d, _ = cKDTree(pts).query(q, k=1, distance_upper_bound=r)
+        assert kernels.count_within(q, pts, r) == int(np.isfinite(d).sum())
+    on_the_bound = np.array([[4.0, 0.0, 0.0]])  # exactly r away: not within (cKDTree's strict test)
+    assert kernels.count_within(on_the_bound, np.zeros((1, 3)), 4.0) == 0
+    assert kernels.count_within(on_the_bound * 0.999, np.zeros((1, 3)), 4.0) == 1
+
+
 def test_bounds_equal_numpy(rng):
     p = rng.normal(0, 100, (5000, 3))
     for q in (p, p[:1], np.asfortranarray(p), p[::7]):
