@@ -169,6 +169,37 @@ def test_crop_pass_matches_numpy(rng):
     assert len(set(idx[ref_rod]) - set(res.rod_index)) == res.n_isolated
 
 
+def test_crop_cell_classes_match_numpy_on_box_faces_and_cell_edges(rng):
+    """Points exactly on box faces and on the class grid's cell edges (2 mm from the ROI's
+    corner), boxes with faces on cell edges and nested boxes: the first box in test order that
+    contains a point removes it, as the plain per-box test says."""
+    from cpd_viewer.config import CropConfig
+
+    roi = CropBox("roi", np.array([-40.0, -40, -20]), np.array([40.0, 40, 20]))
+    boxes = (
+        CropBox("big", np.array([-30.0, -30, -10]), np.array([10.0, 10, 0])),  # faces on cell edges
+        CropBox("inner", np.array([-20.0, -20, -8]), np.array([0.0, 0, -2])),  # inside "big": never first
+        CropBox("odd", np.array([5.3, -7.1, -3.3]), np.array([25.7, 22.9, 11.1])),
+        CropBox("thin", np.array([-39.0, 30.0, -20.0]), np.array([39.0, 30.5, 20.0])),  # thinner than a cell
+    )
+    top = CropBox("top", np.array([-5.0, -5, 5]), np.array([5.0, 5, 15]))
+    grid_pts = np.stack(np.meshgrid(*[np.arange(-40.0, 40.01, 1.0)] * 2, np.arange(-20.0, 20.01, 1.0)), -1)
+    face = np.array([[x, y, z] for b in boxes for x in (b.min[0], b.max[0]) for y in (b.min[1], b.max[1])
+                     for z in np.linspace(b.min[2], b.max[2], 7)])  # fmt: skip
+    p = np.concatenate([grid_pts.reshape(-1, 3), face, rng.uniform(-45, 45, (20000, 3))])
+    T = np.eye(4)  # template frame = scan frame: the coordinates reach the kernel exactly
+    ref_rod, ref_top, ref_removed, ref_roi = classify_reference(p, T, roi, boxes, top)
+    res = crop(p, T, roi, boxes, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10, box_margin_mm=0.0))
+    assert res.n_roi == ref_roi and res.removed == ref_removed and res.removed["inner"] == 0
+    assert res.removed["thin"] > 0
+    np.testing.assert_array_equal(np.sort(res.bolt_top_points, axis=0), np.sort(p[ref_top], axis=0))
+    assert set(res.rod_index) <= set(ref_rod) and len(set(ref_rod) - set(res.rod_index)) == res.n_isolated
+    _, _, classes = kernels.box_classes(
+        np.array([b.min for b in boxes]), np.array([b.max for b in boxes]), roi.min, roi.max, 2.0
+    )
+    assert {-2, -1, 0, 2} <= set(np.unique(classes).tolist()) and 1 not in classes  # "inner" is never first
+
+
 def test_preprocess_kernels_match_numpy(rng):
     h, w = 90, 120
     rows, cols = np.mgrid[0:h, 0:w]
