@@ -57,6 +57,13 @@ MALLOC_MMAP_THRESHOLD = 32 * 2**20
 MALLOC_TRIM_THRESHOLD = 256 * 2**20
 """Worker processes (glibc): free memory at the top of the heap is given back to the system only
 above this, so the next scan reuses the previous one's pages instead of faulting in new ones."""
+MALLOC_ARENA_MAX = 1
+"""dask worker processes (glibc's ``MALLOC_ARENA_MAX``, set before the process starts: the batch's
+``LocalCluster`` does): every thread allocates from the main heap. A dask worker runs its tasks
+on a thread of its own, whose default arena is an mmap-ed 64 MB heap that is unmapped as soon as
+a scan's arrays are freed, whatever the trim threshold: every scan then faulted its arrays in
+again (~900 page faults and ~6 ms of system time per full-resolution scan). It cannot be set
+once the process has started threads (glibc fixes the arena limit at the second arena)."""
 
 
 class ExtractionError(CpdError):
@@ -103,7 +110,8 @@ def tune_malloc() -> bool:
     is mapped, faulted in and unmapped, ~50-70 ms of system time per full-resolution scan. Sets
     ``M_MMAP_THRESHOLD`` (``MALLOC_MMAP_THRESHOLD``) and ``M_TRIM_THRESHOLD``
     (``MALLOC_TRIM_THRESHOLD``) for this process; values computed are unchanged, only where the
-    memory comes from. Called in every worker process (``run_jobs``'s pool, ``start_worker``).
+    memory comes from. Called in every worker process (``run_jobs``'s pool, ``start_worker``);
+    a dask worker's task thread also needs ``MALLOC_ARENA_MAX`` in its environment.
 
     Returns:
         True when both were set (glibc), False elsewhere (nothing changed).
@@ -337,7 +345,8 @@ def failure_entry(
 
 
 __all__ = [
-    "MALLOC_MMAP_THRESHOLD", "MALLOC_TRIM_THRESHOLD", "MESSAGE_CHARS", "THREAD_ENV", "ExtractionError", "RunStats",
+    "MALLOC_ARENA_MAX", "MALLOC_MMAP_THRESHOLD", "MALLOC_TRIM_THRESHOLD", "MESSAGE_CHARS", "THREAD_ENV",
+    "ExtractionError", "RunStats",
     "failure_entry", "in_worker_process", "report_progress", "run_jobs",
     "single_threaded_children", "start_worker", "tune_malloc", "vector_entry", "worker_state",
 ]  # fmt: skip

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cpd_viewer.errors import CpdError, ModelError, one_line
+from cpd_viewer.extraction import MALLOC_ARENA_MAX
 from cpd_viewer.store.line import ScanEstimate
 
 from .items import LineItem
@@ -180,6 +181,16 @@ LOCAL_WORKER_CONFIG: dict[str, Any] = {
     # the system monitor (psutil counters, ~1 ms a sample) feeds only the dashboard
     "distributed.admin.system-monitor.interval": "2s",
     "distributed.admin.system-monitor.disk": False,
+    # the environment a nanny starts its worker with (dask's default sets MALLOC_TRIM_THRESHOLD_,
+    # which extraction.tune_malloc overrides anyway): one BLAS/OpenMP thread, and the task thread
+    # allocating from the main heap (extraction.MALLOC_ARENA_MAX: its own arena unmapped every
+    # scan's arrays again, ~6 ms of system time per full-resolution scan)
+    "distributed.nanny.pre-spawn-environ": {
+        "MALLOC_ARENA_MAX": MALLOC_ARENA_MAX,
+        "OMP_NUM_THREADS": 1,
+        "MKL_NUM_THREADS": 1,
+        "OPENBLAS_NUM_THREADS": 1,
+    },
 }
 """dask settings of the batch's ``LocalCluster`` (scheduler, nannies, workers): what costs CPU per
 second or per task and does nothing for a batch (an idle cluster of 2 went from ~4.5 % to ~3 % of

@@ -1,6 +1,7 @@
 """Worker processes keep scan-sized buffers on the heap (``extraction.tune_malloc``), also inside a
-dask worker whose nanny starts it with ``MALLOC_TRIM_THRESHOLD_=65536``; the batch's LocalCluster
-runs single-threaded workers without dask's statistical profiler."""
+dask worker (whose nanny would start it with ``MALLOC_TRIM_THRESHOLD_=65536``); the batch's
+LocalCluster runs single-threaded workers on one malloc arena, without dask's statistical profiler
+or memory monitor."""
 
 from __future__ import annotations
 
@@ -92,15 +93,38 @@ def test_dask_workers_of_a_batch_are_tuned_single_threaded_and_not_profiled():
             "set_up": "template" in worker_state(),
             "profile": bool(dask.config.get("distributed.worker.profile.enabled")),
             "callbacks": sorted(dask_worker.periodic_callbacks),
-            "trim_env": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+            "arena_env": os.environ.get("MALLOC_ARENA_MAX"),
             "omp": os.environ.get("OMP_NUM_THREADS"),
         }
+
+    def on_task_thread() -> int:
+        """Bytes a 20 MB array takes from the main heap when allocated on the task thread."""
+        import ctypes
+
+        import numpy as np
+
+        class MallInfo2(ctypes.Structure):
+            _fields_ = [
+                (n, ctypes.c_size_t)
+                for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks")
+                + ("fordblks", "keepcost")
+            ]
+
+        libc = ctypes.CDLL(None)
+        libc.mallinfo2.restype = MallInfo2  # the main arena's figures
+        before = libc.mallinfo2().uordblks
+        a = np.ones(20 * 2**20 // 8)
+        used = libc.mallinfo2().uordblks - before
+        del a
+        return int(used)
 
     with dask_client(None, workers=1) as client:
         client.register_plugin(LineWorkerPlugin(None, json.dumps(config_to_dict(PipelineConfig())), "gap-plus"))
         (got,) = client.run(probe).values()
+        main_heap = client.submit(on_task_thread, pure=False).result()
+    assert main_heap >= 20 * 2**20  # not a thread arena of its own (unmapped again at every free)
     assert got["set_up"] and got["omp"] == "1"
-    assert got["trim_env"] == "65536"  # the nanny's setting is there ...
-    assert got["mapped"] == 0  # ... and overridden by the worker's set-up
+    assert got["arena_env"] == "1"  # the task thread allocates from the main heap ...
+    assert got["mapped"] == 0  # ... which the worker's set-up tuned
     assert got["profile"] is False
     assert "memory_monitor" not in got["callbacks"] and "heartbeat" in got["callbacks"]
