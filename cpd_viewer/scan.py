@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -59,8 +59,17 @@ class Scan:
     meta: dict = field(default_factory=dict)
     """Anything else worth keeping (header fields, LAS scales...)."""
 
-    def __post_init__(self) -> None:
-        as_points(self.points, "scan points")
+    finite_checked: InitVar[bool] = False
+    """Not stored: True when the caller has already checked that ``points`` is a finite (N, 3)
+    float64 array (``load_scan`` counts the finite points in its one pass over them), so the
+    check here (another pass over the whole cloud) is skipped."""
+
+    def __post_init__(self, finite_checked: bool) -> None:
+        p = self.points
+        if not (
+            finite_checked and isinstance(p, np.ndarray) and p.dtype == np.float64 and p.ndim == 2 and p.shape[1] == 3
+        ):
+            as_points(self.points, "scan points")
         n = len(self.points)
         if self.pixel_index is not None and len(self.pixel_index) != n:
             raise ValueError(f"pixel_index has {len(self.pixel_index)} entries for {n} points")

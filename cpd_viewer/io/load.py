@@ -138,4 +138,5 @@ def _finish(path: Path, raw: Raw, units: str) -> Scan:
         units_reason=reason,
         scale_to_mm=scale,
         meta=raw.meta,
+        finite_checked=True,  # the finite rows were counted (and the others dropped) above
     )

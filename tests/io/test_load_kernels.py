@@ -78,6 +78,18 @@ def test_load_scan_values_and_units_unchanged(tmp_path, rng, dtype, extra):
     expected = pts.astype(dtype).astype(np.float64)[keep]
     np.testing.assert_array_equal(scan.points, expected)
     assert scan.n_nonfinite == 3 and scan.points.flags.c_contiguous and scan.points.flags.writeable
+    assert np.isfinite(scan.points).all()  # what Scan no longer re-checks for load_scan (finite_checked)
     assert scan.units_reason == f"auto: largest extent {extent(expected):.4g} (>= 10) -> millimetres"
     metres = cio.load_scan(tmp_path / "a.ply", units="m")
     np.testing.assert_array_equal(metres.points, expected * 1000.0)
+
+
+def test_scan_checks_its_points_unless_the_reader_did():
+    from cpd_viewer.scan import Scan
+
+    bad = np.array([[0.0, 1.0, np.nan]])
+    with pytest.raises(ValueError, match="NaN or inf"):
+        Scan(bad)
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        Scan(np.zeros((2, 2)), finite_checked=True)  # the flag skips only the finite test
+    assert Scan(np.zeros((2, 3)), finite_checked=True).n_points == 2
