@@ -437,11 +437,13 @@ def _compute_descriptors(result, template, n_bins: int) -> Descriptors:
     box = mg.get("block_top_box")
     if box is not None:
         lo, hi = np.asarray(box["min"], float), np.asarray(box["max"], float)
-        # Only the points in the box, transformed in one pass (not the whole cloud: ~1 M points).
-        pre = result.preprocess
+        # Only the points in the box, transformed in one pass (not the whole cloud: ~1 M points);
+        # the crop stage has listed them (its pass tests the same box the same way) when it knew it.
+        pre, cr = result.preprocess, result.crop
+        listed = cr.collect is not None and np.array_equal(cr.collect.min, lo) and np.array_equal(cr.collect.max, hi)
         block = kernels.to_frame_in_box_at(
             np.ascontiguousarray(pre.source, np.float64),
-            pre.index,
+            cr.collected_index if listed and cr.collected_index is not None else pre.index,
             np.ascontiguousarray(T[:3, :3]),
             np.ascontiguousarray(T[:3, 3]),
             lo,

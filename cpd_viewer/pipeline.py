@@ -216,6 +216,16 @@ def _boxes(tpl: Template) -> tuple[CropBox, tuple[Region, ...], Region]:
     return roi, tuple(tpl.crop_boxes), tpl.bolt_top_box
 
 
+def block_top_box(tpl: Template) -> CropBox | None:
+    """The template's insulation-block top box (``midpoint_gap.block_top_box``, template frame)
+    whose points the descriptors measure the arch gap to; the crop stage lists them in its pass."""
+    box = (tpl.midpoint_gap or {}).get("block_top_box")
+    if box is None:
+        return None
+    lo, hi = np.asarray(box["min"], float), np.asarray(box["max"], float)
+    return CropBox("block_top", lo, hi) if lo.shape == hi.shape == (3,) and bool((lo < hi).all()) else None
+
+
 def run_pipeline(
     scan: Scan | npt.ArrayLike,
     template: Template,
@@ -297,7 +307,16 @@ def run_pipeline(
             elif stage == "crop":
                 pre = out["preprocess"]
                 reg: RegistrationResult = out["registration"]
-                res = crop(pre.source, reg.T_scan_template, roi, boxes, top, cfg.crop, index=pre.index)
+                res = crop(
+                    pre.source,
+                    reg.T_scan_template,
+                    roi,
+                    boxes,
+                    top,
+                    cfg.crop,
+                    index=pre.index,
+                    collect=block_top_box(template),
+                )
             elif stage == "normals":
                 cropped: CropResult = out["crop"]
                 cache = None

@@ -53,6 +53,11 @@ class CropResult:
     rod_index: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     """(R_full,) index (into the input ``points``) of each full-resolution rod point kept, before
     the voxel downsampling: the scan points the rod points were averaged from."""
+    collect: Box | None = None
+    """The ``collect`` box of the call (template frame), or None."""
+    collected_index: npt.NDArray[np.int64] | None = None
+    """Index (into the input ``points``, ascending) of the points inside ``collect``, found in the
+    same pass (the descriptors' insulation-block top: no second pass over the cloud)."""
 
 
 _GRID_CELL_MM = 2.0
@@ -111,6 +116,7 @@ def crop(
     cfg: CropConfig,
     *,
     index: npt.NDArray[np.int64] | None = None,
+    collect: Box | None = None,
 ) -> CropResult:
     """Split the preprocessed cloud into rod points and bolt-top points.
 
@@ -120,6 +126,8 @@ def crop(
         T_scan_template: the registered pose.
         roi: keep-box (template frame); boxes: removal regions (template frame); bolt_top: the
             region whose points the bolt-top plane is fitted to.
+        collect: a template-frame box whose points' indices the result also lists
+            (``collected_index``: those ``kernels.to_frame_in_box_at`` keeps for the same box).
     """
     diag = DiagnosticsBuilder("crop")
     m = cfg.box_margin_mm
@@ -136,7 +144,10 @@ def crop(
     roi_lo, roi_hi = np.asarray(roi.min, float), np.asarray(roi.max, float)
     grid = _box_grid(box_lo, box_hi, roi_lo, roi_hi)
     top_lo, top_hi = np.asarray(bolt_top.min, float), np.asarray(bolt_top.max, float)
-    rod_idx, top_idx, removed_sorted, n_roi = kernels.crop_pass(
+    # no collect box: an empty one (lo > hi) that no point is in
+    col_lo = np.asarray(collect.min, float) if collect is not None else np.full(3, np.inf)
+    col_hi = np.asarray(collect.max, float) if collect is not None else np.full(3, -np.inf)
+    rod_idx, top_idx, col_idx, removed_sorted, n_roi = kernels.crop_pass(
         pts,
         sel,
         np.ascontiguousarray(T[:3, :3]),
@@ -147,6 +158,8 @@ def crop(
         box_hi,
         top_lo,
         top_hi,
+        col_lo,
+        col_hi,
         *grid,
     )
     removed: dict[str, int] = {b.name: 0 for b in used}
@@ -202,4 +215,6 @@ def crop(
         T_scan_template=T_scan_template,
         diagnostics=diag.build(),
         rod_index=rod_idx,
+        collect=collect,
+        collected_index=col_idx if collect is not None else None,
     )

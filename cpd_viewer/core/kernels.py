@@ -220,6 +220,8 @@ def crop_pass(
     box_hi,
     top_lo,
     top_hi,
+    col_lo,
+    col_hi,
     x0,
     y0,
     cell,
@@ -238,16 +240,20 @@ def crop_pass(
     (``cell_class``, from ``box_classes``: -1 outside every box, b >= 0 removed by box b);
     in the cells a box boundary crosses (-2) it is tested against the boxes listed for its
     (x, y) cell (``cell_start``/``cell_boxes``: CSR lists of box numbers, in test order, from
-    ``box_lists``). Returns (rod, top, removed_per_box, n_roi): indices into ``points`` of the
-    points inside the ROI and outside every removal box (the first hit in box order counts),
-    of the points inside the top box, the count each box removed, and the points in the ROI."""
+    ``box_lists``). Returns (rod, top, collected, removed_per_box, n_roi): indices into
+    ``points`` of the points inside the ROI and outside every removal box (the first hit in box
+    order counts), of the points inside the top box and the collect box ([col_lo, col_hi], the
+    test ``to_frame_in_box_at`` makes), the count each box removed, and the points in the ROI."""
     n = index.shape[0]
     nb_ = box_lo.shape[0]
     rod = np.empty(n, np.int64)
     top = np.empty(n, np.int64)
+    col = np.empty(n, np.int64)
     removed = np.zeros(nb_, np.int64)
     nr = 0
     nt = 0
+    nc = 0
+    cx0, cx1, cy0, cy1, cz0, cz1 = col_lo[0], col_hi[0], col_lo[1], col_hi[1], col_lo[2], col_hi[2]
     n_roi = 0
     inv = 1.0 / cell
     tx0, tx1, ty0, ty1, tz0, tz1 = top_lo[0], top_hi[0], top_lo[1], top_hi[1], top_lo[2], top_hi[2]
@@ -263,6 +269,9 @@ def crop_pass(
         if (x >= tx0) & (x <= tx1) & (y >= ty0) & (y <= ty1) & (z >= tz0) & (z <= tz1):
             top[nt] = i
             nt += 1
+        if (x >= cx0) & (x <= cx1) & (y >= cy0) & (y <= cy1) & (z >= cz0) & (z <= cz1):
+            col[nc] = i
+            nc += 1
         if not ((x >= rx0) & (x <= rx1) & (y >= ry0) & (y <= ry1) & (z >= rz0) & (z <= rz1)):
             continue
         n_roi += 1
@@ -296,7 +305,7 @@ def crop_pass(
         else:
             rod[nr] = i
             nr += 1
-    return rod[:nr].copy(), top[:nt].copy(), removed, n_roi
+    return rod[:nr].copy(), top[:nt].copy(), col[:nc].copy(), removed, n_roi
 
 
 CELL_EPS_MM = 1e-6
@@ -1478,8 +1487,9 @@ def warm_up() -> None:
     x0, y0, nx, ny, cs, cb = box_lists(lo[None] * 0.5, hi[None] * 0.5, lo * 2, hi * 2, 1.0)
     z0, nz, cls = box_classes(lo[None] * 0.5, hi[None] * 0.5, lo * 2, hi * 2, 1.0)
     crop_pass(
-        p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi, x0, y0, 1.0, nx, ny, cs, cb, z0, nz, cls
-    )
+        p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi, lo, hi, x0, y0, 1.0, nx, ny, cs, cb, z0,
+        nz, cls,
+    )  # fmt: skip
     take_rows(p, idx)
     voxel_centroids(p, 0.5)
     voxel_counts(p, 0.5)

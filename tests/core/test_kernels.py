@@ -161,9 +161,21 @@ def test_crop_pass_matches_numpy(rng):
     ref_rod, ref_top, ref_removed, ref_roi = classify_reference(p[idx], T, roi, boxes, top)
     from cpd_viewer.config import CropConfig
 
-    res = crop(p, T, roi, boxes, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10), index=idx)
+    collect = CropBox("block", np.array([-20.0, 5, -40]), np.array([30.0, 25, 0]))  # reaches outside the ROI
+    res = crop(p, T, roi, boxes, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10), index=idx, collect=collect)
     assert res.n_roi == ref_roi and res.removed == ref_removed
     np.testing.assert_array_equal(np.sort(res.bolt_top_points, axis=0), np.sort(p[idx][ref_top], axis=0))
+    from cpd_viewer.core.geometry import to_frame
+
+    np.testing.assert_array_equal(res.collected_index, idx[collect.contains(to_frame(T, p[idx]))])
+    R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
+    np.testing.assert_array_equal(  # the descriptors' block points: the same from the listed points
+        kernels.to_frame_in_box_at(p, res.collected_index, R, t, collect.min, collect.max),
+        kernels.to_frame_in_box_at(p, idx, R, t, collect.min, collect.max),
+    )
+    assert (
+        crop(p, T, roi, boxes, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10), index=idx).collected_index is None
+    )
     # rod points before the isolated-point filter: rebuild it from the kernel directly
     assert set(res.rod_index) <= set(idx[ref_rod])
     assert len(set(idx[ref_rod]) - set(res.rod_index)) == res.n_isolated
