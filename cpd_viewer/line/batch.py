@@ -181,6 +181,11 @@ LOCAL_WORKER_CONFIG: dict[str, Any] = {
     # the system monitor (psutil counters, ~1 ms a sample) feeds only the dashboard
     "distributed.admin.system-monitor.interval": "2s",
     "distributed.admin.system-monitor.disk": False,
+    # the event-loop health tick (every 20 ms in every process) only warns about blocked loops
+    "distributed.admin.tick.interval": "200ms",
+    # the parent keeps only a few tasks per worker in flight (run_batch's window): nothing to
+    # steal, and the scheduler's balancing pass ran every 100 ms
+    "distributed.scheduler.work-stealing": False,
     # the environment a nanny starts its worker with (dask's default sets MALLOC_TRIM_THRESHOLD_,
     # which extraction.tune_malloc overrides anyway): one BLAS/OpenMP thread, and the task thread
     # allocating from the main heap (extraction.MALLOC_ARENA_MAX: its own arena unmapped every
@@ -193,8 +198,8 @@ LOCAL_WORKER_CONFIG: dict[str, Any] = {
     },
 }
 """dask settings of the batch's ``LocalCluster`` (scheduler, nannies, workers): what costs CPU per
-second or per task and does nothing for a batch (an idle cluster of 2 went from ~4.5 % to ~3 % of
-a core in the parent and in the workers)."""
+second or per task and does nothing for a batch (an idle cluster of 2 went from ~4.5 % of a core
+in the parent and as much in the workers to ~1.5 % and ~1 %)."""
 
 
 @contextmanager
