@@ -58,8 +58,9 @@ def estimate_rod_radius(
         return RodRadiusEstimate(nan, nan, 0)
     k = min(neighborhood, n)
     nb = knn_at(rod_points, np.arange(0, n, stride), k)  # cKDTree's neighbours, without building a tree
-    Q = rod_points[nb]
-    M = normals[nb]
+    flat = nb.ravel()  # rod_points[nb] and normals[nb], gathered by the kernel (~3x faster)
+    Q = kernels.take_rows(np.ascontiguousarray(rod_points, np.float64), flat).reshape(*nb.shape, 3)
+    M = kernels.take_rows(np.ascontiguousarray(normals, np.float64), flat).reshape(*nb.shape, 3)
     # Batched matrix products (matmul), not einsum: the same sums, ~10x faster on (m, k, 3).
     _, vec = np.linalg.eigh(M.transpose(0, 2, 1) @ M)
     axis = vec[:, :, 0]

@@ -757,16 +757,23 @@ def knn_at(points, qidx, k, h):
     one met first). For few queries with a large k (no per-point lists of every point).
 
     A uniform grid of cell size h (about the k-th neighbour distance): the candidates of the
-    query's 3x3x3 block, their k-th smallest squared distance by selection; when it exceeds the
-    radius the block guarantees, the next larger block. Then the k within it, sorted (stable)."""
+    query's 3x3x3 block, counted into 64 distance buckets; the bucket holding the k-th smallest
+    is sorted to find it; when it exceeds the radius the block guarantees, the next larger
+    block. The k are then the lower buckets' candidates (a stable counting sort) and the first
+    of that bucket, ordered by a final insertion pass (stable: equal distances keep their order)."""
     lo, nx, ny, nz, start, order = _grid(points, h)
     m = qidx.shape[0]
     out = np.empty((m, k), np.int64)
     cap = 1024
     d = np.empty(cap)
     ci = np.empty(cap, np.int64)
-    sd = np.empty(k)
-    si = np.empty(k, np.int64)
+    bk = np.empty(cap, np.int64)
+    NB = 64
+    cntb = np.zeros(NB + 1, np.int64)
+    od = np.empty(k)
+    oi = np.empty(k, np.int64)
+    sd = np.empty(cap)
+    si = np.empty(cap, np.int64)
     big = 1e300
     inv = 1.0 / h
     for j in range(m):
@@ -780,6 +787,7 @@ def knn_at(points, qidx, k, h):
         R = 1
         while True:
             cnt = 0
+            dmax = 0.0
             for ax in range(max(cx - R, 0), min(cx + R + 1, nx)):
                 for ay in range(max(cy - R, 0), min(cy + R + 1, ny)):
                     base = (ax * ny + ay) * nz
@@ -793,13 +801,18 @@ def knn_at(points, qidx, k, h):
                         c2 = np.empty(cap, np.int64)
                         c2[:cnt] = ci[:cnt]
                         ci = c2
+                        bk = np.empty(cap, np.int64)
+                        sd = np.empty(cap)
+                        si = np.empty(cap, np.int64)
                     for tt in range(t0, t1):
                         q = order[tt]
                         dx = points[q, 0] - px
                         dy = points[q, 1] - py
                         dz = points[q, 2] - pz
-                        d[cnt] = dx * dx + dy * dy + dz * dz
+                        dd = dx * dx + dy * dy + dz * dz
+                        d[cnt] = dd
                         ci[cnt] = q
+                        dmax = max(dmax, dd)
                         cnt += 1
             # Radius the searched (2R+1)^3 block guarantees (a side at the grid edge is complete).
             g = big
@@ -815,29 +828,76 @@ def knn_at(points, qidx, k, h):
                 g = min(g, pz - (lo[2] + (cz - R) * h))
             if cz + R + 1 < nz:
                 g = min(g, lo[2] + (cz + R + 1) * h - pz)
-            if cnt >= k:
-                kth = np.partition(d[:cnt], k - 1)[k - 1]
-                if kth <= g * g or g >= big:
-                    c = 0
-                    for t in range(cnt):
-                        if d[t] < kth:
-                            sd[c] = d[t]
-                            si[c] = ci[t]
-                            c += 1
-                    for t in range(cnt):
-                        if c < k and d[t] == kth:
-                            sd[c] = d[t]
-                            si[c] = ci[t]
-                            c += 1
-                    srt = np.argsort(sd, kind="mergesort")
+            if cnt < k:
+                if g >= big:  # fewer than k points in the whole grid: k <= n is the caller's
                     for r in range(k):
-                        out[j, r] = si[srt[r]]
+                        out[j, r] = -1
                     break
-            elif g >= big:  # fewer than k points in the whole grid: k <= n is the caller's
-                for r in range(k):
-                    out[j, r] = -1
-                break
-            R += 1
+                R += 1
+                continue
+            # distance buckets (monotone in the distance): the one the k-th smallest falls in
+            scale = NB / (dmax * 1.000001 + 1e-300)
+            for b in range(NB + 1):
+                cntb[b] = 0
+            for t in range(cnt):
+                b = min(int(d[t] * scale), NB - 1)
+                bk[t] = b
+                cntb[b + 1] += 1
+            for b in range(NB):
+                cntb[b + 1] += cntb[b]
+            B = 0
+            while cntb[B + 1] < k:
+                B += 1
+            below = cntb[B]  # candidates in the buckets below B: all among the k
+            # bucket B's candidates in order, sorted stably: the k-th is its (k - below)-th
+            nbb = 0
+            for t in range(cnt):
+                if bk[t] == B:
+                    vd = d[t]
+                    vi = ci[t]
+                    a = nbb - 1
+                    while a >= 0 and sd[a] > vd:
+                        sd[a + 1] = sd[a]
+                        si[a + 1] = si[a]
+                        a -= 1
+                    sd[a + 1] = vd
+                    si[a + 1] = vi
+                    nbb += 1
+            kth = sd[k - below - 1]
+            if not (kth <= g * g or g >= big):
+                R += 1
+                continue
+            # the lower buckets by a stable counting sort, then bucket B's first, one insertion pass
+            for b in range(B + 1):
+                cntb[b] = 0
+            for t in range(cnt):
+                if bk[t] < B:
+                    cntb[bk[t] + 1] += 1
+            for b in range(B):
+                cntb[b + 1] += cntb[b]
+            for t in range(cnt):
+                b = bk[t]
+                if b < B:
+                    pos = cntb[b]
+                    cntb[b] = pos + 1
+                    od[pos] = d[t]
+                    oi[pos] = ci[t]
+            for r in range(k - below):
+                od[below + r] = sd[r]
+                oi[below + r] = si[r]
+            for a in range(1, below):
+                vd = od[a]
+                vi = oi[a]
+                b = a - 1
+                while b >= 0 and od[b] > vd:
+                    od[b + 1] = od[b]
+                    oi[b + 1] = oi[b]
+                    b -= 1
+                od[b + 1] = vd
+                oi[b + 1] = vi
+            for r in range(k):
+                out[j, r] = oi[r]
+            break
     return out
 
 
