@@ -31,12 +31,25 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# The split runs the workers' code in this process: single-threaded as they are (set before numpy
+# loads OpenBLAS; extraction.THREAD_ENV, checked below), or BLAS/OpenMP threads spin on both cores.
+_WORKER_ENV = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "NUMBA_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+)
+for _k in _WORKER_ENV:
+    os.environ.setdefault(_k, "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from _common import git_commit, machine, peak_rss_mib, versions, write_result
+from _common import git_commit, machine, peak_rss_mib, versions, write_result  # noqa: E402
 
 
 def load() -> list[float]:
@@ -234,8 +247,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args(argv)
 
+    from cpd_viewer.extraction import THREAD_ENV
     from cpd_viewer.line.items import read_items
 
+    assert set(_WORKER_ENV) == set(THREAD_ENV), "bench_batch._WORKER_ENV must list extraction.THREAD_ENV"
     res: dict = {
         "command": "python bench/bench_batch.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "commit": git_commit(),

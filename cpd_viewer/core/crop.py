@@ -65,16 +65,15 @@ _GRID_CACHE: dict[bytes, tuple] = {}
 
 
 def _box_grid(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple:
-    """``kernels.box_lists`` and ``kernels.box_classes`` for these boxes, one tuple of
-    ``crop_pass``'s grid arguments (cached: the boxes rarely change)."""
+    """``kernels.box_lists`` for these boxes, as ``crop_pass``'s grid arguments (cached: the
+    boxes rarely change)."""
     key = np.concatenate([box_lo.ravel(), box_hi.ravel(), lo, hi]).tobytes()
     hit = _GRID_CACHE.get(key)
     if hit is None:
         if len(_GRID_CACHE) > 16:
             _GRID_CACHE.clear()
         x0, y0, nx, ny, start, boxes = kernels.box_lists(box_lo, box_hi, lo, hi, _GRID_CELL_MM)
-        z0, nz, classes = kernels.box_classes(box_lo, box_hi, lo, hi, _GRID_CELL_MM)
-        hit = _GRID_CACHE[key] = (x0, y0, _GRID_CELL_MM, nx, ny, start, boxes, z0, nz, classes)
+        hit = _GRID_CACHE[key] = (x0, y0, _GRID_CELL_MM, nx, ny, start, boxes)
     return hit
 
 

@@ -229,17 +229,12 @@ def crop_pass(
     ny,
     cell_start,
     cell_boxes,
-    z0,
-    nz,
-    cell_class,
 ):
     """Classify the scan points ``points[index]`` by template-frame boxes placed by
     T_scan_template = (R, t).
 
-    A point's (x, y, z) cell of a grid over the ROI says what every point in it is
-    (``cell_class``, from ``box_classes``: -1 outside every box, b >= 0 removed by box b);
-    in the cells a box boundary crosses (-2) it is tested against the boxes listed for its
-    (x, y) cell (``cell_start``/``cell_boxes``: CSR lists of box numbers, in test order, from
+    A point is tested only against the boxes listed for its (x, y) cell of a grid over the ROI
+    (``cell_start``/``cell_boxes``: CSR lists of box numbers, in test order, from
     ``box_lists``). Returns (rod, top, collected, removed_per_box, n_roi): indices into
     ``points`` of the points inside the ROI and outside every removal box (the first hit in box
     order counts), of the points inside the top box and the collect box ([col_lo, col_hi], the
@@ -275,18 +270,9 @@ def crop_pass(
         if not ((x >= rx0) & (x <= rx1) & (y >= ry0) & (y <= ry1) & (z >= rz0) & (z <= rz1)):
             continue
         n_roi += 1
-        cx = min(max(int((x - x0) * inv), 0), nx - 1)  # >= 0 inside the ROI, which the grid starts at
-        cy = min(max(int((y - y0) * inv), 0), ny - 1)
-        cz = min(max(int((z - z0) * inv), 0), nz - 1)
-        k = cell_class[(cx * ny + cy) * nz + cz]
-        if k >= 0:
-            removed[k] += 1
-            continue
-        if k == -1:
-            rod[nr] = i
-            nr += 1
-            continue
-        c = cx * ny + cy
+        cx = int((x - x0) * inv)  # >= 0 inside the ROI, which the grid starts at
+        cy = int((y - y0) * inv)
+        c = min(max(cx, 0), nx - 1) * ny + min(max(cy, 0), ny - 1)
         hit = -1
         for e in range(cell_start[c], cell_start[c + 1]):
             b = cell_boxes[e]
@@ -306,44 +292,6 @@ def crop_pass(
             rod[nr] = i
             nr += 1
     return rod[:nr].copy(), top[:nt].copy(), col[:nc].copy(), removed, n_roi
-
-
-CELL_EPS_MM = 1e-6
-"""``box_classes`` decides a cell grown by this much on every side: a point's computed cell is
-off its coordinate by ~1e-14 mm at most, so every point mapped to a cell lies in the grown cell."""
-
-
-def box_classes(
-    box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray, cell: float
-) -> tuple[float, int, np.ndarray]:
-    """What every point of each cell of a 3D grid over [lo, hi] is, for ``crop_pass``: -1 no
-    box touches the cell, b >= 0 box b (in test order) contains the whole cell and no earlier
-    box touches it (so b is every point's first hit), -2 a box boundary crosses it (test the
-    point). Cells are ``cell`` wide from ``lo`` (the x, y cells of ``box_lists``), decided
-    grown by ``CELL_EPS_MM``; the boxes are closed, as ``crop_pass`` tests them.
-
-    Returns:
-        (z0, nz, classes): the z origin and cell count, and the (nx * ny * nz,) int16 classes
-        in (x, y, z) row-major order.
-    """
-    n = [max(1, int(np.ceil((hi[a] - lo[a]) / cell))) for a in range(3)]
-    edges = [lo[a] + cell * np.arange(n[a] + 1) for a in range(3)]
-    cls = np.full(tuple(n), -3, np.int16)  # -3: not decided yet
-    eps = CELL_EPS_MM
-    for b in range(len(box_lo)):
-        touch, full = [], []
-        for a in range(3):
-            e0, e1 = edges[a][:-1] - eps, edges[a][1:] + eps  # the grown cells' extent
-            t = np.flatnonzero((e1 >= box_lo[b, a]) & (e0 <= box_hi[b, a]))
-            f = np.flatnonzero((e0 >= box_lo[b, a]) & (e1 <= box_hi[b, a]))
-            touch.append(slice(t[0], t[-1] + 1) if len(t) else slice(0, 0))
-            full.append(slice(f[0], f[-1] + 1) if len(f) else slice(0, 0))
-        block = cls[tuple(full)]
-        block[block == -3] = b
-        block = cls[tuple(touch)]
-        block[block == -3] = -2
-    cls[cls == -3] = -1
-    return float(lo[2]), int(n[2]), cls.ravel()
 
 
 def box_lists(
@@ -1545,11 +1493,7 @@ def warm_up() -> None:
     lo, hi = -np.ones(3), np.ones(3)
     idx = roi_indices(p, R, t, lo, hi, lo, hi, True)
     x0, y0, nx, ny, cs, cb = box_lists(lo[None] * 0.5, hi[None] * 0.5, lo * 2, hi * 2, 1.0)
-    z0, nz, cls = box_classes(lo[None] * 0.5, hi[None] * 0.5, lo * 2, hi * 2, 1.0)
-    crop_pass(
-        p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi, lo, hi, x0, y0, 1.0, nx, ny, cs, cb, z0,
-        nz, cls,
-    )  # fmt: skip
+    crop_pass(p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi, lo, hi, x0, y0, 1.0, nx, ny, cs, cb)
     take_rows(p, idx)
     voxel_centroids(p, 0.5)
     voxel_counts(p, 0.5)

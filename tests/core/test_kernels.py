@@ -181,8 +181,8 @@ def test_crop_pass_matches_numpy(rng):
     assert len(set(idx[ref_rod]) - set(res.rod_index)) == res.n_isolated
 
 
-def test_crop_cell_classes_match_numpy_on_box_faces_and_cell_edges(rng):
-    """Points exactly on box faces and on the class grid's cell edges (2 mm from the ROI's
+def test_crop_matches_numpy_on_box_faces_and_cell_edges(rng):
+    """Points exactly on box faces and on the box-list grid's cell edges (2 mm from the ROI's
     corner), boxes with faces on cell edges and nested boxes: the first box in test order that
     contains a point removes it, as the plain per-box test says."""
     from cpd_viewer.config import CropConfig
@@ -206,10 +206,6 @@ def test_crop_cell_classes_match_numpy_on_box_faces_and_cell_edges(rng):
     assert res.removed["thin"] > 0
     np.testing.assert_array_equal(np.sort(res.bolt_top_points, axis=0), np.sort(p[ref_top], axis=0))
     assert set(res.rod_index) <= set(ref_rod) and len(set(ref_rod) - set(res.rod_index)) == res.n_isolated
-    _, _, classes = kernels.box_classes(
-        np.array([b.min for b in boxes]), np.array([b.max for b in boxes]), roi.min, roi.max, 2.0
-    )
-    assert {-2, -1, 0, 2} <= set(np.unique(classes).tolist()) and 1 not in classes  # "inner" is never first
 
 
 def test_preprocess_kernels_match_numpy(rng):
