@@ -58,11 +58,29 @@ class LineWorkerPlugin(_WorkerPlugin):
         self.feature_set = feature_set
 
     def setup(self, worker: Any = None) -> None:
-        """Run on the worker when the plugin is registered or the worker starts."""
+        """Run on the worker when the plugin is registered or the worker starts. A worker already
+        set up for the same config, feature set and template files (every batch registers the
+        plugin again on a reused cluster) keeps its state: the template object and what is
+        cached per template (the registration model, the plausibility limits) stay warm."""
         import os
 
         os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-        start_worker(init_line_worker, (self.template_dir, self.cfg_json, self.feature_set))
+        args = (self.template_dir, self.cfg_json, self.feature_set)
+        if not _set_up_for(args):
+            start_worker(init_line_worker, args)
+
+
+def _set_up_for(args: tuple[str | None, str, str]) -> bool:
+    """True when this process is a line worker set up with ``args`` from the same template files."""
+    from cpd_viewer.workspace.settings import template_fingerprint
+
+    try:
+        state = worker_state()
+    except ExtractionError:  # its set-up failed: try again
+        return False
+    if state.get("line_setup") != args or "template" not in state:
+        return False
+    return bool(state["fingerprints"].get(None) == template_fingerprint(args[0]))
 
 
 @dataclass(frozen=True)

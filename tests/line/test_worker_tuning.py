@@ -128,3 +128,45 @@ def test_dask_workers_of_a_batch_are_tuned_single_threaded_and_not_profiled():
     assert got["mapped"] == 0  # ... which the worker's set-up tuned
     assert got["profile"] is False
     assert "memory_monitor" not in got["callbacks"] and "heartbeat" in got["callbacks"]
+
+
+def test_a_worker_set_up_for_the_same_batch_keeps_its_template(tmp_path):
+    """Every batch registers the plugin again; a worker set up for the same config, feature set
+    and template files keeps its state (the template, what is cached per template), others are
+    set up anew (a mark left in the worker's state survives only the former)."""
+    import shutil
+
+    from cpd_viewer.config import PipelineConfig, config_to_dict
+    from cpd_viewer.line.batch import dask_client
+    from cpd_viewer.line.jobs import LineWorkerPlugin
+    from cpd_viewer.template import DEFAULT_TEMPLATE_DIR
+
+    tpl = tmp_path / "tpl"
+    shutil.copytree(DEFAULT_TEMPLATE_DIR, tpl)
+    cfg = json.dumps(config_to_dict(PipelineConfig()))
+
+    def mark() -> None:
+        from cpd_viewer.extraction import worker_state
+
+        worker_state()["test-mark"] = True
+
+    def kept() -> bool:
+        from cpd_viewer.extraction import worker_state
+
+        return "test-mark" in worker_state() and "template" in worker_state()
+
+    def register_again(client, feature_set: str) -> bool:
+        client.run(mark)
+        client.register_plugin(LineWorkerPlugin(str(tpl), cfg, feature_set), name=LineWorkerPlugin.name)
+        (got,) = client.run(kept).values()
+        return got
+
+    with dask_client(None, workers=1) as client:
+        client.register_plugin(LineWorkerPlugin(str(tpl), cfg, "gap-plus"), name=LineWorkerPlugin.name)
+        assert register_again(client, "gap-plus")  # the same batch config: kept
+        assert not register_again(client, "cpd")  # another feature set: set up anew
+        assert register_again(client, "cpd")
+        template_json = tpl / "template.json"
+        template_json.write_text(template_json.read_text() + "\n")  # the template's files changed
+        assert not register_again(client, "cpd")
+        assert register_again(client, "cpd")
