@@ -19,11 +19,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import cKDTree
 
 from cpd_viewer.core import kernels
 from cpd_viewer.core.diagnostics import Diagnostics, DiagnosticsBuilder
-from cpd_viewer.core.geometry import to_frame
+from cpd_viewer.core.geometry import knn_at, to_frame
 from cpd_viewer.types import Points
 
 
@@ -58,9 +57,10 @@ def estimate_rod_radius(
     if n < 50:
         return RodRadiusEstimate(nan, nan, 0)
     k = min(neighborhood, n)
-    _, nb = cKDTree(rod_points).query(rod_points[::stride], k=k)
-    Q = rod_points[nb]
-    M = normals[nb]
+    nb = knn_at(rod_points, np.arange(0, n, stride), k)  # cKDTree's neighbours, without building a tree
+    flat = nb.ravel()  # rod_points[nb] and normals[nb], gathered by the kernel (~3x faster)
+    Q = kernels.take_rows(np.ascontiguousarray(rod_points, np.float64), flat).reshape(*nb.shape, 3)
+    M = kernels.take_rows(np.ascontiguousarray(normals, np.float64), flat).reshape(*nb.shape, 3)
     # Batched matrix products (matmul), not einsum: the same sums, ~10x faster on (m, k, 3).
     _, vec = np.linalg.eigh(M.transpose(0, 2, 1) @ M)
     axis = vec[:, :, 0]
@@ -235,7 +235,13 @@ def clip_profile(
     """
     seg = np.linalg.norm(np.diff(nominal_polyline_t, axis=0), axis=1)
     s_nom = np.r_[0.0, np.cumsum(seg)]
-    dist, idx = cKDTree(nominal_polyline_t).query(centerline_t)
+    # the nearest nominal point within max_offset_mm (a grid of that cell size: cKDTree's answer)
+    dist, idx = kernels.nearest_within(
+        np.ascontiguousarray(centerline_t, np.float64),
+        np.ascontiguousarray(nominal_polyline_t, np.float64),
+        float(max_offset_mm),
+        float(max_offset_mm),
+    )
     near = dist < max_offset_mm
     b = np.minimum((s_nom[idx[near]] / s_nom[-1] * n_bins).astype(np.int64), n_bins - 1)
     cnt = np.bincount(b, minlength=n_bins)
@@ -432,11 +438,13 @@ def _compute_descriptors(result, template, n_bins: int) -> Descriptors:
     box = mg.get("block_top_box")
     if box is not None:
         lo, hi = np.asarray(box["min"], float), np.asarray(box["max"], float)
-        # Only the points in the box, transformed in one pass (not the whole cloud: ~1 M points).
-        pre = result.preprocess
+        # Only the points in the box, transformed in one pass (not the whole cloud: ~1 M points);
+        # the crop stage has listed them (its pass tests the same box the same way) when it knew it.
+        pre, cr = result.preprocess, result.crop
+        listed = cr.collect is not None and np.array_equal(cr.collect.min, lo) and np.array_equal(cr.collect.max, hi)
         block = kernels.to_frame_in_box_at(
             np.ascontiguousarray(pre.source, np.float64),
-            pre.index,
+            cr.collected_index if listed and cr.collected_index is not None else pre.index,
             np.ascontiguousarray(T[:3, :3]),
             np.ascontiguousarray(T[:3, 3]),
             lo,

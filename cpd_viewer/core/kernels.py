@@ -210,23 +210,45 @@ def roi_flying_pixels(
 
 @nb.njit(**_JIT)
 def crop_pass(
-    points, index, R, t, roi_lo, roi_hi, box_lo, box_hi, top_lo, top_hi, x0, y0, cell, nx, ny, cell_start, cell_boxes
+    points,
+    index,
+    R,
+    t,
+    roi_lo,
+    roi_hi,
+    box_lo,
+    box_hi,
+    top_lo,
+    top_hi,
+    col_lo,
+    col_hi,
+    x0,
+    y0,
+    cell,
+    nx,
+    ny,
+    cell_start,
+    cell_boxes,
 ):
     """Classify the scan points ``points[index]`` by template-frame boxes placed by
     T_scan_template = (R, t).
 
     A point is tested only against the boxes listed for its (x, y) cell of a grid over the ROI
     (``cell_start``/``cell_boxes``: CSR lists of box numbers, in test order, from
-    ``box_lists``). Returns (rod, top, removed_per_box, n_roi): indices into ``points`` of the
-    points inside the ROI and outside every removal box (the first hit in box order counts),
-    of the points inside the top box, the count each box removed, and the points in the ROI."""
+    ``box_lists``). Returns (rod, top, collected, removed_per_box, n_roi): indices into
+    ``points`` of the points inside the ROI and outside every removal box (the first hit in box
+    order counts), of the points inside the top box and the collect box ([col_lo, col_hi], the
+    test ``to_frame_in_box_at`` makes), the count each box removed, and the points in the ROI."""
     n = index.shape[0]
     nb_ = box_lo.shape[0]
     rod = np.empty(n, np.int64)
     top = np.empty(n, np.int64)
+    col = np.empty(n, np.int64)
     removed = np.zeros(nb_, np.int64)
     nr = 0
     nt = 0
+    nc = 0
+    cx0, cx1, cy0, cy1, cz0, cz1 = col_lo[0], col_hi[0], col_lo[1], col_hi[1], col_lo[2], col_hi[2]
     n_roi = 0
     inv = 1.0 / cell
     tx0, tx1, ty0, ty1, tz0, tz1 = top_lo[0], top_hi[0], top_lo[1], top_hi[1], top_lo[2], top_hi[2]
@@ -242,6 +264,9 @@ def crop_pass(
         if (x >= tx0) & (x <= tx1) & (y >= ty0) & (y <= ty1) & (z >= tz0) & (z <= tz1):
             top[nt] = i
             nt += 1
+        if (x >= cx0) & (x <= cx1) & (y >= cy0) & (y <= cy1) & (z >= cz0) & (z <= cz1):
+            col[nc] = i
+            nc += 1
         if not ((x >= rx0) & (x <= rx1) & (y >= ry0) & (y <= ry1) & (z >= rz0) & (z <= rz1)):
             continue
         n_roi += 1
@@ -266,7 +291,7 @@ def crop_pass(
         else:
             rod[nr] = i
             nr += 1
-    return rod[:nr].copy(), top[:nt].copy(), removed, n_roi
+    return rod[:nr].copy(), top[:nt].copy(), col[:nc].copy(), removed, n_roi
 
 
 def box_lists(
@@ -674,6 +699,157 @@ def knn_grid(points, k, h):
 
 
 @nb.njit(**_JIT)
+def knn_at(points, qidx, k, h):
+    """(M, k) int64 indices of the k nearest points of each ``points[qidx[j]]`` (itself included),
+    sorted by distance, exact (the set and order ``cKDTree.query`` gives; equal distances: the
+    one met first). For few queries with a large k (no per-point lists of every point).
+
+    A uniform grid of cell size h (about the k-th neighbour distance): the candidates of the
+    query's 3x3x3 block, counted into 64 distance buckets; the bucket holding the k-th smallest
+    is sorted to find it; when it exceeds the radius the block guarantees, the next larger
+    block. The k are then the lower buckets' candidates (a stable counting sort) and the first
+    of that bucket, ordered by a final insertion pass (stable: equal distances keep their order)."""
+    lo, nx, ny, nz, start, order = _grid(points, h)
+    m = qidx.shape[0]
+    out = np.empty((m, k), np.int64)
+    cap = 1024
+    d = np.empty(cap)
+    ci = np.empty(cap, np.int64)
+    bk = np.empty(cap, np.int64)
+    NB = 64
+    cntb = np.zeros(NB + 1, np.int64)
+    od = np.empty(k)
+    oi = np.empty(k, np.int64)
+    sd = np.empty(cap)
+    si = np.empty(cap, np.int64)
+    big = 1e300
+    inv = 1.0 / h
+    for j in range(m):
+        i = qidx[j]
+        px = points[i, 0]
+        py = points[i, 1]
+        pz = points[i, 2]
+        cx = min(int((px - lo[0]) * inv), nx - 1)
+        cy = min(int((py - lo[1]) * inv), ny - 1)
+        cz = min(int((pz - lo[2]) * inv), nz - 1)
+        R = 1
+        while True:
+            cnt = 0
+            dmax = 0.0
+            for ax in range(max(cx - R, 0), min(cx + R + 1, nx)):
+                for ay in range(max(cy - R, 0), min(cy + R + 1, ny)):
+                    base = (ax * ny + ay) * nz
+                    t0 = start[base + max(cz - R, 0)]
+                    t1 = start[base + min(cz + R + 1, nz)]
+                    if cnt + (t1 - t0) > cap:
+                        cap = 2 * (cnt + (t1 - t0))
+                        d2 = np.empty(cap)
+                        d2[:cnt] = d[:cnt]
+                        d = d2
+                        c2 = np.empty(cap, np.int64)
+                        c2[:cnt] = ci[:cnt]
+                        ci = c2
+                        bk = np.empty(cap, np.int64)
+                        sd = np.empty(cap)
+                        si = np.empty(cap, np.int64)
+                    for tt in range(t0, t1):
+                        q = order[tt]
+                        dx = points[q, 0] - px
+                        dy = points[q, 1] - py
+                        dz = points[q, 2] - pz
+                        dd = dx * dx + dy * dy + dz * dz
+                        d[cnt] = dd
+                        ci[cnt] = q
+                        dmax = max(dmax, dd)
+                        cnt += 1
+            # Radius the searched (2R+1)^3 block guarantees (a side at the grid edge is complete).
+            g = big
+            if cx - R > 0:
+                g = min(g, px - (lo[0] + (cx - R) * h))
+            if cx + R + 1 < nx:
+                g = min(g, lo[0] + (cx + R + 1) * h - px)
+            if cy - R > 0:
+                g = min(g, py - (lo[1] + (cy - R) * h))
+            if cy + R + 1 < ny:
+                g = min(g, lo[1] + (cy + R + 1) * h - py)
+            if cz - R > 0:
+                g = min(g, pz - (lo[2] + (cz - R) * h))
+            if cz + R + 1 < nz:
+                g = min(g, lo[2] + (cz + R + 1) * h - pz)
+            if cnt < k:
+                if g >= big:  # fewer than k points in the whole grid: k <= n is the caller's
+                    for r in range(k):
+                        out[j, r] = -1
+                    break
+                R += 1
+                continue
+            # distance buckets (monotone in the distance): the one the k-th smallest falls in
+            scale = NB / (dmax * 1.000001 + 1e-300)
+            for b in range(NB + 1):
+                cntb[b] = 0
+            for t in range(cnt):
+                b = min(int(d[t] * scale), NB - 1)
+                bk[t] = b
+                cntb[b + 1] += 1
+            for b in range(NB):
+                cntb[b + 1] += cntb[b]
+            B = 0
+            while cntb[B + 1] < k:
+                B += 1
+            below = cntb[B]  # candidates in the buckets below B: all among the k
+            # bucket B's candidates in order, sorted stably: the k-th is its (k - below)-th
+            nbb = 0
+            for t in range(cnt):
+                if bk[t] == B:
+                    vd = d[t]
+                    vi = ci[t]
+                    a = nbb - 1
+                    while a >= 0 and sd[a] > vd:
+                        sd[a + 1] = sd[a]
+                        si[a + 1] = si[a]
+                        a -= 1
+                    sd[a + 1] = vd
+                    si[a + 1] = vi
+                    nbb += 1
+            kth = sd[k - below - 1]
+            if not (kth <= g * g or g >= big):
+                R += 1
+                continue
+            # the lower buckets by a stable counting sort, then bucket B's first, one insertion pass
+            for b in range(B + 1):
+                cntb[b] = 0
+            for t in range(cnt):
+                if bk[t] < B:
+                    cntb[bk[t] + 1] += 1
+            for b in range(B):
+                cntb[b + 1] += cntb[b]
+            for t in range(cnt):
+                b = bk[t]
+                if b < B:
+                    pos = cntb[b]
+                    cntb[b] = pos + 1
+                    od[pos] = d[t]
+                    oi[pos] = ci[t]
+            for r in range(k - below):
+                od[below + r] = sd[r]
+                oi[below + r] = si[r]
+            for a in range(1, below):
+                vd = od[a]
+                vi = oi[a]
+                b = a - 1
+                while b >= 0 and od[b] > vd:
+                    od[b + 1] = od[b]
+                    oi[b + 1] = oi[b]
+                    b -= 1
+                od[b + 1] = vd
+                oi[b + 1] = vi
+            for r in range(k):
+                out[j, r] = oi[r]
+            break
+    return out
+
+
+@nb.njit(**_JIT)
 def nearest_within(points_q, tree_points, h, max_dist):
     """(M,) distance and index of each query's nearest ``tree_points`` point within ``max_dist``
     (inf and -1 beyond): a grid of cell size h >= max_dist, 3x3x3 cells."""
@@ -712,6 +888,47 @@ def nearest_within(points_q, tree_points, h, max_dist):
             dist[i] = np.sqrt(best)
             idx[i] = bi
     return dist, idx
+
+
+@nb.njit(**_JIT)
+def count_within(points_q, tree_points, r):
+    """How many queries have a ``tree_points`` point at a distance strictly below ``r`` (the
+    finite answers of ``cKDTree(tree_points).query(points_q, distance_upper_bound=r)``, which
+    compares squared distances with r**2): a grid of cell size r, 3x3x3 cells, no tree."""
+    lo, nx, ny, nz, start, order = _grid(tree_points, r)
+    inv = 1.0 / r
+    r2 = r * r
+    hits = 0
+    for i in range(points_q.shape[0]):
+        px = points_q[i, 0]
+        py = points_q[i, 1]
+        pz = points_q[i, 2]
+        cx = int(np.floor((px - lo[0]) * inv))
+        cy = int(np.floor((py - lo[1]) * inv))
+        cz = int(np.floor((pz - lo[2]) * inv))
+        found = False
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                base = (ax * ny + ay) * nz
+                z0 = max(cz - 1, 0)
+                z1 = min(cz + 2, nz)
+                if z1 <= z0:
+                    continue
+                for tt in range(start[base + z0], start[base + z1]):
+                    q = order[tt]
+                    dx = tree_points[q, 0] - px
+                    dy = tree_points[q, 1] - py
+                    dz = tree_points[q, 2] - pz
+                    if dx * dx + dy * dy + dz * dz < r2:
+                        found = True
+                        break
+                if found:
+                    break
+            if found:
+                break
+        if found:
+            hits += 1
+    return hits
 
 
 # --- normals: covariance and the closed-form 3x3 eigen solve, per point -------------------
@@ -1276,7 +1493,7 @@ def warm_up() -> None:
     lo, hi = -np.ones(3), np.ones(3)
     idx = roi_indices(p, R, t, lo, hi, lo, hi, True)
     x0, y0, nx, ny, cs, cb = box_lists(lo[None] * 0.5, hi[None] * 0.5, lo * 2, hi * 2, 1.0)
-    crop_pass(p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi, x0, y0, 1.0, nx, ny, cs, cb)
+    crop_pass(p, idx, R, t, lo * 2, hi * 2, lo[None] * 0.5, hi[None] * 0.5, lo, hi, lo, hi, x0, y0, 1.0, nx, ny, cs, cb)
     take_rows(p, idx)
     voxel_centroids(p, 0.5)
     voxel_counts(p, 0.5)
@@ -1285,6 +1502,8 @@ def warm_up() -> None:
     kth_distance_sample(p, 4, 8, 1.0)
     nbrs = knn_grid(p, 8, 1.0)
     nearest_within(p, p, 1.0, 0.5)
+    knn_at(p, idx[:4], 8, 1.0)
+    count_within(p[:4], p, 0.5)
     nr, _ = pca_normals(p, nbrs, 8)
     orient_to_viewpoint(nr, p, np.zeros(3))
     sign_consistency(nr, nbrs, 8, 2)

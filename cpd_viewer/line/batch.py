@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cpd_viewer.errors import CpdError, ModelError, one_line
+from cpd_viewer.extraction import MALLOC_ARENA_MAX
 from cpd_viewer.store.line import ScanEstimate
 
 from .items import LineItem
@@ -168,6 +169,39 @@ def dashboard_available() -> bool:
     return importlib.util.find_spec("bokeh") is not None
 
 
+LOCAL_WORKER_CONFIG: dict[str, Any] = {
+    # no statistical profiler (a thread sampling the running task's stack every 10 ms: ~5-10 ms
+    # of a worker's CPU per scan)
+    "distributed.worker.profile.enabled": False,
+    # no spilling or pausing (a task's result is a few kB, gone to the parent at once), so no
+    # worker memory monitor every 100 ms; the nanny still restarts a worker past 95 % memory
+    "distributed.worker.memory.target": False,
+    "distributed.worker.memory.spill": False,
+    "distributed.worker.memory.pause": False,
+    # the system monitor (psutil counters, ~1 ms a sample) feeds only the dashboard
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.system-monitor.disk": False,
+    # the event-loop health tick (every 20 ms in every process) only warns about blocked loops
+    "distributed.admin.tick.interval": "200ms",
+    # the parent keeps only a few tasks per worker in flight (run_batch's window): nothing to
+    # steal, and the scheduler's balancing pass ran every 100 ms
+    "distributed.scheduler.work-stealing": False,
+    # the environment a nanny starts its worker with (dask's default sets MALLOC_TRIM_THRESHOLD_,
+    # which extraction.tune_malloc overrides anyway): one BLAS/OpenMP thread, and the task thread
+    # allocating from the main heap (extraction.MALLOC_ARENA_MAX: its own arena unmapped every
+    # scan's arrays again, ~6 ms of system time per full-resolution scan)
+    "distributed.nanny.pre-spawn-environ": {
+        "MALLOC_ARENA_MAX": MALLOC_ARENA_MAX,
+        "OMP_NUM_THREADS": 1,
+        "MKL_NUM_THREADS": 1,
+        "OPENBLAS_NUM_THREADS": 1,
+    },
+}
+"""dask settings of the batch's ``LocalCluster`` (scheduler, nannies, workers): what costs CPU per
+second or per task and does nothing for a batch (an idle cluster of 2 went from ~4.5 % of a core
+in the parent and as much in the workers to ~1.5 % and ~1 %)."""
+
+
 @contextmanager
 def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> Iterator[Client]:
     """A ``distributed.Client``: of an existing scheduler, or of a new ``LocalCluster`` of
@@ -193,7 +227,10 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> 
     n = int(workers or os.cpu_count() or 1)
     if n < 1:
         raise BatchError(f"--workers must be >= 1, got {n}")
-    with single_threaded_children():  # spawned workers inherit one BLAS/OpenMP/numba thread each
+    import dask
+
+    # spawned workers inherit one BLAS/OpenMP/numba thread each
+    with single_threaded_children(), dask.config.set(LOCAL_WORKER_CONFIG):
         cluster = LocalCluster(
             n_workers=n,
             threads_per_worker=1,
@@ -330,17 +367,19 @@ def run_batch(
         try:
             for fut in ac:
                 kind, i = inflight.pop(fut)
+                # one fetch of the result from its worker (every .result() call is a gather)
+                res: Any = None if fut.cancelled() or fut.status == "error" else fut.result()
                 if fut.cancelled():
                     rep.cancelled += 1
                 elif fut.status == "error":
                     writer.fail(i, "worker", f"{type(fut.exception()).__name__}: {one_line(fut.exception())}")
-                elif kind == "scan" and isinstance(fut.result(), ComputeResult):  # hashed and computed
-                    cr = fut.result()
+                elif kind == "scan" and isinstance(res, ComputeResult):  # hashed and computed
+                    cr = res
                     rep.worker_seconds["compute"] = rep.worker_seconds.get("compute", 0.0) + cr.seconds
                     rep.worker_seconds["compute_cpu"] = rep.worker_seconds.get("compute_cpu", 0.0) + cr.cpu_seconds
                     writer.add(_Done(i, cr.sha256, cr.entries, computed=True))
                 elif kind == "scan":  # hashed only: the content is in the cache (or unreadable)
-                    hr = fut.result()
+                    hr = res
                     rep.worker_seconds["hash"] = rep.worker_seconds.get("hash", 0.0) + hr.seconds
                     if hr.sha256 is None:
                         writer.fail(i, "load", hr.error or "cannot read")
@@ -355,7 +394,7 @@ def run_batch(
                             inflight[c] = ("compute", i)
                             ac.add(c)
                 else:
-                    cr = fut.result()
+                    cr = res
                     rep.worker_seconds["compute"] = rep.worker_seconds.get("compute", 0.0) + cr.seconds
                     writer.add(_Done(i, cr.sha256, cr.entries, computed=True))
                 if cancel is not None and cancel.is_set() and todo:
@@ -583,6 +622,7 @@ def _status_flags(diag: dict[str, Any] | None) -> list[str]:
 __all__ = [
     "FLUSH_ROWS",
     "FLUSH_SECONDS",
+    "LOCAL_WORKER_CONFIG",
     "BatchError",
     "BatchReport",
     "BatchRow",

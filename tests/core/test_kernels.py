@@ -11,7 +11,9 @@ from cpd_viewer.core import kernels
 from cpd_viewer.core.centerline import refine_reference
 from cpd_viewer.core.crop import CropBox, classify_reference, crop
 from cpd_viewer.core.geometry import (
+    bounds,
     knn,
+    knn_at,
     knn_reference,
     voxel_downsample,
     voxel_downsample_reference,
@@ -49,12 +51,54 @@ def test_knn_matches_ckdtree(rng, kind, k):
     assert (ours[:, 0] == np.arange(len(p))).all()  # no duplicates: itself first
 
 
+def test_count_within_equals_ckdtree(rng):
+    pts = rng.uniform(-20, 20, (3000, 3))
+    q = np.concatenate([rng.uniform(-30, 30, (500, 3)), pts[:5] + [4.0, 0.0, 0.0], pts[5:10] + [0.0, 0.0, 3.0]])
+    for r in (0.5, 3.0, 4.0):
+        d, _ = cKDTree(pts).query(q, k=1, distance_upper_bound=r)
+        assert kernels.count_within(q, pts, r) == int(np.isfinite(d).sum())
+    on_the_bound = np.array([[4.0, 0.0, 0.0]])  # exactly r away: not within (cKDTree's strict test)
+    assert kernels.count_within(on_the_bound, np.zeros((1, 3)), 4.0) == 0
+    assert kernels.count_within(on_the_bound * 0.999, np.zeros((1, 3)), 4.0) == 1
+
+
+def test_bounds_equal_numpy(rng):
+    p = rng.normal(0, 100, (5000, 3))
+    for q in (p, p[:1], np.asfortranarray(p), p[::7]):
+        lo, hi = bounds(q)
+        np.testing.assert_array_equal(lo, q.min(axis=0))
+        np.testing.assert_array_equal(hi, q.max(axis=0))
+
+
 def test_knn_with_duplicates_and_tiny_inputs(rng):
     p = np.repeat(rng.normal(size=(50, 3)), 3, axis=0)
     d = np.linalg.norm(p[knn(p, 5)] - p[:, None], axis=2)
     d_ref = np.linalg.norm(p[knn_reference(p, 5)] - p[:, None], axis=2)
     np.testing.assert_allclose(d, d_ref, atol=1e-12)
     assert knn(p[:3], 8).shape == (3, 3)
+
+
+@pytest.mark.parametrize("kind", ["tube", "uniform", "clusters"])
+@pytest.mark.parametrize("k", [1, 16, 150])
+def test_knn_at_equals_ckdtree(rng, kind, k):
+    p = _cloud(rng, kind)
+    q = np.r_[np.arange(0, len(p), 37), len(p) - 1]
+    ours = knn_at(p, q, k)
+    _, ref = cKDTree(p).query(p[q], k=k)
+    assert ours.shape == (len(q), k) and ours.dtype == np.int64
+    np.testing.assert_array_equal(ours, np.asarray(ref).reshape(len(q), k))  # the same lists, in order
+
+
+def test_knn_at_with_duplicates_and_k_up_to_n(rng):
+    p = np.repeat(rng.normal(size=(50, 3)), 3, axis=0)
+    q = np.arange(0, 150, 7)
+    d = np.linalg.norm(p[knn_at(p, q, 5)] - p[q, None], axis=2)
+    d_ref, _ = cKDTree(p).query(p[q], k=5)
+    np.testing.assert_allclose(d, d_ref, atol=1e-12)  # ties in any order, the same distances
+    every = knn_at(p[:10], np.arange(10), 10)
+    assert sorted(every[3].tolist()) == list(range(10))
+    with pytest.raises(ValueError, match="k <= 10"):
+        knn_at(p[:10], np.arange(3), 11)
 
 
 def test_voxel_downsample_and_occupancy_match_numpy(rng):
@@ -117,12 +161,51 @@ def test_crop_pass_matches_numpy(rng):
     ref_rod, ref_top, ref_removed, ref_roi = classify_reference(p[idx], T, roi, boxes, top)
     from cpd_viewer.config import CropConfig
 
-    res = crop(p, T, roi, boxes, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10), index=idx)
+    collect = CropBox("block", np.array([-20.0, 5, -40]), np.array([30.0, 25, 0]))  # reaches outside the ROI
+    res = crop(p, T, roi, boxes, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10), index=idx, collect=collect)
     assert res.n_roi == ref_roi and res.removed == ref_removed
     np.testing.assert_array_equal(np.sort(res.bolt_top_points, axis=0), np.sort(p[idx][ref_top], axis=0))
+    from cpd_viewer.core.geometry import to_frame
+
+    np.testing.assert_array_equal(res.collected_index, idx[collect.contains(to_frame(T, p[idx]))])
+    R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
+    np.testing.assert_array_equal(  # the descriptors' block points: the same from the listed points
+        kernels.to_frame_in_box_at(p, res.collected_index, R, t, collect.min, collect.max),
+        kernels.to_frame_in_box_at(p, idx, R, t, collect.min, collect.max),
+    )
+    assert (
+        crop(p, T, roi, boxes, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10), index=idx).collected_index is None
+    )
     # rod points before the isolated-point filter: rebuild it from the kernel directly
     assert set(res.rod_index) <= set(idx[ref_rod])
     assert len(set(idx[ref_rod]) - set(res.rod_index)) == res.n_isolated
+
+
+def test_crop_matches_numpy_on_box_faces_and_cell_edges(rng):
+    """Points exactly on box faces and on the box-list grid's cell edges (2 mm from the ROI's
+    corner), boxes with faces on cell edges and nested boxes: the first box in test order that
+    contains a point removes it, as the plain per-box test says."""
+    from cpd_viewer.config import CropConfig
+
+    roi = CropBox("roi", np.array([-40.0, -40, -20]), np.array([40.0, 40, 20]))
+    boxes = (
+        CropBox("big", np.array([-30.0, -30, -10]), np.array([10.0, 10, 0])),  # faces on cell edges
+        CropBox("inner", np.array([-20.0, -20, -8]), np.array([0.0, 0, -2])),  # inside "big": never first
+        CropBox("odd", np.array([5.3, -7.1, -3.3]), np.array([25.7, 22.9, 11.1])),
+        CropBox("thin", np.array([-39.0, 30.0, -20.0]), np.array([39.0, 30.5, 20.0])),  # thinner than a cell
+    )
+    top = CropBox("top", np.array([-5.0, -5, 5]), np.array([5.0, 5, 15]))
+    grid_pts = np.stack(np.meshgrid(*[np.arange(-40.0, 40.01, 1.0)] * 2, np.arange(-20.0, 20.01, 1.0)), -1)
+    face = np.array([[x, y, z] for b in boxes for x in (b.min[0], b.max[0]) for y in (b.min[1], b.max[1])
+                     for z in np.linspace(b.min[2], b.max[2], 7)])  # fmt: skip
+    p = np.concatenate([grid_pts.reshape(-1, 3), face, rng.uniform(-45, 45, (20000, 3))])
+    T = np.eye(4)  # template frame = scan frame: the coordinates reach the kernel exactly
+    ref_rod, ref_top, ref_removed, ref_roi = classify_reference(p, T, roi, boxes, top)
+    res = crop(p, T, roi, boxes, top, CropConfig(voxel_size_mm=0.0, min_rod_points=10, box_margin_mm=0.0))
+    assert res.n_roi == ref_roi and res.removed == ref_removed and res.removed["inner"] == 0
+    assert res.removed["thin"] > 0
+    np.testing.assert_array_equal(np.sort(res.bolt_top_points, axis=0), np.sort(p[ref_top], axis=0))
+    assert set(res.rod_index) <= set(ref_rod) and len(set(ref_rod) - set(res.rod_index)) == res.n_isolated
 
 
 def test_preprocess_kernels_match_numpy(rng):
