@@ -59,7 +59,7 @@ class ViewerApp:
         per_client: bool = True,
         annotator: str | None = None,
         budget: int = 150_000,
-        software_budget: int | None = 40_000,
+        software_budget: int | None = 25_000,
         access: AccessPolicy | None = None,
         limits: UploadLimits | None = None,
         storage_timeout_s: float = 3.0,

@@ -85,7 +85,7 @@ class AppContext:
     limits: UploadLimits
     budget: int = 150_000
     """Default display budget (points per cloud) of new sessions."""
-    software_budget: int | None = 40_000
+    software_budget: int | None = 25_000
     """The display budget of a browser that renders WebGL in software (no GPU: a frame of the
     default budget takes ~0.4 s there); None keeps ``budget`` everywhere."""
     annotator: str | None = None

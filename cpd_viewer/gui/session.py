@@ -103,6 +103,9 @@ class Session:
         self._prefetched: dict[int, tuple[str, Any, Any]] = {}  # scan id -> (config hash, Scan, PipelineResult)
         self._prefetching: dict[int, threading.Event] = {}
         self.prefetch_hits = 0
+        self._new_scan_shown = True
+        """False from loading a new scan until a run of it is drawn: that run refreshes the scan's
+        panels, suggestion and prefetch even when the load's own run was superseded."""
         self.T_world_scan = world_from_scan(self.ws.template.nominal_T_scan_template)
         self.ctx = DrawContext(self.scene, budget=context.budget)
         self.template_used: Any = None
@@ -448,6 +451,7 @@ class Session:
             else:
                 fresh = scan
             self.scan, self.loaded_id, self.result = scan, scan_id, None
+            self._new_scan_shown = False  # until a run of it is drawn (a newer request may cut this one short)
         elif reason in ("display", "layer"):
             assert self.scan is not None
             self.ctx.drawn.clear()
@@ -486,6 +490,8 @@ class Session:
         self.updates += 1
         self.pipeline.show_result(res, self.last_timing, self.arch_gap_mm if gap_desc is not None else None)
         self.layers.refresh_legend()
+        new_scan = new_scan or not self._new_scan_shown  # the first completed run of a new scan
+        self._new_scan_shown = True
         if new_scan:
             self.refresh_scan_panels()
         if new_scan or reason == "template":

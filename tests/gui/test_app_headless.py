@@ -248,6 +248,41 @@ def test_state_filter_on_unlabelled_scans_is_the_models_suggestion(app):
     s.browser.filter_dd.value = "All scans"
 
 
+def test_a_label_says_so_in_the_panel_and_only_a_relabel_raises_a_toast(app):
+    s = app.shared
+    s.labelling.auto_cb.value = False
+    sid = next(iter(app.ws.store.scan_ids("unlabelled")))
+    s.go_to(sid)
+    n0 = len(app.notifications)
+    s.label(90)
+    assert f"#{sid}: 90°" in s.labelling.last_md.content and "undoes" in s.labelling.last_md.content
+    assert not any(t in ("Labelled", "Relabelled") for t, _, _ in app.notifications[n0:])
+    s.label(135)
+    assert "relabelled: 90° -&gt; 135°" in s.labelling.last_md.content
+    assert [t for t, _, _ in app.notifications[n0:]] == ["Relabelled"]
+    s.undo()
+    s.undo()
+    s.labelling.auto_cb.value = True
+    wait(s)
+
+
+def test_a_request_that_cuts_a_new_scans_first_run_short_still_fills_its_panels(app):
+    s = app.shared
+    wait(s)
+    ids = app.ws.store.scan_ids("all")
+    other = ids[len(ids) // 2] if ids[len(ids) // 2] != s.scan_id else ids[-1]
+    with s._prefetch_lock:
+        s._prefetched.clear()  # a real load and run, not a prefetched result
+    s.go_to(other)
+    t0 = time.monotonic()
+    while s.loaded_id != other and time.monotonic() - t0 < 30:
+        time.sleep(0.001)
+    s.layers.budget_num.value = 4000  # while the new scan's first run is under way
+    wait(s)
+    assert s.ctx.counts["raw"][0] == 4000
+    assert f"#{other}" in s.browser.info_md.content and "points" in s.browser.info_md.content
+
+
 def test_direction_follows_the_shown_scan(app):
     """Found by a hotkey drive: a 0° scan of a loosening sequence was labelled 'tighten' (the
     dropdown's default) and conflicted with the import's record."""

@@ -4,6 +4,7 @@ bad-scan flags, notes, auto-advance, blind mode, undo, the annotator and the sca
 from __future__ import annotations
 
 import contextlib
+import html
 import logging
 from typing import TYPE_CHECKING, Any
 
@@ -70,6 +71,9 @@ class LabelPanel:
                 "Blind mode", False, hint="Hide the model's suggestion until the label is in"
             )
             self.undo_btn = g.add_button("Undo last action", icon=viser.Icon.ARROW_BACK_UP)
+            self.last_md = g.add_markdown("")
+            """What the last label stored (a routine label says it here, not in a toast: a toast's
+            animation costs a software-rendered browser ~80 ms before the next scan is drawn)."""
             with g.add_folder("Reference", expand_by_default=False):
                 self.reference_md = g.add_markdown("")
                 self.reference_btn = g.add_button(
@@ -299,12 +303,9 @@ class LabelPanel:
             msg = f"#{sid} relabelled: {prev.angle_deg}° -> {angle_deg}° {self.direction_dd.value}"
         if sg is not None and blind:
             msg += f" (model said {sg.angle_deg:.0f}° ± {sg.std_deg or 0:.0f}°)"
-        s.notify(
-            "Labelled" if prev is None or prev.angle_deg == int(angle_deg) else "Relabelled",
-            msg,
-            color="green" if prev is None else "yellow",
-            auto_close=2,
-        )
+        self.last_md.content = f"✓ {html.escape(msg)} · **Z** undoes"
+        if prev is not None and prev.angle_deg != int(angle_deg):  # a change is worth a toast
+            s.notify("Relabelled", msg, color="yellow", auto_close=2)
         others = {
             w: v for w, v in other_label(s.ws.store, sid, who).items() if v != (int(angle_deg), self.direction_dd.value)
         }

@@ -120,7 +120,7 @@ class LayersTab:
             f"_This browser draws 3D in software ({html.escape(found.group(0))}, no GPU): the display "
             f"budget is {low:,} points per cloud so the next scan shows fast. Raise it here for more detail._"
         )
-        if s.loaded_id is not None:
+        if s.scan_id is not None:  # also when its first draw is under way (the latest request wins)
             s.request_update("display")
         return True
 
