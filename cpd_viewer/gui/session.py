@@ -103,6 +103,8 @@ class Session:
         self._prefetched: dict[int, tuple[str, Any, Any]] = {}  # scan id -> (config hash, Scan, PipelineResult)
         self._prefetching: dict[int, threading.Event] = {}
         self.prefetch_hits = 0
+        self._skip_event: EventKind | None = None
+        """An event this session emits but need not refresh for (``emit(refresh_self=False)``)."""
         self._new_scan_shown = True
         """False from loading a new scan until a run of it is drawn: that run refreshes the scan's
         panels, suggestion and prefetch even when the load's own run was superseded."""
@@ -225,9 +227,15 @@ class Session:
         finally:
             self._suppress = prev
 
-    def emit(self, kind: EventKind) -> None:
-        """Announce a shared change (every session, this one included, refreshes)."""
-        self.context.events.emit(kind, source=self.id)
+    def emit(self, kind: EventKind, *, refresh_self: bool = True) -> None:
+        """Announce a shared change (every session refreshes; this one's scan browser too unless
+        ``refresh_self`` is False: it is about to refresh for another reason)."""
+        if not refresh_self:
+            self._skip_event = kind
+        try:
+            self.context.events.emit(kind, source=self.id)
+        finally:
+            self._skip_event = None
 
     def notify(self, title: str, body: str, *, color: str | None = None, auto_close: float | None = 6.0) -> None:
         """A notification in this browser (every browser for the server-wide session)."""
@@ -275,7 +283,8 @@ class Session:
         """Refresh what a shared change affects (the app calls this for every event)."""
         k = event.kind
         if k is EventKind.LABELS:
-            self.browser.refresh()
+            if not (event.source == self.id and k is self._skip_event):
+                self.browser.refresh()
             if self.review.md.content != "_Press Refresh._":
                 self.review.refresh()
         elif k is EventKind.MODEL:

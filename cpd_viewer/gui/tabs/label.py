@@ -297,7 +297,10 @@ class LabelPanel:
             self.revealed = True
             with s.quiet():
                 self.note_text.value = ""  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
-        s.emit(EventKind.LABELS)
+        advancing = bool(self.auto_cb.value) and nxt is not None
+        # Auto-advance refreshes this browser's panels for the next scan at once: refreshing them
+        # for the labelled one first would only send the page work it throws away.
+        s.emit(EventKind.LABELS, refresh_self=not advancing)
         msg = f"#{sid}: {angle_deg}° {self.direction_dd.value}"
         if prev is not None and prev.angle_deg != int(angle_deg):
             msg = f"#{sid} relabelled: {prev.angle_deg}° -> {angle_deg}° {self.direction_dd.value}"
@@ -318,7 +321,8 @@ class LabelPanel:
                 color="orange",
                 auto_close=8,
             )
-        if self.auto_cb.value and nxt is not None:
+        if advancing:
+            assert nxt is not None
             s.go_to(nxt)
         else:
             if self.auto_cb.value:
