@@ -65,6 +65,18 @@ def voxel_occupancy_reference(points: Points, voxel_mm: float) -> npt.NDArray[np
     return counts[inverse]
 
 
+def _knn_cell(p: npt.NDArray[np.float64], k: int, factor: float) -> float:
+    """The grid cell of the kNN searches: ``factor`` x the typical k-th neighbour distance (from a
+    sample), and no more than ~8 M cells over the cloud's bounding box."""
+    n = len(p)
+    lo, hi = bounds(p)
+    span = hi - lo
+    ext = float(np.max(span)) if n > 1 else 1.0
+    h0 = max(ext / 64.0, 1e-9)
+    r_k = float(kernels.kth_distance_sample(p, k, 64, h0)) if n > 64 else ext
+    return max(factor * r_k, 1e-9, float(np.cbrt(np.prod(span + 1e-9) / 8e6)))
+
+
 def knn(points: Points, k: int) -> npt.NDArray[np.int32]:
     """(N, k) indices of each point's k nearest neighbours sorted by distance (itself first unless
     duplicated): exact, a numba uniform-grid search (2x faster than ``cKDTree`` at k = 32)."""
@@ -73,14 +85,7 @@ def knn(points: Points, k: int) -> npt.NDArray[np.int32]:
     if k_eff == 0:
         return np.zeros((n, 0), np.int32)
     p = np.ascontiguousarray(points, dtype=np.float64)
-    lo, hi = bounds(p)
-    span = hi - lo
-    ext = float(np.max(span)) if n > 1 else 1.0
-    h0 = max(ext / 64.0, 1e-9)
-    r_k = float(kernels.kth_distance_sample(p, k_eff, 64, h0)) if n > 64 else ext
-    # Cell ~ the typical k-th neighbour distance; no more than ~8 M cells.
-    h = max(1.2 * r_k, 1e-9, float(np.cbrt(np.prod(span + 1e-9) / 8e6)))
-    return kernels.knn_grid(p, k_eff, h)
+    return kernels.knn_grid(p, k_eff, _knn_cell(p, k_eff, 1.2))
 
 
 def knn_at(points: Points, query_index: npt.NDArray[np.int64], k: int) -> npt.NDArray[np.int64]:
@@ -93,13 +98,7 @@ def knn_at(points: Points, query_index: npt.NDArray[np.int64], k: int) -> npt.ND
     if not 0 < k <= n:
         raise ValueError(f"knn_at needs 0 < k <= {n} points, got k={k}")
     p = np.ascontiguousarray(points, dtype=np.float64)
-    lo, hi = bounds(p)
-    span = hi - lo
-    ext = float(np.max(span)) if n > 1 else 1.0
-    h0 = max(ext / 64.0, 1e-9)
-    r_k = float(kernels.kth_distance_sample(p, k, 64, h0)) if n > 64 else ext
-    h = max(r_k, 1e-9, float(np.cbrt(np.prod(span + 1e-9) / 8e6)))  # no more than ~8 M cells
-    return kernels.knn_at(p, np.ascontiguousarray(query_index, dtype=np.int64), k, h)
+    return kernels.knn_at(p, np.ascontiguousarray(query_index, dtype=np.int64), k, _knn_cell(p, k, 1.0))
 
 
 def knn_reference(points: Points, k: int) -> npt.NDArray[np.int32]:

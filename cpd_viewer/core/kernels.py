@@ -531,6 +531,27 @@ def kth_distance_sample(points, k, n_sample, h0):
 
 
 @nb.njit(**_JIT)
+def _block_radius(px, py, pz, cx, cy, cz, R, lo, h, nx, ny, nz, big):
+    """The radius around (px, py, pz) that the (2R+1)^3 block of cells around its cell (cx, cy, cz)
+    covers completely (a side at the grid's edge is complete: nothing lies beyond it); ``big``
+    when every side is at the edge."""
+    g = big
+    if cx - R > 0:
+        g = min(g, px - (lo[0] + (cx - R) * h))
+    if cx + R + 1 < nx:
+        g = min(g, lo[0] + (cx + R + 1) * h - px)
+    if cy - R > 0:
+        g = min(g, py - (lo[1] + (cy - R) * h))
+    if cy + R + 1 < ny:
+        g = min(g, lo[1] + (cy + R + 1) * h - py)
+    if cz - R > 0:
+        g = min(g, pz - (lo[2] + (cz - R) * h))
+    if cz + R + 1 < nz:
+        g = min(g, lo[2] + (cz + R + 1) * h - pz)
+    return g
+
+
+@nb.njit(**_JIT)
 def knn_grid(points, k, h):
     """(N, k) int32 indices of each point's k nearest neighbours, sorted by distance, exact.
 
@@ -649,20 +670,7 @@ def knn_grid(points, k, h):
             kk = min(k, cnt)
             R = 1
             while True:
-                # Radius the searched (2R+1)^3 block guarantees (a side at the grid edge is complete).
-                g = big
-                if cx - R > 0:
-                    g = min(g, px - (lo[0] + (cx - R) * h))
-                if cx + R + 1 < nx:
-                    g = min(g, lo[0] + (cx + R + 1) * h - px)
-                if cy - R > 0:
-                    g = min(g, py - (lo[1] + (cy - R) * h))
-                if cy + R + 1 < ny:
-                    g = min(g, lo[1] + (cy + R + 1) * h - py)
-                if cz - R > 0:
-                    g = min(g, pz - (lo[2] + (cz - R) * h))
-                if cz + R + 1 < nz:
-                    g = min(g, lo[2] + (cz + R + 1) * h - pz)
+                g = _block_radius(px, py, pz, cx, cy, cz, R, lo, h, nx, ny, nz, big)
                 if (kk == k and od[k - 1] <= g * g) or g >= big:
                     break
                 R += 1  # add the shell of the next block into the sorted k-buffer od/oi
@@ -762,20 +770,7 @@ def knn_at(points, qidx, k, h):
                         ci[cnt] = q
                         dmax = max(dmax, dd)
                         cnt += 1
-            # Radius the searched (2R+1)^3 block guarantees (a side at the grid edge is complete).
-            g = big
-            if cx - R > 0:
-                g = min(g, px - (lo[0] + (cx - R) * h))
-            if cx + R + 1 < nx:
-                g = min(g, lo[0] + (cx + R + 1) * h - px)
-            if cy - R > 0:
-                g = min(g, py - (lo[1] + (cy - R) * h))
-            if cy + R + 1 < ny:
-                g = min(g, lo[1] + (cy + R + 1) * h - py)
-            if cz - R > 0:
-                g = min(g, pz - (lo[2] + (cz - R) * h))
-            if cz + R + 1 < nz:
-                g = min(g, lo[2] + (cz + R + 1) * h - pz)
+            g = _block_radius(px, py, pz, cx, cy, cz, R, lo, h, nx, ny, nz, big)
             if cnt < k:
                 if g >= big:  # fewer than k points in the whole grid: k <= n is the caller's
                     for r in range(k):
