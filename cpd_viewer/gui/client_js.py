@@ -65,9 +65,16 @@ def renderer_probe_js(key: str = RENDERER_KEY) -> str:
 }} catch (e) {{ console.warn("cpd_viewer:", e); }} }})();"""
 
 
+def software_renderer(name: str | None) -> str | None:
+    """The CPU rasteriser a WebGL renderer name (``renderer_probe_js``) names (``SwiftShader``,
+    ``llvmpipe``, ...), or None for a GPU."""
+    found = SOFTWARE_RENDERER.search(name or "")
+    return None if found is None else found.group(0)
+
+
 def is_software_renderer(name: str | None) -> bool:
-    """Whether a WebGL renderer name (``renderer_probe_js``) is a CPU rasteriser."""
-    return bool(name) and SOFTWARE_RENDERER.search(name or "") is not None
+    """Whether a WebGL renderer name is a CPU rasteriser (``software_renderer``)."""
+    return software_renderer(name) is not None
 
 
 def keyboard_js(enter_buttons: dict[str, str]) -> str:
@@ -117,5 +124,6 @@ __all__ = [
     "keyboard_js",
     "renderer_probe_js",
     "run_js",
+    "software_renderer",
     "url_param_to_storage_js",
 ]

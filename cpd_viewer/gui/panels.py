@@ -10,6 +10,7 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
+from cpd_viewer.evaluation.error_bound import BIG_ERROR_STATES
 from cpd_viewer.gui.draw import LAYERS, Layer
 from cpd_viewer.pipeline import STAGES, PipelineResult
 from cpd_viewer.store import ANGLES_DEG, Counts, FlagEvent, LabelEvent, ModelRecord, ScanRow, nearest_state_deg
@@ -287,7 +288,7 @@ def model_markdown(rec: ModelRecord | None) -> str:
         b = m.get("error_bound_deg")
         if isinstance(b, (int, float)):
             lines[-1] += f"\n| worst error on an unseen fastener (bound), states | {fmt(b / 45.0)} |"
-            if b > 90.0:
+            if b > BIG_ERROR_STATES * 45.0:
                 lines.append(
                     "\n⚠ **Unbounded**: a fastener this model has not seen could be off by more than two states; "
                     "every suggestion says so. Label more fasteners."

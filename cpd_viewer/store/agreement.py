@@ -269,6 +269,13 @@ class SequenceIssue:
     detail: str
 
 
+def _sequence_key(scan_id: int, meta: dict) -> float:
+    """A scan's place in its fastener's capture sequence: ``meta["sequence"]`` when present, else
+    its id (import order)."""
+    seq = meta.get("sequence")
+    return float(seq) if isinstance(seq, (int, float)) else float(scan_id)
+
+
 def sequence_check(store: LabelStore, *, max_jump_states: int = 2) -> list[SequenceIssue]:
     """Check each fastener's labels along its capture sequence (scan id order, or the scans'
     ``meta["sequence"]`` when present).
@@ -286,10 +293,9 @@ def sequence_check(store: LabelStore, *, max_jump_states: int = 2) -> list[Seque
         ).fetchall()
     by: dict[str, list[tuple[float, int, int, str]]] = defaultdict(list)
     for sid, fid, meta, angle, direction in rows:
-        m = json.loads(meta) if meta else {}
-        seq = m.get("sequence")
-        key = float(seq) if isinstance(seq, (int, float)) else float(sid)
-        by[str(fid)].append((key, int(sid), int(angle), direction))
+        by[str(fid)].append(
+            (_sequence_key(int(sid), json.loads(meta) if meta else {}), int(sid), int(angle), direction)
+        )
     issues = []
     for fid in sorted(by):
         seq = sorted(by[fid])
@@ -340,13 +346,10 @@ def likely_direction(store: LabelStore, scan_id: int) -> tuple[str, str] | None:
     if not rows:
         return None
 
-    def seq_key(sid: int, meta: str | None) -> float:
-        seq = (json.loads(meta) if meta else {}).get("sequence")
-        return float(seq) if isinstance(seq, (int, float)) else float(sid)
-
-    here = seq_key(int(scan_id), json.dumps(scan.meta))
-    best = min(rows, key=lambda r: (abs(seq_key(r[0], r[1]) - here), seq_key(r[0], r[1]) > here))
-    return str(best[2]), f"#{best[0]} of the same fastener"
+    here = _sequence_key(int(scan_id), scan.meta)
+    keyed = [(_sequence_key(int(sid), json.loads(meta) if meta else {}), int(sid), d) for sid, meta, d in rows]
+    _, best, direction = min(keyed, key=lambda r: (abs(r[0] - here), r[0] > here))
+    return str(direction), f"#{best} of the same fastener"
 
 
 __all__ = [

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from cpd_viewer.gui import panels
-from cpd_viewer.gui.client_js import RENDERER_KEY, SOFTWARE_RENDERER, renderer_probe_js, run_js
+from cpd_viewer.gui.client_js import RENDERER_KEY, renderer_probe_js, run_js, software_renderer
 from cpd_viewer.gui.draw import LAYERS
 
 if TYPE_CHECKING:
@@ -110,14 +110,14 @@ class LayersTab:
         Returns whether the budget was lowered."""
         s = self.s
         low = s.context.software_budget
-        found = SOFTWARE_RENDERER.search(name or "")
+        found = software_renderer(name)
         if low is None or found is None or s.ctx.budget != s.context.budget or low >= s.ctx.budget:
             return False
         s.ctx.budget = low
         with s.quiet():
             self.budget_num.value = low  # type: ignore[misc]  # viser's value setter: mypy sees it read-only
         self.renderer_md.content = (
-            f"_This browser draws 3D in software ({html.escape(found.group(0))}, no GPU): the display "
+            f"_This browser draws 3D in software ({html.escape(found)}, no GPU): the display "
             f"budget is {low:,} points per cloud so the next scan shows fast. Raise it here for more detail._"
         )
         if s.scan_id is not None:  # also when its first draw is under way (the latest request wins)
