@@ -239,6 +239,13 @@ def test_state_filter_on_unlabelled_scans_is_the_models_suggestion(app):
     s.label(int(st.rstrip("°")))
     assert s.scan_id == second and store.current_label(second) is None
     assert first not in s.browser.filter_ids
+    assert not any(t == "Filter done" for t, _, _ in app.notifications)
+    while len(s.browser.filter_ids) > 1:  # to the filter's last scan, and past it
+        s.label(int(st.rstrip("°")))
+    last = s.scan_id
+    s.label(int(st.rstrip("°")))
+    assert s.scan_id != last and store.current_label(s.scan_id) is None and not s.browser.filter_ids
+    assert any(t == "Filter done" and f"#{s.scan_id} is the next unlabelled" in b for t, b, _ in app.notifications)
     s.browser.filter_dd.value = "Labelled"  # there the state is the label's
     assert s.browser.filter_ids and all(
         store.current_label(i).angle_deg == int(st.rstrip("°")) for i in s.browser.filter_ids

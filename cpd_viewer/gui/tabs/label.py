@@ -324,6 +324,14 @@ class LabelPanel:
         if advancing:
             assert nxt is not None
             s.go_to(nxt)
+            if nxt not in s.browser.filter_ids:  # the filter is done: say so before the next key
+                s.notify(
+                    "Filter done",
+                    f"No other scan in '{s.browser.filter_title}': #{nxt} is the next unlabelled scan, "
+                    "outside it. Look before you label.",
+                    color="orange",
+                    auto_close=6,
+                )
         else:
             if self.auto_cb.value:
                 s.notify(
